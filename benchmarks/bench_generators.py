@@ -1,0 +1,58 @@
+"""Generator forward speed on this machine: the shipped default architecture (StyleSphere)
+against the SP-GAN architecture as the baseline, measured in the same run.
+
+    python benchmarks/bench_generators.py [--threads 2] [--batch 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import torch
+
+from shapespace.generators import SPGANGenerator, StyleSphereGenerator, available_defaults, load_generator
+
+
+def ms_per_shape(g, batch: int, repeats: int, grad: bool = False) -> float:
+    z = g.sample_latent(batch, seed=0)
+    if grad:
+        z.requires_grad_(True)
+    ctx = torch.enable_grad() if grad else torch.no_grad()
+    with ctx:
+        g(z)  # warm-up
+        t = time.perf_counter()
+        for _ in range(repeats):
+            y = g(z)
+            if grad:
+                y.square().sum().backward()
+        dt = time.perf_counter() - t
+    return 1000 * dt / (repeats * batch)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    default = load_generator("chair") if "chair" in available_defaults() else StyleSphereGenerator()
+    spgan = SPGANGenerator().eval()
+    rows = []
+    base = ms_per_shape(spgan, 4, 1)
+    for name, g, b in [("stylesphere (default)", default.eval(), a.batch), ("spgan (baseline)", spgan, 4)]:
+        fwd = base if g is spgan else ms_per_shape(g, b, a.repeats)
+        bwd = ms_per_shape(g, b, 1 if g is spgan else a.repeats, grad=True)
+        rows.append((name, sum(p.numel() for p in g.parameters()), b, fwd, bwd))
+    print(f"# generator forward, {platform.processor() or platform.machine()}, torch {torch.__version__}, "
+          f"{a.threads} threads")
+    print(f"{'generator':24s} {'params':>9s} {'batch':>5s} {'fwd ms/shape':>13s} {'fwd+bwd ms/shape':>17s} {'speed-up':>9s}")
+    for name, n, b, f, fb in rows:
+        print(f"{name:24s} {n:9d} {b:5d} {f:13.2f} {fb:17.2f} {base / f:8.1f}x")
+    print(f"batch of {a.batch} with the default: {rows[0][3] * a.batch:.0f} ms forward")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,3 @@
+from shapespace.cli import main
+
+raise SystemExit(main())

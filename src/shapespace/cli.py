@@ -1,0 +1,166 @@
+"""Command-line interface: a thin layer over the library.
+
+Every subcommand parses arguments, calls one library function and reports what it wrote.
+Errors the user can fix (:class:`~shapespace.errors.ShapespaceError`) print as one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from shapespace import __version__
+from shapespace.errors import InputError, ShapespaceError
+
+
+def _device(name: str) -> str:
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError("--device", "CUDA was requested but is not available on this machine")
+    return name
+
+
+# -- shapes ----------------------------------------------------------------------------------
+
+
+def cmd_shapes(args: argparse.Namespace) -> int:
+    from shapespace.shapes import export_family
+
+    paths = export_family(args.category, args.n, args.seed, args.out)
+    print(f"wrote {len(paths)} {args.category} meshes and meta.json to {args.out}")
+    return 0
+
+
+# -- generators ------------------------------------------------------------------------------
+
+
+def cmd_generator_info(args: argparse.Namespace) -> int:
+    from shapespace.generators import load_generator
+
+    g = load_generator(args.generator)
+    n_params = sum(p.numel() for p in g.parameters())
+    info = {
+        "kind": g.kind,
+        "n_points": g.n_points,
+        "latent_shape": list(g.latent_shape),
+        "latent_std": g.latent_std,
+        "parameters": n_params,
+        "config": g.config_dict(),
+        "metadata": getattr(g, "metadata", {}),
+    }
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def cmd_import_spgan(args: argparse.Namespace) -> int:
+    from shapespace.generators import import_spgan, save_generator
+
+    g = import_spgan(args.file, template=args.template)
+    out = Path(args.out) if args.out else Path(args.file).with_suffix(".shapespace.pt")
+    save_generator(g, out, {"source": str(args.file), "imported_from": "SP-GAN"})
+    print(f"imported SP-GAN generator ({g.n_points} points, latent {g.latent_dim}) -> {out}")
+    return 0
+
+
+def cmd_train_generator(args: argparse.Namespace) -> int:
+    from shapespace.generators.train import TrainConfig, config_from_json, train_generator
+
+    cfg = config_from_json(Path(args.config).read_text()) if args.config else TrainConfig()
+    for name in ("objective", "architecture", "steps", "batch_size", "n_shapes", "seed", "checkpoint_every"):
+        v = getattr(args, name)
+        if v is not None:
+            setattr(cfg, name, v)
+    cfg.device = _device(args.device)
+    command = "shapespace " + " ".join(sys.argv[1:])
+    train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up, command=command)
+    print(f"wrote generator {args.out} ({cfg.objective}, {cfg.steps} steps)")
+    return 0
+
+
+# -- demo ------------------------------------------------------------------------------------
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from shapespace.demo import run_demo
+
+    for line in run_demo(args.out, n=args.n, seed=args.seed):
+        print(line)
+    return 0
+
+
+# -- parser ----------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="shapespace",
+        description="Explorable 2D mesh deformation spaces from pre-trained point-cloud generators.",
+    )
+    p.add_argument("--version", action="version", version=f"shapespace {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    s = sub.add_parser("shapes", help="export a procedural shape family (OBJ + meta.json)")
+    s.add_argument("category", help="chair, table or airplane")
+    s.add_argument("-n", type=int, default=50, help="number of shapes (default 50)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="output folder")
+    s.set_defaults(func=cmd_shapes)
+
+    g = sub.add_parser("generator", help="inspect or import generators")
+    gsub = g.add_subparsers(dest="generator_command", metavar="ACTION")
+    gi = gsub.add_parser("info", help="describe a generator (default name or checkpoint)")
+    gi.add_argument("generator", help="chair, table, airplane or a checkpoint file")
+    gi.set_defaults(func=cmd_generator_info)
+    gs = gsub.add_parser("import-spgan", help="convert the SP-GAN authors' generator weights")
+    gs.add_argument("file", help="their .pth checkpoint (state dict, or dict with G_model)")
+    gs.add_argument("--template", help="their template/balls/N.xyz sphere sampling")
+    gs.add_argument("--out", help="output checkpoint (default FILE.shapespace.pt)")
+    gs.set_defaults(func=cmd_import_spgan)
+
+    t = sub.add_parser("train-generator", help="train a generator on meshes or a procedural family")
+    t.add_argument("source", help="a mesh folder/file, or a category: chair, table, airplane")
+    t.add_argument("--out", required=True, help="output checkpoint (.pt)")
+    t.add_argument("--objective", choices=["vae", "gan"], help="training objective (default vae)")
+    t.add_argument("--architecture", choices=["stylesphere", "spgan"], help="generator (default stylesphere)")
+    t.add_argument("--steps", type=int)
+    t.add_argument("--batch-size", type=int)
+    t.add_argument("--n-shapes", type=int, help="procedural families: training shapes to generate")
+    t.add_argument("--seed", type=int)
+    t.add_argument("--checkpoint-every", type=int)
+    t.add_argument("--config", help="JSON file of TrainConfig fields")
+    t.add_argument("--up", choices=["y", "z"], default="y", help="up axis of input meshes")
+    t.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
+    t.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    t.set_defaults(func=cmd_train_generator)
+
+    d = sub.add_parser("demo", help="run the main job on the embedded default")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("-n", type=int, default=12, help="shapes per category")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    try:
+        return int(args.func(args) or 0)
+    except ShapespaceError as e:
+        print(f"shapespace: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("shapespace: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,123 @@
+"""The generator contract every later stage relies on.
+
+A generator G maps a latent z to a point cloud of N points whose i-th point corresponds across
+all shapes (one output point per point of a fixed template). Any ``torch.nn.Module`` with the
+attributes and methods of :class:`GeneratorProtocol` plugs into the pipeline unchanged.
+
+Latent layouts (the SP-GAN paper's two uses of its latent):
+- ``"global"``: one C-vector per shape, z of shape (B, C), broadcast to every template point;
+- ``"per_point"``: a latent matrix, z of shape (B, N, C), one C-vector per template point (the
+  layout the exploration-space paper optimises in).
+Both built-in generators accept either shape in ``forward``; ``latent_mode`` only decides what
+``latent_shape`` and ``sample_latent`` produce.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import torch
+from torch import nn
+
+LATENT_MODES = ("global", "per_point")
+
+
+@runtime_checkable
+class GeneratorProtocol(Protocol):
+    """What the pipeline needs from a generator."""
+
+    n_points: int
+
+    @property
+    def latent_shape(self) -> tuple[int, ...]:  # (C,) or (N, C)
+        ...
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:  # (B, *latent_shape) -> (B, N, 3)
+        ...
+
+    def sample_latent(self, n: int, seed: int | None = None) -> torch.Tensor:  # (n, *latent_shape)
+        ...
+
+
+class SphereTemplateGenerator(nn.Module):
+    """Shared plumbing for generators driven by a fixed template (a sphere sampling).
+
+    Subclasses implement ``_decode(z)`` with z either (B, C) or (B, N, C) and return (B, N, 3).
+    """
+
+    #: written into checkpoints; subclasses override
+    kind: str = "abstract"
+
+    def __init__(self, template: torch.Tensor, latent_dim: int, latent_std: float, latent_mode: str):
+        super().__init__()
+        if latent_mode not in LATENT_MODES:
+            raise ValueError(f"latent_mode must be one of {LATENT_MODES}, not {latent_mode!r}")
+        # A buffer so it follows .to(device) and is saved with the weights.
+        self.register_buffer("template", template.float().contiguous())
+        self.latent_dim = int(latent_dim)
+        self.latent_std = float(latent_std)
+        self.latent_mode = latent_mode
+
+    # -- contract -------------------------------------------------------------------------
+    @property
+    def n_points(self) -> int:
+        return int(self.template.shape[0])
+
+    @property
+    def latent_shape(self) -> tuple[int, ...]:
+        if self.latent_mode == "global":
+            return (self.latent_dim,)
+        return (self.n_points, self.latent_dim)
+
+    @property
+    def device(self) -> torch.device:
+        return self.template.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.template.dtype
+
+    def sample_latent(self, n: int, seed: int | None = None) -> torch.Tensor:
+        """(n, *latent_shape) latents from the training prior N(0, latent_std^2).
+
+        In per-point mode one global draw is repeated over the points, as SP-GAN samples
+        shapes; the matrix can then be edited point by point.
+        """
+        gen = torch.Generator().manual_seed(int(seed)) if seed is not None else None
+        z = torch.randn(n, self.latent_dim, generator=gen) * self.latent_std
+        if self.latent_mode == "per_point":
+            z = z[:, None, :].expand(n, self.n_points, self.latent_dim).contiguous()
+        return z.to(device=self.device, dtype=self.dtype)
+
+    def to_latent_mode(self, z: torch.Tensor, mode: str | None = None) -> torch.Tensor:
+        """Convert latents between layouts: (B, C) -> (B, N, C) repeats; (B, N, C) -> (B, C) averages."""
+        mode = mode or self.latent_mode
+        if mode == "per_point" and z.dim() == 2:
+            return z[:, None, :].expand(z.shape[0], self.n_points, z.shape[1]).contiguous()
+        if mode == "global" and z.dim() == 3:
+            return z.mean(dim=1)
+        return z
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, C) or (B, N, C) latents -> (B, N, 3) points."""
+        if z.dim() == 1 or (z.dim() == 2 and self.latent_mode == "per_point" and z.shape[0] == self.n_points):
+            raise ValueError(f"latent must be batched: expected (B, {self.latent_dim}) or "
+                             f"(B, {self.n_points}, {self.latent_dim}), got {tuple(z.shape)}")
+        if z.shape[-1] != self.latent_dim or (z.dim() == 3 and z.shape[1] != self.n_points) or z.dim() > 3:
+            raise ValueError(f"latent must be (B, {self.latent_dim}) or (B, {self.n_points}, "
+                             f"{self.latent_dim}), got {tuple(z.shape)}")
+        return self._decode(z.to(self.template.dtype))
+
+    def _decode(self, z: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def config_dict(self) -> dict:  # pragma: no cover - abstract
+        """JSON-serialisable constructor arguments (everything but the weights)."""
+        raise NotImplementedError
+
+
+def check_generator(obj: object) -> None:
+    """Raise TypeError unless ``obj`` satisfies the generator contract (duck-typed)."""
+    missing = [a for a in ("n_points", "latent_shape", "sample_latent") if not hasattr(obj, a)]
+    if missing or not callable(obj):
+        raise TypeError(f"{type(obj).__name__} is not a generator: missing {missing or ['__call__']}")

@@ -1,0 +1,92 @@
+"""Self-describing generator checkpoints.
+
+A checkpoint is one ``torch.save`` file holding only strings, ints and tensors (so it loads
+with ``weights_only=True``, never running code):
+  format: "shapespace-generator", version: 1, kind: "stylesphere" | "spgan",
+  config: JSON text of the constructor arguments, metadata: JSON text (training provenance,
+  metrics), state_dict: the weights (template included).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import torch
+
+from shapespace.atomic import write_bytes
+from shapespace.errors import InputError
+
+FORMAT = "shapespace-generator"
+VERSION = 1
+
+
+def _kinds() -> dict:
+    from shapespace.generators.spgan import SPGANConfig, SPGANGenerator
+    from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
+
+    return {"spgan": (SPGANGenerator, SPGANConfig), "stylesphere": (StyleSphereGenerator, StyleSphereConfig)}
+
+
+def checkpoint_bytes(generator, metadata: dict | None = None) -> bytes:
+    """Serialise a built-in generator (config + weights + metadata) to checkpoint bytes."""
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "kind": generator.kind,
+        "config": json.dumps(generator.config_dict()),
+        "metadata": json.dumps(metadata or {}),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in generator.state_dict().items()},
+    }
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    return buf.getvalue()
+
+
+def save_generator(generator, path: str | Path, metadata: dict | None = None) -> None:
+    """Write a checkpoint atomically (a killed save never leaves a half-written file)."""
+    write_bytes(path, checkpoint_bytes(generator, metadata))
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """Load and validate the raw checkpoint dict; InputError (naming ``path``) if it is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such generator checkpoint")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for foreign / damaged files
+        raise InputError(path, f"not a readable torch checkpoint ({type(e).__name__})") from None
+    if not isinstance(payload, dict):
+        raise InputError(path, "not a generator checkpoint (top level is not a dict)")
+    return payload
+
+
+def generator_from_payload(payload: dict, source: str | Path):
+    """Build the generator described by a validated payload (see :func:`read_checkpoint`)."""
+    if payload.get("format") != FORMAT:
+        raise InputError(source, "not a shapespace generator checkpoint (use `shapespace generator "
+                                 "import-spgan` for an SP-GAN state dict)")
+    version = payload.get("version")
+    if not isinstance(version, int) or version > VERSION:
+        raise InputError(source, f"checkpoint version {version!r} is newer than this shapespace reads ({VERSION})")
+    kinds = _kinds()
+    kind = payload.get("kind")
+    if kind not in kinds:
+        raise InputError(source, f"unknown generator kind {kind!r}")
+    cls, cfg_cls = kinds[kind]
+    try:
+        cfg = cfg_cls(**json.loads(payload["config"]))
+        state = payload["state_dict"]
+        gen = cls(cfg, template=state["template"])
+        gen.load_state_dict(state, strict=True)
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise InputError(source, f"damaged generator checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+    gen.metadata = json.loads(payload.get("metadata") or "{}")
+    return gen.eval()
+
+
+def load_checkpoint(path: str | Path):
+    """Generator from a shapespace checkpoint file, on CPU, in eval mode."""
+    return generator_from_payload(read_checkpoint(path), path)

@@ -1,0 +1,113 @@
+"""StyleSphere: a small, fast sphere-template generator sized for laptop CPUs.
+
+It keeps SP-GAN's structure -- a fixed sphere template, a style head on [template point,
+latent], adaptive point normalisation (AdaIN over points), a max-pooled global feature and a
+tanh tail -- but replaces the two EdgeConv blocks (a kNN search over all points per layer,
+about 300 ms per shape on 2 CPU cores) with per-point layers on a positional encoding of the
+template. Points still interact through the instance normalisation and the global feature.
+About 0.3 M parameters, a few ms per shape in a batch: later stages evaluate G tens of
+thousands of times.
+
+Shapes (B shapes, N template points, W width, S style width, C latent width):
+  e      = embed(posenc(template))              (N, W)     shared by all shapes
+  style  = head([template, z])                   (B, N, S)
+  h1     = AdaIN(lrelu(L1 e), style)             (B, N, W)
+  h2     = AdaIN(lrelu(L2 h1), style)            (B, N, W)
+  g      = global(max_N h2)                      (B, G)
+  points = tanh(tail([h2, g]))                   (B, N, 3)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from shapespace.generators.base import SphereTemplateGenerator
+from shapespace.generators.template import fibonacci_sphere
+
+
+@dataclass
+class StyleSphereConfig:
+    n_points: int = 2048
+    latent_dim: int = 128
+    width: int = 128
+    style_dim: int = 64  # half the width: the per-point style projection dominates the cost
+    global_dim: int = 256
+    pe_freqs: int = 4  # sinusoidal encoding of the template: frequencies 2^0 .. 2^(L-1)
+    neg_slope: float = 0.2
+    latent_std: float = 1.0  # the prior the latents were trained under (VAE: N(0, 1))
+    latent_mode: str = "global"
+
+
+class _PointAdaIN(nn.Module):
+    """Instance norm over the points of each shape, then per-point scale/shift from the style."""
+
+    def __init__(self, channels: int, style_dim: int):
+        super().__init__()
+        self.style = nn.Linear(style_dim, 2 * channels)
+        with torch.no_grad():
+            self.style.weight.mul_(0.1)
+            self.style.bias.zero_()
+            self.style.bias[:channels] = 1.0
+
+    def forward(self, h: torch.Tensor, style: torch.Tensor) -> torch.Tensor:  # (B, N, W), (B, N, S)
+        # statistics in one pass over h; normalise and modulate in one fused multiply-add
+        mu = h.mean(dim=1, keepdim=True)
+        var = (h * h).mean(dim=1, keepdim=True) - mu * mu
+        rstd = torch.rsqrt(var.clamp_min(0.0) + 1e-5)
+        gamma, beta = self.style(style).chunk(2, dim=-1)
+        return torch.addcmul(beta, gamma, (h - mu) * rstd)
+
+
+class StyleSphereGenerator(SphereTemplateGenerator):
+    """Default shapespace generator. ``forward(z)``: (B, C) or (B, N, C) -> (B, N, 3)."""
+
+    kind = "stylesphere"
+
+    def __init__(self, config: StyleSphereConfig | None = None, template: torch.Tensor | None = None):
+        cfg = config or StyleSphereConfig()
+        if template is None:
+            template = fibonacci_sphere(cfg.n_points)
+        cfg.n_points = int(template.shape[0])
+        super().__init__(template, cfg.latent_dim, cfg.latent_std, cfg.latent_mode)
+        self.config = cfg
+        W, S, G = cfg.width, cfg.style_dim, cfg.global_dim
+        pe_dim = 3 + 6 * cfg.pe_freqs
+        self.embed = nn.Sequential(nn.Linear(pe_dim, W), nn.LeakyReLU(cfg.neg_slope), nn.Linear(W, W))
+        # head layer 1 is split so a global z costs one (C x S) product per shape, not per point
+        self.head_t = nn.Linear(3, S)
+        self.head_z = nn.Linear(cfg.latent_dim, S, bias=False)
+        self.head_2 = nn.Linear(S, S)
+        self.l1, self.l2 = nn.Linear(W, W), nn.Linear(W, W)
+        self.adain1, self.adain2 = _PointAdaIN(W, S), _PointAdaIN(W, S)
+        self.global_mlp = nn.Sequential(nn.Linear(W, G), nn.LeakyReLU(cfg.neg_slope), nn.Linear(G, G))
+        self.tail_h = nn.Linear(W, 128)
+        self.tail_g = nn.Linear(G, 128, bias=False)
+        self.tail = nn.Sequential(nn.LeakyReLU(cfg.neg_slope), nn.Linear(128, 64),
+                                  nn.LeakyReLU(cfg.neg_slope), nn.Linear(64, 3))
+
+    def _posenc(self, t: torch.Tensor) -> torch.Tensor:
+        freqs = (2.0 ** torch.arange(self.config.pe_freqs, device=t.device, dtype=t.dtype)) * math.pi
+        a = t[:, :, None] * freqs  # (N, 3, L)
+        return torch.cat([t, torch.sin(a).flatten(1), torch.cos(a).flatten(1)], dim=1)
+
+    def _decode(self, z: torch.Tensor) -> torch.Tensor:
+        slope = self.config.neg_slope
+        t = self.template
+        e = self.embed(self._posenc(t))  # (N, W)
+        zs = self.head_z(z)  # (B, S) or (B, N, S)
+        if zs.dim() == 2:
+            zs = zs[:, None, :]
+        style = F.leaky_relu(self.head_2(F.leaky_relu(self.head_t(t)[None] + zs, slope)), slope)
+        h1 = self.adain1(F.leaky_relu(self.l1(e), slope)[None].expand(z.shape[0], -1, -1), style)
+        h2 = self.adain2(F.leaky_relu(self.l2(h1), slope), style)
+        g = self.global_mlp(h2.max(dim=1).values)  # (B, G)
+        out = self.tail(self.tail_h(h2) + self.tail_g(g)[:, None, :])
+        return torch.tanh(out)
+
+    def config_dict(self) -> dict:
+        return asdict(self.config)

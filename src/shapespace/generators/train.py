@@ -1,0 +1,325 @@
+"""Training a generator on a folder of meshes or on a procedural family.
+
+Two objectives share the data pipeline, the checkpointing and the resume logic:
+
+- ``"gan"``: SP-GAN's least-squares adversarial objective with its PointNet discriminator,
+  latents z ~ N(0, 0.2^2) broadcast to all points (the authors' setting).
+- ``"vae"``: the same sphere-template generator used as the decoder of a variational
+  auto-encoder (PointNet encoder, Chamfer reconstruction + KL to N(0, I)).
+
+Training state (weights, optimisers, step, loss log) is checkpointed atomically every
+``checkpoint_every`` steps beside the output file (``OUT.train.pt``); every step's randomness
+is seeded from (seed, step), so a resumed run continues exactly as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm.auto import tqdm
+
+from shapespace.atomic import write_bytes, write_npz
+from shapespace.errors import InputError
+from shapespace.generators.checkpoint import save_generator
+from shapespace.generators.spgan import SPGANConfig, SPGANDiscriminator, SPGANGenerator
+from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
+from shapespace.geometry import chamfer_distance
+
+log = logging.getLogger(__name__)
+
+TRAIN_STATE_FORMAT = "shapespace-train-state"
+OBJECTIVES = ("vae", "gan")
+ARCHITECTURES = ("stylesphere", "spgan")
+
+
+@dataclass
+class TrainConfig:
+    """Training settings. Defaults are those the shipped weights were trained with."""
+
+    objective: str = "vae"
+    architecture: str = "stylesphere"
+    generator: dict = field(default_factory=dict)  # overrides of the architecture's config
+    steps: int = 6000
+    batch_size: int = 16
+    lr: float = 1e-3  # VAE (generator + encoder); cosine-decayed to lr_min
+    lr_min: float = 5e-5
+    lr_g: float = 1e-4  # GAN, as SP-GAN: Adam(0.5, 0.99)
+    lr_d: float = 1e-4
+    kl_weight: float = 1e-3  # on the per-dimension mean KL; small so reconstructions stay sharp
+    n_shapes: int = 1024  # procedural families: how many training shapes to generate
+    data_seed: int = 0
+    points: int = 2048  # points per training target (resampled from the pool each step)
+    pool_points: int = 8192  # surface samples kept per shape
+    seed: int = 0
+    checkpoint_every: int = 200
+    device: str = "cpu"
+
+
+# -- data ----------------------------------------------------------------------------------
+
+
+def build_point_pool(source: str | Path, n_shapes: int, pool_points: int, data_seed: int,
+                     up: str = "y") -> tuple[np.ndarray, list[str]]:
+    """(S, pool_points, 3) float32 surface samples and shape names, from a procedural category
+    name (``chair``, ``table``, ``airplane``) or a mesh file/folder."""
+    from shapespace.geometry import sample_surface
+    from shapespace.shapes import CATEGORIES, generate
+
+    meshes: list[tuple[str, np.ndarray, np.ndarray]] = []
+    if str(source) in CATEGORIES:
+        # seeds offset from 0 so held-out evaluation shapes (seeds from 10^6) never overlap
+        for k in tqdm(range(n_shapes), desc=f"generating {source} shapes", leave=False):
+            s = generate(str(source), data_seed * 100_003 + k)
+            meshes.append((s.name, s.vertices, s.faces))
+    else:
+        from shapespace.meshes import load_meshes
+
+        for m in load_meshes(source, up=up):
+            meshes.append((m.name, m.vertices, m.faces))
+    pool = np.stack([sample_surface(v, f, pool_points, seed=data_seed * 7919 + i).astype(np.float32)
+                     for i, (_, v, f) in enumerate(tqdm(meshes, desc="sampling surfaces", leave=False))])
+    return pool, [n for n, _, _ in meshes]
+
+
+class PointEncoder(nn.Module):
+    """PointNet encoder for the VAE: (B, N, 3) -> mean and log-variance, each (B, C)."""
+
+    def __init__(self, latent_dim: int, width: int = 256):
+        super().__init__()
+        self.point_mlp = nn.Sequential(
+            nn.Conv1d(3, 64, 1), nn.LeakyReLU(0.2), nn.Conv1d(64, 128, 1), nn.LeakyReLU(0.2),
+            nn.Conv1d(128, width, 1),
+        )
+        self.fc = nn.Sequential(nn.Linear(width, width), nn.LeakyReLU(0.2), nn.Linear(width, 2 * latent_dim))
+
+    def forward(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        f = self.point_mlp(pts.transpose(1, 2)).max(dim=2).values
+        mu, logvar = self.fc(f).chunk(2, dim=1)
+        return mu, logvar.clamp(-10.0, 4.0)
+
+
+def make_generator(cfg: TrainConfig):
+    if cfg.architecture == "stylesphere":
+        gcfg = StyleSphereConfig(**cfg.generator)
+        if cfg.objective == "gan" and "latent_std" not in cfg.generator:
+            gcfg.latent_std = 0.2
+        return StyleSphereGenerator(gcfg)
+    gcfg = SPGANConfig(**cfg.generator)
+    if cfg.objective == "vae" and "latent_std" not in cfg.generator:
+        gcfg.latent_std = 1.0
+    return SPGANGenerator(gcfg)
+
+
+# -- the loop --------------------------------------------------------------------------------
+
+
+class Trainer:
+    """Holds models, optimisers and data; ``run()`` trains to ``cfg.steps`` with checkpoints."""
+
+    def __init__(self, cfg: TrainConfig, pool: np.ndarray, names: list[str], out: Path, meta: dict):
+        if cfg.objective not in OBJECTIVES:
+            raise InputError("--objective", f"must be one of {', '.join(OBJECTIVES)}")
+        if cfg.architecture not in ARCHITECTURES:
+            raise InputError("--architecture", f"must be one of {', '.join(ARCHITECTURES)}")
+        self.cfg, self.out, self.meta, self.names = cfg, Path(out), meta, names
+        self.device = torch.device(cfg.device)
+        torch.manual_seed(cfg.seed)  # initial weights
+        self.G = make_generator(cfg).to(self.device)
+        self.pool = torch.from_numpy(pool).to(self.device)
+        if cfg.objective == "vae":
+            self.E = PointEncoder(self.G.latent_dim).to(self.device)
+            self.opt = torch.optim.Adam(list(self.G.parameters()) + list(self.E.parameters()), lr=cfg.lr)
+            self.D = self.opt_d = None
+        else:
+            self.D = SPGANDiscriminator(width=256).to(self.device)
+            self.opt = torch.optim.Adam(self.G.parameters(), lr=cfg.lr_g, betas=(0.5, 0.99))
+            self.opt_d = torch.optim.Adam(self.D.parameters(), lr=cfg.lr_d, betas=(0.5, 0.99))
+            self.E = None
+        self.step = 0
+        self.history: list[list[float]] = []  # [step, loss, chamfer-or-d_loss, kl-or-g_loss]
+
+    @property
+    def state_path(self) -> Path:
+        return self.out.with_name(self.out.name + ".train.pt")
+
+    # -- checkpoints
+    def save_state(self) -> None:
+        import io
+
+        state = {
+            "format": TRAIN_STATE_FORMAT,
+            "version": 1,
+            "config": json.dumps(asdict(self.cfg)),
+            "step": self.step,
+            "G": self.G.state_dict(),
+            "opt": self.opt.state_dict(),
+            "history": torch.tensor(self.history, dtype=torch.float64),
+        }
+        if self.E is not None:
+            state["E"] = self.E.state_dict()
+        if self.D is not None:
+            state["D"] = self.D.state_dict()
+            state["opt_d"] = self.opt_d.state_dict()
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        write_bytes(self.state_path, buf.getvalue())
+
+    def load_state(self) -> bool:
+        """Resume from ``state_path`` if present; InputError if it belongs to another config."""
+        p = self.state_path
+        if not p.is_file():
+            return False
+        try:
+            st = torch.load(p, map_location=self.device, weights_only=True)
+        except Exception as e:
+            raise InputError(p, f"unreadable training state ({type(e).__name__}); delete it to restart") from None
+        if not isinstance(st, dict) or st.get("format") != TRAIN_STATE_FORMAT:
+            raise InputError(p, "not a shapespace training state")
+        saved = json.loads(st["config"])
+        mine = asdict(self.cfg)
+        diff = [k for k in mine if k not in ("steps", "checkpoint_every", "device") and saved.get(k) != mine[k]]
+        if diff:
+            raise InputError(p, f"training state was made with different settings ({', '.join(diff)}); "
+                                "delete it or use the same settings")
+        self.G.load_state_dict(st["G"])
+        self.opt.load_state_dict(st["opt"])
+        if self.E is not None:
+            self.E.load_state_dict(st["E"])
+        if self.D is not None:
+            self.D.load_state_dict(st["D"])
+            self.opt_d.load_state_dict(st["opt_d"])
+        self.step = int(st["step"])
+        self.history = st["history"].tolist()
+        return True
+
+    # -- one step
+    def _batch(self, gen: torch.Generator) -> torch.Tensor:
+        cfg = self.cfg
+        S, P, _ = self.pool.shape
+        idx = torch.randint(0, S, (cfg.batch_size,), generator=gen).to(self.device)
+        pts = torch.randint(0, P, (cfg.batch_size, cfg.points), generator=gen).to(self.device)
+        return self.pool[idx[:, None], pts]  # (B, points, 3)
+
+    def _lr_scale(self) -> float:
+        cfg = self.cfg
+        if cfg.objective != "vae":
+            return 1.0
+        t = min(self.step / max(cfg.steps, 1), 1.0)
+        lo = cfg.lr_min / cfg.lr
+        return lo + (1 - lo) * 0.5 * (1 + math.cos(math.pi * t))
+
+    def train_step(self) -> list[float]:
+        cfg = self.cfg
+        gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + self.step)
+        real = self._batch(gen)
+        self.G.train()
+        if cfg.objective == "vae":
+            for g in self.opt.param_groups:
+                g["lr"] = cfg.lr * self._lr_scale()
+            mu, logvar = self.E(real)
+            eps = torch.randn(mu.shape, generator=gen).to(self.device)
+            z = mu + eps * torch.exp(0.5 * logvar)
+            fake = self.G(z)
+            cd = chamfer_distance(fake, real).mean()
+            kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).mean()
+            loss = cd + cfg.kl_weight * kl
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.opt.step()
+            return [loss.item(), cd.item(), kl.item()]
+        # least-squares GAN (SP-GAN's default "ls")
+        z = torch.randn((cfg.batch_size, self.G.latent_dim), generator=gen).to(self.device) * self.G.latent_std
+        fake = self.G(z)
+        self.D.train()
+        d_loss = 0.5 * ((self.D(real) - 1).pow(2).mean() + self.D(fake.detach()).pow(2).mean())
+        self.opt_d.zero_grad(set_to_none=True)
+        d_loss.backward()
+        self.opt_d.step()
+        for p in self.D.parameters():
+            p.requires_grad_(False)
+        g_loss = 0.5 * (self.D(fake) - 1).pow(2).mean()
+        self.opt.zero_grad(set_to_none=True)
+        g_loss.backward()
+        self.opt.step()
+        for p in self.D.parameters():
+            p.requires_grad_(True)
+        return [(d_loss + g_loss).item(), d_loss.item(), g_loss.item()]
+
+    def run(self, progress: bool = True, until: int | None = None) -> None:
+        """Train to ``cfg.steps`` (or stop early after step ``until``, as a kill would)."""
+        cfg = self.cfg
+        bar = tqdm(total=cfg.steps, initial=self.step, desc=f"train {cfg.objective}", disable=not progress)
+        t0 = time.time()
+        stop = cfg.steps if until is None else min(until, cfg.steps)
+        while self.step < stop:
+            vals = self.train_step()
+            self.step += 1
+            self.history.append([float(self.step)] + vals)
+            bar.update(1)
+            if self.step % 10 == 0:
+                bar.set_postfix(loss=f"{vals[0]:.4g}", b=f"{vals[1]:.4g}", c=f"{vals[2]:.4g}")
+            if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
+                self.save_state()
+        bar.close()
+        log.info("trained to step %d in %.0f s", self.step, time.time() - t0)
+        if self.step >= cfg.steps:
+            self.save_final()
+
+    def save_final(self) -> None:
+        self.G.eval()
+        meta = dict(self.meta)
+        meta.update({
+            "objective": self.cfg.objective,
+            "train_config": asdict(self.cfg),
+            "steps_done": self.step,
+            "final_losses": self.history[-1][1:] if self.history else None,
+            "n_training_shapes": len(self.names),
+        })
+        save_generator(self.G, self.out, meta)
+
+
+def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None = None,
+                    resume: bool = False, up: str = "y", progress: bool = True,
+                    command: str | None = None) -> Trainer:
+    """Train on ``source`` (category name or mesh folder) and write the generator to ``out``.
+
+    With ``resume`` an existing ``OUT.train.pt`` continues where it stopped; without it an
+    existing training state is an error (never silently overwritten).
+    """
+    cfg = cfg or TrainConfig()
+    out = Path(out)
+    data_path = out.with_name(out.name + ".data.npz")
+    state_path = out.with_name(out.name + ".train.pt")
+    if state_path.exists() and not resume:
+        raise InputError(state_path, "a training state exists; pass --resume to continue it or delete it")
+    if resume and data_path.is_file():
+        with np.load(data_path, allow_pickle=False) as d:
+            pool, names = d["pool"], [str(n) for n in d["names"]]
+    else:
+        pool, names = build_point_pool(source, cfg.n_shapes, cfg.pool_points, cfg.data_seed, up=up)
+        write_npz(data_path, pool=pool, names=np.array(names))
+    meta = {"source": str(source), "command": command}
+    trainer = Trainer(cfg, pool, names, out, meta)
+    if resume:
+        trainer.load_state()
+    trainer.run(progress=progress)
+    return trainer
+
+
+def config_from_json(text: str) -> TrainConfig:
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    d = json.loads(text)
+    bad = [k for k in d if k not in known]
+    if bad:
+        raise InputError("--config", f"unknown training settings: {', '.join(bad)}")
+    return TrainConfig(**d)

@@ -1,0 +1,110 @@
+"""Latent projection: find z_m = argmin_z CD(G(z), P_m) for each landmark mesh M_m.
+
+Coarse to fine (paper, supplement A.1): the target sample P_m starts with 2^11 surface points
+and doubles (freshly resampled) on a schedule up to 2^15; several random restarts per mesh,
+the best kept. All meshes and restarts are optimised together in one batch.
+
+Defaults are sized for a 2-core CPU; :meth:`ProjectionConfig.paper` has the paper's values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from shapespace.geometry import chamfer_distance, sample_surface
+
+
+@dataclass
+class ProjectionConfig:
+    iterations: int = 300
+    start_points: int = 2048  # 2^11
+    max_points: int = 8192  # paper: 2^15
+    double_every: int = 100  # paper: 800
+    restarts: int = 4
+    lr: float = 0.03
+    latent_mode: str = "global"  # or "per_point": refine a latent matrix after the global fit
+    per_point_iterations: int = 0  # extra iterations in per-point mode
+    seed: int = 0
+
+    @classmethod
+    def paper(cls) -> "ProjectionConfig":
+        return cls(iterations=4000, max_points=32768, double_every=800, restarts=4)
+
+
+@dataclass
+class ProjectionResult:
+    latents: torch.Tensor  # (M, *latent_shape) best latent per mesh
+    chamfer: np.ndarray  # (M,) final squared Chamfer (sum of both directions) on the finest sample
+    fit: np.ndarray  # (M,) mean of the two one-way mean NN distances / bbox diagonal
+    restart_chamfer: np.ndarray  # (M, R) final Chamfer of every restart
+
+
+def _targets(meshes, n: int, seed: int, device) -> torch.Tensor:
+    """(M, n, 3) fresh surface samples of each (V, F) mesh."""
+    return torch.stack([torch.from_numpy(sample_surface(v, f, n, seed=seed + 7 * i)).float()
+                        for i, (v, f) in enumerate(meshes)]).to(device)
+
+
+def chamfer_fit(points: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B, N, 3), (B, M, 3) -> (B,) mean of the two one-way mean NN distances divided by the
+    target's bounding-box diagonal (the projection-quality measure quoted in the docs)."""
+    d = chamfer_distance(points, target, squared=False, reduction="mean")
+    diag = (target.max(dim=1).values - target.min(dim=1).values).norm(dim=-1)
+    return d / diag
+
+
+def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: ProjectionConfig | None = None,
+            progress: bool = True) -> ProjectionResult:
+    """Project (V, F) meshes (working frame) into the latent space of ``generator``."""
+    cfg = config or ProjectionConfig()
+    dev = next(iter(generator.parameters())).device if hasattr(generator, "parameters") else torch.device("cpu")
+    M, R = len(meshes), cfg.restarts
+    z0 = generator.sample_latent(M * R, seed=cfg.seed)
+    if z0.dim() == 3:  # per-point generators: start from a global fit, refine per point later
+        z0 = z0[:, 0]
+    z = z0.clone().to(dev).requires_grad_(True)
+    opt = torch.optim.Adam([z], lr=cfg.lr)
+    n_pts = cfg.start_points
+    target = _targets(meshes, n_pts, cfg.seed, dev)
+    total = cfg.iterations + (cfg.per_point_iterations if cfg.latent_mode == "per_point" else 0)
+    bar = tqdm(total=total, desc=f"projecting {M} meshes x {R} restarts", disable=not progress, leave=False)
+    for it in range(cfg.iterations):
+        if it > 0 and it % cfg.double_every == 0 and n_pts < cfg.max_points:
+            n_pts = min(2 * n_pts, cfg.max_points)
+            target = _targets(meshes, n_pts, cfg.seed + it, dev)
+        pts = generator(z)
+        loss = chamfer_distance(pts, target.repeat_interleave(R, dim=0))
+        opt.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        opt.step()
+        bar.update(1)
+    if cfg.latent_mode == "per_point":
+        zp = z.detach()[:, None, :].expand(M * R, generator.n_points, z.shape[-1]).clone().requires_grad_(True)
+        opt = torch.optim.Adam([zp], lr=cfg.lr * 0.3)
+        for _ in range(cfg.per_point_iterations):
+            loss = chamfer_distance(generator(zp), target.repeat_interleave(R, dim=0))
+            opt.zero_grad(set_to_none=True)
+            loss.sum().backward()
+            opt.step()
+            bar.update(1)
+        z = zp
+    bar.close()
+    with torch.no_grad():
+        z = z.detach()
+        final = _targets(meshes, cfg.max_points, cfg.seed + 10_000, dev).repeat_interleave(R, dim=0)
+        pts = generator(z)
+        cd = chamfer_distance(pts, final).view(M, R)
+        best = cd.argmin(dim=1)
+        sel = torch.arange(M, device=dev) * R + best
+        fit = chamfer_fit(pts[sel], final[sel])
+    return ProjectionResult(z[sel].cpu(), cd[torch.arange(M), best].cpu().numpy(), fit.cpu().numpy(),
+                            cd.cpu().numpy())
+
+
+def quick_config(**kw) -> ProjectionConfig:
+    """A short projection for quick checks (tests, generator quality reports)."""
+    return replace(ProjectionConfig(iterations=150, max_points=4096, double_every=75, restarts=3), **kw)

@@ -1,0 +1,219 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from shapespace.errors import InputError
+from shapespace.generators import (
+    SPGANConfig,
+    SPGANGenerator,
+    StyleSphereConfig,
+    StyleSphereGenerator,
+    check_generator,
+    fibonacci_sphere,
+    load_template_xyz,
+    import_spgan,
+    load_checkpoint,
+    load_generator,
+    save_generator,
+)
+from shapespace.generators.train import TrainConfig, Trainer
+
+SMALL_STYLE = StyleSphereConfig(n_points=256, latent_dim=16, width=32, style_dim=16, global_dim=32)
+SMALL_SPGAN = SPGANConfig(n_points=128, latent_dim=16)
+
+
+@pytest.fixture(params=["stylesphere", "spgan"])
+def gen(request):
+    torch.manual_seed(0)
+    if request.param == "stylesphere":
+        return StyleSphereGenerator(StyleSphereConfig(**vars(SMALL_STYLE))).eval()
+    return SPGANGenerator(SPGANConfig(**vars(SMALL_SPGAN))).eval()
+
+
+def test_contract_shapes_and_latent_layouts(gen):
+    check_generator(gen)
+    z = gen.sample_latent(3, seed=1)
+    assert z.shape == (3, gen.latent_dim)
+    pts = gen(z)
+    assert pts.shape == (3, gen.n_points, 3)
+    assert torch.isfinite(pts).all() and pts.abs().max() <= 1.0  # tanh tail
+    # a per-point latent matrix with the same vector at every point is the same shape
+    zp = gen.to_latent_mode(z, "per_point")
+    assert zp.shape == (3, gen.n_points, gen.latent_dim)
+    assert torch.allclose(gen(zp), pts, atol=1e-5)
+    # ... and editing one region of the matrix changes the output
+    zp2 = zp.clone()
+    zp2[:, : gen.n_points // 2] += 1.0
+    assert not torch.allclose(gen(zp2), pts, atol=1e-3)
+    gen.latent_mode = "per_point"
+    assert gen.latent_shape == (gen.n_points, gen.latent_dim)
+    assert gen.sample_latent(2, seed=0).shape == (2, gen.n_points, gen.latent_dim)
+
+
+def test_sample_latent_is_seeded(gen):
+    assert torch.equal(gen.sample_latent(4, seed=7), gen.sample_latent(4, seed=7))
+    assert not torch.equal(gen.sample_latent(4, seed=7), gen.sample_latent(4, seed=8))
+
+
+def test_forward_rejects_wrong_latent_shape(gen):
+    with pytest.raises(ValueError, match="latent must be"):
+        gen(torch.zeros(2, gen.latent_dim + 1))
+
+
+def test_differentiable_in_latent(gen):
+    z = gen.sample_latent(2, seed=0).requires_grad_(True)
+    gen(z).square().sum().backward()
+    assert z.grad is not None and z.grad.abs().sum() > 0
+
+
+def test_user_module_with_the_contract_is_accepted():
+    class Mine(nn.Module):
+        n_points = 10
+        latent_shape = (4,)
+
+        def __init__(self):
+            super().__init__()
+            self.lin = nn.Linear(4, 30)
+
+        def forward(self, z):
+            return self.lin(z).view(-1, 10, 3)
+
+        def sample_latent(self, n, seed=None):
+            return torch.randn(n, 4, generator=torch.Generator().manual_seed(seed or 0))
+
+    check_generator(Mine())
+    with pytest.raises(TypeError):
+        check_generator(object())
+
+
+def test_checkpoint_round_trip(gen, tmp_path):
+    path = tmp_path / "g.pt"
+    save_generator(gen, path, {"note": "hello"})
+    back = load_checkpoint(path)
+    assert type(back) is type(gen)
+    assert back.metadata == {"note": "hello"}
+    z = gen.sample_latent(2, seed=3)
+    with torch.no_grad():
+        assert torch.allclose(back(z), gen(z), atol=1e-6)
+    # loading by path through the public entry point works too
+    assert load_generator(path).n_points == gen.n_points
+
+
+def test_checkpoint_errors_name_the_file(tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"this is not a checkpoint")
+    with pytest.raises(InputError, match="junk.pt: not a readable torch checkpoint"):
+        load_checkpoint(junk)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(InputError, match="foreign.pt: not a shapespace generator checkpoint"):
+        load_checkpoint(foreign)
+    g = StyleSphereGenerator(StyleSphereConfig(**vars(SMALL_STYLE)))
+    path = tmp_path / "g.pt"
+    save_generator(g, path)
+    payload = torch.load(path, weights_only=True)
+    payload["version"] = 99
+    torch.save(payload, tmp_path / "future.pt")
+    with pytest.raises(InputError, match="newer"):
+        load_checkpoint(tmp_path / "future.pt")
+    payload["version"] = 1
+    del payload["state_dict"]["head_2.weight"]
+    torch.save(payload, tmp_path / "damaged.pt")
+    with pytest.raises(InputError, match="damaged.pt: damaged generator checkpoint"):
+        load_checkpoint(tmp_path / "damaged.pt")
+    with pytest.raises(InputError, match="no such generator"):
+        load_generator(tmp_path / "missing.pt")
+
+
+def test_import_spgan_state_dict_from_the_authors_layout(tmp_path):
+    tpl = tmp_path / "128.xyz"
+    np.savetxt(tpl, fibonacci_sphere(128).numpy())
+    torch.manual_seed(0)
+    ref = SPGANGenerator(SPGANConfig(n_points=128), template=load_template_xyz(tpl)).eval()
+    # their checkpoints: DataParallel-prefixed keys under "G_model", template not included
+    sd = {"module." + k: v for k, v in ref.state_dict().items() if k != "template"}
+    pth = tmp_path / "spgan_chair.pth"
+    torch.save({"G_model": sd, "G_epoch": 2000}, pth)
+    g = import_spgan(pth, template=tpl)
+    assert g.latent_dim == 128 and g.config.k == 10 and g.n_points == 128
+    z = ref.sample_latent(2, seed=0)
+    with torch.no_grad():
+        assert torch.allclose(g(z), ref(z), atol=1e-5)
+    # the CLI converts it to a shapespace checkpoint that loads by path
+    out = tmp_path / "imported.pt"
+    r = subprocess.run([sys.executable, "-m", "shapespace", "generator", "import-spgan", str(pth),
+                        "--template", str(tpl), "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    with torch.no_grad():
+        assert torch.allclose(load_generator(out)(z), ref(z), atol=1e-5)
+    # something that is not SP-GAN gets one line naming the file
+    torch.save({"net.weight": torch.zeros(2)}, tmp_path / "other.pth")
+    r = subprocess.run([sys.executable, "-m", "shapespace", "generator", "import-spgan",
+                        str(tmp_path / "other.pth")], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "other.pth: not an SP-GAN generator state dict" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def _toy_pool(n_shapes=6, n_pts=512, seed=0):
+    """Boxes of random proportions: a quick stand-in for a shape family."""
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-1, 1, (n_shapes, n_pts, 3))
+    axis = rng.integers(0, 3, (n_shapes, n_pts))
+    pts[np.arange(n_shapes)[:, None], np.arange(n_pts)[None], axis] = np.sign(
+        pts[np.arange(n_shapes)[:, None], np.arange(n_pts)[None], axis])
+    sizes = rng.uniform(0.15, 0.5, (n_shapes, 1, 3))
+    return (pts * sizes).astype(np.float32)
+
+
+def _tiny_cfg(objective, steps):
+    arch_cfg = {"n_points": 128, "latent_dim": 8, "width": 32, "style_dim": 16, "global_dim": 32}
+    return TrainConfig(objective=objective, generator=arch_cfg, steps=steps, batch_size=4, points=128,
+                       lr=3e-3, lr_g=1e-3, lr_d=1e-3, checkpoint_every=5)
+
+
+def test_tiny_vae_training_reduces_chamfer(tmp_path):
+    pool = _toy_pool()
+    tr = Trainer(_tiny_cfg("vae", 60), pool, [f"s{i}" for i in range(6)], tmp_path / "g.pt", {})
+    tr.run(progress=False)
+    cd = np.array([h[2] for h in tr.history])
+    assert cd[-10:].mean() < 0.6 * cd[:10].mean()
+    g = load_generator(tmp_path / "g.pt")
+    assert g.metadata["objective"] == "vae" and g.metadata["steps_done"] == 60
+
+
+def test_tiny_gan_training_moves_both_players(tmp_path):
+    pool = _toy_pool()
+    tr = Trainer(_tiny_cfg("gan", 12), pool, ["a"] * 6, tmp_path / "g.pt", {})
+    before = {k: v.clone() for k, v in tr.G.state_dict().items()}
+    d_before = {k: v.clone() for k, v in tr.D.state_dict().items()}
+    tr.run(progress=False)
+    d_losses = [h[2] for h in tr.history]
+    assert len(set(np.round(d_losses, 6))) > 1  # the losses move
+    assert any(not torch.equal(before[k], v) for k, v in tr.G.state_dict().items())
+    assert any(not torch.equal(d_before[k], v) for k, v in tr.D.state_dict().items())
+
+
+def test_resumed_training_matches_an_uninterrupted_run(tmp_path):
+    pool = _toy_pool()
+    names = ["a"] * 6
+    full = Trainer(_tiny_cfg("vae", 10), pool, names, tmp_path / "full.pt", {})
+    full.run(progress=False)
+    # a run "killed" after its step-5 checkpoint, then resumed from it
+    part = Trainer(_tiny_cfg("vae", 10), pool, names, tmp_path / "part.pt", {})
+    part.run(progress=False, until=5)
+    assert not (tmp_path / "part.pt").exists()  # no final weights from an unfinished run
+    resumed = Trainer(_tiny_cfg("vae", 10), pool, names, tmp_path / "part.pt", {})
+    assert resumed.load_state() and resumed.step == 5
+    resumed.run(progress=False)
+    for k, v in full.G.state_dict().items():
+        assert torch.allclose(v, resumed.G.state_dict()[k], atol=1e-6), k
+    # a state made with other settings is refused, not silently mixed
+    other = Trainer(TrainConfig(**{**vars(_tiny_cfg("vae", 10)), "lr": 0.5}), pool, names,
+                    tmp_path / "part.pt", {})
+    with pytest.raises(InputError, match="different settings"):
+        other.load_state()
