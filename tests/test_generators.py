@@ -184,6 +184,7 @@ def test_tiny_vae_training_reduces_chamfer(tmp_path):
     assert cd[-10:].mean() < 0.6 * cd[:10].mean()
     g = load_generator(tmp_path / "g.pt")
     assert g.metadata["objective"] == "vae" and g.metadata["steps_done"] == 60
+    assert g.encoder(torch.from_numpy(pool[:2]))[0].shape == (2, 8)  # the encoder ships with it
 
 
 def test_tiny_gan_training_moves_both_players(tmp_path):

@@ -78,7 +78,8 @@ def cmd_train_generator(args: argparse.Namespace) -> int:
             setattr(cfg, name, v)
     cfg.device = _device(args.device)
     command = "shapespace " + " ".join(sys.argv[1:])
-    train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up, command=command)
+    train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up,
+                    forward=args.forward, command=command)
     print(f"wrote generator {args.out} ({cfg.objective}, {cfg.steps} steps)")
     return 0
 
@@ -136,6 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--checkpoint-every", type=int)
     t.add_argument("--config", help="JSON file of TrainConfig fields")
     t.add_argument("--up", choices=["y", "z"], default="y", help="up axis of input meshes")
+    t.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z",
+                   help="the way input meshes face once y is up (turned to -z)")
     t.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
     t.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     t.set_defaults(func=cmd_train_generator)

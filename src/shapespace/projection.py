@@ -28,6 +28,7 @@ class ProjectionConfig:
     lr: float = 0.03
     latent_mode: str = "global"  # or "per_point": refine a latent matrix after the global fit
     per_point_iterations: int = 0  # extra iterations in per-point mode
+    use_encoder: bool = True  # start one restart from the generator's encoder, if it ships one
     seed: int = 0
 
     @classmethod
@@ -66,10 +67,16 @@ def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: Proj
     z0 = generator.sample_latent(M * R, seed=cfg.seed)
     if z0.dim() == 3:  # per-point generators: start from a global fit, refine per point later
         z0 = z0[:, 0]
-    z = z0.clone().to(dev).requires_grad_(True)
-    opt = torch.optim.Adam([z], lr=cfg.lr)
+    z0 = z0.clone().to(dev)
     n_pts = cfg.start_points
     target = _targets(meshes, n_pts, cfg.seed, dev)
+    encoder = getattr(generator, "encoder", None)
+    if encoder is not None and cfg.use_encoder:
+        # the first restart of every mesh starts from the encoder's guess
+        with torch.no_grad():
+            z0[::R] = encoder(target)[0].to(z0.dtype)
+    z = z0.requires_grad_(True)
+    opt = torch.optim.Adam([z], lr=cfg.lr)
     total = cfg.iterations + (cfg.per_point_iterations if cfg.latent_mode == "per_point" else 0)
     bar = tqdm(total=total, desc=f"projecting {M} meshes x {R} restarts", disable=not progress, leave=False)
     for it in range(cfg.iterations):

@@ -42,7 +42,8 @@ class GeneratorProtocol(Protocol):
 class SphereTemplateGenerator(nn.Module):
     """Shared plumbing for generators driven by a fixed template (a sphere sampling).
 
-    Subclasses implement ``_decode(z)`` with z either (B, C) or (B, N, C) and return (B, N, 3).
+    Subclasses implement ``_decode(z, template)`` with template (N, 3) and z either (B, C) or
+    (B, N, C), returning (B, N, 3).
     """
 
     #: written into checkpoints; subclasses override
@@ -98,17 +99,26 @@ class SphereTemplateGenerator(nn.Module):
             return z.mean(dim=1)
         return z
 
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
-        """(B, C) or (B, N, C) latents -> (B, N, 3) points."""
+    def forward(self, z: torch.Tensor, template_idx: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, C) or (B, N, C) latents -> (B, N, 3) points.
+
+        template_idx: optional (n,) indices of a template subset to decode (training on a
+        random subset each step is several times cheaper); the output is then (B, n, 3).
+        """
         if z.dim() == 1 or (z.dim() == 2 and self.latent_mode == "per_point" and z.shape[0] == self.n_points):
             raise ValueError(f"latent must be batched: expected (B, {self.latent_dim}) or "
                              f"(B, {self.n_points}, {self.latent_dim}), got {tuple(z.shape)}")
         if z.shape[-1] != self.latent_dim or (z.dim() == 3 and z.shape[1] != self.n_points) or z.dim() > 3:
             raise ValueError(f"latent must be (B, {self.latent_dim}) or (B, {self.n_points}, "
                              f"{self.latent_dim}), got {tuple(z.shape)}")
-        return self._decode(z.to(self.template.dtype))
+        template = self.template
+        if template_idx is not None:
+            template = template[template_idx]
+            if z.dim() == 3:
+                z = z[:, template_idx]
+        return self._decode(z.to(self.template.dtype), template)
 
-    def _decode(self, z: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+    def _decode(self, z: torch.Tensor, template: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def config_dict(self) -> dict:  # pragma: no cover - abstract

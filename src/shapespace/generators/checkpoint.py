@@ -29,24 +29,33 @@ def _kinds() -> dict:
     return {"spgan": (SPGANGenerator, SPGANConfig), "stylesphere": (StyleSphereGenerator, StyleSphereConfig)}
 
 
-def checkpoint_bytes(generator, metadata: dict | None = None) -> bytes:
-    """Serialise a built-in generator (config + weights + metadata) to checkpoint bytes."""
+def checkpoint_bytes(generator, metadata: dict | None = None, encoder=None) -> bytes:
+    """Serialise a built-in generator (config + weights + metadata) to checkpoint bytes.
+
+    encoder: an optional :class:`~shapespace.generators.encoder.PointEncoder` stored beside it
+    (defaults to ``generator.encoder`` when the generator carries one).
+    """
+    encoder = encoder if encoder is not None else getattr(generator, "encoder", None)
+    state = {k: v.detach().cpu().clone() for k, v in generator.state_dict().items() if not k.startswith("encoder.")}
     payload = {
         "format": FORMAT,
         "version": VERSION,
         "kind": generator.kind,
         "config": json.dumps(generator.config_dict()),
         "metadata": json.dumps(metadata or {}),
-        "state_dict": {k: v.detach().cpu().clone() for k, v in generator.state_dict().items()},
+        "state_dict": state,
     }
+    if encoder is not None:
+        payload["encoder_config"] = json.dumps(encoder.config_dict())
+        payload["encoder_state_dict"] = {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()}
     buf = io.BytesIO()
     torch.save(payload, buf)
     return buf.getvalue()
 
 
-def save_generator(generator, path: str | Path, metadata: dict | None = None) -> None:
+def save_generator(generator, path: str | Path, metadata: dict | None = None, encoder=None) -> None:
     """Write a checkpoint atomically (a killed save never leaves a half-written file)."""
-    write_bytes(path, checkpoint_bytes(generator, metadata))
+    write_bytes(path, checkpoint_bytes(generator, metadata, encoder))
 
 
 def read_checkpoint(path: str | Path) -> dict:
@@ -81,6 +90,12 @@ def generator_from_payload(payload: dict, source: str | Path):
         state = payload["state_dict"]
         gen = cls(cfg, template=state["template"])
         gen.load_state_dict(state, strict=True)
+        if "encoder_state_dict" in payload:
+            from shapespace.generators.encoder import PointEncoder
+
+            enc = PointEncoder(**json.loads(payload["encoder_config"]))
+            enc.load_state_dict(payload["encoder_state_dict"], strict=True)
+            gen.encoder = enc.eval()
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise InputError(source, f"damaged generator checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
     gen.metadata = json.loads(payload.get("metadata") or "{}")

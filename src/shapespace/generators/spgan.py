@@ -145,9 +145,9 @@ class SPGANGenerator(SphereTemplateGenerator):
         self.lrelu1 = nn.LeakyReLU(cfg.neg_slope_2)
         self.lrelu2 = nn.LeakyReLU(cfg.neg_slope_2)
 
-    def _decode(self, z: torch.Tensor) -> torch.Tensor:
-        B, N = z.shape[0], self.n_points
-        tpl = self.template[None].expand(B, N, 3)
+    def _decode(self, z: torch.Tensor, template: torch.Tensor) -> torch.Tensor:
+        B, N = z.shape[0], template.shape[0]
+        tpl = template[None].expand(B, N, 3)
         if z.dim() == 2:
             z = z[:, None, :].expand(B, N, z.shape[-1])
         style = self.head(torch.cat([tpl, z], dim=-1).transpose(1, 2))  # (B, d, N)

@@ -13,7 +13,7 @@ Shapes (B shapes, N template points, W width, S style width, C latent width):
   style  = head([template, z])                   (B, N, S)
   h1     = AdaIN(lrelu(L1 e), style)             (B, N, W)
   h2     = AdaIN(lrelu(L2 h1), style)            (B, N, W)
-  g      = global(max_N h2)                      (B, G)
+  g      = global(mean_N h2)                     (B, G)
   points = tanh(tail([h2, g]))                   (B, N, 3)
 """
 
@@ -95,9 +95,8 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         a = t[:, :, None] * freqs  # (N, 3, L)
         return torch.cat([t, torch.sin(a).flatten(1), torch.cos(a).flatten(1)], dim=1)
 
-    def _decode(self, z: torch.Tensor) -> torch.Tensor:
+    def _decode(self, z: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         slope = self.config.neg_slope
-        t = self.template
         e = self.embed(self._posenc(t))  # (N, W)
         zs = self.head_z(z)  # (B, S) or (B, N, S)
         if zs.dim() == 2:
@@ -105,7 +104,8 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         style = F.leaky_relu(self.head_2(F.leaky_relu(self.head_t(t)[None] + zs, slope)), slope)
         h1 = self.adain1(F.leaky_relu(self.l1(e), slope)[None].expand(z.shape[0], -1, -1), style)
         h2 = self.adain2(F.leaky_relu(self.l2(h1), slope), style)
-        g = self.global_mlp(h2.max(dim=1).values)  # (B, G)
+        # mean (not max) pooling: unbiased on a template subset, so training on subsets is sound
+        g = self.global_mlp(h2.mean(dim=1))  # (B, G)
         out = self.tail(self.tail_h(h2) + self.tail_g(g)[:, None, :])
         return torch.tanh(out)
 

@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 from shapespace.atomic import write_bytes, write_npz
 from shapespace.errors import InputError
 from shapespace.generators.checkpoint import save_generator
+from shapespace.generators.encoder import PointEncoder
 from shapespace.generators.spgan import SPGANConfig, SPGANDiscriminator, SPGANGenerator
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.geometry import chamfer_distance
@@ -49,19 +50,20 @@ class TrainConfig:
     objective: str = "vae"
     architecture: str = "stylesphere"
     generator: dict = field(default_factory=dict)  # overrides of the architecture's config
-    steps: int = 6000
-    batch_size: int = 16
+    steps: int = 3000
+    batch_size: int = 12
     lr: float = 1e-3  # VAE (generator + encoder); cosine-decayed to lr_min
     lr_min: float = 5e-5
     lr_g: float = 1e-4  # GAN, as SP-GAN: Adam(0.5, 0.99)
     lr_d: float = 1e-4
-    kl_weight: float = 1e-3  # on the per-dimension mean KL; small so reconstructions stay sharp
+    kl_weight: float = 1e-4  # on the per-dimension mean KL: ~10% of a good Chamfer, so fits stay sharp
     n_shapes: int = 1024  # procedural families: how many training shapes to generate
     data_seed: int = 0
     points: int = 2048  # points per training target (resampled from the pool each step)
+    template_points: int = 1024  # random template subset decoded per step (0: all)
     pool_points: int = 8192  # surface samples kept per shape
     seed: int = 0
-    checkpoint_every: int = 200
+    checkpoint_every: int = 100
     device: str = "cpu"
 
 
@@ -69,7 +71,7 @@ class TrainConfig:
 
 
 def build_point_pool(source: str | Path, n_shapes: int, pool_points: int, data_seed: int,
-                     up: str = "y") -> tuple[np.ndarray, list[str]]:
+                     up: str = "y", forward: str = "-z") -> tuple[np.ndarray, list[str]]:
     """(S, pool_points, 3) float32 surface samples and shape names, from a procedural category
     name (``chair``, ``table``, ``airplane``) or a mesh file/folder."""
     from shapespace.geometry import sample_surface
@@ -84,28 +86,11 @@ def build_point_pool(source: str | Path, n_shapes: int, pool_points: int, data_s
     else:
         from shapespace.meshes import load_meshes
 
-        for m in load_meshes(source, up=up):
+        for m in load_meshes(source, up=up, forward=forward):
             meshes.append((m.name, m.vertices, m.faces))
     pool = np.stack([sample_surface(v, f, pool_points, seed=data_seed * 7919 + i).astype(np.float32)
                      for i, (_, v, f) in enumerate(tqdm(meshes, desc="sampling surfaces", leave=False))])
     return pool, [n for n, _, _ in meshes]
-
-
-class PointEncoder(nn.Module):
-    """PointNet encoder for the VAE: (B, N, 3) -> mean and log-variance, each (B, C)."""
-
-    def __init__(self, latent_dim: int, width: int = 256):
-        super().__init__()
-        self.point_mlp = nn.Sequential(
-            nn.Conv1d(3, 64, 1), nn.LeakyReLU(0.2), nn.Conv1d(64, 128, 1), nn.LeakyReLU(0.2),
-            nn.Conv1d(128, width, 1),
-        )
-        self.fc = nn.Sequential(nn.Linear(width, width), nn.LeakyReLU(0.2), nn.Linear(width, 2 * latent_dim))
-
-    def forward(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        f = self.point_mlp(pts.transpose(1, 2)).max(dim=2).values
-        mu, logvar = self.fc(f).chunk(2, dim=1)
-        return mu, logvar.clamp(-10.0, 4.0)
 
 
 def make_generator(cfg: TrainConfig):
@@ -210,6 +195,12 @@ class Trainer:
         pts = torch.randint(0, P, (cfg.batch_size, cfg.points), generator=gen).to(self.device)
         return self.pool[idx[:, None], pts]  # (B, points, 3)
 
+    def _template_subset(self, gen: torch.Generator) -> torch.Tensor | None:
+        n, k = self.G.n_points, self.cfg.template_points
+        if k <= 0 or k >= n:
+            return None
+        return torch.randperm(n, generator=gen)[:k].to(self.device)
+
     def _lr_scale(self) -> float:
         cfg = self.cfg
         if cfg.objective != "vae":
@@ -229,7 +220,7 @@ class Trainer:
             mu, logvar = self.E(real)
             eps = torch.randn(mu.shape, generator=gen).to(self.device)
             z = mu + eps * torch.exp(0.5 * logvar)
-            fake = self.G(z)
+            fake = self.G(z, self._template_subset(gen))
             cd = chamfer_distance(fake, real).mean()
             kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).mean()
             loss = cd + cfg.kl_weight * kl
@@ -239,7 +230,7 @@ class Trainer:
             return [loss.item(), cd.item(), kl.item()]
         # least-squares GAN (SP-GAN's default "ls")
         z = torch.randn((cfg.batch_size, self.G.latent_dim), generator=gen).to(self.device) * self.G.latent_std
-        fake = self.G(z)
+        fake = self.G(z, self._template_subset(gen))
         self.D.train()
         d_loss = 0.5 * ((self.D(real) - 1).pow(2).mean() + self.D(fake.detach()).pow(2).mean())
         self.opt_d.zero_grad(set_to_none=True)
@@ -285,11 +276,11 @@ class Trainer:
             "final_losses": self.history[-1][1:] if self.history else None,
             "n_training_shapes": len(self.names),
         })
-        save_generator(self.G, self.out, meta)
+        save_generator(self.G, self.out, meta, encoder=self.E)
 
 
 def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None = None,
-                    resume: bool = False, up: str = "y", progress: bool = True,
+                    resume: bool = False, up: str = "y", forward: str = "-z", progress: bool = True,
                     command: str | None = None) -> Trainer:
     """Train on ``source`` (category name or mesh folder) and write the generator to ``out``.
 
@@ -306,7 +297,8 @@ def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None
         with np.load(data_path, allow_pickle=False) as d:
             pool, names = d["pool"], [str(n) for n in d["names"]]
     else:
-        pool, names = build_point_pool(source, cfg.n_shapes, cfg.pool_points, cfg.data_seed, up=up)
+        pool, names = build_point_pool(source, cfg.n_shapes, cfg.pool_points, cfg.data_seed, up=up,
+                                        forward=forward)
         write_npz(data_path, pool=pool, names=np.array(names))
     meta = {"source": str(source), "command": command}
     trainer = Trainer(cfg, pool, names, out, meta)
