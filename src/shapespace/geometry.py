@@ -365,9 +365,11 @@ def emd_approx(x, y, *, eps: float = 1e-3, n_iter: int = 50, scaling: float = 0.
     the euclidean cost C; differentiable w.r.t. x and y with P held fixed (envelope theorem),
     so the backward pass needs no unrolled iterations.
 
-    Accuracy (tests/test_geometry.py, 512 vs 512 random points in a unit box, default
-    settings): within about 1% of the exact ``emd``, typically above it. Memory:
-    a few (B, N, M) matrices, so keep N, M to a few thousand.
+    The plan is rounded to exact marginals, so the result is an upper bound on the exact
+    ``emd`` that tightens with more iterations. Measured on 512 vs 512 random points in a unit
+    box: defaults about 14-19% above the exact value; ``eps=3e-3, n_iter=500`` about 3% above.
+    On a CPU the exact ``emd`` is faster at that size; this is for batches on a GPU, and
+    for a differentiable EMD-like loss. Memory: a few (B, N, M) matrices.
     """
     xb, yb, unbatched = _pair(x, y)
     if eps <= 0 or not 0 < scaling < 1:
@@ -437,4 +439,5 @@ def pairwise_correspondence_distance(points, reduction: str = "mean",
         blk = per_point[s:s + chunk]
         # Exact differences (no matmul expansion): symmetric, zero diagonal, no sqrt of < 0.
         total = total + torch.cdist(blk, blk, compute_mode="donot_use_mm_for_euclid_dist").sum(0)
+    total = 0.5 * (total + total.T)  # exactly symmetric despite summation order
     return total / n if reduction == "mean" and n else total
