@@ -192,3 +192,22 @@ def test_bad_arguments_raise_input_error(tmp_path):
     with pytest.raises(InputError):
         generate("chair", -1)
     assert not (tmp_path / "none").exists()
+
+
+def test_face_labels_name_the_semantic_parts(shapes):
+    from shapespace.shapes import PART_LABELS
+
+    for cat, family in shapes.items():
+        names = PART_LABELS[cat]
+        for s in family:
+            lab = s.face_labels
+            assert lab.shape == (len(s.faces),) and lab.min() >= 0 and lab.max() < len(names)
+            centre = {names[k]: s.vertices[s.faces[lab == k]].mean(axis=(0, 1)) for k in np.unique(lab)}
+            if cat == "chair":  # base below the seat below the top of the back, back behind
+                assert centre["base"][1] < centre["seat"][1] < centre["back"][1], s.name
+                assert centre["back"][2] > centre["seat"][2], s.name
+                assert ("arms" in centre) == (s.params["arm_style"] != "none"), s.name
+            elif cat == "table":
+                assert centre["base"][1] < centre["top"][1], s.name
+            else:  # the tail is behind the wing
+                assert centre["tail"][2] > centre["wing"][2], s.name

@@ -15,6 +15,6 @@ Every shape is deterministic in its integer seed and normalised into the working
 (y up, -z forward, bounding box centred at the origin with longest side 1).
 """
 
-from .family import CATEGORIES, ProceduralShape, export_family, family_seed, generate, generate_family
+from .family import CATEGORIES, PART_LABELS, ProceduralShape, export_family, family_seed, generate, generate_family
 
-__all__ = ["CATEGORIES", "ProceduralShape", "export_family", "family_seed", "generate", "generate_family"]
+__all__ = ["CATEGORIES", "PART_LABELS", "ProceduralShape", "export_family", "family_seed", "generate", "generate_family"]

@@ -311,8 +311,17 @@ def _spinner(base: np.ndarray, radius: float) -> Part:
     return P.loft(rings, end_apex=base + np.array([0.0, 0.0, 0.6 * radius - 2.1 * radius]))
 
 
+#: semantic part labels (indices into this tuple), for correspondence metrics
+PART_LABELS = ("fuselage", "wing", "tail", "engine")
+
+
 def build(p: AirplaneParams) -> list[Part]:
     """The airplane's parts (fuselage length 1, nose at z = -0.5)."""
+    return build_labeled(p)[0]
+
+
+def build_labeled(p: AirplaneParams) -> tuple[list[Part], list[int]]:
+    """``build`` plus the PART_LABELS index of each part (winglets: wing, canopy: fuselage)."""
     fus = _Fuselage(p)
     wing = _Wing(p, fus)
     parts = [fus.mesh(), wing.mesh()]
@@ -323,10 +332,14 @@ def build(p: AirplaneParams) -> list[Part]:
             h = 0.6 * p.wing_root_chord
             top = tip + np.array([sx * 0.15 * h, h, 0.6 * c])
             parts.append(_surface(tip + np.array([0.0, 0.0, 0.05 * c]), top, 0.9 * c, 0.35 * c, np.array([1.0, -0.15 * sx, 0.0]), 0.08))
+    labels = [0] + [1] * (len(parts) - 1)
     parts += _tail(p, fus)
+    labels += [2] * (len(parts) - len(labels))
     parts += _engines(p, fus, wing)
+    labels += [3] * (len(parts) - len(labels))
     if p.canopy:
         z = -0.5 + 1.3 * p.nose_fraction + 0.05
         yc, _, hh = fus.at_z(z)
         parts.append(P.ellipsoid((0.0, yc + 0.8 * hh, z), (0.55 * p.fuselage_radius, 0.5 * hh, 0.09), 16, 8))
-    return parts
+        labels.append(0)
+    return parts, labels

@@ -363,16 +363,27 @@ def _arms(p: ChairParams, profile: np.ndarray, bf: _BackFrame) -> list[Part]:
     return parts
 
 
+#: semantic part labels (indices into this tuple), for correspondence metrics
+PART_LABELS = ("seat", "base", "back", "arms")
+
+
 def build(p: ChairParams) -> list[Part]:
     """The chair's parts, in metres (y up, front towards -z)."""
+    return build_labeled(p)[0]
+
+
+def build_labeled(p: ChairParams) -> tuple[list[Part], list[int]]:
+    """``build`` plus the PART_LABELS index of each part."""
     profile = seat_profile(p)
     parts = [P.prism(profile, p.seat_height - p.seat_thickness, p.seat_height, bevel=0.02 if p.cushion else 0.0)]
+    labels = [0]
     if p.leg_style in ("straight4", "splayed4"):
         parts += _four_legs(p, profile)
     elif p.leg_style in ("sled", "cantilever"):
         parts += _runners(p, profile)
     else:
         parts += _pedestal(p)
+    labels += [1] * (len(parts) - len(labels))
     if p.seat_shape == "trapezoid":
         rear_half = 0.5 * p.seat_width * p.seat_rear_width_ratio
     else:
@@ -380,6 +391,8 @@ def build(p: ChairParams) -> list[Part]:
     hw = p.back_width_ratio * rear_half - p.post_width / 2
     bf = _BackFrame(p, profile, hw)
     parts += _back(p, bf)
+    labels += [2] * (len(parts) - len(labels))
     if p.arm_style != "none":
         parts += _arms(p, profile, bf)
-    return parts
+    labels += [3] * (len(parts) - len(labels))
+    return parts, labels

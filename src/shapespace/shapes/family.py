@@ -18,9 +18,14 @@ from .primitives import concat
 CATEGORIES: tuple[str, ...] = ("chair", "table", "airplane")
 
 _BUILDERS = {
-    "chair": (chair.sample_params, chair.build),
-    "table": (table.sample_params, table.build),
-    "airplane": (airplane.sample_params, airplane.build),
+    "chair": (chair.sample_params, chair.build_labeled),
+    "table": (table.sample_params, table.build_labeled),
+    "airplane": (airplane.sample_params, airplane.build_labeled),
+}
+
+#: per category, the names of the semantic part labels in ``ProceduralShape.face_labels``
+PART_LABELS: dict[str, tuple[str, ...]] = {
+    "chair": chair.PART_LABELS, "table": table.PART_LABELS, "airplane": airplane.PART_LABELS,
 }
 
 
@@ -30,7 +35,8 @@ class ProceduralShape:
 
     vertices (V, 3) float64 in the working frame (y up, -z forward, bounding box centred at the
     origin, longest side 1); faces (F, 3) int64; params: JSON-serialisable style choices and
-    continuous parameters; n_parts: number of primitive parts (= connected components).
+    continuous parameters; n_parts: number of primitive parts (= connected components);
+    face_labels: (F,) int64 semantic part of each face, an index into PART_LABELS[category].
     """
 
     vertices: np.ndarray
@@ -40,6 +46,7 @@ class ProceduralShape:
     params: dict
     n_parts: int
     name: str
+    face_labels: np.ndarray | None = None
 
 
 def _check_category(category: object) -> str:
@@ -79,8 +86,9 @@ def generate(category: str, seed: int) -> ProceduralShape:
     seed = _check_int(seed, "seed", 0)
     sample, build = _BUILDERS[category]
     params = sample(np.random.default_rng(seed))
-    parts = build(params)
+    parts, labels = build(params)
     v, f = concat(parts)
+    face_labels = np.repeat(np.asarray(labels, dtype=np.int64), [len(pf) for _, pf in parts])
     v, _ = normalize_vertices(v)
     return ProceduralShape(
         vertices=v,
@@ -90,6 +98,7 @@ def generate(category: str, seed: int) -> ProceduralShape:
         params=_jsonable(dataclasses.asdict(params)),
         n_parts=len(parts),
         name=f"{category}_{seed:04d}",
+        face_labels=face_labels,
     )
 
 

@@ -294,8 +294,17 @@ def _drawer_unit(p: TableParams, under: float) -> list[Part]:
     return parts
 
 
+#: semantic part labels (indices into this tuple), for correspondence metrics
+PART_LABELS = ("top", "base")
+
+
 def build(p: TableParams) -> list[Part]:
     """The table's parts, in metres (y up, long side along x)."""
+    return build_labeled(p)[0]
+
+
+def build_labeled(p: TableParams) -> tuple[list[Part], list[int]]:
+    """``build`` plus the PART_LABELS index of each part (the top, everything under it)."""
     under = p.height - p.top_thickness
     parts = [P.prism(top_profile(p), under, p.height, bevel=p.edge_bevel)]
     if p.base_style in ("legs4", "splayed4"):
@@ -311,4 +320,4 @@ def build(p: TableParams) -> list[Part]:
         parts += _panels(p, under, (-1.0,) if p.drawer_unit else (-1.0, 1.0))
         if p.drawer_unit:
             parts += _drawer_unit(p, under)
-    return parts
+    return parts, [0] + [1] * (len(parts) - 1)
