@@ -3,8 +3,10 @@
 For each of chair, table, airplane:
 - generation quality of prior samples against held-out procedural shapes (seeds never used in
   training): MMD-CD (x1e3), COV-CD (%), 1-NNA-CD (%);
-- part consistency of the correspondence: reconstructions of held-out shapes, every template
-  point labelled with the semantic part it lands on; the share of shapes agreeing per point;
+- part consistency of the correspondence: fits of held-out shapes (encoder, or a short
+  projection for generators without one), every template point labelled with the semantic
+  part it lands on; the share of shapes agreeing per point, and the same with each shape's
+  labels shuffled (what the number is without correspondence);
 - the latent geometry: mean energy ratio geodesic / straight line between random pairs of
   training-shape latents (below 1: the paper's geodesics have something to do);
 - projection readiness (chair only): the Chamfer fit of a short projection to the real chairs
@@ -12,6 +14,7 @@ For each of chair, table, airplane:
 Pictures go to --images (samples coloured by template index); the table is printed.
 
     python benchmarks/generator_quality.py [--n 64] [--images docs/images] [--json out.json]
+    python benchmarks/generator_quality.py --categories chair --checkpoint runs/chair_gan.pt
 """
 
 from __future__ import annotations
@@ -49,42 +52,65 @@ def held_out(category: str, n: int, n_pts: int):
     return torch.tensor(np.stack(pts), dtype=torch.float32), torch.tensor(np.stack(labels)), shapes
 
 
-def evaluate(category: str, n: int, images: Path | None, pairs: int) -> dict:
-    G = load_generator(category)
+def _latents(G, category: str, pts: torch.Tensor, shapes) -> torch.Tensor:
+    """Latents of shapes: the generator's encoder where it ships one, else a short projection."""
+    if getattr(G, "encoder", None) is not None:
+        with torch.no_grad():
+            return G.encoder(pts)[0]
+    return project(G, [(s.vertices, s.faces) for s in shapes], quick_config(), progress=False).latents
+
+
+def evaluate(category: str, G, n: int, images: Path | None, pairs: int, per_point: bool) -> dict:
     t0 = time.time()
-    ref, ref_labels, _ = held_out(category, n, 2048)
+    ref, ref_labels, ref_shapes = held_out(category, n, 2048)
     with torch.no_grad():
         gen = G(G.sample_latent(n, seed=123))
     # metrics on 1024-point subsets (the pairwise Chamfer matrices dominate the run time)
     sub = torch.randperm(2048, generator=torch.Generator().manual_seed(0))[:1024]
     row = gan_metrics(gen[:, sub], ref[:, sub])
-    # correspondence: encode held-out shapes, decode, label each template point by its part
+    # correspondence: fit held-out shapes, label each template point by the part it lands on
+    k = n if getattr(G, "encoder", None) is not None else min(n, 16)
     with torch.no_grad():
-        recon = G(G.encoder(ref)[0])
-    lab = label_points(recon, ref, ref_labels)
-    row["part_consistency"] = part_consistency(lab.numpy())
-    # latent geometry between training-shape latents
-    train = torch.stack([torch.from_numpy(sample_surface(generate(category, k).vertices, generate(category, k).faces,
-                                                         2048, seed=k)).float() for k in range(2 * pairs)])
-    with torch.no_grad():
-        zt = G.encoder(train)[0]
-    geo = optimize_geodesics(G, zt[:pairs], zt[pairs:], GeodesicConfig(max_nodes=16, iterations=200), progress=False)
+        recon = G(_latents(G, category, ref[:k], ref_shapes[:k]))
+    lab = label_points(recon, ref[:k], ref_labels[:k]).numpy()
+    row["part_consistency"] = part_consistency(lab)
+    # what the number is without any correspondence: each shape's labels in random order
+    rng = np.random.default_rng(0)
+    row["part_consistency_chance"] = part_consistency(np.stack([rng.permutation(r) for r in lab]))
+    # latent geometry between training-shape latents (seeds 0.. are training shapes)
+    train_shapes = [generate(category, k) for k in range(2 * pairs)]
+    train = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 2048, seed=k)).float()
+                         for k, s in enumerate(train_shapes)])
+    zt = _latents(G, category, train, train_shapes)
+    for p in G.parameters():
+        p.requires_grad_(False)
+    gcfg = GeodesicConfig(max_nodes=16, iterations=200)
+    geo = optimize_geodesics(G, zt[:pairs], zt[pairs:], gcfg, progress=False)
     row["geodesic_ratio_mean"] = float(geo.ratio.mean())
     row["geodesic_ratio_min"] = float(geo.ratio.min())
+    if per_point:  # SP-GAN's layout: one latent per template point, the same endpoints
+        mode = G.latent_mode
+        G.latent_mode = "per_point"
+        zp = G.to_latent_mode(zt, "per_point")
+        geo = optimize_geodesics(G, zp[:pairs], zp[pairs:], gcfg, progress=False)
+        G.latent_mode = mode
+        row["geodesic_ratio_per_point_mean"] = float(geo.ratio.mean())
+        row["geodesic_ratio_per_point_min"] = float(geo.ratio.min())
     if images is not None:
         cols = template_colors(G.template.numpy())
         cam = default_camera(category)
         save_png(images / f"generator_{category}_samples.png",
                  image_grid([render_points(p, cols, camera=cam, size=(220, 220)) for p in gen[:12].numpy()], ncols=6))
+        save_png(images / f"generator_{category}_fits.png", image_grid(
+            [render_points(p, cols, camera=cam, size=(220, 220)) for p in recon[:6].numpy()], ncols=6))
     row["seconds"] = time.time() - t0
     return row
 
 
-def real_chair_fit(n_max: int = 22) -> dict:
+def real_chair_fit(G, n_max: int = 22) -> dict:
     from shapespace.meshes import load_meshes
 
     meshes = load_meshes(REAL_CHAIRS, up="y", forward="+x")[:n_max]
-    G = load_generator("chair")
     t0 = time.time()
     res = project(G, [(m.vertices, m.faces) for m in meshes], quick_config(), progress=False)
     return {"real_chairs": len(meshes), "fit_mean": float(res.fit.mean()), "fit_max": float(res.fit.max()),
@@ -98,18 +124,28 @@ def main() -> None:
     ap.add_argument("--categories", default="chair,table,airplane")
     ap.add_argument("--images", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--checkpoint", help="evaluate this file instead of the shipped default "
+                                         "(one category, given by --categories)")
+    ap.add_argument("--per-point", action="store_true", help="also geodesics in the per-point layout")
     a = ap.parse_args()
     torch.manual_seed(0)
-    results = {c: evaluate(c, a.n, a.images, a.pairs) for c in a.categories.split(",")}
-    if REAL_CHAIRS.is_dir() and "chair" in results:
-        results["chair"]["projection"] = real_chair_fit()
+    cats = a.categories.split(",")
+    if a.checkpoint and len(cats) != 1:
+        ap.error("--checkpoint needs exactly one category")
+    results = {}
+    for c in cats:
+        G = load_generator(a.checkpoint or c)
+        results[c] = evaluate(c, G, a.n, a.images, a.pairs, a.per_point)
+        if REAL_CHAIRS.is_dir() and c == "chair":
+            results[c]["projection"] = real_chair_fit(G)
     print(f"{'category':9s} {'MMD-CD x1e3':>11s} {'COV-CD %':>9s} {'1-NNA %':>8s} {'parts':>6s} "
-          f"{'geo/lin':>8s} {'real fit':>9s}")
+          f"{'(chance)':>8s} {'geo/lin':>8s} {'per-pt':>7s} {'real fit':>9s}")
     for c, r in results.items():
         fit = r.get("projection", {}).get("fit_mean")
+        pp = r.get("geodesic_ratio_per_point_mean")
         print(f"{c:9s} {1e3 * r['mmd_cd']:11.3f} {100 * r['cov_cd']:9.1f} {100 * r['1nna_cd']:8.1f} "
-              f"{r['part_consistency']:6.3f} {r['geodesic_ratio_mean']:8.3f} "
-              f"{'' if fit is None else f'{fit:9.4f}'}")
+              f"{r['part_consistency']:6.3f} {r['part_consistency_chance']:8.3f} {r['geodesic_ratio_mean']:8.3f} "
+              f"{'' if pp is None else f'{pp:7.3f}'} {'' if fit is None else f'{fit:9.4f}'}")
     if a.json:
         from shapespace.atomic import write_json
 

@@ -218,3 +218,33 @@ def test_resumed_training_matches_an_uninterrupted_run(tmp_path):
                     tmp_path / "part.pt", {})
     with pytest.raises(InputError, match="different settings"):
         other.load_state()
+
+
+# the shipped weights fit held-out shapes at about 0.013 (chair, table) and 0.009 (airplane)
+# of the bounding-box diagonal through their encoder: twice that is a regression
+FIT_BOUND = {"chair": 0.025, "table": 0.025, "airplane": 0.018}
+
+
+@pytest.mark.parametrize("category", ["chair", "table", "airplane"])
+def test_shipped_defaults_load_by_name_and_fit_unseen_shapes(category):
+    """The shipped weights load in one line and reproduce held-out procedural shapes."""
+    from shapespace.generators import available_defaults, load_generator
+    from shapespace.geometry import sample_surface
+    from shapespace.projection import chamfer_fit
+    from shapespace.shapes import generate
+
+    assert category in available_defaults()
+    G = load_generator(category)
+    with torch.no_grad():
+        samples = G(G.sample_latent(4, seed=0))
+    assert samples.shape == (4, 2048, 3) and torch.isfinite(samples).all()
+    # samples are shapes of the working frame's size, not noise or a collapsed blob
+    ext = samples.amax(1) - samples.amin(1)
+    assert (ext.amax(1) > 0.7).all() and (ext.amax(1) < 1.3).all()
+    # held-out seeds (training used 0..1023): the encoder's latent decodes to a close fit
+    shapes = [generate(category, 1_000_000 + k) for k in range(4)]
+    target = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 4096, seed=k)).float()
+                          for k, s in enumerate(shapes)])
+    with torch.no_grad():
+        fit = chamfer_fit(G(G.encoder(target)[0]), target)
+    assert fit.max() < FIT_BOUND[category], fit

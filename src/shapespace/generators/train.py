@@ -230,7 +230,10 @@ class Trainer:
             return [loss.item(), cd.item(), kl.item()]
         # least-squares GAN (SP-GAN's default "ls")
         z = torch.randn((cfg.batch_size, self.G.latent_dim), generator=gen).to(self.device) * self.G.latent_std
-        fake = self.G(z, self._template_subset(gen))
+        sub = self._template_subset(gen)
+        fake = self.G(z, sub)
+        if sub is not None:  # the same point count on both sides, so density gives nothing away
+            real = real[:, :sub.shape[0]]
         self.D.train()
         d_loss = 0.5 * ((self.D(real) - 1).pow(2).mean() + self.D(fake.detach()).pow(2).mean())
         self.opt_d.zero_grad(set_to_none=True)
