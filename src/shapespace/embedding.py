@@ -1,0 +1,326 @@
+"""2D embedding of the landmarks (paper section 4.4, supplement A.2).
+
+Stage 1 places the landmarks so that each is closer to its k nearest neighbours (under a
+distance between their generated shapes, e.g. the dense-correspondence distance) than to the
+other landmarks: a triplet margin loss over all (anchor, neighbour, non-neighbour) triples
+with squared distances, as in the paper. Classical MDS, t-SNE or UMAP can replace it.
+
+Stage 2 makes the Delaunay triangulation of the points well shaped, with the convex-hull points
+pinned (so the embedding cannot shrink): an l2 penalty on the triangle areas (with the hull
+fixed and no fold, the areas sum to a constant, so this evens them out) and a penalty on small
+minimum interior angles. The triangulation's connectivity is held fixed during stage 2; a step
+that would flip a triangle is undone and the learning rate halved, so it never folds. Finally
+points within a threshold of the hull are snapped onto it (no sliver triangles on the hull)
+and the Delaunay triangulation of the final points is returned with its Voronoi diagram.
+
+Shapes: n landmarks, X (n, 2), D (n, n), triangles (T, 3) int (counter-clockwise).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from scipy.spatial import ConvexHull, Delaunay, Voronoi
+from tqdm.auto import tqdm
+
+log = logging.getLogger(__name__)
+
+STAGE1_METHODS = ("triplet", "mds", "tsne", "umap")
+
+
+@dataclass
+class EmbeddingConfig:
+    k: int = 5  # kNN graph
+    method: str = "triplet"  # stage 1: triplet | mds | tsne | umap
+    margin: float = 0.1  # triplet margin alpha, on unit-scale squared distances
+    stage1_iterations: int = 600
+    stage1_lr: float = 0.1
+    stage2_iterations: int = 400
+    stage2_lr: float = 0.005
+    area_weight: float = 1.0
+    angle_weight: float = 1.0
+    target_angle_deg: float = 45.0  # minimum angles below this are penalised
+    snap_fraction: float = 0.05  # snap to the hull within this fraction of the hull's diameter
+    seed: int = 0
+
+
+@dataclass
+class Embedding:
+    """positions (n, 2) in a unit-diameter frame; triangles (T, 3) Delaunay, counter-clockwise;
+    hull (h,) indices of hull vertices in order; knn (n, k); voronoi: scipy Voronoi;
+    quality: numbers describing the triangulation."""
+
+    positions: np.ndarray
+    triangles: np.ndarray
+    hull: np.ndarray
+    knn: np.ndarray
+    voronoi: Voronoi | None = None
+    quality: dict = field(default_factory=dict)
+
+    @property
+    def edges(self) -> np.ndarray:
+        """(E, 2) unique undirected Delaunay edges, i < j, sorted."""
+        return triangle_edges(self.triangles)
+
+
+# -- small geometric helpers -------------------------------------------------------------------
+
+
+def triangle_edges(triangles: np.ndarray) -> np.ndarray:
+    """(T, 3) triangles -> (E, 2) unique undirected edges with i < j, sorted lexicographically."""
+    t = np.asarray(triangles, dtype=np.int64)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    e.sort(axis=1)
+    return np.unique(e, axis=0)
+
+
+def signed_areas(x, triangles):
+    """(n, 2) points (numpy or torch), (T, 3) -> (T,) signed areas (> 0: counter-clockwise)."""
+    a, b, c = x[triangles[:, 0]], x[triangles[:, 1]], x[triangles[:, 2]]
+    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+
+def _angles_torch(x: torch.Tensor, tri: torch.Tensor) -> torch.Tensor:
+    """(n, 2), (T, 3) -> (T, 3) interior angles in radians."""
+    p = x[tri]  # (T, 3, 2)
+    out = []
+    for i in range(3):
+        u = p[:, (i + 1) % 3] - p[:, i]
+        v = p[:, (i + 2) % 3] - p[:, i]
+        cos = (u * v).sum(-1) / (u.norm(dim=-1) * v.norm(dim=-1)).clamp_min(1e-12)
+        out.append(torch.acos(cos.clamp(-1 + 1e-7, 1 - 1e-7)))
+    return torch.stack(out, dim=1)
+
+
+def triangle_quality(x: np.ndarray, triangles: np.ndarray) -> dict:
+    """Numbers describing a 2D triangulation: min/mean of the triangles' minimum angles (deg),
+    area coefficient of variation (std / mean), count of triangles with an angle < 20 deg."""
+    xt = torch.as_tensor(np.asarray(x, dtype=np.float64))
+    ang = np.degrees(_angles_torch(xt, torch.as_tensor(triangles)).numpy())
+    mins = ang.min(axis=1)
+    areas = np.abs(signed_areas(np.asarray(x), np.asarray(triangles)))
+    return {
+        "triangles": int(len(triangles)),
+        "min_angle_deg": float(mins.min()),
+        "mean_min_angle_deg": float(mins.mean()),
+        "area_cv": float(areas.std() / max(areas.mean(), 1e-30)),
+        "slivers_below_20deg": int((mins < 20).sum()),
+    }
+
+
+def delaunay(x: np.ndarray) -> np.ndarray:
+    """(n, 2) -> (T, 3) Delaunay triangles, counter-clockwise."""
+    tri = Delaunay(np.asarray(x, dtype=np.float64)).simplices.astype(np.int64)
+    flip = signed_areas(x, tri) < 0
+    tri[flip] = tri[flip][:, [0, 2, 1]]
+    return tri
+
+
+# -- stage 1 -----------------------------------------------------------------------------------
+
+
+def knn_graph(distances: np.ndarray, k: int) -> np.ndarray:
+    """(n, n) symmetric distances -> (n, k) indices of each landmark's k nearest others."""
+    d = np.array(distances, dtype=np.float64)
+    n = d.shape[0]
+    if d.shape != (n, n):
+        raise ValueError(f"distances must be square, got {d.shape}")
+    if not 1 <= k < n:
+        raise ValueError(f"k must be in [1, n-1] = [1, {n - 1}], got {k}")
+    np.fill_diagonal(d, np.inf)
+    return np.argsort(d, axis=1, kind="stable")[:, :k]
+
+
+def classical_mds(distances: np.ndarray) -> np.ndarray:
+    """(n, n) distances -> (n, 2) classical (Torgerson) MDS coordinates."""
+    d2 = np.asarray(distances, dtype=np.float64) ** 2
+    n = d2.shape[0]
+    j = np.eye(n) - 1.0 / n
+    b = -0.5 * j @ d2 @ j
+    w, v = np.linalg.eigh(b)
+    top = np.argsort(w)[::-1][:2]
+    return v[:, top] * np.sqrt(np.maximum(w[top], 0.0))
+
+
+def _normalise(x: np.ndarray) -> np.ndarray:
+    """Centre and scale so the point set's diameter (max pairwise distance) is 1."""
+    x = x - x.mean(axis=0)
+    diam = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1)).max()
+    return x / max(diam, 1e-12)
+
+
+def triplet_embedding(knn: np.ndarray, cfg: EmbeddingConfig, init: np.ndarray | None = None,
+                      progress: bool = False) -> np.ndarray:
+    """Stage 1: (n, k) kNN graph -> (n, 2) positions minimising the paper's triplet loss
+    sum max(|a-p|^2 - |a-n|^2 + margin, 0) over every anchor, neighbour and non-neighbour."""
+    n, k = knn.shape
+    g = torch.Generator().manual_seed(cfg.seed)
+    x0 = torch.as_tensor(init, dtype=torch.float64) if init is not None else torch.randn(n, 2, generator=g, dtype=torch.float64) * 0.3
+    x = x0.clone().requires_grad_(True)
+    is_nb = np.zeros((n, n), dtype=bool)
+    is_nb[np.repeat(np.arange(n), k), knn.ravel()] = True
+    is_nb = is_nb | is_nb.T  # a neighbour either way is not a negative
+    np.fill_diagonal(is_nb, True)
+    anchors = torch.as_tensor(np.repeat(np.arange(n), k))
+    pos = torch.as_tensor(knn.ravel())
+    neg_mask = torch.as_tensor(~is_nb)[anchors]  # (n*k, n): valid negatives of each pair
+    opt = torch.optim.Adam([x], lr=cfg.stage1_lr)
+    for _ in tqdm(range(cfg.stage1_iterations), desc="embedding: triplets", disable=not progress, leave=False):
+        # the scale is free: measure in units of the current diameter so the margin means something
+        xs = x / (x - x.mean(0)).norm(dim=1).max().clamp_min(1e-9)
+        d2 = torch.cdist(xs, xs).square()
+        ap = d2[anchors, pos][:, None]  # (n*k, 1)
+        an = d2[anchors]  # (n*k, n)
+        loss = (torch.relu(ap - an + cfg.margin) * neg_mask).sum() / max(int(neg_mask.sum()), 1)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return x.detach().numpy()
+
+
+def stage1(distances: np.ndarray, knn: np.ndarray, cfg: EmbeddingConfig, progress: bool = False) -> np.ndarray:
+    """Stage 1 by the configured method -> (n, 2) unit-diameter positions."""
+    m = cfg.method
+    if m == "triplet":
+        x = triplet_embedding(knn, cfg, init=_normalise(classical_mds(distances)), progress=progress)
+    elif m == "mds":
+        x = classical_mds(distances)
+    elif m == "tsne":
+        from sklearn.manifold import TSNE  # optional dependency
+
+        x = TSNE(2, metric="precomputed", init="random", random_state=cfg.seed,
+                 perplexity=min(30.0, (len(distances) - 1) / 3)).fit_transform(np.asarray(distances))
+    elif m == "umap":
+        import umap  # optional dependency
+
+        x = umap.UMAP(n_neighbors=cfg.k, metric="precomputed", random_state=cfg.seed).fit_transform(distances)
+    else:
+        raise ValueError(f"method must be one of {STAGE1_METHODS}, not {m!r}")
+    return _normalise(np.asarray(x, dtype=np.float64))
+
+
+# -- stage 2 -----------------------------------------------------------------------------------
+
+
+def regularize(x: np.ndarray, cfg: EmbeddingConfig, progress: bool = False) -> tuple[np.ndarray, dict]:
+    """Stage 2: even out the Delaunay triangles of (n, 2) points, hull pinned, never folding.
+
+    Returns the new positions and {"steps", "backtracks", "loss_start", "loss_end"}.
+    """
+    tri = delaunay(x)
+    hull = ConvexHull(x).vertices
+    free = np.ones(len(x), dtype=bool)
+    free[hull] = False
+    tri_t = torch.as_tensor(tri)
+    xt = torch.as_tensor(x, dtype=torch.float64)
+    var = xt[free].clone().requires_grad_(True)
+    free_t = torch.as_tensor(free)
+    theta0 = np.radians(cfg.target_angle_deg)
+    mean_area = float(np.abs(signed_areas(x, tri)).mean())
+
+    def assemble(v):
+        full = xt.clone()
+        full[free_t] = v
+        return full
+
+    def loss_of(full):
+        a = signed_areas(full, tri_t) / mean_area
+        mins = _angles_torch(full, tri_t).min(dim=1).values
+        return cfg.area_weight * a.square().mean() + cfg.angle_weight * torch.relu(theta0 - mins).square().mean()
+
+    lr = cfg.stage2_lr
+    opt = torch.optim.Adam([var], lr=lr)
+    info = {"steps": 0, "backtracks": 0}
+    with torch.no_grad():
+        info["loss_start"] = float(loss_of(assemble(var)))
+    if not free.any():
+        info["loss_end"] = info["loss_start"]
+        return x.copy(), info
+    for _ in tqdm(range(cfg.stage2_iterations), desc="embedding: triangle quality", disable=not progress, leave=False):
+        before = var.detach().clone()
+        loss = loss_of(assemble(var))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            if (signed_areas(assemble(var), tri_t) <= 0).any():  # a fold: undo, smaller steps
+                var.copy_(before)
+                lr *= 0.5
+                for grp in opt.param_groups:
+                    grp["lr"] = lr
+                info["backtracks"] += 1
+                if lr < 1e-6:
+                    break
+                continue
+        info["steps"] += 1
+    with torch.no_grad():
+        out = assemble(var)
+        info["loss_end"] = float(loss_of(out))
+    return out.numpy(), info
+
+
+def snap_to_hull(x: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Move interior points within ``threshold`` of the convex hull's boundary onto it.
+
+    (n, 2) -> (new positions, (s,) indices of the snapped points)."""
+    x = np.array(x, dtype=np.float64)
+    hull = ConvexHull(x)
+    on_hull = set(hull.vertices.tolist())
+    ring = hull.vertices
+    snapped = []
+    for i in range(len(x)):
+        if i in on_hull:
+            continue
+        best, best_d = None, np.inf
+        for a, b in zip(ring, np.roll(ring, -1)):
+            pa, pb = x[a], x[b]
+            t = np.clip(np.dot(x[i] - pa, pb - pa) / max(np.dot(pb - pa, pb - pa), 1e-30), 0.0, 1.0)
+            q = pa + t * (pb - pa)
+            d = np.linalg.norm(x[i] - q)
+            if d < best_d:
+                best, best_d = q, d
+        if best_d < threshold:
+            x[i] = best
+            snapped.append(i)
+    return x, np.asarray(snapped, dtype=np.int64)
+
+
+# -- the whole stage ---------------------------------------------------------------------------
+
+
+def embed_landmarks(distances: np.ndarray, config: EmbeddingConfig | None = None,
+                    progress: bool = False) -> Embedding:
+    """(n, n) distances between landmarks (n >= 4) -> their 2D :class:`Embedding`."""
+    cfg = config or EmbeddingConfig()
+    d = np.asarray(distances, dtype=np.float64)
+    n = d.shape[0]
+    if n < 4:
+        raise ValueError(f"need at least 4 landmarks for a 2D space, got {n}")
+    if d.shape != (n, n) or not np.isfinite(d).all():
+        raise ValueError("distances must be a finite (n, n) matrix")
+    d = 0.5 * (d + d.T)
+    knn = knn_graph(d, min(cfg.k, n - 1))
+    x = stage1(d, knn, cfg, progress=progress)
+    q_before = triangle_quality(x, delaunay(x))
+    x, info = regularize(x, cfg, progress=progress)
+    diam = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1)).max()
+    x, snapped = snap_to_hull(x, cfg.snap_fraction * diam)
+    tri = delaunay(x)
+    hull = ConvexHull(x).vertices.astype(np.int64)
+    quality = triangle_quality(x, tri)
+    quality.update({"before_regularization": q_before, "regularization": info,
+                    "snapped_to_hull": snapped.tolist(),
+                    "knn_preserved": knn_preservation(x, knn)})
+    return Embedding(positions=x, triangles=tri, hull=hull, knn=knn, voronoi=Voronoi(x), quality=quality)
+
+
+def knn_preservation(x: np.ndarray, knn: np.ndarray) -> float:
+    """Share of each landmark's k nearest neighbours (in shape space) that are also among its
+    k nearest in the 2D embedding (1.0: the neighbourhoods survive the embedding)."""
+    k = knn.shape[1]
+    d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    mine = knn_graph(d, k)
+    return float(np.mean([len(set(a) & set(b)) / k for a, b in zip(mine, knn)]))
