@@ -26,6 +26,25 @@ def _device(name: str) -> str:
     return name
 
 
+# -- landmarks -------------------------------------------------------------------------------
+
+
+def cmd_landmarks(args: argparse.Namespace) -> int:
+    from shapespace.generators import load_generator
+    from shapespace.landmarks import LandmarkConfig, build_landmarks
+    from shapespace.meshes import load_meshes
+
+    meshes = load_meshes(args.meshes, up=args.up, forward=args.forward)
+    G = load_generator(args.generator, device=_device(args.device))
+    cfg = LandmarkConfig.paper() if args.paper else LandmarkConfig()
+    graph = build_landmarks(meshes, G, args.out, cfg, generator_id=str(args.generator))
+    g = graph.manifest["geodesics"]
+    print(f"{len(meshes)} landmarks -> {args.out}: fit mean {graph.fit.mean():.4f} "
+          f"(max {graph.fit.max():.4f}) of the bbox diagonal; {len(graph.embedding.triangles)} triangles, "
+          f"{g['edges']} edges; geodesic/linear energy {g['ratio_mean']:.3f} (min {g['ratio_min']:.3f})")
+    return 0
+
+
 # -- shapes ----------------------------------------------------------------------------------
 
 
@@ -44,13 +63,16 @@ def cmd_generator_info(args: argparse.Namespace) -> int:
     from shapespace.generators import load_generator
 
     g = load_generator(args.generator)
-    n_params = sum(p.numel() for p in g.parameters())
+    enc = getattr(g, "encoder", None)
+    n_enc = sum(p.numel() for p in enc.parameters()) if enc is not None else 0
+    n_params = sum(p.numel() for p in g.parameters()) - n_enc
     info = {
         "kind": g.kind,
         "n_points": g.n_points,
         "latent_shape": list(g.latent_shape),
         "latent_std": g.latent_std,
         "parameters": n_params,
+        "encoder_parameters": n_enc,
         "config": g.config_dict(),
         "metadata": getattr(g, "metadata", {}),
     }
@@ -142,6 +164,17 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
     t.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     t.set_defaults(func=cmd_train_generator)
+
+    lm = sub.add_parser("landmarks", help="project meshes, embed them in 2D, geodesics on every edge")
+    lm.add_argument("meshes", nargs="+", help="mesh files and/or folders (>= 4 meshes)")
+    lm.add_argument("--generator", default="chair", help="a default name or a checkpoint file")
+    lm.add_argument("--out", required=True, help="stage directory (resumed if it exists)")
+    lm.add_argument("--up", choices=["y", "z"], default="y", help="up axis of the meshes")
+    lm.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z",
+                    help="the way the meshes face once y is up")
+    lm.add_argument("--paper", action="store_true", help="the paper's (slow) iteration counts")
+    lm.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    lm.set_defaults(func=cmd_landmarks)
 
     d = sub.add_parser("demo", help="run the main job on the embedded default")
     d.add_argument("--out", default="out/demo")
