@@ -138,6 +138,7 @@ def main() -> None:
         results[c] = evaluate(c, G, a.n, a.images, a.pairs, a.per_point)
         if REAL_CHAIRS.is_dir() and c == "chair":
             results[c]["projection"] = real_chair_fit(G)
+        print(c, json.dumps(results[c]), flush=True)  # each category as soon as it is done
     print(f"{'category':9s} {'MMD-CD x1e3':>11s} {'COV-CD %':>9s} {'1-NNA %':>8s} {'parts':>6s} "
           f"{'(chance)':>8s} {'geo/lin':>8s} {'per-pt':>7s} {'real fit':>9s}")
     for c, r in results.items():

@@ -40,13 +40,20 @@ def G():
     return load_generator("chair")
 
 
-def test_stage_builds_a_sound_graph(meshes, G, tmp_path):
-    graph = build_landmarks(meshes, G, tmp_path / "lm", _quick(), generator_id="chair", progress=False)
+@pytest.fixture(scope="module")
+def built(meshes, G, tmp_path_factory):
+    out = tmp_path_factory.mktemp("lm")
+    return out, build_landmarks(meshes, G, out, _quick(), generator_id="chair", progress=False)
+
+
+def test_stage_builds_a_sound_graph(built):
+    out, graph = built
     assert graph.latents.shape == (6, 128)
     assert (graph.fit < 0.03).all()  # unseen chairs of the training family fit closely
     x, tri = graph.embedding.positions, graph.embedding.triangles
     assert x.shape == (6, 2) and (signed_areas(x, tri) > 0).all()
-    assert len(graph.edges) >= 6 + 3 - 3  # at least n + h - 3 edges... for a convex hull of h=3
+    # a triangulation of n points with h on the hull has 3n - 3 - h edges
+    assert len(graph.edges) == 3 * 6 - 3 - len(graph.embedding.hull)
     assert (graph.energy <= graph.linear_energy + 1e-9).all()
     assert graph.geodesic_nodes.shape[:2] == (len(graph.edges), 8)
     # geodesic endpoints are the landmarks' latents
@@ -56,16 +63,16 @@ def test_stage_builds_a_sound_graph(meshes, G, tmp_path):
     d = graph.distances
     np.testing.assert_allclose(d, d.T)
     assert (np.diag(d) == 0).all() and (d[~np.eye(6, dtype=bool)] > 0).all()
-    man = json.loads((tmp_path / "lm" / "manifest.json").read_text())
+    man = json.loads((out / "manifest.json").read_text())
     assert set(man["steps"]) == {"projection", "distances", "embedding", "geodesics"}
     assert set(man["fit"]) == {m.name for m in meshes}
-    loaded = load_landmarks(tmp_path / "lm")
+    loaded = load_landmarks(out)
     np.testing.assert_array_equal(loaded["positions"], x)
 
 
-def test_killed_run_resumes_to_the_same_result(meshes, G, tmp_path, monkeypatch):
+def test_killed_run_resumes_to_the_same_result(meshes, G, built, tmp_path, monkeypatch):
     cfg = _quick()
-    ref = build_landmarks(meshes, G, tmp_path / "ref", cfg, generator_id="chair", progress=False)
+    ref = built[1]
 
     real = landmarks.optimize_geodesics
     calls = {"n": 0}

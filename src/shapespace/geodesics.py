@@ -28,10 +28,15 @@ class GeodesicConfig:
     subdivide_every: int = 100  # paper: 100
     iterations: int = 400  # total; the last level runs until the end
     lr: float = 0.01
+    # template points decoded per iteration (a fresh random subset each time; 0: all). The
+    # energy is a mean over points, so a subset estimates it at a fraction of the cost; the
+    # returned energies always use every point.
+    template_points: int = 512
+    seed: int = 0
 
     @classmethod
     def paper(cls) -> "GeodesicConfig":
-        return cls(init_nodes=8, max_nodes=64, subdivide_every=100, iterations=500)
+        return cls(init_nodes=8, max_nodes=64, subdivide_every=100, iterations=500, template_points=0)
 
 
 @dataclass
@@ -61,11 +66,25 @@ def resample_polyline(nodes: torch.Tensor, n_nodes: int) -> torch.Tensor:
     return nodes[:, i0] * (1 - w) + nodes[:, i0 + 1] * w
 
 
-def path_energy(generator, nodes: torch.Tensor, chunk: int = 256) -> torch.Tensor:
-    """(E, K+1, *S) polylines -> (E,) discrete Dirichlet energy (see module docstring)."""
+def template_subset(generator, k: int, gen: torch.Generator) -> torch.Tensor | None:
+    """Random (k,) template indices for generators that decode subsets (None: decode all)."""
+    from shapespace.generators.base import SphereTemplateGenerator
+
+    n = generator.n_points
+    if k <= 0 or k >= n or not isinstance(generator, SphereTemplateGenerator):
+        return None
+    return torch.randperm(n, generator=gen)[:k].to(generator.device)
+
+
+def path_energy(generator, nodes: torch.Tensor, chunk: int = 256,
+                template_idx: torch.Tensor | None = None) -> torch.Tensor:
+    """(E, K+1, *S) polylines -> (E,) discrete Dirichlet energy (see module docstring).
+
+    template_idx: optional (k,) template subset to decode (an estimate of the energy)."""
     E, K1 = nodes.shape[:2]
     flat = nodes.reshape(E * K1, *nodes.shape[2:])
-    pts = torch.cat([generator(flat[i:i + chunk]) for i in range(0, flat.shape[0], chunk)])
+    kw = {} if template_idx is None else {"template_idx": template_idx}
+    pts = torch.cat([generator(flat[i:i + chunk], **kw) for i in range(0, flat.shape[0], chunk)])
     pts = pts.view(E, K1, -1, 3)
     seg = (pts[:, 1:] - pts[:, :-1]).square().sum(-1).mean(-1)  # (E, K)
     return (K1 - 1) * seg.sum(dim=1)
@@ -81,13 +100,15 @@ def optimize_geodesics(generator, z_a: torch.Tensor, z_b: torch.Tensor, config: 
     opt = torch.optim.Adam([inner], lr=cfg.lr)
     ends = (nodes[:, :1], nodes[:, -1:])
     bar = tqdm(range(cfg.iterations), desc=f"geodesics ({z_a.shape[0]} paths)", disable=not progress, leave=False)
+    rng = torch.Generator().manual_seed(cfg.seed)
     for it in bar:
         if it > 0 and it % cfg.subdivide_every == 0 and n < cfg.max_nodes:
             n = min(2 * n, cfg.max_nodes)
             full = torch.cat([ends[0], inner.detach(), ends[1]], dim=1)
             inner = resample_polyline(full, n)[:, 1:-1].clone().requires_grad_(True)
             opt = torch.optim.Adam([inner], lr=cfg.lr)
-        e = path_energy(generator, torch.cat([ends[0], inner, ends[1]], dim=1))
+        idx = template_subset(generator, cfg.template_points, rng)
+        e = path_energy(generator, torch.cat([ends[0], inner, ends[1]], dim=1), template_idx=idx)
         opt.zero_grad(set_to_none=True)
         e.sum().backward()
         opt.step()

@@ -29,11 +29,14 @@ class ProjectionConfig:
     latent_mode: str = "global"  # or "per_point": refine a latent matrix after the global fit
     per_point_iterations: int = 0  # extra iterations in per-point mode
     use_encoder: bool = True  # start one restart from the generator's encoder, if it ships one
+    # generator points decoded per iteration (a fresh random template subset each time; 0: all);
+    # the final fit is always measured with every point
+    template_points: int = 1024
     seed: int = 0
 
     @classmethod
     def paper(cls) -> "ProjectionConfig":
-        return cls(iterations=4000, max_points=32768, double_every=800, restarts=4)
+        return cls(iterations=4000, max_points=32768, double_every=800, restarts=4, template_points=0)
 
 
 @dataclass
@@ -79,11 +82,19 @@ def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: Proj
     opt = torch.optim.Adam([z], lr=cfg.lr)
     total = cfg.iterations + (cfg.per_point_iterations if cfg.latent_mode == "per_point" else 0)
     bar = tqdm(total=total, desc=f"projecting {M} meshes x {R} restarts", disable=not progress, leave=False)
+    from shapespace.geodesics import template_subset
+
+    rng = torch.Generator().manual_seed(cfg.seed)
+
+    def decode(latent):
+        idx = template_subset(generator, cfg.template_points, rng)
+        return generator(latent) if idx is None else generator(latent, template_idx=idx)
+
     for it in range(cfg.iterations):
         if it > 0 and it % cfg.double_every == 0 and n_pts < cfg.max_points:
             n_pts = min(2 * n_pts, cfg.max_points)
             target = _targets(meshes, n_pts, cfg.seed + it, dev)
-        pts = generator(z)
+        pts = decode(z)
         loss = chamfer_distance(pts, target.repeat_interleave(R, dim=0))
         opt.zero_grad(set_to_none=True)
         loss.sum().backward()
@@ -93,7 +104,7 @@ def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: Proj
         zp = z.detach()[:, None, :].expand(M * R, generator.n_points, z.shape[-1]).clone().requires_grad_(True)
         opt = torch.optim.Adam([zp], lr=cfg.lr * 0.3)
         for _ in range(cfg.per_point_iterations):
-            loss = chamfer_distance(generator(zp), target.repeat_interleave(R, dim=0))
+            loss = chamfer_distance(decode(zp), target.repeat_interleave(R, dim=0))
             opt.zero_grad(set_to_none=True)
             loss.sum().backward()
             opt.step()
