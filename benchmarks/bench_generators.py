@@ -15,16 +15,17 @@ import torch
 from shapespace.generators import SPGANGenerator, StyleSphereGenerator, available_defaults, load_generator
 
 
-def ms_per_shape(g, batch: int, repeats: int, grad: bool = False) -> float:
+def ms_per_shape(g, batch: int, repeats: int, grad: bool = False, subset: int = 0) -> float:
     z = g.sample_latent(batch, seed=0)
     if grad:
         z.requires_grad_(True)
+    kw = {"template_idx": torch.randperm(g.n_points)[:subset]} if subset else {}
     ctx = torch.enable_grad() if grad else torch.no_grad()
     with ctx:
-        g(z)  # warm-up
+        g(z, **kw)  # warm-up
         t = time.perf_counter()
         for _ in range(repeats):
-            y = g(z)
+            y = g(z, **kw)
             if grad:
                 y.square().sum().backward()
         dt = time.perf_counter() - t
@@ -40,12 +41,19 @@ def main() -> None:
     torch.set_num_threads(a.threads)
     default = load_generator("chair") if "chair" in available_defaults() else StyleSphereGenerator()
     spgan = SPGANGenerator().eval()
+    for p in list(default.parameters()) + list(spgan.parameters()):
+        p.requires_grad_(False)  # as in projection, geodesics and Phi: gradients w.r.t. z only
+    enc = getattr(default, "encoder", None)
+    n_default = sum(p.numel() for p in default.parameters()) - (sum(p.numel() for p in enc.parameters()) if enc else 0)
     rows = []
     base = ms_per_shape(spgan, 4, 1)
-    for name, g, b in [("stylesphere (default)", default.eval(), a.batch), ("spgan (baseline)", spgan, 4)]:
-        fwd = base if g is spgan else ms_per_shape(g, b, a.repeats)
-        bwd = ms_per_shape(g, b, 1 if g is spgan else a.repeats, grad=True)
-        rows.append((name, sum(p.numel() for p in g.parameters()), b, fwd, bwd))
+    for name, g, b, sub in [("stylesphere (default)", default.eval(), a.batch, 0),
+                            ("stylesphere, 512 points", default.eval(), a.batch, 512),
+                            ("spgan (baseline)", spgan, 4, 0)]:
+        fwd = base if g is spgan else ms_per_shape(g, b, a.repeats, subset=sub)
+        bwd = ms_per_shape(g, b, 1 if g is spgan else a.repeats, grad=True, subset=sub)
+        n = sum(p.numel() for p in g.parameters()) if g is spgan else n_default
+        rows.append((name, n, b, fwd, bwd))
     print(f"# generator forward, {platform.processor() or platform.machine()}, torch {torch.__version__}, "
           f"{a.threads} threads")
     print(f"{'generator':24s} {'params':>9s} {'batch':>5s} {'fwd ms/shape':>13s} {'fwd+bwd ms/shape':>17s} {'speed-up':>9s}")
