@@ -46,7 +46,7 @@ def built(meshes, G, tmp_path_factory):
     return out, build_landmarks(meshes, G, out, _quick(), generator_id="chair", progress=False)
 
 
-def test_stage_builds_a_sound_graph(built):
+def test_stage_builds_a_sound_graph(built, meshes):
     out, graph = built
     assert graph.latents.shape == (6, 128)
     assert (graph.fit < 0.03).all()  # unseen chairs of the training family fit closely
