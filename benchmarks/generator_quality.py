@@ -77,6 +77,16 @@ def evaluate(category: str, G, n: int, images: Path | None, pairs: int, per_poin
     # what the number is without any correspondence: each shape's labels in random order
     rng = np.random.default_rng(0)
     row["part_consistency_chance"] = part_consistency(np.stack([rng.permutation(r) for r in lab]))
+    if images is not None:
+        cols = template_colors(G.template.numpy())
+        cam = default_camera(category)
+        save_png(images / f"generator_{category}_samples.png",
+                 image_grid([render_points(p, cols, camera=cam, size=(220, 220)) for p in gen[:12].numpy()], ncols=6))
+        save_png(images / f"generator_{category}_fits.png", image_grid(
+            [render_points(p, cols, camera=cam, size=(220, 220)) for p in recon[:6].numpy()], ncols=6))
+    row["seconds"] = time.time() - t0
+    if pairs <= 0:
+        return row
     # latent geometry between training-shape latents (seeds 0.. are training shapes)
     train_shapes = [generate(category, k) for k in range(2 * pairs)]
     train = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 2048, seed=k)).float()
@@ -96,13 +106,6 @@ def evaluate(category: str, G, n: int, images: Path | None, pairs: int, per_poin
         G.latent_mode = mode
         row["geodesic_ratio_per_point_mean"] = float(geo.ratio.mean())
         row["geodesic_ratio_per_point_min"] = float(geo.ratio.min())
-    if images is not None:
-        cols = template_colors(G.template.numpy())
-        cam = default_camera(category)
-        save_png(images / f"generator_{category}_samples.png",
-                 image_grid([render_points(p, cols, camera=cam, size=(220, 220)) for p in gen[:12].numpy()], ncols=6))
-        save_png(images / f"generator_{category}_fits.png", image_grid(
-            [render_points(p, cols, camera=cam, size=(220, 220)) for p in recon[:6].numpy()], ncols=6))
     row["seconds"] = time.time() - t0
     return row
 
@@ -127,6 +130,7 @@ def main() -> None:
     ap.add_argument("--checkpoint", help="evaluate this file instead of the shipped default "
                                          "(one category, given by --categories)")
     ap.add_argument("--per-point", action="store_true", help="also geodesics in the per-point layout")
+    ap.add_argument("--no-real", action="store_true", help="skip the real-chair projection")
     a = ap.parse_args()
     torch.manual_seed(0)
     cats = a.categories.split(",")
@@ -136,7 +140,7 @@ def main() -> None:
     for c in cats:
         G = load_generator(a.checkpoint or c)
         results[c] = evaluate(c, G, a.n, a.images, a.pairs, a.per_point)
-        if REAL_CHAIRS.is_dir() and c == "chair":
+        if REAL_CHAIRS.is_dir() and c == "chair" and not a.no_real:
             results[c]["projection"] = real_chair_fit(G)
         print(c, json.dumps(results[c]), flush=True)  # each category as soon as it is done
     print(f"{'category':9s} {'MMD-CD x1e3':>11s} {'COV-CD %':>9s} {'1-NNA %':>8s} {'parts':>6s} "
@@ -144,8 +148,9 @@ def main() -> None:
     for c, r in results.items():
         fit = r.get("projection", {}).get("fit_mean")
         pp = r.get("geodesic_ratio_per_point_mean")
+        geo = r.get("geodesic_ratio_mean", float("nan"))
         print(f"{c:9s} {1e3 * r['mmd_cd']:11.3f} {100 * r['cov_cd']:9.1f} {100 * r['1nna_cd']:8.1f} "
-              f"{r['part_consistency']:6.3f} {r['part_consistency_chance']:8.3f} {r['geodesic_ratio_mean']:8.3f} "
+              f"{r['part_consistency']:6.3f} {r['part_consistency_chance']:8.3f} {geo:8.3f} "
               f"{'' if pp is None else f'{pp:7.3f}'} {'' if fit is None else f'{fit:9.4f}'}")
     if a.json:
         from shapespace.atomic import write_json

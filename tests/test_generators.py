@@ -103,6 +103,35 @@ def test_checkpoint_round_trip(gen, tmp_path):
     assert load_generator(path).n_points == gen.n_points
 
 
+def test_fitted_latent_prior_is_sampled_and_saved(gen, tmp_path):
+    C = gen.latent_dim
+    loc = torch.full((C,), 2.0)
+    tril = torch.diag(torch.full((C,), 0.5))
+    gen.set_latent_prior(loc, tril)
+    z = gen.sample_latent(4000, seed=1)
+    z = z if z.dim() == 2 else z[:, 0]
+    assert abs(z.mean().item() - 2.0) < 0.02 and abs(z.std().item() - 0.5) < 0.02
+    save_generator(gen, tmp_path / "g.pt")
+    back = load_checkpoint(tmp_path / "g.pt")
+    assert torch.equal(back.sample_latent(3, seed=5), gen.sample_latent(3, seed=5))
+    with pytest.raises(ValueError):
+        gen.set_latent_prior(loc[:-1], tril)
+
+
+def test_training_fits_the_prior_to_the_training_latents(tmp_path):
+    from shapespace.generators.encoder import PointEncoder
+    from shapespace.generators.train import fit_latent_prior
+
+    torch.manual_seed(0)
+    G = StyleSphereGenerator(StyleSphereConfig(**vars(SMALL_STYLE)))
+    E = PointEncoder(G.latent_dim)
+    pool = torch.rand(40, 300, 3)
+    fit_latent_prior(G, E, pool, points=256)
+    with torch.no_grad():
+        mu = E(pool[:, :256])[0]
+    torch.testing.assert_close(G.latent_loc, mu.mean(0), atol=1e-5, rtol=1e-4)
+
+
 def test_checkpoint_errors_name_the_file(tmp_path):
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"this is not a checkpoint")

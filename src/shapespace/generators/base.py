@@ -78,14 +78,34 @@ class SphereTemplateGenerator(nn.Module):
     def dtype(self) -> torch.dtype:
         return self.template.dtype
 
+    def set_latent_prior(self, loc: torch.Tensor, scale_tril: torch.Tensor) -> None:
+        """Sample from N(loc, L L^T) instead of N(0, latent_std^2): loc (C,), scale_tril (C, C)
+        lower-triangular. A VAE's training latents fill its N(0, I) prior unevenly; sampling
+        their fitted Gaussian instead gives samples like the training shapes. Saved with the
+        weights (buffers)."""
+        C = self.latent_dim
+        if tuple(loc.shape) != (C,) or tuple(scale_tril.shape) != (C, C):
+            raise ValueError(f"need loc ({C},) and scale_tril ({C}, {C})")
+        for name, t in (("latent_loc", loc), ("latent_scale_tril", scale_tril)):
+            t = t.detach().to(self.template.device, self.template.dtype)
+            if name in self._buffers:
+                self._buffers[name] = t
+            else:
+                self.register_buffer(name, t)
+
     def sample_latent(self, n: int, seed: int | None = None) -> torch.Tensor:
-        """(n, *latent_shape) latents from the training prior N(0, latent_std^2).
+        """(n, *latent_shape) latents from the generator's prior: N(0, latent_std^2), or the
+        Gaussian fitted to the training latents where one is set (``set_latent_prior``).
 
         In per-point mode one global draw is repeated over the points, as SP-GAN samples
         shapes; the matrix can then be edited point by point.
         """
         gen = torch.Generator().manual_seed(int(seed)) if seed is not None else None
-        z = torch.randn(n, self.latent_dim, generator=gen) * self.latent_std
+        z = torch.randn(n, self.latent_dim, generator=gen)
+        if "latent_loc" in self._buffers:
+            z = self.latent_loc.cpu() + z @ self.latent_scale_tril.cpu().T
+        else:
+            z = z * self.latent_std
         if self.latent_mode == "per_point":
             z = z[:, None, :].expand(n, self.n_points, self.latent_dim).contiguous()
         return z.to(device=self.device, dtype=self.dtype)

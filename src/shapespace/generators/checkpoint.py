@@ -89,6 +89,8 @@ def generator_from_payload(payload: dict, source: str | Path):
         cfg = cfg_cls(**json.loads(payload["config"]))
         state = payload["state_dict"]
         gen = cls(cfg, template=state["template"])
+        if "latent_loc" in state:
+            gen.set_latent_prior(state["latent_loc"], state["latent_scale_tril"])
         gen.load_state_dict(state, strict=True)
         if "encoder_state_dict" in payload:
             from shapespace.generators.encoder import PointEncoder

@@ -93,6 +93,19 @@ def build_point_pool(source: str | Path, n_shapes: int, pool_points: int, data_s
     return pool, [n for n, _, _ in meshes]
 
 
+def fit_latent_prior(G, encoder, pool: torch.Tensor, points: int = 2048, batch: int = 64,
+                     ridge: float = 1e-4) -> None:
+    """Fit N(mean, cov) to the encoder means of the (S, P, 3) training pool and make it the
+    generator's sampling prior (``set_latent_prior``); ``ridge`` keeps cov positive definite."""
+    encoder.eval()
+    with torch.no_grad():
+        mu = torch.cat([encoder(pool[i:i + batch, :points].to(G.device))[0].double()
+                        for i in range(0, pool.shape[0], batch)])
+    loc = mu.mean(0)
+    cov = torch.cov(mu.T) + ridge * torch.eye(mu.shape[1], dtype=mu.dtype, device=mu.device)
+    G.set_latent_prior(loc.float(), torch.linalg.cholesky(cov).float())
+
+
 def make_generator(cfg: TrainConfig):
     if cfg.architecture == "stylesphere":
         gcfg = StyleSphereConfig(**cfg.generator)
@@ -271,6 +284,8 @@ class Trainer:
 
     def save_final(self) -> None:
         self.G.eval()
+        if self.E is not None:  # sample like the training shapes, not from the unevenly filled N(0, I)
+            fit_latent_prior(self.G, self.E, self.pool)
         meta = dict(self.meta)
         meta.update({
             "objective": self.cfg.objective,
