@@ -45,6 +45,39 @@ def cmd_landmarks(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_select(args: argparse.Namespace) -> int:
+    from shapespace.generators import load_generator
+    from shapespace.meshes import load_meshes
+    from shapespace.projection import ProjectionConfig
+    from shapespace.selection import project_collection, select_landmarks, write_selection
+
+    meshes = load_meshes(args.collection, up=args.up, forward=args.forward)
+    names = [Path(m.source).name for m in meshes]
+    start = []
+    for s in args.start.split(","):
+        s = s.strip()
+        hits = [i for i, (n, m) in enumerate(zip(names, meshes)) if s in (n, m.name, m.source)]
+        if not hits:
+            raise InputError(s, f"start shape not found in {args.collection}")
+        start.append(hits[0])
+    G = load_generator(args.generator, device=_device(args.device))
+    pcfg = ProjectionConfig()
+    if args.iterations is not None:  # keep the coarse-to-fine schedule: three levels
+        pcfg.iterations, pcfg.double_every = args.iterations, max(1, args.iterations // 3)
+    if args.restarts is not None:
+        pcfg.restarts = args.restarts
+    col = project_collection(meshes, G, Path(args.out) / "cache", pcfg, generator_id=str(args.generator))
+    try:
+        chosen = select_landmarks(col["distances"], start, args.n, args.k, args.temperature, args.seed)
+    except ValueError as e:
+        raise InputError("select", str(e)) from None
+    settings = {"collection": str(args.collection), "start": args.start, "n": args.n, "k": args.k,
+                "temperature": args.temperature, "seed": args.seed, "generator": str(args.generator)}
+    mdir = write_selection(args.out, col, chosen, settings)
+    print(f"selected {len(chosen)} of {len(meshes)} meshes -> {mdir} (list in {Path(args.out) / 'selection.json'})")
+    return 0
+
+
 # -- shapes ----------------------------------------------------------------------------------
 
 
@@ -175,6 +208,22 @@ def build_parser() -> argparse.ArgumentParser:
     lm.add_argument("--paper", action="store_true", help="the paper's (slow) iteration counts")
     lm.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     lm.set_defaults(func=cmd_landmarks)
+
+    se = sub.add_parser("select", help="choose landmarks from a large collection (supplement A.8)")
+    se.add_argument("collection", help="a folder of meshes")
+    se.add_argument("--start", required=True, help="comma-separated file names of hand-picked start shapes")
+    se.add_argument("--n", type=int, default=50, help="landmarks to select (start shapes included)")
+    se.add_argument("--k", type=int, default=200, help="retrieve among the k nearest of an anchor")
+    se.add_argument("--temperature", type=float, default=1.0, help="softmax temperature gamma")
+    se.add_argument("--seed", type=int, default=0)
+    se.add_argument("--iterations", type=int, help="projection iterations (default 300)")
+    se.add_argument("--restarts", type=int, help="projection restarts (default 4)")
+    se.add_argument("--generator", default="chair")
+    se.add_argument("--out", required=True, help="output folder (its cache/ is resumed)")
+    se.add_argument("--up", choices=["y", "z"], default="y")
+    se.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z")
+    se.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    se.set_defaults(func=cmd_select)
 
     d = sub.add_parser("demo", help="run the main job on the embedded default")
     d.add_argument("--out", default="out/demo")
