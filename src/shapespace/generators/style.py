@@ -54,10 +54,12 @@ class _PointAdaIN(nn.Module):
             self.style.bias.zero_()
             self.style.bias[:channels] = 1.0
 
-    def forward(self, h: torch.Tensor, style: torch.Tensor) -> torch.Tensor:  # (B, N, W), (B, N, S)
-        # statistics in one pass over h; normalise and modulate in one fused multiply-add
-        mu = h.mean(dim=1, keepdim=True)
-        var = (h * h).mean(dim=1, keepdim=True) - mu * mu
+    def forward(self, h: torch.Tensor, style: torch.Tensor) -> torch.Tensor:  # (B, N, W) or (N, W), (B, N, S)
+        # statistics in one pass over h; normalise and modulate in one fused multiply-add. A
+        # 2-d h is shared by the whole batch: normalised once, broadcast in the multiply-add.
+        dim = h.dim() - 2
+        mu = h.mean(dim=dim, keepdim=True)
+        var = (h * h).mean(dim=dim, keepdim=True) - mu * mu
         rstd = torch.rsqrt(var.clamp_min(0.0) + 1e-5)
         gamma, beta = self.style(style).chunk(2, dim=-1)
         return torch.addcmul(beta, gamma, (h - mu) * rstd)
@@ -102,7 +104,7 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         if zs.dim() == 2:
             zs = zs[:, None, :]
         style = F.leaky_relu(self.head_2(F.leaky_relu(self.head_t(t)[None] + zs, slope)), slope)
-        h1 = self.adain1(F.leaky_relu(self.l1(e), slope)[None].expand(z.shape[0], -1, -1), style)
+        h1 = self.adain1(F.leaky_relu(self.l1(e), slope), style)  # the template part is shared
         h2 = self.adain2(F.leaky_relu(self.l2(h1), slope), style)
         # mean (not max) pooling: unbiased on a template subset, so training on subsets is sound
         g = self.global_mlp(h2.mean(dim=1))  # (B, G)
