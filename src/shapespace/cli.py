@@ -153,6 +153,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # -- parser ----------------------------------------------------------------------------------
 
 
+def _mesh_input_args(p: argparse.ArgumentParser) -> None:
+    """--up, --forward (how input meshes are oriented) and --device, shared by the subcommands."""
+    p.add_argument("--up", choices=["y", "z"], default="y", help="up axis of the input meshes")
+    p.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z",
+                   help="the way the input meshes face once y is up (turned to -z)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="shapespace",
@@ -191,22 +199,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int)
     t.add_argument("--checkpoint-every", type=int)
     t.add_argument("--config", help="JSON file of TrainConfig fields")
-    t.add_argument("--up", choices=["y", "z"], default="y", help="up axis of input meshes")
-    t.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z",
-                   help="the way input meshes face once y is up (turned to -z)")
     t.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
-    t.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    _mesh_input_args(t)
     t.set_defaults(func=cmd_train_generator)
 
     lm = sub.add_parser("landmarks", help="project meshes, embed them in 2D, geodesics on every edge")
     lm.add_argument("meshes", nargs="+", help="mesh files and/or folders (>= 4 meshes)")
     lm.add_argument("--generator", default="chair", help="a default name or a checkpoint file")
     lm.add_argument("--out", required=True, help="stage directory (resumed if it exists)")
-    lm.add_argument("--up", choices=["y", "z"], default="y", help="up axis of the meshes")
-    lm.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z",
-                    help="the way the meshes face once y is up")
     lm.add_argument("--paper", action="store_true", help="the paper's (slow) iteration counts")
-    lm.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    _mesh_input_args(lm)
     lm.set_defaults(func=cmd_landmarks)
 
     se = sub.add_parser("select", help="choose landmarks from a large collection (supplement A.8)")
@@ -220,9 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--restarts", type=int, help="projection restarts (default 4)")
     se.add_argument("--generator", default="chair")
     se.add_argument("--out", required=True, help="output folder (its cache/ is resumed)")
-    se.add_argument("--up", choices=["y", "z"], default="y")
-    se.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z")
-    se.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    _mesh_input_args(se)
     se.set_defaults(func=cmd_select)
 
     d = sub.add_parser("demo", help="run the main job on the embedded default")

@@ -23,15 +23,17 @@ from tqdm.auto import tqdm
 
 @dataclass
 class GeodesicConfig:
+    # CPU defaults: 8 -> 16 nodes in 200 steps (the paper: 8 -> 64 in 500); measured on the
+    # real chairs, see docs/landmarks.md
     init_nodes: int = 8
-    max_nodes: int = 32  # paper: 64
+    max_nodes: int = 16  # paper: 64
     subdivide_every: int = 100  # paper: 100
-    iterations: int = 400  # total; the last level runs until the end
+    iterations: int = 200  # total; the last level runs until the end
     lr: float = 0.01
     # template points decoded per iteration (a fresh random subset each time; 0: all). The
     # energy is a mean over points, so a subset estimates it at a fraction of the cost; the
     # returned energies always use every point.
-    template_points: int = 512
+    template_points: int = 256
     seed: int = 0
 
     @classmethod
