@@ -1,0 +1,89 @@
+"""Flow advection speed and accuracy: ours against scipy's RBFInterpolator, same run.
+
+A 180-step path of the shipped chair generator (straight latent line between the encoder
+latents of two procedural chairs, N = 2048 points) deforms a mesh of about 20k vertices (a
+subdivided procedural chair, or --mesh FILE). Prints steps per second for scipy (timed on
+--scipy-steps steps, with its agreement to our exact solve on those steps), our exact flow,
+and the fast settings, with each one's final-vertex error against the exact 180-step flow
+as a fraction of the bounding-box diagonal (target: 100 steps/s within 0.5%).
+
+    python benchmarks/bench_deform.py [--threads 2] [--mesh chair.obj]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+import trimesh
+
+from shapespace.deform import FlowConfig, advect, scipy_flow
+from shapespace.generators import load_generator
+from shapespace.geometry import sample_surface
+from shapespace.shapes import generate
+
+
+def test_mesh(target_vertices: int = 20000):
+    s = generate("chair", 1_000_007)
+    v, f = s.vertices, s.faces
+    while len(v) < target_vertices:
+        v, f = trimesh.remesh.subdivide(v, f)
+    return v, f
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=180)
+    ap.add_argument("--scipy-steps", type=int, default=6)
+    ap.add_argument("--mesh", help="a mesh file instead of the subdivided procedural chair")
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    if a.mesh:
+        from shapespace.meshes import load_mesh
+
+        m = load_mesh(a.mesh)
+        v, f = m.vertices, m.faces
+    else:
+        v, f = test_mesh()
+    G = load_generator("chair")
+    shapes = [generate("chair", 1_000_007), generate("chair", 1_000_011)]
+    pts = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 2048, seed=0)).float() for s in shapes])
+    with torch.no_grad():
+        z = G.encoder(pts)[0]
+        t = torch.linspace(0, 1, a.steps + 1)[:, None]
+        clouds = torch.cat([G(z[:1] * (1 - t[i:i + 32]) + z[1:] * t[i:i + 32]) for i in range(0, a.steps + 1, 32)])
+    clouds = clouds.double().numpy()
+    print(f"# flow advection: {len(v)} vertices, {clouds.shape[1]} cloud points, {a.steps} steps, "
+          f"smoothing 15, torch {torch.__version__}, {a.threads} threads")
+    k = a.scipy_steps
+    t0 = time.perf_counter()
+    ref_k = scipy_flow(v, clouds[:k + 1], smoothing=15.0)
+    scipy_rate = k / (time.perf_counter() - t0)
+    ours_k = advect(v, clouds[:k + 1], FlowConfig(smoothing=15.0), return_frames=False).numpy()
+    diag0 = np.linalg.norm(np.ptp(v, axis=0))
+    print(f"scipy RBFInterpolator: {scipy_rate:.2f} steps/s (timed on {k} steps); our exact solve differs "
+          f"from it by {np.abs(ours_k - ref_k).max() / diag0:.1e} of the diagonal on those steps")
+    t0 = time.perf_counter()
+    exact = advect(v, clouds, FlowConfig(smoothing=15.0), return_frames=False).numpy()
+    exact_rate = a.steps / (time.perf_counter() - t0)
+    diag = np.linalg.norm(np.ptp(exact, axis=0))
+    print(f"{'setting':44s} {'steps/s':>8s} {'x scipy':>8s} {'max error':>10s} {'mean error':>10s}")
+    print(f"{'exact (float64, 2048 centres)':44s} {exact_rate:8.1f} {exact_rate / scipy_rate:8.1f} "
+          f"{0.0:10.2e} {0.0:10.2e}")
+    for centres, group, dtype in [(2048, 1, "float32"), (512, 1, "float32"), (256, 1, "float32"),
+                                  (512, 4, "float32"), (256, 4, "float32"), (256, 6, "float32")]:
+        cfg = FlowConfig(smoothing=15.0, centres=0 if centres >= clouds.shape[1] else centres, group=group, dtype=dtype)
+        advect(v, clouds[:3], cfg, return_frames=False)  # warm-up
+        t0 = time.perf_counter()
+        out = advect(v, clouds, cfg, return_frames=False).numpy()
+        rate = a.steps / (time.perf_counter() - t0)
+        err = np.linalg.norm(out - exact, axis=1) / diag
+        name = f"{centres} centres, group {group}, {dtype}"
+        print(f"{name:44s} {rate:8.1f} {rate / scipy_rate:8.1f} {err.max():10.2e} {err.mean():10.2e}")
+
+
+if __name__ == "__main__":
+    main()

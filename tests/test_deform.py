@@ -1,0 +1,71 @@
+"""Flow advection: our thin-plate spline is scipy's, and the flow carries a mesh along a path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.interpolate import RBFInterpolator
+
+from shapespace.deform import FlowConfig, advect, scipy_flow, tps_eval, tps_fit
+
+
+@pytest.mark.parametrize("smoothing", [0.0, 0.5, 15.0])
+def test_tps_matches_scipy_rbf_interpolator(smoothing):
+    rng = np.random.default_rng(0)
+    c = rng.uniform(-0.5, 0.5, (60, 3))
+    f = np.stack([np.sin(3 * c[:, 0]), c[:, 1] * c[:, 2], np.cos(2 * c[:, 2])], 1)
+    x = rng.uniform(-0.6, 0.6, (200, 3))
+    ref = RBFInterpolator(c, f, kernel="thin_plate_spline", smoothing=smoothing, degree=1)(x)
+    ours = tps_eval(tps_fit(c, f, smoothing), x).numpy()
+    np.testing.assert_allclose(ours, ref, atol=1e-9, rtol=1e-7)
+    if smoothing == 0.0:  # interpolation reproduces the data at the centres
+        np.testing.assert_allclose(tps_eval(tps_fit(c, f), c).numpy(), f, atol=1e-8)
+
+
+def _path(T=30, N=400, seed=1):
+    """Corresponding clouds: a sphere sample stretched and bent over T steps."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(N, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True) * 2
+    out = []
+    for t in np.linspace(0, 1, T + 1):
+        q = p.copy()
+        q[:, 0] *= 1 + 0.6 * t
+        q[:, 1] += 0.3 * t * q[:, 0] ** 2
+        out.append(q)
+    return np.stack(out)
+
+
+def test_flow_matches_scipy_and_moves_the_mesh_with_the_clouds():
+    clouds = _path()
+    rng = np.random.default_rng(2)
+    verts = rng.normal(size=(300, 3))
+    verts *= 0.45 / np.linalg.norm(verts, axis=1, keepdims=True)  # a mesh just inside the cloud
+    ref = scipy_flow(verts, clouds, smoothing=0.01)
+    frames = advect(verts, clouds, FlowConfig(smoothing=0.01))
+    assert frames.shape == (31, 300, 3)
+    np.testing.assert_allclose(frames[0].numpy(), verts)
+    np.testing.assert_allclose(frames[-1].numpy(), ref, atol=1e-8)
+    # the vertices followed the stretch: x grew by about the clouds' factor 1.6
+    ratio = np.ptp(frames[-1][:, 0].numpy()) / np.ptp(verts[:, 0])
+    assert 1.45 < ratio < 1.75
+
+
+def test_fast_settings_stay_close_to_the_exact_flow():
+    clouds = _path(T=60, N=800)
+    verts = _path(T=0, N=2000, seed=3)[0] * 0.9
+    exact = advect(verts, clouds, FlowConfig(smoothing=15.0), return_frames=False).numpy()
+    fast = advect(verts, clouds, FlowConfig(smoothing=15.0, centres=200, group=6, dtype="float32"),
+                  return_frames=False).numpy()
+    diag = np.linalg.norm(np.ptp(exact, axis=0))
+    assert np.abs(fast - exact).max() < 0.005 * diag
+    frames = advect(verts, clouds, FlowConfig(smoothing=1.0, group=6))
+    assert frames.shape[0] == 61  # in-between frames are filled in
+
+
+def test_bad_shapes_are_rejected():
+    with pytest.raises(ValueError):
+        advect(np.zeros((5, 2)), np.zeros((3, 10, 3)))
+    with pytest.raises(ValueError):
+        tps_fit(np.zeros((5, 3)), np.zeros((4, 3)))
