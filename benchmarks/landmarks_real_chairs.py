@@ -99,7 +99,7 @@ def main() -> None:
             labels += [m.name[:22], f"fit {f:.4f}"]
         save_png(a.images / "landmarks_chairs_projections.png", image_grid(tiles, ncols=8, labels=labels))
         save_png(a.images / "landmarks_chairs_embedding.png",
-                 draw_embedding(graph.embedding.positions, graph.embedding.triangles, [m.name[:10] for m in meshes]))
+                 draw_embedding(graph.embedding.positions, graph.embedding.triangles, [m.name.replace("Chair", "") for m in meshes]))
     if a.json:
         from shapespace.atomic import write_json
 
