@@ -1,8 +1,8 @@
 """Flow advection speed and accuracy: ours against scipy's RBFInterpolator, same run.
 
 A 180-step path of the shipped chair generator (straight latent line between the encoder
-latents of two procedural chairs, N = 2048 points) deforms a mesh of about 20k vertices (a
-subdivided procedural chair, or --mesh FILE). Prints steps per second for scipy (timed on
+latents of two procedural chairs, N = 2048 points) deforms a mesh of 20 960 vertices (the
+first chair, subdivided twice; or --mesh FILE). Prints steps per second for scipy (timed on
 --scipy-steps steps, with its agreement to our exact solve on those steps), our exact flow,
 and the fast settings, with each one's final-vertex error against the exact 180-step flow
 as a fraction of the bounding-box diagonal (target: 100 steps/s within 0.5%).
@@ -25,10 +25,11 @@ from shapespace.geometry import sample_surface
 from shapespace.shapes import generate
 
 
-def test_mesh(target_vertices: int = 20000):
-    s = generate("chair", 1_000_007)
+def test_mesh():
+    """A held-out procedural chair (1340 vertices) subdivided twice: 20 960 vertices."""
+    s = generate("chair", 1_000_003)
     v, f = s.vertices, s.faces
-    while len(v) < target_vertices:
+    for _ in range(2):
         v, f = trimesh.remesh.subdivide(v, f)
     return v, f
 
@@ -49,7 +50,7 @@ def main() -> None:
     else:
         v, f = test_mesh()
     G = load_generator("chair")
-    shapes = [generate("chair", 1_000_007), generate("chair", 1_000_011)]
+    shapes = [generate("chair", 1_000_003), generate("chair", 1_000_011)]
     pts = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 2048, seed=0)).float() for s in shapes])
     with torch.no_grad():
         z = G.encoder(pts)[0]
@@ -73,8 +74,9 @@ def main() -> None:
     print(f"{'setting':44s} {'steps/s':>8s} {'x scipy':>8s} {'max error':>10s} {'mean error':>10s}")
     print(f"{'exact (float64, 2048 centres)':44s} {exact_rate:8.1f} {exact_rate / scipy_rate:8.1f} "
           f"{0.0:10.2e} {0.0:10.2e}")
-    for centres, group, dtype in [(2048, 1, "float32"), (512, 1, "float32"), (256, 1, "float32"),
-                                  (512, 4, "float32"), (256, 4, "float32"), (256, 6, "float32")]:
+    for centres, group, dtype in [(2048, 1, "float32"), (2048, 6, "float32"), (512, 1, "float32"),
+                                  (256, 1, "float32"), (256, 6, "float32"), (128, 6, "float32"),
+                                  (256, 12, "float32")]:
         cfg = FlowConfig(smoothing=15.0, centres=0 if centres >= clouds.shape[1] else centres, group=group, dtype=dtype)
         advect(v, clouds[:3], cfg, return_frames=False)  # warm-up
         t0 = time.perf_counter()

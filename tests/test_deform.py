@@ -69,3 +69,21 @@ def test_bad_shapes_are_rejected():
         advect(np.zeros((5, 2)), np.zeros((3, 10, 3)))
     with pytest.raises(ValueError):
         tps_fit(np.zeros((5, 3)), np.zeros((4, 3)))
+
+
+def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centres():
+    from shapespace.deform import tps_fit_subset
+
+    rng = np.random.default_rng(5)
+    p = torch.tensor(rng.uniform(-0.5, 0.5, (80, 3)))
+    f = torch.tensor(np.stack([np.sin(3 * p[:, 0]), p[:, 1] ** 2, p[:, 2]], 1))
+    x = torch.tensor(rng.uniform(-0.5, 0.5, (50, 3)))
+    exact = tps_eval(tps_fit(p, f, 2.0), x)
+    w, a = tps_fit_subset(p, p, f, 2.0)
+    from shapespace.deform import TPS
+
+    torch.testing.assert_close(TPS(p, w, a)(x), exact, atol=1e-6, rtol=1e-5)
+    # fewer centres: still close to the exact spline, since every value is fitted
+    idx = torch.arange(0, 80, 2)
+    w, a = tps_fit_subset(p[idx], p, f, 2.0)
+    assert (TPS(p[idx], w, a)(x) - exact).abs().max() < 0.05 * (exact.abs().max())

@@ -11,8 +11,9 @@ computes (a test checks it).
 Speed. The exact flow costs, per step, one dense (N+4)-system solve and an (V x N) kernel
 evaluation. ``FlowConfig`` has two approximations, measured in ``benchmarks/bench_deform.py``:
 
-- ``centres``: fit each step's spline on a farthest-point subset of the N cloud points
-  (the smoothing spline is smooth at the scale of the cloud, so a few hundred centres carry it);
+- ``centres``: centre each step's spline on a farthest-point subset of the N cloud points,
+  still fitted to all N displacements (``tps_fit_subset``): the smoothing spline is smooth at
+  the scale of the cloud, so a few hundred centres carry it;
 - ``group``: integrate on every g-th cloud: steps t..t+g-1 share the centres of step t (the
   cloud moves little in g steps), and since a fit is linear in its values their g splines sum
   to one spline of S_{t+g} - S_t, fitted and evaluated once: an Euler step g times longer.
@@ -82,6 +83,34 @@ def tps_fit_many(centres: torch.Tensor, values: torch.Tensor, smoothing: float) 
     return sol[:M], sol[M:]
 
 
+def tps_fit_subset(centres: torch.Tensor, points: torch.Tensor, values: torch.Tensor,
+                   smoothing: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The smoothing TPS of (N, D) values at (N, 3) points, restricted to M < N centres (M, 3).
+
+    Minimises the exact fit's objective, sum_i |values_i - s(points_i)|^2 + smoothing * w^T A w
+    with P_c^T w = 0, over splines centred on the subset only (a regression spline): all N
+    values still count, so it stays close to the exact spline. Solved in float64 (the normal
+    equations square the condition number); returns weights (M, D), affine (4, D).
+    """
+    M = centres.shape[0]
+    c64, p64, v64 = centres.double(), points.double(), values.double()
+    K = tps_kernel(p64, c64)  # (N, M)
+    Pn, Pc = _poly(p64), _poly(c64)
+    n = M + 8
+    lhs = torch.zeros(n, n, dtype=torch.float64, device=centres.device)
+    lhs[:M, :M] = K.T @ K + smoothing * tps_kernel(c64, c64)
+    lhs[:M, M:M + 4] = K.T @ Pn
+    lhs[M:M + 4, :M] = Pn.T @ K
+    lhs[M:M + 4, M:M + 4] = Pn.T @ Pn
+    lhs[:M, M + 4:] = Pc
+    lhs[M + 4:, :M] = Pc.T
+    rhs = torch.zeros(n, values.shape[1], dtype=torch.float64, device=centres.device)
+    rhs[:M] = K.T @ v64
+    rhs[M:M + 4] = Pn.T @ v64
+    sol = torch.linalg.solve(lhs, rhs)
+    return sol[:M].to(centres.dtype), sol[M:M + 4].to(centres.dtype)
+
+
 def tps_fit(centres, values, smoothing: float = 0.0) -> TPS:
     """Fit a smoothing thin-plate spline: centres (M, 3), values (M, D) (numpy or torch)."""
     c = torch.as_tensor(centres)
@@ -125,15 +154,16 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
     if 0 < cfg.centres < N:
         # one subset for the whole path: the points correspond, so it stays well spread
         idx = farthest_point_sampling(S[0].float(), cfg.centres, start=0).to(dev)
-    # smoothing trades the data term (a sum over centres) against the bending energy: with M of
-    # the N points as centres, lambda * M / N keeps the balance of the exact fit
-    lam = cfg.smoothing * (len(idx) / N if idx is not None else 1.0)
     frames = [v.clone()] if return_frames else None
     for t in tqdm(range(0, T, g), desc="deforming", disable=not progress, leave=False):
         e = min(t + g, T)
-        c = S[t] if idx is None else S[t, idx]
-        disp = (S[e] - S[t]) if idx is None else (S[e, idx] - S[t, idx])  # the g steps' flows summed
-        w, a = tps_fit_many(c, disp, lam)
+        disp = S[e] - S[t]  # the g steps' flows summed
+        if idx is None:
+            c = S[t]
+            w, a = tps_fit_many(c, disp, cfg.smoothing)
+        else:
+            c = S[t, idx]
+            w, a = tps_fit_subset(c, S[t], disp, cfg.smoothing)
         step = tps_eval(TPS(c, w, a), v)
         if return_frames:
             for j in range(1, e - t + 1):  # in-between frames: linear along the grouped step
