@@ -75,8 +75,9 @@ def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centres():
     from shapespace.deform import tps_fit_subset
 
     rng = np.random.default_rng(5)
-    p = torch.tensor(rng.uniform(-0.5, 0.5, (80, 3)))
-    f = torch.tensor(np.stack([np.sin(3 * p[:, 0]), p[:, 1] ** 2, p[:, 2]], 1))
+    pn = rng.uniform(-0.5, 0.5, (80, 3))
+    p = torch.tensor(pn)
+    f = torch.tensor(np.stack([np.sin(3 * pn[:, 0]), pn[:, 1] ** 2, pn[:, 2]], 1))
     x = torch.tensor(rng.uniform(-0.5, 0.5, (50, 3)))
     exact = tps_eval(tps_fit(p, f, 2.0), x)
     w, a = tps_fit_subset(p, p, f, 2.0)
