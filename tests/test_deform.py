@@ -43,7 +43,7 @@ def test_flow_matches_scipy_and_moves_the_mesh_with_the_clouds():
     verts = rng.normal(size=(300, 3))
     verts *= 0.45 / np.linalg.norm(verts, axis=1, keepdims=True)  # a mesh just inside the cloud
     ref = scipy_flow(verts, clouds, smoothing=0.01)
-    frames = advect(verts, clouds, FlowConfig(smoothing=0.01))
+    frames = advect(verts, clouds, FlowConfig.exact(smoothing=0.01))
     assert frames.shape == (31, 300, 3)
     np.testing.assert_allclose(frames[0].numpy(), verts)
     np.testing.assert_allclose(frames[-1].numpy(), ref, atol=1e-8)
@@ -55,9 +55,8 @@ def test_flow_matches_scipy_and_moves_the_mesh_with_the_clouds():
 def test_fast_settings_stay_close_to_the_exact_flow():
     clouds = _path(T=60, N=800)
     verts = _path(T=0, N=2000, seed=3)[0] * 0.9
-    exact = advect(verts, clouds, FlowConfig(smoothing=15.0), return_frames=False).numpy()
-    fast = advect(verts, clouds, FlowConfig(smoothing=15.0, centres=200, group=6, dtype="float32"),
-                  return_frames=False).numpy()
+    exact = advect(verts, clouds, FlowConfig.exact(), return_frames=False).numpy()
+    fast = advect(verts, clouds, FlowConfig(), return_frames=False).numpy()  # the fast defaults
     diag = np.linalg.norm(np.ptp(exact, axis=0))
     assert np.abs(fast - exact).max() < 0.005 * diag
     frames = advect(verts, clouds, FlowConfig(smoothing=1.0, group=6))
