@@ -264,12 +264,8 @@ def _four_legs(p: ChairParams, profile: np.ndarray) -> list[Part]:
     parts: list[Part] = []
     for (tx, tz), (fx, fz) in zip(tops, feet):
         a, b = np.array([fx, 0.0, fz]), np.array([tx, top_y, tz])
-        if p.leg_profile == "square":
-            parts.append(P.beam(a, b, lt * 0.8, lt * 0.8, up=(0.0, 0.0, 1.0), end_scale=1.25, radius=0.2 * lt))
-        elif p.leg_profile == "round":
-            parts.append(P.cylinder(a, b, lt / 2, 20))
-        else:
-            parts.append(P.frustum(a, b, 0.3 * lt, 0.55 * lt, 20))
+        parts.append(P.leg(a, b, p.leg_profile, lt, square=0.8, flare=1.25, round_edge=0.2,
+                           taper=(0.3, 0.55), segments=20))
     if p.stretchers != "none":
 
         def at(i: int) -> np.ndarray:  # point on leg i's axis at stretcher height

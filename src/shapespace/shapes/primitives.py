@@ -363,3 +363,16 @@ def lifting_surface(sections: list[tuple[np.ndarray, float]], chord_dir, thickne
     td = _unit(np.asarray(thickness_dir, float))
     rings = [np.asarray(le, float) + chord * (foil[:, :1] * cd + foil[:, 1:] * td) for le, chord in sections]
     return loft(np.stack(rings))
+
+
+def leg(foot, top, profile: str, thickness: float, *, square: float, flare: float, round_edge: float,
+        taper: tuple[float, float], segments: int) -> Part:
+    """A furniture leg from foot to top: ``profile`` "square" (a beam ``square * thickness``
+    wide, ``flare`` times wider at the top, edges rounded by ``round_edge * thickness``),
+    "round" (a cylinder) or tapered (a frustum of radii ``taper * thickness``, foot to top)."""
+    if profile == "square":
+        w = square * thickness
+        return beam(foot, top, w, w, up=(0.0, 0.0, 1.0), end_scale=flare, radius=round_edge * thickness)
+    if profile == "round":
+        return cylinder(foot, top, thickness / 2, segments)
+    return frustum(foot, top, taper[0] * thickness, taper[1] * thickness, segments)

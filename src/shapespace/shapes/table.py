@@ -154,12 +154,8 @@ def _legs(p: TableParams, under: float, keep=(0, 1, 2, 3)) -> list[Part]:
     parts: list[Part] = []
     for i in keep:
         a, b = np.array([feet[i, 0], 0.0, feet[i, 1]]), np.array([tops[i, 0], y_top, tops[i, 1]])
-        if p.leg_profile == "square":
-            parts.append(P.beam(a, b, lt * 0.85, lt * 0.85, up=(0.0, 0.0, 1.0), end_scale=1.15, radius=0.15 * lt))
-        elif p.leg_profile == "round":
-            parts.append(P.cylinder(a, b, lt / 2, 24))
-        else:
-            parts.append(P.frustum(a, b, 0.28 * lt, 0.5 * lt, 24))
+        parts.append(P.leg(a, b, p.leg_profile, lt, square=0.85, flare=1.15, round_edge=0.15,
+                           taper=(0.28, 0.5), segments=24))
     if p.apron and len(keep) == 4:
         ah, t = p.apron_height, 0.02
         for i, j in ((0, 1), (1, 2), (2, 3), (3, 0)):
