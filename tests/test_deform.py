@@ -87,3 +87,40 @@ def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centres():
     idx = torch.arange(0, 80, 2)
     w, a = tps_fit_subset(p[idx], p, f, 2.0)
     assert (TPS(p[idx], w, a)(x) - exact).abs().max() < 0.05 * (exact.abs().max())
+
+
+def test_deform_command_moves_a_chair_towards_another(tmp_path):
+    """End to end: project two chairs, geodesic, flow; frames in the file's own frame."""
+    import subprocess
+    import sys
+
+    from shapespace.geometry import chamfer_distance, sample_surface
+    from shapespace.meshes import load_mesh, save_mesh
+    from shapespace.shapes import generate
+
+    a, b = generate("chair", 4_000_000), generate("chair", 4_000_004)
+    # source written at another scale and offset: frames must come back in that frame
+    save_mesh(tmp_path / "a.obj", a.vertices * 3.0 + 5.0, a.faces)
+    save_mesh(tmp_path / "b.obj", b.vertices, b.faces)
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "shapespace", "deform", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
+                        "--out", str(out), "--steps", "24", "--every", "12", "--iterations", "30", "--restarts", "1",
+                        "--category", "chair"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["frame_0000.obj", "frame_0012.obj", "frame_0024.obj"]
+    assert (out / "filmstrip.png").stat().st_size > 1000
+    first = load_mesh(out / "frames" / "frame_0000.obj")
+    np.testing.assert_allclose(first.original_vertices(), load_mesh(tmp_path / "a.obj").original_vertices(), atol=1e-4)
+    with np.load(out / "deformation.npz") as d:
+        frames, faces, clouds = d["frames"], d["faces"], d["clouds"]
+    assert frames.shape == (25, len(first.vertices), 3)
+
+    def cd(v, q):
+        p = torch.tensor(sample_surface(v, faces, 2048, seed=0)).float()
+        return chamfer_distance(p, torch.as_tensor(q).float()).item()
+
+    target = sample_surface(b.vertices, b.faces, 2048, seed=1)
+    # the mesh followed the generator's path to its end, and so came closer to the target
+    # (which it cannot reach exactly: its parts stay its own)
+    assert cd(frames[-1], clouds[-1]) < 0.8 * cd(frames[0], clouds[-1])
+    assert cd(frames[-1], target) < 0.95 * cd(frames[0], target)

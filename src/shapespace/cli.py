@@ -48,7 +48,6 @@ def cmd_landmarks(args: argparse.Namespace) -> int:
 def cmd_select(args: argparse.Namespace) -> int:
     from shapespace.generators import load_generator
     from shapespace.meshes import load_meshes
-    from shapespace.projection import ProjectionConfig
     from shapespace.selection import project_collection, select_landmarks, write_selection
 
     meshes = load_meshes(args.collection, up=args.up, forward=args.forward)
@@ -61,12 +60,8 @@ def cmd_select(args: argparse.Namespace) -> int:
             raise InputError(s, f"start shape not found in {args.collection}")
         start.append(hits[0])
     G = load_generator(args.generator, device=_device(args.device))
-    pcfg = ProjectionConfig()
-    if args.iterations is not None:  # keep the coarse-to-fine schedule: three levels
-        pcfg.iterations, pcfg.double_every = args.iterations, max(1, args.iterations // 3)
-    if args.restarts is not None:
-        pcfg.restarts = args.restarts
-    col = project_collection(meshes, G, Path(args.out) / "cache", pcfg, generator_id=str(args.generator))
+    col = project_collection(meshes, G, Path(args.out) / "cache", _projection_config(args),
+                             generator_id=str(args.generator))
     try:
         chosen = select_landmarks(col["distances"], start, args.n, args.k, args.temperature, args.seed)
     except ValueError as e:
@@ -75,6 +70,43 @@ def cmd_select(args: argparse.Namespace) -> int:
                 "temperature": args.temperature, "seed": args.seed, "generator": str(args.generator)}
     mdir = write_selection(args.out, col, chosen, settings)
     print(f"selected {len(chosen)} of {len(meshes)} meshes -> {mdir} (list in {Path(args.out) / 'selection.json'})")
+    return 0
+
+
+def cmd_deform(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from shapespace.atomic import write_npz
+    from shapespace.deform import deform_between
+    from shapespace.generators import load_generator
+    from shapespace.meshes import load_mesh, save_mesh
+    from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
+
+    if args.steps < 1:
+        raise InputError("--steps", "must be at least 1")
+    a = load_mesh(args.source, up=args.up, forward=args.forward)
+    b = load_mesh(args.target, up=args.up, forward=args.forward)
+    G = load_generator(args.generator, device=_device(args.device))
+    d = deform_between(a, b, G, steps=args.steps, projection=_projection_config(args))
+    out = Path(args.out)
+    frames = d.original_frames()
+    every = max(1, args.every)
+    written = 0
+    for t in range(0, len(frames), every):
+        save_mesh(out / "frames" / f"frame_{t:04d}.{args.format}", frames[t], d.faces)
+        written += 1
+    write_npz(out / "deformation.npz", frames=d.frames.numpy(), faces=d.faces, latent_path=d.path.numpy(),
+              clouds=d.clouds.numpy().astype(np.float32))
+    # filmstrip in the working frame: the chosen frames side by side, then the target
+    pick = np.linspace(0, len(frames) - 1, args.filmstrip).round().astype(int)
+    cam = default_camera(args.category) if args.category else fit_camera(d.frames.numpy().reshape(-1, 3))
+    tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=cam, size=(240, 240)) for t in pick]
+    tiles.append(render_mesh(b.vertices, b.faces, camera=cam, size=(240, 240)))
+    labels = [f"t={t / (len(frames) - 1):.2f}" for t in pick] + ["target"]
+    save_png(out / "filmstrip.png", filmstrip(tiles, labels))
+    print(f"deformed {Path(args.source).name} towards {Path(args.target).name} in {args.steps} steps: "
+          f"{written} {args.format.upper()} frames in {out / 'frames'}, {out / 'filmstrip.png'}, "
+          f"{out / 'deformation.npz'}")
     return 0
 
 
@@ -153,6 +185,27 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # -- parser ----------------------------------------------------------------------------------
 
 
+def _projection_config(args: argparse.Namespace):
+    """ProjectionConfig with --iterations / --restarts applied (schedule kept at three levels)."""
+    from shapespace.projection import ProjectionConfig
+
+    cfg = ProjectionConfig()
+    if args.iterations is not None:
+        if args.iterations < 1:
+            raise InputError("--iterations", "must be at least 1")
+        cfg.iterations, cfg.double_every = args.iterations, max(1, args.iterations // 3)
+    if args.restarts is not None:
+        if args.restarts < 1:
+            raise InputError("--restarts", "must be at least 1")
+        cfg.restarts = args.restarts
+    return cfg
+
+
+def _projection_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--iterations", type=int, help="projection iterations (default 300)")
+    p.add_argument("--restarts", type=int, help="projection restarts (default 4)")
+
+
 def _mesh_input_args(p: argparse.ArgumentParser) -> None:
     """--up, --forward (how input meshes are oriented) and --device, shared by the subcommands."""
     p.add_argument("--up", choices=["y", "z"], default="y", help="up axis of the input meshes")
@@ -218,12 +271,25 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--k", type=int, default=200, help="retrieve among the k nearest of an anchor")
     se.add_argument("--temperature", type=float, default=1.0, help="softmax temperature gamma")
     se.add_argument("--seed", type=int, default=0)
-    se.add_argument("--iterations", type=int, help="projection iterations (default 300)")
-    se.add_argument("--restarts", type=int, help="projection restarts (default 4)")
+    _projection_args(se)
     se.add_argument("--generator", default="chair")
     se.add_argument("--out", required=True, help="output folder (its cache/ is resumed)")
     _mesh_input_args(se)
     se.set_defaults(func=cmd_select)
+
+    df = sub.add_parser("deform", help="deform a mesh towards another along their latent geodesic")
+    df.add_argument("source", help="the mesh to deform")
+    df.add_argument("target", help="the mesh it deforms towards")
+    df.add_argument("--generator", default="chair")
+    df.add_argument("--out", required=True, help="output folder")
+    df.add_argument("--steps", type=int, default=180)
+    df.add_argument("--every", type=int, default=10, help="write every k-th frame")
+    df.add_argument("--format", choices=["obj", "ply", "off", "stl", "glb"], default="obj")
+    df.add_argument("--filmstrip", type=int, default=6, help="frames in the filmstrip")
+    df.add_argument("--category", choices=["chair", "table", "airplane"], help="camera preset")
+    _projection_args(df)
+    _mesh_input_args(df)
+    df.set_defaults(func=cmd_deform)
 
     d = sub.add_parser("demo", help="run the main job on the embedded default")
     d.add_argument("--out", default="out/demo")

@@ -193,3 +193,48 @@ def scipy_flow(vertices: np.ndarray, clouds: np.ndarray, smoothing: float = 15.0
                             smoothing=smoothing, degree=1)
         v = v + f(v)
     return v
+
+
+def path_clouds(generator, nodes: torch.Tensor, steps: int, chunk: int = 32) -> torch.Tensor:
+    """Decode a latent polyline (K+1, *latent_shape), resampled to ``steps`` + 1 evenly spaced
+    parameter values, into corresponding clouds (steps+1, N, 3)."""
+    from shapespace.geodesics import resample_polyline
+
+    z = resample_polyline(nodes[None], steps + 1)[0].to(generator.device)
+    with torch.no_grad():
+        return torch.cat([generator(z[i:i + chunk]) for i in range(0, len(z), chunk)]).cpu()
+
+
+@dataclass
+class Deformation:
+    """A mesh deformed along a latent path: frames (T+1, V, 3) in the working frame, faces
+    (F, 3), clouds (T+1, N, 3), the latent path nodes (K+1, *latent_shape), the mesh."""
+
+    frames: torch.Tensor
+    faces: np.ndarray
+    clouds: torch.Tensor
+    path: torch.Tensor
+    mesh: object
+
+    def original_frames(self) -> np.ndarray:
+        """(T+1, V, 3) frames in the mesh file's own coordinate frame."""
+        return np.stack([self.mesh.normalization.invert(f.numpy()) for f in self.frames])
+
+
+def deform_between(mesh_a, mesh_b, generator, steps: int = 180, flow: FlowConfig | None = None,
+                   projection=None, geodesic=None, progress: bool = True) -> Deformation:
+    """Deform ``mesh_a`` towards ``mesh_b`` (``Mesh`` objects, working frame) along the latent
+    geodesic between their projections; frame 0 is mesh_a as loaded."""
+    from shapespace.geodesics import optimize_geodesics
+    from shapespace.projection import project
+
+    for p in generator.parameters():
+        p.requires_grad_(False)
+    res = project(generator, [(mesh_a.vertices, mesh_a.faces), (mesh_b.vertices, mesh_b.faces)], projection,
+                  progress=progress)
+    z = res.latents.to(generator.device)
+    geo = optimize_geodesics(generator, z[:1], z[1:], geodesic, progress=progress)
+    path = geo.nodes[0].cpu()
+    clouds = path_clouds(generator, path, steps)
+    frames = advect(mesh_a.vertices, clouds, flow, progress=progress)
+    return Deformation(frames.float(), mesh_a.faces, clouds, path, mesh_a)
