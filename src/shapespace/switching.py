@@ -1,0 +1,102 @@
+"""Switch points and boundary remapping (paper section 5.2, supplement A.5).
+
+Along a Delaunay edge (i, j) the space shows landmark i's mesh near i and j's near j. The
+switch point t* in [0.35, 0.65] is where the change is least visible: deform M_i along the
+edge's geodesic towards j and M_j along it back towards i, and take the t where the Chamfer
+distance between the two deforming meshes is smallest. The edge's polyline is then
+reparametrised (dilated piecewise-linearly) so that t* lands at t = 0.5; with every edge
+remapped, the Voronoi boundaries of the landmarks are exactly where the shown mesh switches.
+
+The deforming meshes are represented by area-weighted surface samples of each mesh carried
+by the same flow as its vertices (the flow is a field, so this equals sampling the deformed
+mesh up to the sampling noise, and costs no remeshing).
+
+Shapes: K+1 polyline nodes, N generator points, P surface samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from shapespace.deform import FlowConfig, advect, path_clouds
+from shapespace.geodesics import resample_polyline
+from shapespace.geometry import chamfer_distance, sample_surface
+
+
+@dataclass
+class SwitchConfig:
+    steps: int = 120  # flow steps along the whole edge
+    t_min: float = 0.35
+    t_max: float = 0.65
+    samples: int = 2048  # surface samples per mesh for the Chamfer distance
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    seed: int = 0
+
+
+@dataclass
+class SwitchPoint:
+    """t_star; chamfer at t_star and at 0.5; the curve (t values, Chamfer) over the range."""
+
+    t_star: float
+    d_star: float
+    d_half: float
+    t: np.ndarray
+    d: np.ndarray
+
+
+def remap_polyline(nodes: torch.Tensor, t_star: float, n_nodes: int | None = None) -> torch.Tensor:
+    """(K+1, *S) polyline -> the same curve reparametrised so parameter 0.5 is at t_star:
+    s in [0, 0.5] maps to [0, t_star] and [0.5, 1] to [t_star, 1], linearly."""
+    K1 = nodes.shape[0]
+    n = n_nodes or K1
+    s = torch.linspace(0, 1, n, dtype=torch.float64)
+    u = torch.where(s <= 0.5, 2 * s * t_star, t_star + (s - 0.5) * 2 * (1 - t_star))
+    x = u * (K1 - 1)
+    i0 = x.floor().long().clamp(max=K1 - 2)
+    w = (x - i0.double()).to(nodes.dtype).view(n, *([1] * (nodes.dim() - 1)))
+    return nodes[i0] * (1 - w) + nodes[i0 + 1] * w
+
+
+def switch_point(mesh_i, mesh_j, nodes: torch.Tensor, generator, config: SwitchConfig | None = None,
+                 clouds: torch.Tensor | None = None) -> SwitchPoint:
+    """The switch point of the edge from mesh_i to mesh_j (``Mesh``, working frame) along the
+    latent polyline ``nodes`` (K+1, *latent_shape) from z_i to z_j."""
+    cfg = config or SwitchConfig()
+    if clouds is None:
+        clouds = path_clouds(generator, nodes, cfg.steps)
+    T = clouds.shape[0] - 1
+    pi = sample_surface(mesh_i.vertices, mesh_i.faces, cfg.samples, seed=cfg.seed)
+    pj = sample_surface(mesh_j.vertices, mesh_j.faces, cfg.samples, seed=cfg.seed + 1)
+    fwd = advect(pi, clouds, cfg.flow).float()  # (T+1, P, 3): M_i towards j
+    bwd = advect(pj, clouds.flip(0), cfg.flow).float().flip(0)  # M_j towards i, indexed by t
+    k0, k1 = int(np.ceil(cfg.t_min * T)), int(np.floor(cfg.t_max * T))
+    ks = np.arange(k0, k1 + 1)
+    d = chamfer_distance(fwd[ks], bwd[ks]).numpy()
+    best = int(np.argmin(d))
+    half = chamfer_distance(fwd[T // 2], bwd[T // 2]).item() if T % 2 == 0 else float(np.interp(0.5, ks / T, d))
+    return SwitchPoint(float(ks[best] / T), float(d[best]), float(half), ks / T, d)
+
+
+def switch_points(meshes, edges: np.ndarray, geodesic_nodes: torch.Tensor, generator,
+                  config: SwitchConfig | None = None, progress: bool = True) -> dict[str, np.ndarray]:
+    """Switch points of every edge (E, 2) with geodesics (E, K+1, *S); returns arrays
+    t_star, d_star, d_half (E,) and the remapped polylines (E, K+1, *S)."""
+    cfg = config or SwitchConfig()
+    out = {"t_star": [], "d_star": [], "d_half": [], "nodes": []}
+    for p in generator.parameters():
+        p.requires_grad_(False)
+    for e, (i, j) in enumerate(tqdm(edges, desc=f"switch points ({len(edges)} edges)", disable=not progress)):
+        sp = switch_point(meshes[i], meshes[j], geodesic_nodes[e], generator, cfg)
+        out["t_star"].append(sp.t_star)
+        out["d_star"].append(sp.d_star)
+        out["d_half"].append(sp.d_half)
+        out["nodes"].append(remap_polyline(geodesic_nodes[e], sp.t_star))
+    return {"t_star": np.array(out["t_star"]), "d_star": np.array(out["d_star"]),
+            "d_half": np.array(out["d_half"]), "nodes": torch.stack(out["nodes"]).numpy()}
+
+
+__all__ = ["SwitchConfig", "SwitchPoint", "remap_polyline", "resample_polyline", "switch_point", "switch_points"]

@@ -1,0 +1,44 @@
+"""Switch points: the least-jump t in [0.35, 0.65], and the remapping that puts it at 0.5."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from shapespace.deform import FlowConfig
+from shapespace.generators import load_generator
+from shapespace.geodesics import linear_path
+from shapespace.geometry import sample_surface
+from shapespace.meshes import from_arrays
+from shapespace.shapes import generate
+from shapespace.switching import SwitchConfig, remap_polyline, switch_point
+
+
+def test_remap_puts_the_switch_point_at_the_middle():
+    line = torch.linspace(0, 1, 9)[:, None]  # a 1-d latent polyline from 0 to 1
+    r = remap_polyline(line, 0.4)
+    assert r.shape == line.shape
+    torch.testing.assert_close(r[[0, 4, 8], 0], torch.tensor([0.0, 0.4, 1.0]))
+    assert (r[1:, 0] > r[:-1, 0]).all()  # still monotone: the same curve, reparametrised
+    torch.testing.assert_close(remap_polyline(line, 0.5), line)
+
+
+def test_switch_point_between_two_chairs():
+    G = load_generator("chair")
+    shapes = [generate("chair", 5_000_000), generate("chair", 5_000_003)]
+    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in shapes]
+    pts = torch.stack([torch.from_numpy(sample_surface(m.vertices, m.faces, 2048, seed=0)).float() for m in meshes])
+    with torch.no_grad():
+        z = G.encoder(pts)[0]
+    nodes = linear_path(z[:1], z[1:], 5)[0]
+    cfg = SwitchConfig(steps=30, samples=1024, flow=FlowConfig(centres=128, group=3))
+    sp = switch_point(meshes[0], meshes[1], nodes, G, cfg)
+    assert 0.35 <= sp.t_star <= 0.65
+    assert sp.d_star <= sp.d_half + 1e-12 and sp.d_star == sp.d.min()
+    assert len(sp.t) == len(sp.d) == 9  # t = 11/30 .. 19/30
+    # the two deforming meshes are closer to each other in the middle than the meshes are
+    from shapespace.geometry import chamfer_distance
+
+    a = torch.tensor(sample_surface(meshes[0].vertices, meshes[0].faces, 1024, seed=0)).float()
+    b = torch.tensor(sample_surface(meshes[1].vertices, meshes[1].faces, 1024, seed=1)).float()
+    assert sp.d_star < chamfer_distance(a, b).item()
