@@ -42,3 +42,32 @@ def test_switch_point_between_two_chairs():
     a = torch.tensor(sample_surface(meshes[0].vertices, meshes[0].faces, 1024, seed=0)).float()
     b = torch.tensor(sample_surface(meshes[1].vertices, meshes[1].faces, 1024, seed=1)).float()
     assert sp.d_star < chamfer_distance(a, b).item()
+
+
+def test_walk_switches_meshes_once_and_continues_smoothly():
+    from shapespace.deform import walk
+    from shapespace.geometry import chamfer_distance
+
+    G = load_generator("chair")
+    shapes = [generate("chair", 5_000_000), generate("chair", 5_000_003)]
+    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in shapes]
+    pts = torch.stack([torch.from_numpy(sample_surface(m.vertices, m.faces, 2048, seed=0)).float() for m in meshes])
+    with torch.no_grad():
+        z = G.encoder(pts)[0]
+    path = linear_path(z[:1], z[1:], 41)[0]
+    segs = walk(meshes, z, path, G, FlowConfig(centres=128, group=2), lead_in=20)
+    assert [s.landmark for s in segs] == [0, 1]  # A's mesh, then B's: one switch
+    assert segs[0].start == 0 and segs[0].stop == segs[1].start and segs[1].stop == 41
+    assert all(s.frames.shape == (s.stop - s.start, len(meshes[s.landmark].vertices), 3) for s in segs)
+    np.testing.assert_allclose(segs[0].frames[0].numpy(), meshes[0].vertices, atol=1e-5)  # A at its landmark
+    np.testing.assert_allclose(segs[1].frames[-1].numpy(), meshes[1].vertices, atol=5e-3)  # B back home (the flow is nearly reversible)
+
+    def cd(v, m):
+        p = torch.tensor(sample_surface(v, m.faces, 2048, seed=0)).float()
+        return p
+
+    # across the switch the shape jumps less than between the two rest meshes
+    last_a = cd(segs[0].frames[-1].numpy(), meshes[0])
+    first_b = cd(segs[1].frames[0].numpy(), meshes[1])
+    rest = chamfer_distance(cd(meshes[0].vertices, meshes[0]), cd(meshes[1].vertices, meshes[1])).item()
+    assert chamfer_distance(last_a, first_b).item() < rest

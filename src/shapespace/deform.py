@@ -238,3 +238,47 @@ def deform_between(mesh_a, mesh_b, generator, steps: int = 180, flow: FlowConfig
     clouds = path_clouds(generator, path, steps)
     frames = advect(mesh_a.vertices, clouds, flow, progress=progress)
     return Deformation(frames.float(), mesh_a.faces, clouds, path, mesh_a)
+
+
+@dataclass
+class WalkSegment:
+    """Frames start..stop-1 of a walk show landmark ``landmark``'s mesh: frames (n, V, 3)."""
+
+    landmark: int
+    start: int
+    stop: int
+    frames: torch.Tensor
+
+
+def walk(meshes, landmark_latents: torch.Tensor, path: torch.Tensor, generator,
+         flow: FlowConfig | None = None, lead_in: int = 60) -> list[WalkSegment]:
+    """A topology-aware walk along a latent polyline ``path`` (T+1, *latent_shape).
+
+    Each frame shows the mesh of the nearest landmark (dense-correspondence distance between
+    G(path_t) and G(z_l): the Voronoi cell of the landmark in shape space). When the nearest
+    landmark changes, its own mesh takes over, deformed to that point by integrating the flow
+    from its landmark (a straight latent lead-in of ``lead_in`` steps) and then along the walk.
+    meshes: ``Mesh`` per landmark (working frame); landmark_latents (L, *latent_shape).
+    """
+    from shapespace.geodesics import linear_path
+
+    dev = generator.device
+    with torch.no_grad():
+        pts = torch.cat([generator(path[i:i + 32].to(dev)) for i in range(0, len(path), 32)]).cpu()
+        lm = torch.cat([generator(landmark_latents[i:i + 32].to(dev))
+                        for i in range(0, len(landmark_latents), 32)]).cpu()
+    # (T+1, L) mean distance between corresponding points
+    d = torch.stack([(pts - lm[k]).norm(dim=-1).mean(-1) for k in range(len(lm))], dim=1)
+    nearest = d.argmin(dim=1).numpy()
+    segments, start = [], 0
+    for t in range(1, len(path) + 1):
+        if t == len(path) or nearest[t] != nearest[start]:
+            k = int(nearest[start])
+            lead = linear_path(landmark_latents[k:k + 1], path[start:start + 1], lead_in + 1)[0]
+            with torch.no_grad():
+                lead_clouds = torch.cat([generator(lead[i:i + 32].to(dev)) for i in range(0, len(lead), 32)]).cpu()
+            clouds = torch.cat([lead_clouds, pts[start + 1:t]])  # lead-in ends at path[start]
+            frames = advect(meshes[k].vertices, clouds, flow)
+            segments.append(WalkSegment(k, start, t, frames[lead_in:].float()))
+            start = t
+    return segments
