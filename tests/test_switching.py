@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from shapespace.deform import FlowConfig
@@ -14,6 +15,18 @@ from shapespace.shapes import generate
 from shapespace.switching import SwitchConfig, remap_polyline, switch_point
 
 
+@pytest.fixture(scope="module")
+def two_chairs():
+    """The shipped chair generator, two held-out chairs and their encoder latents (2, 128)."""
+    G = load_generator("chair")
+    shapes = [generate("chair", 5_000_000), generate("chair", 5_000_003)]
+    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in shapes]
+    pts = torch.stack([torch.from_numpy(sample_surface(m.vertices, m.faces, 2048, seed=0)).float() for m in meshes])
+    with torch.no_grad():
+        z = G.encoder(pts)[0]
+    return G, meshes, z
+
+
 def test_remap_puts_the_switch_point_at_the_middle():
     line = torch.linspace(0, 1, 9)[:, None]  # a 1-d latent polyline from 0 to 1
     r = remap_polyline(line, 0.4)
@@ -23,13 +36,8 @@ def test_remap_puts_the_switch_point_at_the_middle():
     torch.testing.assert_close(remap_polyline(line, 0.5), line)
 
 
-def test_switch_point_between_two_chairs():
-    G = load_generator("chair")
-    shapes = [generate("chair", 5_000_000), generate("chair", 5_000_003)]
-    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in shapes]
-    pts = torch.stack([torch.from_numpy(sample_surface(m.vertices, m.faces, 2048, seed=0)).float() for m in meshes])
-    with torch.no_grad():
-        z = G.encoder(pts)[0]
+def test_switch_point_between_two_chairs(two_chairs):
+    G, meshes, z = two_chairs
     nodes = linear_path(z[:1], z[1:], 5)[0]
     cfg = SwitchConfig(steps=30, samples=1024, flow=FlowConfig(centres=128, group=3))
     sp = switch_point(meshes[0], meshes[1], nodes, G, cfg)
@@ -44,16 +52,11 @@ def test_switch_point_between_two_chairs():
     assert sp.d_star < chamfer_distance(a, b).item()
 
 
-def test_walk_switches_meshes_once_and_continues_smoothly():
+def test_walk_switches_meshes_once_and_continues_smoothly(two_chairs):
     from shapespace.deform import walk
     from shapespace.geometry import chamfer_distance
 
-    G = load_generator("chair")
-    shapes = [generate("chair", 5_000_000), generate("chair", 5_000_003)]
-    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in shapes]
-    pts = torch.stack([torch.from_numpy(sample_surface(m.vertices, m.faces, 2048, seed=0)).float() for m in meshes])
-    with torch.no_grad():
-        z = G.encoder(pts)[0]
+    G, meshes, z = two_chairs
     path = linear_path(z[:1], z[1:], 41)[0]
     segs = walk(meshes, z, path, G, FlowConfig(centres=128, group=2), lead_in=20)
     assert [s.landmark for s in segs] == [0, 1]  # A's mesh, then B's: one switch
