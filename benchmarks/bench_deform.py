@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import trimesh
 
-from shapespace.deform import FlowConfig, advect, scipy_flow
+from shapespace.deform import FlowConfig, advect, path_clouds, scipy_flow
 from shapespace.generators import load_generator
 from shapespace.geometry import sample_surface
 from shapespace.shapes import generate
@@ -54,9 +54,7 @@ def main() -> None:
     pts = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 2048, seed=0)).float() for s in shapes])
     with torch.no_grad():
         z = G.encoder(pts)[0]
-        t = torch.linspace(0, 1, a.steps + 1)[:, None]
-        clouds = torch.cat([G(z[:1] * (1 - t[i:i + 32]) + z[1:] * t[i:i + 32]) for i in range(0, a.steps + 1, 32)])
-    clouds = clouds.double().numpy()
+    clouds = path_clouds(G, z, a.steps).double().numpy()  # the straight line z_0 -> z_1
     print(f"# flow advection: {len(v)} vertices, {clouds.shape[1]} cloud points, {a.steps} steps, "
           f"smoothing 15, torch {torch.__version__}, {a.threads} threads")
     k = a.scipy_steps
@@ -85,6 +83,11 @@ def main() -> None:
         err = np.linalg.norm(out - exact, axis=1) / diag
         name = f"{centres} centres, group {group}, {dtype}"
         print(f"{name:44s} {rate:8.1f} {rate / scipy_rate:8.1f} {err.max():10.2e} {err.mean():10.2e}")
+    # a large mesh: the same chair subdivided once more (speed only; the flow is per vertex)
+    vb, fb = trimesh.remesh.subdivide(v, f)
+    t0 = time.perf_counter()
+    advect(vb, clouds, FlowConfig(), return_frames=False)
+    print(f"default flow on {len(vb)} vertices / {len(fb)} faces: {a.steps / (time.perf_counter() - t0):.1f} steps/s")
 
 
 if __name__ == "__main__":

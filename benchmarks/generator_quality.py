@@ -52,7 +52,7 @@ def held_out(category: str, n: int, n_pts: int):
     return torch.tensor(np.stack(pts), dtype=torch.float32), torch.tensor(np.stack(labels)), shapes
 
 
-def _latents(G, category: str, pts: torch.Tensor, shapes) -> torch.Tensor:
+def _latents(G, pts: torch.Tensor, shapes) -> torch.Tensor:
     """Latents of shapes: the generator's encoder where it ships one, else a short projection."""
     if getattr(G, "encoder", None) is not None:
         with torch.no_grad():
@@ -71,7 +71,7 @@ def evaluate(category: str, G, n: int, images: Path | None, pairs: int, per_poin
     # correspondence: fit held-out shapes, label each template point by the part it lands on
     k = n if getattr(G, "encoder", None) is not None else min(n, 16)
     with torch.no_grad():
-        recon = G(_latents(G, category, ref[:k], ref_shapes[:k]))
+        recon = G(_latents(G, ref[:k], ref_shapes[:k]))
     lab = label_points(recon, ref[:k], ref_labels[:k]).numpy()
     row["part_consistency"] = part_consistency(lab)
     # what the number is without any correspondence: each shape's labels in random order
@@ -91,7 +91,7 @@ def evaluate(category: str, G, n: int, images: Path | None, pairs: int, per_poin
     train_shapes = [generate(category, k) for k in range(2 * pairs)]
     train = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 2048, seed=k)).float()
                          for k, s in enumerate(train_shapes)])
-    zt = _latents(G, category, train, train_shapes)
+    zt = _latents(G, train, train_shapes)
     for p in G.parameters():
         p.requires_grad_(False)
     gcfg = GeodesicConfig(max_nodes=16, iterations=200)

@@ -12,7 +12,6 @@ the 2D embedding with its Delaunay triangulation and Voronoi cells.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 

@@ -4,6 +4,7 @@
 
 Each picture is a grid of the first 12 shapes of the family with seed 0 (the shapes that
 ``shapespace shapes CATEGORY -n 12 --seed 0`` writes), labelled with name, faces and parts.
+It also prints the face and part ranges over 50 shapes that docs/shapes.md quotes.
 """
 
 from __future__ import annotations
@@ -29,6 +30,11 @@ def main() -> None:
         path = Path(args.out) / f"shapes_{cat}.png"
         save_png(path, image_grid(tiles, ncols=6, labels=labels))
         print(path)
+        # the variety quoted in docs/shapes.md: over 50 shapes of the family with seed 0
+        fam = generate_family(cat, 50, seed=0)
+        faces, parts = [len(s.faces) for s in fam], [s.n_parts for s in fam]
+        print(f"{cat}: over 50 shapes {min(faces)}-{max(faces)} faces, {min(parts)}-{max(parts)} parts "
+              f"({len(set(parts))} distinct counts)")
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from shapespace.generators.base import decode
 from shapespace.geometry import farthest_point_sampling
 
 
@@ -200,9 +201,9 @@ def path_clouds(generator, nodes: torch.Tensor, steps: int, chunk: int = 32) -> 
     parameter values, into corresponding clouds (steps+1, N, 3)."""
     from shapespace.geodesics import resample_polyline
 
-    z = resample_polyline(nodes[None], steps + 1)[0].to(generator.device)
+    z = resample_polyline(nodes[None], steps + 1)[0]
     with torch.no_grad():
-        return torch.cat([generator(z[i:i + chunk]) for i in range(0, len(z), chunk)]).cpu()
+        return decode(generator, z, chunk).cpu()
 
 
 @dataclass
@@ -262,11 +263,9 @@ def walk(meshes, landmark_latents: torch.Tensor, path: torch.Tensor, generator,
     """
     from shapespace.geodesics import linear_path
 
-    dev = generator.device
+    pts = path_clouds(generator, path, len(path) - 1)  # the nodes themselves
     with torch.no_grad():
-        pts = torch.cat([generator(path[i:i + 32].to(dev)) for i in range(0, len(path), 32)]).cpu()
-        lm = torch.cat([generator(landmark_latents[i:i + 32].to(dev))
-                        for i in range(0, len(landmark_latents), 32)]).cpu()
+        lm = decode(generator, landmark_latents).cpu()
     # (T+1, L) mean distance between corresponding points
     d = torch.stack([(pts - lm[k]).norm(dim=-1).mean(-1) for k in range(len(lm))], dim=1)
     nearest = d.argmin(dim=1).numpy()
@@ -275,8 +274,7 @@ def walk(meshes, landmark_latents: torch.Tensor, path: torch.Tensor, generator,
         if t == len(path) or nearest[t] != nearest[start]:
             k = int(nearest[start])
             lead = linear_path(landmark_latents[k:k + 1], path[start:start + 1], lead_in + 1)[0]
-            with torch.no_grad():
-                lead_clouds = torch.cat([generator(lead[i:i + 32].to(dev)) for i in range(0, len(lead), 32)]).cpu()
+            lead_clouds = path_clouds(generator, lead, lead_in)
             clouds = torch.cat([lead_clouds, pts[start + 1:t]])  # lead-in ends at path[start]
             frames = advect(meshes[k].vertices, clouds, flow)
             segments.append(WalkSegment(k, start, t, frames[lead_in:].float()))

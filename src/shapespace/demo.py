@@ -8,7 +8,6 @@ Returns the lines the CLI prints.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np

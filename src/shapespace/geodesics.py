@@ -20,6 +20,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from shapespace.generators.base import decode, template_subset
+
 
 @dataclass
 class GeodesicConfig:
@@ -59,23 +61,19 @@ def linear_path(z_a: torch.Tensor, z_b: torch.Tensor, n_nodes: int) -> torch.Ten
     return z_a[:, None] * (1 - t) + z_b[:, None] * t
 
 
-def resample_polyline(nodes: torch.Tensor, n_nodes: int) -> torch.Tensor:
-    """(E, K, *S) polylines -> (E, n_nodes, *S), piecewise-linear at uniform parameter."""
-    E, K = nodes.shape[:2]
-    t = torch.linspace(0, K - 1, n_nodes, dtype=nodes.dtype, device=nodes.device)
-    i0 = t.floor().long().clamp(max=K - 2)
-    w = (t - i0.to(t.dtype)).view(1, n_nodes, *([1] * (nodes.dim() - 2)))
+def polyline_at(nodes: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """(E, K, *S) polylines (nodes at parameters 0, 1/(K-1), ..., 1) -> (E, n, *S) points at the
+    (n,) parameters u in [0, 1], piecewise-linear."""
+    K = nodes.shape[1]
+    t = u.to(nodes.device, torch.float64) * (K - 1)
+    i0 = t.floor().long().clamp(0, K - 2)
+    w = (t - i0.double()).to(nodes.dtype).view(1, len(u), *([1] * (nodes.dim() - 2)))
     return nodes[:, i0] * (1 - w) + nodes[:, i0 + 1] * w
 
 
-def template_subset(generator, k: int, gen: torch.Generator) -> torch.Tensor | None:
-    """Random (k,) template indices for generators that decode subsets (None: decode all)."""
-    from shapespace.generators.base import SphereTemplateGenerator
-
-    n = generator.n_points
-    if k <= 0 or k >= n or not isinstance(generator, SphereTemplateGenerator):
-        return None
-    return torch.randperm(n, generator=gen)[:k].to(generator.device)
+def resample_polyline(nodes: torch.Tensor, n_nodes: int) -> torch.Tensor:
+    """(E, K, *S) polylines -> (E, n_nodes, *S), piecewise-linear at uniform parameter."""
+    return polyline_at(nodes, torch.linspace(0, 1, n_nodes, dtype=torch.float64))
 
 
 def path_energy(generator, nodes: torch.Tensor, chunk: int = 256,
@@ -84,9 +82,8 @@ def path_energy(generator, nodes: torch.Tensor, chunk: int = 256,
 
     template_idx: optional (k,) template subset to decode (an estimate of the energy)."""
     E, K1 = nodes.shape[:2]
-    flat = nodes.reshape(E * K1, *nodes.shape[2:])
     kw = {} if template_idx is None else {"template_idx": template_idx}
-    pts = torch.cat([generator(flat[i:i + chunk], **kw) for i in range(0, flat.shape[0], chunk)])
+    pts = decode(generator, nodes.reshape(E * K1, *nodes.shape[2:]), chunk, **kw)
     pts = pts.view(E, K1, -1, 3)
     seg = (pts[:, 1:] - pts[:, :-1]).square().sum(-1).mean(-1)  # (E, K)
     return (K1 - 1) * seg.sum(dim=1)

@@ -31,14 +31,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from shapespace.atomic import write_json, write_npz
 from shapespace.embedding import Embedding, EmbeddingConfig, embed_landmarks, triangle_edges
 from shapespace.errors import InputError
+from shapespace.generators.base import decode
 from shapespace.geodesics import GeodesicConfig, optimize_geodesics
 from shapespace.geometry import pairwise_correspondence_distance
 from shapespace.projection import ProjectionConfig, project
+from shapespace.stage import load_npz, open_manifest, resumable_chunks
 
 log = logging.getLogger(__name__)
 
@@ -90,12 +91,12 @@ class LandmarkGraph:
         return self.energy / np.maximum(self.linear_energy, 1e-30)
 
 
-def _load_npz(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as d:
-            return {k: d[k] for k in d.files}
-    except Exception as e:  # damaged or foreign file: say which, suggest the fix
-        raise InputError(path, f"unreadable stage file ({type(e).__name__}); delete it to recompute") from None
+def shape_distances(generator, latents: torch.Tensor) -> np.ndarray:
+    """(n, *latent_shape) -> (n, n) dense-correspondence distances between the G(z_i)
+    (mean over template points of the distance between corresponding points)."""
+    with torch.no_grad():
+        pts = decode(generator, latents).cpu().double()
+    return pairwise_correspondence_distance(pts, reduction="mean").numpy()
 
 
 def _identity(meshes, generator_id: str, cfg: LandmarkConfig) -> dict:
@@ -107,25 +108,6 @@ def _identity(meshes, generator_id: str, cfg: LandmarkConfig) -> dict:
     }
 
 
-def _open_manifest(out: Path, ident: dict) -> dict:
-    path = out / "manifest.json"
-    if not path.exists():
-        return {"format": FORMAT, "version": VERSION, **ident, "steps": {}}
-    try:
-        man = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise InputError(path, f"unreadable manifest ({type(e).__name__})") from None
-    if not isinstance(man, dict) or man.get("format") != FORMAT:
-        raise InputError(path, "not a shapespace landmark stage directory")
-    if int(man.get("version", 0)) > VERSION:
-        raise InputError(path, f"made by a newer shapespace (version {man['version']} > {VERSION})")
-    for key in ("generator", "config", "meshes"):
-        if json.dumps(man.get(key), sort_keys=True) != json.dumps(ident[key], sort_keys=True):
-            raise InputError(path, f"this stage directory was made with a different {key}; "
-                                   "use another --out or delete it")
-    return man
-
-
 def build_landmarks(meshes, generator, out: str | Path, config: LandmarkConfig | None = None,
                     generator_id: str = "generator", progress: bool = True) -> LandmarkGraph:
     """Run (or resume) the landmark stage for ``meshes`` (``shapespace.meshes.Mesh`` list, in
@@ -135,7 +117,9 @@ def build_landmarks(meshes, generator, out: str | Path, config: LandmarkConfig |
     out.mkdir(parents=True, exist_ok=True)
     if len(meshes) < 4:
         raise InputError("meshes", f"need at least 4 landmark meshes for a 2D space, got {len(meshes)}")
-    man = _open_manifest(out, _identity(meshes, generator_id, cfg))
+    ident = _identity(meshes, generator_id, cfg)
+    man = open_manifest(out / "manifest.json", FORMAT, VERSION, ident, "stage directory") \
+        or {"format": FORMAT, "version": VERSION, **ident, "steps": {}}
     steps = man["steps"]
     save = lambda: write_json(out / "manifest.json", man)  # noqa: E731
     save()
@@ -151,19 +135,17 @@ def build_landmarks(meshes, generator, out: str | Path, config: LandmarkConfig |
         steps["projection"] = {"seconds": time.time() - t0}
         man["fit"] = {m.name: float(f) for m, f in zip(meshes, res.fit)}
         save()
-    proj = _load_npz(out / "projection.npz")
+    proj = load_npz(out / "projection.npz")
     latents = torch.from_numpy(proj["latents"]).to(generator.device)
 
     # 2. distances between the generated shapes, in dense correspondence
     if "distances" not in steps:
         t0 = time.time()
-        with torch.no_grad():
-            pts = torch.cat([generator(latents[i:i + 64]) for i in range(0, len(latents), 64)])
-        dist = pairwise_correspondence_distance(pts.cpu().double(), reduction="mean").numpy()
+        dist = shape_distances(generator, latents)
         write_npz(out / "distances.npz", distances=dist)
         steps["distances"] = {"seconds": time.time() - t0}
         save()
-    dist = _load_npz(out / "distances.npz")["distances"]
+    dist = load_npz(out / "distances.npz")["distances"]
 
     # 3. 2D embedding
     if "embedding" not in steps:
@@ -174,7 +156,7 @@ def build_landmarks(meshes, generator, out: str | Path, config: LandmarkConfig |
         steps["embedding"] = {"seconds": time.time() - t0}
         man["embedding_quality"] = emb.quality
         save()
-    e = _load_npz(out / "embedding.npz")
+    e = load_npz(out / "embedding.npz")
     from scipy.spatial import Voronoi
 
     emb = Embedding(e["positions"], e["triangles"], e["hull"], e["knn"], Voronoi(e["positions"]),
@@ -185,15 +167,14 @@ def build_landmarks(meshes, generator, out: str | Path, config: LandmarkConfig |
     if "geodesics" not in steps:
         t0 = time.time()
         part = out / "geodesics.partial.npz"
-        done: dict[str, np.ndarray] = _load_npz(part) if part.exists() else {}
-        n_done = int(done["energy"].shape[0]) if done else 0
-        chunks = range(n_done, len(edges), cfg.geodesic_chunk)
-        for s in tqdm(chunks, desc=f"geodesics ({len(edges)} edges)", disable=not progress, leave=False):
-            ed = edges[s:s + cfg.geodesic_chunk]
+
+        def chunk_of(s: int, e: int) -> dict[str, np.ndarray]:
+            ed = edges[s:e]
             r = optimize_geodesics(generator, latents[ed[:, 0]], latents[ed[:, 1]], cfg.geodesics, progress=False)
-            new = {"nodes": r.nodes.cpu().numpy(), "energy": r.energy, "linear_energy": r.linear_energy}
-            done = new if not done else {k: np.concatenate([done[k], new[k]]) for k in new}
-            write_npz(part, **done)
+            return {"nodes": r.nodes.cpu().numpy(), "energy": r.energy, "linear_energy": r.linear_energy}
+
+        done = resumable_chunks(part, len(edges), cfg.geodesic_chunk, chunk_of,
+                                f"geodesics ({len(edges)} edges)", progress)
         if not done:  # no edges cannot happen for n >= 4 points in general position
             raise InputError(out, "the embedding has no edges")
         write_npz(out / "geodesics.npz", edges=edges, **done)
@@ -203,7 +184,7 @@ def build_landmarks(meshes, generator, out: str | Path, config: LandmarkConfig |
         man["geodesics"] = {"edges": int(len(edges)), "ratio_mean": float(ratio.mean()),
                             "ratio_min": float(ratio.min()), "ratio_max": float(ratio.max())}
         save()
-    g = _load_npz(out / "geodesics.npz")
+    g = load_npz(out / "geodesics.npz")
     return LandmarkGraph(
         names=[m.name for m in meshes], latents=latents.cpu(), fit=proj["fit"], distances=dist,
         embedding=emb, edges=g["edges"], geodesic_nodes=torch.from_numpy(g["nodes"]),
@@ -225,7 +206,7 @@ def load_landmarks(out: str | Path) -> dict[str, np.ndarray | dict]:
         raise InputError(out, f"unfinished stage ({', '.join(missing)} missing); rerun to resume")
     res: dict = {"manifest": man}
     for name in ("projection", "distances", "embedding", "geodesics"):
-        res.update(_load_npz(out / f"{name}.npz"))
+        res.update(load_npz(out / f"{name}.npz"))
     return res
 
 

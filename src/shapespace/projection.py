@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from shapespace.generators.base import template_subset
 from shapespace.geometry import chamfer_distance, sample_surface
 
 
@@ -82,8 +83,6 @@ def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: Proj
     opt = torch.optim.Adam([z], lr=cfg.lr)
     total = cfg.iterations + (cfg.per_point_iterations if cfg.latent_mode == "per_point" else 0)
     bar = tqdm(total=total, desc=f"projecting {M} meshes x {R} restarts", disable=not progress, leave=False)
-    from shapespace.geodesics import template_subset
-
     rng = torch.Generator().manual_seed(cfg.seed)
 
     def decode(latent):

@@ -14,7 +14,6 @@ Shapes: M collection meshes, D (M, M) distances, n selected.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import asdict
@@ -22,12 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from shapespace.atomic import atomic_open, write_json, write_npz
-from shapespace.errors import InputError
-from shapespace.geometry import pairwise_correspondence_distance
+from shapespace.landmarks import shape_distances
 from shapespace.projection import ProjectionConfig, project
+from shapespace.stage import load_npz, open_manifest, resumable_chunks
 
 CACHE_FORMAT = "shapespace-collection"
 
@@ -42,45 +40,27 @@ def project_collection(meshes, generator, cache: str | Path, config: ProjectionC
     cfg = config or ProjectionConfig()
     cache = Path(cache)
     cache.mkdir(parents=True, exist_ok=True)
-    ident = {"format": CACHE_FORMAT, "version": 1, "generator": generator_id, "projection": asdict(cfg),
-             "meshes": [m.source or m.name for m in meshes]}
+    ident = {"generator": generator_id, "projection": asdict(cfg), "meshes": [m.source or m.name for m in meshes]}
     man_path = cache / "collection.json"
-    if man_path.exists():
-        old = json.loads(man_path.read_text())
-        if old.get("format") != CACHE_FORMAT:
-            raise InputError(man_path, "not a shapespace collection cache")
-        for key in ("generator", "projection", "meshes"):
-            if json.dumps(old.get(key), sort_keys=True) != json.dumps(ident[key], sort_keys=True):
-                raise InputError(man_path, f"the cache was made with a different {key}; use another --out")
-    else:
-        write_json(man_path, ident)
+    if open_manifest(man_path, CACHE_FORMAT, 1, ident, "collection cache") is None:
+        write_json(man_path, {"format": CACHE_FORMAT, "version": 1, **ident})
     for p in generator.parameters():
         p.requires_grad_(False)
     part = cache / "projection.partial.npz"
     final = cache / "projection.npz"
     if not final.exists():
-        done: dict[str, np.ndarray] = {}
-        if part.exists():
-            with np.load(part, allow_pickle=False) as d:
-                done = {k: d[k] for k in d.files}
-        start = int(done["fit"].shape[0]) if done else 0
-        for s in tqdm(range(start, len(meshes), chunk), desc=f"projecting collection ({len(meshes)})",
-                      disable=not progress):
-            ms = meshes[s:s + chunk]
+        def chunk_of(s: int, e: int) -> dict[str, np.ndarray]:
             # seed per chunk: a resumed run projects each chunk exactly as an uninterrupted one
-            res = project(generator, [(m.vertices, m.faces) for m in ms],
+            res = project(generator, [(m.vertices, m.faces) for m in meshes[s:e]],
                           ProjectionConfig(**{**asdict(cfg), "seed": cfg.seed + s}), progress=False)
-            new = {"latents": res.latents.numpy(), "fit": res.fit}
-            done = new if not done else {k: np.concatenate([done[k], new[k]]) for k in new}
-            write_npz(part, **done)
-        with torch.no_grad():
-            z = torch.from_numpy(done["latents"]).to(generator.device)
-            pts = torch.cat([generator(z[i:i + 64]).cpu() for i in range(0, len(z), 64)])
-        dist = pairwise_correspondence_distance(pts.double(), reduction="mean").numpy()
+            return {"latents": res.latents.numpy(), "fit": res.fit}
+
+        done = resumable_chunks(part, len(meshes), chunk, chunk_of,
+                                f"projecting collection ({len(meshes)})", progress)
+        dist = shape_distances(generator, torch.from_numpy(done["latents"]))
         write_npz(final, distances=dist, **done)
         part.unlink(missing_ok=True)
-    with np.load(final, allow_pickle=False) as d:
-        out = {k: d[k] for k in d.files}
+    out = load_npz(final)
     out["names"] = [m.name for m in meshes]
     out["sources"] = [m.source for m in meshes]
     return out

@@ -23,7 +23,7 @@ import torch
 from tqdm.auto import tqdm
 
 from shapespace.deform import FlowConfig, advect, path_clouds
-from shapespace.geodesics import resample_polyline
+from shapespace.geodesics import polyline_at
 from shapespace.geometry import chamfer_distance, sample_surface
 
 
@@ -51,14 +51,9 @@ class SwitchPoint:
 def remap_polyline(nodes: torch.Tensor, t_star: float, n_nodes: int | None = None) -> torch.Tensor:
     """(K+1, *S) polyline -> the same curve reparametrised so parameter 0.5 is at t_star:
     s in [0, 0.5] maps to [0, t_star] and [0.5, 1] to [t_star, 1], linearly."""
-    K1 = nodes.shape[0]
-    n = n_nodes or K1
-    s = torch.linspace(0, 1, n, dtype=torch.float64)
+    s = torch.linspace(0, 1, n_nodes or nodes.shape[0], dtype=torch.float64)
     u = torch.where(s <= 0.5, 2 * s * t_star, t_star + (s - 0.5) * 2 * (1 - t_star))
-    x = u * (K1 - 1)
-    i0 = x.floor().long().clamp(max=K1 - 2)
-    w = (x - i0.double()).to(nodes.dtype).view(n, *([1] * (nodes.dim() - 1)))
-    return nodes[i0] * (1 - w) + nodes[i0 + 1] * w
+    return polyline_at(nodes[None], u)[0]
 
 
 def switch_point(mesh_i, mesh_j, nodes: torch.Tensor, generator, config: SwitchConfig | None = None,
@@ -99,4 +94,4 @@ def switch_points(meshes, edges: np.ndarray, geodesic_nodes: torch.Tensor, gener
             "d_half": np.array(out["d_half"]), "nodes": torch.stack(out["nodes"]).numpy()}
 
 
-__all__ = ["SwitchConfig", "SwitchPoint", "remap_polyline", "resample_polyline", "switch_point", "switch_points"]
+__all__ = ["SwitchConfig", "SwitchPoint", "remap_polyline", "switch_point", "switch_points"]

@@ -151,3 +151,20 @@ def check_generator(obj: object) -> None:
     missing = [a for a in ("n_points", "latent_shape", "sample_latent") if not hasattr(obj, a)]
     if missing or not callable(obj):
         raise TypeError(f"{type(obj).__name__} is not a generator: missing {missing or ['__call__']}")
+
+
+def template_subset(generator, k: int, gen: torch.Generator | None = None) -> torch.Tensor | None:
+    """Random (k,) template indices for ``generator(z, template_idx=...)``, or None (decode all
+    points) when k <= 0, k >= N, or the generator is not a :class:`SphereTemplateGenerator`
+    (a user's module need not support subsets)."""
+    n = generator.n_points
+    if k <= 0 or k >= n or not isinstance(generator, SphereTemplateGenerator):
+        return None
+    return torch.randperm(n, generator=gen)[:k].to(generator.device)
+
+
+def decode(generator, z: torch.Tensor, chunk: int = 64, **kwargs) -> torch.Tensor:
+    """G(z) for a long (M, *latent_shape) batch, ``chunk`` latents at a time, on the generator's
+    device -> (M, N, 3) there. Keeps autograd (wrap in ``torch.no_grad()`` when not needed)."""
+    z = z.to(generator.device)
+    return torch.cat([generator(z[i:i + chunk], **kwargs) for i in range(0, z.shape[0], chunk)])

@@ -24,12 +24,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import nn
 from tqdm.auto import tqdm
 
 from shapespace.atomic import write_bytes, write_npz
 from shapespace.errors import InputError
+from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator
 from shapespace.generators.encoder import PointEncoder
 from shapespace.generators.spgan import SPGANConfig, SPGANDiscriminator, SPGANGenerator
@@ -208,12 +207,6 @@ class Trainer:
         pts = torch.randint(0, P, (cfg.batch_size, cfg.points), generator=gen).to(self.device)
         return self.pool[idx[:, None], pts]  # (B, points, 3)
 
-    def _template_subset(self, gen: torch.Generator) -> torch.Tensor | None:
-        n, k = self.G.n_points, self.cfg.template_points
-        if k <= 0 or k >= n:
-            return None
-        return torch.randperm(n, generator=gen)[:k].to(self.device)
-
     def _lr_scale(self) -> float:
         cfg = self.cfg
         if cfg.objective != "vae":
@@ -233,7 +226,7 @@ class Trainer:
             mu, logvar = self.E(real)
             eps = torch.randn(mu.shape, generator=gen).to(self.device)
             z = mu + eps * torch.exp(0.5 * logvar)
-            fake = self.G(z, self._template_subset(gen))
+            fake = self.G(z, template_subset(self.G, self.cfg.template_points, gen))
             cd = chamfer_distance(fake, real).mean()
             kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).mean()
             loss = cd + cfg.kl_weight * kl
@@ -243,7 +236,7 @@ class Trainer:
             return [loss.item(), cd.item(), kl.item()]
         # least-squares GAN (SP-GAN's default "ls")
         z = torch.randn((cfg.batch_size, self.G.latent_dim), generator=gen).to(self.device) * self.G.latent_std
-        sub = self._template_subset(gen)
+        sub = template_subset(self.G, self.cfg.template_points, gen)
         fake = self.G(z, sub)
         if sub is not None:  # the same point count on both sides, so density gives nothing away
             real = real[:, :sub.shape[0]]

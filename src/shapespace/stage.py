@@ -1,0 +1,61 @@
+"""Resumable stage directories: a JSON manifest that pins what a directory was made from, npz
+results without pickle, and chunked loops whose finished chunks survive a kill.
+
+Used by the landmark stage (``landmarks``) and the collection cache (``selection``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from shapespace.atomic import write_npz
+from shapespace.errors import InputError
+
+
+def load_npz(path: Path) -> dict[str, np.ndarray]:
+    """All arrays of an ``.npz`` (no pickle); InputError naming the file if it is damaged."""
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            return {k: d[k] for k in d.files}
+    except Exception as e:  # damaged or foreign file: say which, suggest the fix
+        raise InputError(path, f"unreadable stage file ({type(e).__name__}); delete it to recompute") from None
+
+
+def open_manifest(path: Path, fmt: str, version: int, ident: dict, what: str) -> dict | None:
+    """The manifest at ``path`` if it matches ``ident`` on every key, None if there is none.
+
+    InputError if it is unreadable, of another format, newer, or made from different inputs
+    (``what`` names the directory kind in the message)."""
+    if not path.exists():
+        return None
+    try:
+        man = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(path, f"unreadable manifest ({type(e).__name__})") from None
+    if not isinstance(man, dict) or man.get("format") != fmt:
+        raise InputError(path, f"not a shapespace {what}")
+    if int(man.get("version", 0)) > version:
+        raise InputError(path, f"made by a newer shapespace (version {man['version']} > {version})")
+    for key, value in ident.items():
+        if json.dumps(man.get(key), sort_keys=True) != json.dumps(value, sort_keys=True):
+            raise InputError(path, f"this {what} was made with a different {key}; use another --out or delete it")
+    return man
+
+
+def resumable_chunks(part: Path, n: int, chunk: int, compute: Callable[[int, int], dict[str, np.ndarray]],
+                     desc: str, progress: bool = True) -> dict[str, np.ndarray]:
+    """Run ``compute(start, stop)`` over items 0..n-1 in chunks, each returning arrays whose
+    first axis is the chunk's items; after every chunk the results so far are written to
+    ``part`` atomically, and an existing ``part`` is continued. Returns the concatenation."""
+    done = load_npz(part) if part.exists() else {}
+    first = next(iter(done.values())).shape[0] if done else 0
+    for s in tqdm(range(first, n, chunk), desc=desc, disable=not progress, leave=False):
+        new = compute(s, min(s + chunk, n))
+        done = new if not done else {k: np.concatenate([done[k], new[k]]) for k in new}
+        write_npz(part, **done)
+    return done
