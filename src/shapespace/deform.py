@@ -35,9 +35,10 @@ from shapespace.geometry import farthest_point_sampling
 
 @dataclass
 class FlowConfig:
-    """Defaults: the fast flow, measured by benchmarks/bench_deform.py on this 2-core CPU at
-    253 steps/s (185x scipy) for 2048 points and 20 960 vertices over 180 steps, final vertices
-    within 2.6e-4 of the bounding-box diagonal of the exact flow (``FlowConfig.exact()``)."""
+    """Defaults: the fast flow, measured by benchmarks/bench_deform.py on a 2-core CPU at
+    124-253 steps/s (75-185x scipy; two runs) for 2048 points and 20 960 vertices over 180
+    steps, final vertices within 2.6e-4 of the bounding-box diagonal of the exact flow
+    (``FlowConfig.exact()``)."""
 
     smoothing: float = 15.0  # lambda; the paper uses 15, 50 and 15 for its three spaces
     centres: int = 256  # farthest-point subset of the cloud as spline centres (0: all N, exact)
