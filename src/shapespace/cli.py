@@ -12,6 +12,8 @@ import logging
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from shapespace import __version__
 from shapespace.errors import InputError, ShapespaceError
 
@@ -73,28 +75,39 @@ def cmd_select(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_deform(args: argparse.Namespace) -> int:
-    import numpy as np
+def _write_frames(out: Path, frames: np.ndarray, faces, fmt: str, every: int, start: int = 0) -> int:
+    """Every ``every``-th frame (T+1, V, 3) as out/frames/frame_XXXX.FMT; returns the count."""
+    from shapespace.meshes import save_mesh
 
+    written = 0
+    for t in range(0, len(frames), max(1, every)):
+        save_mesh(out / "frames" / f"frame_{start + t:04d}.{fmt}", frames[t], faces)
+        written += 1
+    return written
+
+
+def cmd_deform(args: argparse.Namespace) -> int:
+    if args.steps < 1:
+        raise InputError("--steps", "must be at least 1")
+    if Path(args.source).is_dir() and (Path(args.source) / "manifest.json").exists():
+        return _deform_space(args)
+    if args.target is None:
+        raise InputError(args.source, "mesh-to-mesh deformation needs a TARGET mesh (or pass a .space directory)")
+    if args.path or args.from_ or args.to:
+        raise InputError(args.source, "--from/--to/--path need a .space directory as the first argument")
     from shapespace.atomic import write_npz
     from shapespace.deform import deform_between
     from shapespace.generators import load_generator
-    from shapespace.meshes import load_mesh, save_mesh
+    from shapespace.meshes import load_mesh
     from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
 
-    if args.steps < 1:
-        raise InputError("--steps", "must be at least 1")
     a = load_mesh(args.source, up=args.up, forward=args.forward)
     b = load_mesh(args.target, up=args.up, forward=args.forward)
     G = load_generator(args.generator, device=_device(args.device))
     d = deform_between(a, b, G, steps=args.steps, projection=_projection_config(args))
     out = Path(args.out)
     frames = d.original_frames()
-    every = max(1, args.every)
-    written = 0
-    for t in range(0, len(frames), every):
-        save_mesh(out / "frames" / f"frame_{t:04d}.{args.format}", frames[t], d.faces)
-        written += 1
+    written = _write_frames(out, frames, d.faces, args.format, args.every)
     write_npz(out / "deformation.npz", frames=d.frames.numpy(), faces=d.faces, latent_path=d.path.numpy(),
               clouds=d.clouds.numpy().astype(np.float32))
     # filmstrip in the working frame: the chosen frames side by side, then the target
@@ -107,6 +120,102 @@ def cmd_deform(args: argparse.Namespace) -> int:
     print(f"deformed {Path(args.source).name} towards {Path(args.target).name} in {args.steps} steps: "
           f"{written} {args.format.upper()} frames in {out / 'frames'}, {out / 'filmstrip.png'}, "
           f"{out / 'deformation.npz'}")
+    return 0
+
+
+def _deform_space(args: argparse.Namespace) -> int:
+    from shapespace.space import Space
+    from shapespace.walks import export_deformation, export_walk
+
+    space = Space.load(args.source)
+    out = Path(args.out)
+    if args.path:
+        if args.from_ or args.to:
+            raise InputError("--path", "give either --path or --from/--to, not both")
+        pts = [space.point(p) for p in args.path]
+        if args.from_:
+            pts.insert(0, space.point(args.from_))
+        if len(pts) < 2:
+            raise InputError("--path", "needs at least two points (x,y or landmark names)")
+        lines = export_walk(space, np.stack(pts), out, steps=args.steps, every=args.every, fmt=args.format,
+                            n_film=args.filmstrip)
+    else:
+        if not (args.from_ and args.to):
+            raise InputError(args.source, "give --from LANDMARK and --to LANDMARK|x,y, or --path x,y x,y ...")
+        target = args.to if "," not in args.to else space.point(args.to)
+        lines = export_deformation(space, args.from_, target, out, steps=args.steps, every=args.every,
+                                   fmt=args.format, n_film=args.filmstrip)
+    for line in lines:
+        print(line)
+    return 0
+
+
+# -- the exploration space -------------------------------------------------------------------
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from shapespace.generators import load_generator
+    from shapespace.meshes import load_meshes
+    from shapespace.space import Space, SpaceConfig
+
+    cfg = SpaceConfig.paper() if args.paper else SpaceConfig.quick() if args.quick else SpaceConfig()
+    if args.config:
+        cfg = SpaceConfig.from_dict(_read_json(args.config))
+    if args.phi:
+        cfg.phi.method = args.phi
+    if args.elements is not None:
+        if args.elements < 10:
+            raise InputError("--elements", "must be at least 10")
+        cfg.fem.elements = args.elements
+    if args.no_remap:
+        cfg.remap = False
+    if args.smoothing is not None:
+        cfg.flow.smoothing = cfg.switch.flow.smoothing = args.smoothing
+    if args.iterations is not None or args.restarts is not None:
+        p = _projection_config(args)
+        cfg.projection.iterations, cfg.projection.double_every = p.iterations, p.double_every
+        cfg.projection.restarts = p.restarts if args.restarts is not None else cfg.projection.restarts
+    meshes = load_meshes(args.meshes, up=args.up, forward=args.forward)
+    G = load_generator(args.generator, device=_device(args.device))
+    space = Space.build(meshes, G, args.out, cfg, generator_id=str(args.generator))
+    print(_info_text(space))
+    return 0
+
+
+def _read_json(path: str) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(path, f"unreadable JSON ({type(e).__name__})") from None
+
+
+def _info_text(space) -> str:
+    i = space.info()
+    s = i["summary"]
+    lines = [f"{i['path']}: {i['landmarks']} landmarks, generator {i['generator']['id']}, "
+             f"{i['triangles']} facets, {i['edges']} edges, FEM {i['fem_nodes']} nodes / {i['fem_elements']} elements",
+             f"  space x in [{i['bounds'][0][0]:.3f}, {i['bounds'][1][0]:.3f}], "
+             f"y in [{i['bounds'][0][1]:.3f}, {i['bounds'][1][1]:.3f}]",
+             f"  landmarks: {', '.join(i['names'])}"]
+    if "projection" in s:
+        lines.append(f"  projection fit mean {s['projection']['fit_mean']:.4f} (max {s['projection']['fit_max']:.4f}) "
+                     f"of the bbox diagonal")
+    if "geodesics" in s:
+        lines.append(f"  geodesic/linear energy mean {s['geodesics']['ratio_mean']:.3f}")
+    if "cache" in s:
+        c = s["cache"]
+        lines.append(f"  Dirichlet energy of Phi {c['energy']:.4g}, barycentric baseline {c['baseline_energy']:.4g} "
+                     f"(ratio {c['energy_ratio']:.3f})")
+    secs = ", ".join(f"{k} {v:.0f}s" for k, v in i["stage_seconds"].items() if v is not None)
+    lines.append(f"  stage times: {secs}")
+    return "\n".join(lines)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from shapespace.space import Space
+
+    space = Space.load(args.space)
+    print(json.dumps(space.info(), indent=2) if args.json else _info_text(space))
     return 0
 
 
@@ -277,9 +386,32 @@ def build_parser() -> argparse.ArgumentParser:
     _mesh_input_args(se)
     se.set_defaults(func=cmd_select)
 
-    df = sub.add_parser("deform", help="deform a mesh towards another along their latent geodesic")
-    df.add_argument("source", help="the mesh to deform")
-    df.add_argument("target", help="the mesh it deforms towards")
+    bd = sub.add_parser("build", help="build an exploration space (.space) from landmark meshes")
+    bd.add_argument("meshes", nargs="+", help="mesh files and/or folders (>= 4 meshes)")
+    bd.add_argument("--generator", default="chair", help="a default name or a checkpoint file")
+    bd.add_argument("--out", required=True, help="the .space directory (resumed / updated if it exists)")
+    bd.add_argument("--phi", choices=["nodal", "mlp"], help="how Phi is optimised (default nodal)")
+    bd.add_argument("--elements", type=int, help="FEM elements over the space (default 2400)")
+    bd.add_argument("--no-remap", action="store_true", help="keep the geodesics' own parametrisation")
+    bd.add_argument("--smoothing", type=float, help="RBF smoothing lambda of the flow (default 15)")
+    bd.add_argument("--quick", action="store_true", help="short fits and a coarse FEM (the demo's settings)")
+    bd.add_argument("--paper", action="store_true", help="the paper's (slow) settings")
+    bd.add_argument("--config", help="JSON file of a full SpaceConfig (as in a manifest's config)")
+    _projection_args(bd)
+    _mesh_input_args(bd)
+    bd.set_defaults(func=cmd_build)
+
+    inf = sub.add_parser("info", help="summarise a .space")
+    inf.add_argument("space")
+    inf.add_argument("--json", action="store_true")
+    inf.set_defaults(func=cmd_info)
+
+    df = sub.add_parser("deform", help="deform meshes: mesh to mesh, or along walks in a .space")
+    df.add_argument("source", help="the mesh to deform, or a .space directory")
+    df.add_argument("target", nargs="?", help="the mesh it deforms towards (mesh-to-mesh mode)")
+    df.add_argument("--from", dest="from_", help=".space: the source landmark (name or index)")
+    df.add_argument("--to", help=".space: the target, a landmark or a point x,y")
+    df.add_argument("--path", nargs="+", help=".space: a free-form walk through points x,y (or landmarks)")
     df.add_argument("--generator", default="chair")
     df.add_argument("--out", required=True, help="output folder")
     df.add_argument("--steps", type=int, default=180)

@@ -252,15 +252,31 @@ class WalkSegment:
     frames: torch.Tensor
 
 
+def walk_clouds(meshes, clouds: torch.Tensor, nearest: np.ndarray, lead_in, flow: FlowConfig | None = None
+                ) -> list[WalkSegment]:
+    """The topology-aware walk through corresponding clouds (T+1, N, 3), frame t showing the mesh
+    of landmark ``nearest[t]`` (T+1,). When the shown landmark changes at frame s to k, k's own
+    mesh takes over, deformed to that point by integrating the flow along ``lead_in(k, s)``
+    (L+1, N, 3), clouds from landmark k's own shape to clouds[s], and then along the walk."""
+    segments, start, n = [], 0, len(clouds)
+    for t in range(1, n + 1):
+        if t == n or nearest[t] != nearest[start]:
+            k = int(nearest[start])
+            lead = lead_in(k, start)
+            frames = advect(meshes[k].vertices, torch.cat([lead, clouds[start + 1:t]]), flow)
+            segments.append(WalkSegment(k, start, t, frames[len(lead) - 1:].float()))
+            start = t
+    return segments
+
+
 def walk(meshes, landmark_latents: torch.Tensor, path: torch.Tensor, generator,
          flow: FlowConfig | None = None, lead_in: int = 60) -> list[WalkSegment]:
     """A topology-aware walk along a latent polyline ``path`` (T+1, *latent_shape).
 
     Each frame shows the mesh of the nearest landmark (dense-correspondence distance between
-    G(path_t) and G(z_l): the Voronoi cell of the landmark in shape space). When the nearest
-    landmark changes, its own mesh takes over, deformed to that point by integrating the flow
-    from its landmark (a straight latent lead-in of ``lead_in`` steps) and then along the walk.
-    meshes: ``Mesh`` per landmark (working frame); landmark_latents (L, *latent_shape).
+    G(path_t) and G(z_l): the Voronoi cell of the landmark in shape space); see ``walk_clouds``,
+    with a straight latent lead-in of ``lead_in`` steps. meshes: ``Mesh`` per landmark (working
+    frame); landmark_latents (L, *latent_shape).
     """
     from shapespace.geodesics import linear_path
 
@@ -270,14 +286,8 @@ def walk(meshes, landmark_latents: torch.Tensor, path: torch.Tensor, generator,
     # (T+1, L) mean distance between corresponding points
     d = torch.stack([(pts - lm[k]).norm(dim=-1).mean(-1) for k in range(len(lm))], dim=1)
     nearest = d.argmin(dim=1).numpy()
-    segments, start = [], 0
-    for t in range(1, len(path) + 1):
-        if t == len(path) or nearest[t] != nearest[start]:
-            k = int(nearest[start])
-            lead = linear_path(landmark_latents[k:k + 1], path[start:start + 1], lead_in + 1)[0]
-            lead_clouds = path_clouds(generator, lead, lead_in)
-            clouds = torch.cat([lead_clouds, pts[start + 1:t]])  # lead-in ends at path[start]
-            frames = advect(meshes[k].vertices, clouds, flow)
-            segments.append(WalkSegment(k, start, t, frames[lead_in:].float()))
-            start = t
-    return segments
+
+    def lead(k: int, s: int) -> torch.Tensor:
+        return path_clouds(generator, linear_path(landmark_latents[k:k + 1], path[s:s + 1], lead_in + 1)[0], lead_in)
+
+    return walk_clouds(meshes, pts, nearest, lead, flow)

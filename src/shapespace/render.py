@@ -855,3 +855,80 @@ def save_png(path: str | os.PathLike, image: np.ndarray) -> None:
     pil = Image.fromarray(_as_rgb_uint8(image))
     with atomic_open(path, "wb") as f:
         pil.save(f, format="PNG")
+
+
+# -- the 2D exploration map -----------------------------------------------------------------
+
+# five stops of viridis, linearly interpolated (enough for heat maps)
+_VIRIDIS = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], float) / 255
+
+
+def colormap(values: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
+    """Scalars (...) -> viridis-like RGB (..., 3) in [0, 1] over [vmin, vmax]."""
+    v = np.asarray(values, dtype=np.float64)
+    lo = np.nanmin(v) if vmin is None else vmin
+    hi = np.nanmax(v) if vmax is None else vmax
+    u = np.clip((v - lo) / max(hi - lo, 1e-12), 0, 1) * (len(_VIRIDIS) - 1)
+    i = np.minimum(u.astype(int), len(_VIRIDIS) - 2)
+    w = (u - i)[..., None]
+    return _VIRIDIS[i] * (1 - w) + _VIRIDIS[i + 1] * w
+
+
+def landmark_palette(n: int) -> np.ndarray:
+    """(n, 3) distinct light colours in [0, 1] (golden-angle hues) for Voronoi cells."""
+    import colorsys
+
+    return np.array([colorsys.hls_to_rgb((i * 0.618034) % 1.0, 0.82, 0.55) for i in range(n)])
+
+
+def space_map(space, size: int = 512, path: np.ndarray | None = None, heat: np.ndarray | None = None,
+              vmin: float | None = None, vmax: float | None = None, labels: bool = True, margin: int = 28,
+              title: str | None = None) -> np.ndarray:
+    """A picture (size, size, 3) uint8 of an exploration space: Voronoi cells of the landmarks
+    (or a per-element ``heat`` (F,) through ``colormap``), Delaunay edges, landmarks with names,
+    and an optional 2D ``path`` (P, 2), blue at its start and red at its end."""
+    from PIL import Image, ImageDraw
+    from scipy.spatial import Delaunay
+
+    pos = np.asarray(space.positions, dtype=np.float64)
+    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    scale = (size - 2 * margin) / max(float((hi - lo).max()), 1e-12)
+    centre = (lo + hi) / 2
+
+    def px(p):  # space -> pixel (y up)
+        q = (np.asarray(p, float) - centre) * scale
+        return np.column_stack([size / 2 + q[:, 0], size / 2 - q[:, 1]])
+
+    ys, xs = np.mgrid[0:size, 0:size]
+    world = np.column_stack([(xs.ravel() + 0.5 - size / 2) / scale + centre[0],
+                             (size / 2 - ys.ravel() - 0.5) / scale + centre[1]])
+    inside = Delaunay(pos).find_simplex(world) >= 0
+    img = np.ones((size * size, 3))
+    if heat is not None:
+        el, _ = space.fem.locate(world[inside], clamp=True)
+        img[inside] = colormap(np.asarray(heat)[el], vmin, vmax)
+    else:
+        near = ((world[inside][:, None, :] - pos[None]) ** 2).sum(-1).argmin(axis=1)
+        img[inside] = landmark_palette(len(pos))[near]
+    pil = Image.fromarray((img.reshape(size, size, 3) * 255).round().astype(np.uint8))
+    draw = ImageDraw.Draw(pil)
+    P = px(pos)
+    for i, j in np.asarray(space.edges):
+        draw.line([tuple(P[i]), tuple(P[j])], fill=(90, 90, 90), width=1)
+    if path is not None and len(path) > 1:
+        Q = px(path)
+        draw.line([tuple(q) for q in Q], fill=(30, 30, 30), width=3)
+    for k, (x, y) in enumerate(P):
+        draw.ellipse([x - 4, y - 4, x + 4, y + 4], fill=(20, 20, 20))
+        if labels:
+            name = str(space.names[k])
+            w = draw.textlength(name)
+            tx = x + 6 if x + 6 + w < size - 2 else x - 6 - w  # keep names inside the picture
+            draw.text((tx, y - 6), name, fill=(0, 0, 0))
+    if path is not None and len(path):
+        Q = px(path)
+        for q, col in ((Q[0], (40, 90, 230)), (Q[-1], (225, 40, 40))):
+            draw.ellipse([q[0] - 6, q[1] - 6, q[0] + 6, q[1] + 6], fill=col, outline=(0, 0, 0))
+    if title:
+        draw.text((8, 6), title, fill=(0, 0, 0))
+    return np.asarray(pil)

@@ -1,0 +1,269 @@
+"""The finite-element discretisation of the exploration space (paper 4.2, supplement A.3).
+
+The convex region spanned by the landmark Delaunay triangulation is triangulated densely with
+every Delaunay edge kept as a constrained segment, so each Delaunay facet is exactly a union of
+elements and the nodes on an edge can carry that edge's geodesic as a boundary value. Elements
+are of one size everywhere (a facet gets a number of elements proportional to its area, at
+least ``min_per_facet``), with no angle below ``min_angle`` (Shewchuk's Triangle, ``pq``).
+
+Functions on the space are piecewise linear (P1): a value per node, barycentric inside an
+element. The discrete Dirichlet energy of nodal values U (V, D) is
+
+    E(U) = sum_f area(f) ||J_f||_F^2 = trace(U^T K U),
+
+J_f the (D, 2) gradient of U on element f and K the (V, V) stiffness (cotangent) matrix.
+
+Shapes: n landmarks, T Delaunay facets, E Delaunay edges, V nodes, F elements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+from scipy.spatial import cKDTree
+
+from shapespace.embedding import triangle_edges
+from shapespace.errors import InputError
+
+
+@dataclass
+class FEMConfig:
+    # The paper uses 13k-18k elements for 25-100 landmarks (on a GPU); 2400 keeps Phi's
+    # optimisation in minutes on a 2-core CPU (see docs/space.md for the measured trade-off).
+    elements: int = 2400
+    min_angle: float = 30.0  # degrees; Triangle guarantees up to about 33
+    min_per_facet: int = 6
+
+
+@dataclass
+class FEMesh:
+    """A P1 triangulation of the exploration space.
+
+    nodes (V, 2); elements (F, 3) counter-clockwise; facet (F,) the Delaunay facet of each
+    element; landmark (V,) the landmark at a node or -1; edge (V,) the Delaunay edge a node lies
+    on or -1 (landmark nodes have -1); edge_t (V,) the node's parameter along its edge, from
+    edges[e, 0] (t = 0) to edges[e, 1] (t = 1); edges (E, 2) the Delaunay edges (i < j);
+    area (F,); grad (F, 3, 2) the gradients of the three barycentric coordinates of each element.
+    """
+
+    nodes: np.ndarray
+    elements: np.ndarray
+    facet: np.ndarray
+    landmark: np.ndarray
+    edge: np.ndarray
+    edge_t: np.ndarray
+    edges: np.ndarray
+    area: np.ndarray
+    grad: np.ndarray
+
+    @property
+    def boundary(self) -> np.ndarray:
+        """(V,) bool: nodes whose value is prescribed (landmarks and Delaunay-edge nodes)."""
+        return (self.landmark >= 0) | (self.edge >= 0)
+
+    @property
+    def n_nodes(self) -> int:
+        return int(len(self.nodes))
+
+    def stiffness(self) -> sp.csr_matrix:
+        """(V, V) stiffness matrix K with u^T K u = sum_f area(f) |grad u|^2."""
+        return stiffness_matrix(self.nodes, self.elements, self.area, self.grad)
+
+    def locate(self, x, clamp: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Elements (P,) containing points x (P, 2) and barycentric coordinates (P, 3).
+
+        A point outside the space is an error, or with ``clamp`` moved to the nearest
+        point of the nearest element (barycentrics clipped to the triangle)."""
+        return locate(self, x, clamp)
+
+    def interpolate(self, values, x, clamp: bool = False):
+        """P1 interpolation of nodal values (V, ...) at points x (P, 2) -> (P, ...)."""
+        el, bc = self.locate(x, clamp)
+        v = values[self.elements[el]]  # (P, 3, ...)
+        w = bc.reshape(bc.shape + (1,) * (v.ndim - 2))
+        return (v * w).sum(axis=1) if isinstance(v, np.ndarray) else (v * _like(w, v)).sum(dim=1)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"nodes": self.nodes, "elements": self.elements, "facet": self.facet, "landmark": self.landmark,
+                "edge": self.edge, "edge_t": self.edge_t, "edges": self.edges}
+
+    @classmethod
+    def from_arrays(cls, d: dict) -> "FEMesh":
+        area, grad = element_gradients(d["nodes"], d["elements"])
+        return cls(d["nodes"], d["elements"], d["facet"], d["landmark"], d["edge"], d["edge_t"], d["edges"],
+                   area, grad)
+
+
+def _like(w: np.ndarray, v):
+    import torch
+
+    return torch.as_tensor(w, dtype=v.dtype, device=v.device)
+
+
+def element_gradients(nodes: np.ndarray, elements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Areas (F,) and barycentric-coordinate gradients (F, 3, 2) of the elements."""
+    p = nodes[elements]  # (F, 3, 2)
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # 2 * signed area
+    # grad of lambda_k is the opposite edge rotated by -90 degrees, over 2 * area
+    opp = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)  # (F, 3, 2)
+    grad = np.stack([-opp[..., 1], opp[..., 0]], axis=-1) / det[:, None, None]
+    return 0.5 * np.abs(det), grad
+
+
+def stiffness_matrix(nodes, elements, area=None, grad=None) -> sp.csr_matrix:
+    """(V, V) P1 stiffness matrix: K_ab = sum_f area(f) grad(lambda_a) . grad(lambda_b)."""
+    if area is None or grad is None:
+        area, grad = element_gradients(nodes, elements)
+    local = np.einsum("fad,fbd->fab", grad, grad) * area[:, None, None]  # (F, 3, 3)
+    rows = np.repeat(elements, 3, axis=1).ravel()
+    cols = np.tile(elements, (1, 3)).ravel()
+    V = len(nodes)
+    return sp.coo_matrix((local.ravel(), (rows, cols)), shape=(V, V)).tocsr()
+
+
+def element_energy(fem: FEMesh, values) -> np.ndarray:
+    """Per-element energy density ||J_f||_F^2 (F,) of nodal values (V, D) (numpy)."""
+    u = np.asarray(values, dtype=np.float64).reshape(fem.n_nodes, -1)[fem.elements]  # (F, 3, D)
+    J = np.einsum("fkd,fkc->fdc", u, fem.grad)  # (F, D, 2)
+    return (J ** 2).sum(axis=(1, 2))
+
+
+def dirichlet_energy(fem: FEMesh, values) -> float:
+    """sum_f area(f) ||J_f||_F^2 of nodal values (V, D) (numpy)."""
+    return float((element_energy(fem, values) * fem.area).sum())
+
+
+def triangulate(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig | None = None) -> FEMesh:
+    """Triangulate the space spanned by the landmark Delaunay triangulation.
+
+    positions (n, 2) landmark positions; triangles (T, 3) their Delaunay facets. Node i < n is
+    landmark i (Triangle keeps input vertices first)."""
+    import triangle as tr
+
+    cfg = config or FEMConfig()
+    pos = np.asarray(positions, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    edges = triangle_edges(tri)
+    p = pos[tri]
+    facet_area = 0.5 * np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
+                              - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0]))
+    if np.any(facet_area <= 0):
+        raise InputError("embedding", "degenerate Delaunay facet (zero area)")
+    # One element size everywhere, smaller where a facet would otherwise get too few elements.
+    h_area = facet_area.sum() / max(cfg.elements, 1)
+    max_area = np.minimum(h_area, facet_area / max(cfg.min_per_facet, 1))
+    regions = np.column_stack([p.mean(axis=1), np.arange(len(tri)), max_area])
+    out = tr.triangulate({"vertices": pos, "segments": edges, "regions": regions},
+                         f"pq{cfg.min_angle:g}Aa")
+    nodes = np.asarray(out["vertices"], dtype=np.float64)
+    elements = np.asarray(out["triangles"], dtype=np.int64)
+    facet = np.asarray(out["triangle_attributes"]).ravel().round().astype(np.int64)
+    if not np.allclose(nodes[: len(pos)], pos):
+        raise RuntimeError("Triangle reordered the input vertices")
+    # counter-clockwise elements
+    q = nodes[elements]
+    det = (q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) - (q[:, 1, 1] - q[:, 0, 1]) * (q[:, 2, 0] - q[:, 0, 0])
+    elements[det < 0] = elements[det < 0][:, [0, 2, 1]]
+    V = len(nodes)
+    landmark = np.full(V, -1, dtype=np.int64)
+    landmark[: len(pos)] = np.arange(len(pos))
+    edge = np.full(V, -1, dtype=np.int64)
+    edge_t = np.zeros(V)
+    # Nodes on a Delaunay edge: on the segment up to a tolerance (Triangle inserts them exactly
+    # on it, up to rounding).
+    scale = np.ptp(pos, axis=0).max()
+    free = np.arange(len(pos), V)
+    for e, (i, j) in enumerate(edges):
+        a, d = pos[i], pos[j] - pos[i]
+        L2 = d @ d
+        rel = nodes[free] - a
+        t = rel @ d / L2
+        dist = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / np.sqrt(L2)
+        on = (dist < 1e-9 * scale) & (t > 0) & (t < 1)
+        edge[free[on]] = e
+        edge_t[free[on]] = t[on]
+    area, grad = element_gradients(nodes, elements)
+    return FEMesh(nodes, elements, facet, landmark, edge, edge_t, edges, area, grad)
+
+
+def harmonic_extension(fem: FEMesh, values: np.ndarray, known: np.ndarray | None = None) -> np.ndarray:
+    """Nodal values (V, D) equal to ``values`` on the ``known`` nodes (default: the boundary)
+    and harmonic elsewhere (minimum Dirichlet energy): one sparse solve K_II u_I = -K_IB u_B."""
+    known = fem.boundary if known is None else np.asarray(known, dtype=bool)
+    u = np.array(values, dtype=np.float64).reshape(fem.n_nodes, -1)
+    K = fem.stiffness()
+    inner = np.flatnonzero(~known)
+    if len(inner):
+        bnd = np.flatnonzero(known)
+        rhs = -(K[inner][:, bnd] @ u[bnd])
+        u[inner] = splu(K[inner][:, inner].tocsc()).solve(rhs)
+    return u.reshape(np.shape(values))
+
+
+def locate(fem: FEMesh, x, clamp: bool = False, candidates: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """See ``FEMesh.locate``."""
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    if x.shape[-1] != 2:
+        raise ValueError(f"need points (P, 2), got {x.shape}")
+    tree = getattr(fem, "_tree", None)
+    if tree is None:
+        tree = cKDTree(fem.nodes[fem.elements].mean(axis=1))
+        fem._tree = tree  # cached: point location is on the explorer's hot path
+    k = min(candidates, len(fem.elements))
+    _, cand = tree.query(x, k=k)
+    cand = cand.reshape(len(x), k)
+    bc = _barycentric(fem, cand, x)  # (P, k, 3)
+    score = bc.min(axis=-1)  # >= 0 inside
+    best = score.argmax(axis=1)
+    el = cand[np.arange(len(x)), best]
+    b = bc[np.arange(len(x)), best]
+    tol = -1e-9
+    miss = score.max(axis=1) < tol
+    if miss.any():  # not among the nearest elements: search all (rare inside the space)
+        for p in np.flatnonzero(miss):
+            allb = _barycentric(fem, np.arange(len(fem.elements))[None], x[p:p + 1])[0]
+            s = allb.min(axis=-1)
+            f = int(s.argmax())
+            el[p], b[p] = f, allb[f]
+            miss[p] = s[f] < tol
+    if miss.any():
+        if not clamp:
+            p = int(np.flatnonzero(miss)[0])
+            raise InputError("point", f"({x[p, 0]:.4g}, {x[p, 1]:.4g}) is outside the exploration space")
+        b[miss] = _clip_barycentric(fem, el[miss], x[miss])
+    return el, b
+
+
+def _barycentric(fem: FEMesh, cand: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (P, k, 3) of points x (P, 2) in candidate elements (P, k)."""
+    p0 = fem.nodes[fem.elements[cand, 0]]  # (P, k, 2)
+    g = fem.grad[cand]  # (P, k, 3, 2)
+    rel = x[:, None, :] - p0
+    l12 = np.einsum("pkjd,pkd->pkj", g[:, :, 1:], rel)
+    return np.concatenate([1 - l12.sum(-1, keepdims=True), l12], axis=-1)
+
+
+def _clip_barycentric(fem: FEMesh, el: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Barycentrics of the nearest point of element el (P,) to x (P, 2) (on its boundary)."""
+    tri = fem.nodes[fem.elements[el]]  # (P, 3, 2)
+    best_d = np.full(len(x), np.inf)
+    out = np.zeros((len(x), 3))
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        d = tri[:, b] - tri[:, a]
+        t = np.clip(((x - tri[:, a]) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0, 1)
+        q = tri[:, a] + t[:, None] * d
+        dist = ((x - q) ** 2).sum(-1)
+        better = dist < best_d
+        best_d[better] = dist[better]
+        w = np.zeros((len(x), 3))
+        w[:, a], w[:, b] = 1 - t, t
+        out[better] = w[better]
+    return out
+
+
+__all__ = ["FEMConfig", "FEMesh", "dirichlet_energy", "element_energy", "element_gradients", "harmonic_extension",
+           "locate", "stiffness_matrix", "triangulate"]
