@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
 from pathlib import Path
 
@@ -87,7 +88,10 @@ def _write_frames(out: Path, frames: np.ndarray, faces, fmt: str, every: int, st
 
 
 def cmd_deform(args: argparse.Namespace) -> int:
-    if args.steps < 1:
+    args.steps_given = args.steps is not None
+    if args.steps is None:
+        args.steps = 180
+    elif args.steps < 1:
         raise InputError("--steps", "must be at least 1")
     if Path(args.source).is_dir() and (Path(args.source) / "manifest.json").exists():
         return _deform_space(args)
@@ -129,12 +133,25 @@ def _deform_space(args: argparse.Namespace) -> int:
 
     space = Space.load(args.source)
     out = Path(args.out)
-    if args.path:
+    if args.path and len(args.path) == 1 and args.path[0].endswith(".json"):  # a walk file: replay it exactly
+        from shapespace.walks import read_walk
+
+        if args.from_ or args.to:
+            raise InputError("--path", "give either a walk file or --from/--to, not both")
+        w = read_walk(args.path[0])
+        if w["steps"] is not None and not args.steps_given:
+            args.steps = w["steps"]
+        space.fem.locate(w["points"])  # inside the space, or a clear error
+        if w["source"] is not None:
+            lines = export_deformation(space, w["source"], w["points"][-1], out, steps=args.steps, every=args.every,
+                                       fmt=args.format, n_film=args.filmstrip)
+        else:
+            lines = export_walk(space, w["points"], out, steps=args.steps, every=args.every, fmt=args.format,
+                                n_film=args.filmstrip)
+    elif args.path:
         if args.from_ or args.to:
             raise InputError("--path", "give either --path or --from/--to, not both")
         pts = [space.point(p) for p in args.path]
-        if args.from_:
-            pts.insert(0, space.point(args.from_))
         if len(pts) < 2:
             raise InputError("--path", "needs at least two points (x,y or landmark names)")
         lines = export_walk(space, np.stack(pts), out, steps=args.steps, every=args.every, fmt=args.format,
@@ -414,7 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     df.add_argument("--path", nargs="+", help=".space: a free-form walk through points x,y (or landmarks)")
     df.add_argument("--generator", default="chair")
     df.add_argument("--out", required=True, help="output folder")
-    df.add_argument("--steps", type=int, default=180)
+    df.add_argument("--steps", type=int, help="flow steps (default 180, or the walk file's)")
     df.add_argument("--every", type=int, default=10, help="write every k-th frame")
     df.add_argument("--format", choices=["obj", "ply", "off", "stl", "glb"], default="obj")
     df.add_argument("--filmstrip", type=int, default=6, help="frames in the filmstrip")
@@ -431,8 +448,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_POINT = re.compile(r"^-[\d.]")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # "x,y" points with a negative x ("-0.3,0.1") would read as options; a leading space keeps
+    # them values (points are parsed with surrounding spaces stripped)
+    argv = [" " + a if _POINT.match(a) and "," in a else a for a in argv]
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")

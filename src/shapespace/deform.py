@@ -262,9 +262,10 @@ def walk_clouds(meshes, clouds: torch.Tensor, nearest: np.ndarray, lead_in, flow
     for t in range(1, n + 1):
         if t == n or nearest[t] != nearest[start]:
             k = int(nearest[start])
-            lead = lead_in(k, start)
-            frames = advect(meshes[k].vertices, torch.cat([lead, clouds[start + 1:t]]), flow)
-            segments.append(WalkSegment(k, start, t, frames[len(lead) - 1:].float()))
+            # lead-in first, on its own: the walk's frames then start exactly at its end
+            v0 = advect(meshes[k].vertices, lead_in(k, start), flow, return_frames=False)
+            frames = advect(v0, clouds[start:t], flow)
+            segments.append(WalkSegment(k, start, t, frames.float()))
             start = t
     return segments
 

@@ -133,7 +133,7 @@ def mesh_hash(mesh: Mesh) -> str:
 
 def _parse_point(text: str) -> np.ndarray:
     try:
-        x, y = (float(v) for v in text.split(","))
+        x, y = (float(v) for v in text.strip().split(","))
     except ValueError:
         raise InputError(text, "expected a 2D point as x,y") from None
     return np.array([x, y])
@@ -210,6 +210,8 @@ class Space:
         """A 2D point from 'x,y' or a landmark name -> (2,)."""
         if "," in key:
             p = _parse_point(key)
+            if not np.isfinite(p).all():
+                raise InputError(key, "point coordinates must be finite")
             self.fem.locate(p[None])  # outside the space: InputError
             return p
         return self.positions[self.landmark(key)].copy()

@@ -21,21 +21,32 @@ from shapespace.render import filmstrip, fit_camera, render_mesh, save_png, spac
 WALK_FORMAT = "shapespace-walk"
 
 
-def read_walk(path: str | Path) -> tuple[np.ndarray, int | None]:
-    """Points (P, 2) and steps (or None) of a walk file."""
+def read_walk(path: str | Path) -> dict:
+    """A walk file: {"points": (P, 2) array, "steps": int or None, "source": landmark name or
+    None}. With a source it is a shape-to-shape deformation of that landmark's mesh towards the
+    last point; without, a free-form walk."""
     try:
         d = json.loads(Path(path).read_text())
         pts = np.asarray(d["points"], dtype=np.float64)
         steps = d.get("steps")
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        steps = None if steps is None else int(steps)
+        source = d.get("source")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise InputError(path, f"not a walk file ({type(e).__name__}); expected {{\"points\": [[x, y], ...]}}") from None
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
         raise InputError(path, "points must be at least two finite [x, y] pairs")
-    return pts, (int(steps) if steps is not None else None)
+    if steps is not None and steps < 1:
+        raise InputError(path, "steps must be at least 1")
+    return {"points": pts, "steps": steps, "source": None if source is None else str(source)}
 
 
-def write_walk(path: str | Path, points: np.ndarray, steps: int, space: str | None = None) -> None:
-    write_json(path, {"format": WALK_FORMAT, "space": space, "points": np.asarray(points).tolist(), "steps": int(steps)})
+def write_walk(path: str | Path, points: np.ndarray, steps: int, space: str | None = None,
+               source: str | None = None) -> None:
+    """Write a walk file (see ``read_walk``)."""
+    d = {"format": WALK_FORMAT, "space": space, "points": np.asarray(points, dtype=float).tolist(), "steps": int(steps)}
+    if source is not None:
+        d["source"] = source
+    write_json(path, d)
 
 
 def _camera(space, vertices: np.ndarray):
@@ -59,7 +70,7 @@ def export_deformation(space, source, target, out: str | Path, steps: int = 180,
     path2d = d.path.numpy()
     write_npz(out / "deformation.npz", frames=d.frames.numpy(), faces=d.faces, path2d=path2d,
               clouds=d.clouds.numpy().astype(np.float32))
-    write_walk(out / "walk.json", path2d[[0, -1]], steps, str(space.path))
+    write_walk(out / "walk.json", path2d[[0, -1]], steps, str(space.path), source=space.names[space.landmark(source)])
     pick = np.linspace(0, len(frames) - 1, n_film).round().astype(int)
     cam = _camera(space, d.frames.numpy())
     tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=cam, size=(240, 240)) for t in pick]

@@ -1,0 +1,105 @@
+import numpy as np
+import pytest
+from scipy.spatial import Delaunay
+
+from shapespace.errors import InputError
+from shapespace.fem import FEMConfig, dirichlet_energy, harmonic_extension, triangulate
+
+
+@pytest.fixture(scope="module")
+def landmarks():
+    rng = np.random.default_rng(3)
+    pos = np.concatenate([[[0, 0], [1, 0], [1, 1], [0, 1]], rng.uniform(0.2, 0.8, (4, 2))])
+    return pos, Delaunay(pos).simplices
+
+
+@pytest.fixture(scope="module")
+def fem(landmarks):
+    return triangulate(*landmarks, FEMConfig(elements=600))
+
+
+def _cross(u, v):
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _angles(fem):
+    return _tri_angles(fem.nodes[fem.elements])
+
+
+def _tri_angles(p):
+    out = []
+    for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        u, v = p[:, b] - p[:, a], p[:, c] - p[:, a]
+        cos = (u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
+        out.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    return np.stack(out, 1)
+
+
+def test_facets_are_unions_of_elements(fem, landmarks):
+    pos, tri = landmarks
+    p = pos[tri]
+    facet_area = 0.5 * np.abs(_cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+    got = np.bincount(fem.facet, weights=fem.area, minlength=len(tri))
+    np.testing.assert_allclose(got, facet_area, rtol=1e-9)
+    assert np.isclose(fem.area.sum(), 1.0)  # the unit square
+    # every element's centroid lies in the facet it is labelled with
+    cen = fem.nodes[fem.elements].mean(axis=1)
+    assert (Delaunay(pos).find_simplex(cen) == fem.facet).mean() > 0.999
+
+
+def test_size_quality_and_node_roles(fem, landmarks):
+    pos, tri = landmarks
+    assert 500 <= len(fem.elements) <= 1200
+    # quality elements except next to small input angles (where Triangle cannot do better)
+    small = _angles(fem).min(axis=1)
+    assert (small < 29.9).mean() < 0.03 and small.min() > 0.5 * _tri_angles(pos[tri]).min()
+    np.testing.assert_array_equal(fem.nodes[:len(pos)], pos)
+    np.testing.assert_array_equal(fem.landmark[:len(pos)], np.arange(len(pos)))
+    on = fem.edge >= 0
+    assert on.sum() > 3 * len(fem.edges)  # edges are subdivided
+    a, b = pos[fem.edges[fem.edge[on], 0]], pos[fem.edges[fem.edge[on], 1]]
+    np.testing.assert_allclose(a + fem.edge_t[on, None] * (b - a), fem.nodes[on], atol=1e-12)
+    assert ((fem.edge_t[on] > 0) & (fem.edge_t[on] < 1)).all()
+    # counter-clockwise elements, more elements with a larger target
+    assert (_cross(fem.nodes[fem.elements[:, 1]] - fem.nodes[fem.elements[:, 0]],
+                   fem.nodes[fem.elements[:, 2]] - fem.nodes[fem.elements[:, 0]]) > 0).all()
+    assert len(triangulate(pos, tri, FEMConfig(elements=2400)).elements) > 3 * len(fem.elements)
+
+
+def test_energy_of_linear_functions_is_exact(fem):
+    a = np.array([[2.0, -1.0], [0.5, 3.0]])  # two linear functions u = x @ a
+    u = fem.nodes @ a
+    assert np.isclose(dirichlet_energy(fem, u), (a ** 2).sum() * fem.area.sum())
+    K = fem.stiffness()
+    np.testing.assert_allclose(np.asarray(K.sum(axis=1)).ravel(), 0, atol=1e-9)
+    assert np.isclose((u * (K @ u)).sum(), dirichlet_energy(fem, u))
+
+
+def test_harmonic_extension_reproduces_linear_and_minimises(fem):
+    u = fem.nodes @ np.array([1.0, -2.0]) + 0.5
+    known = fem.boundary
+    garbage = np.where(known, u, 123.0)
+    h = harmonic_extension(fem, garbage)
+    np.testing.assert_allclose(h, u, atol=1e-9)  # P1 reproduces linear functions
+    # with non-linear boundary data it has the least energy among extensions
+    v = np.sin(3 * fem.nodes[:, 0]) * np.cos(2 * fem.nodes[:, 1])
+    hv = harmonic_extension(fem, v)
+    np.testing.assert_array_equal(hv[known], v[known])
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        w = hv + np.where(known, 0, 0.01 * rng.standard_normal(len(hv)))
+        assert dirichlet_energy(fem, w) > dirichlet_energy(fem, hv)
+
+
+def test_locate_and_interpolate(fem):
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0, 1, (500, 2))
+    el, bc = fem.locate(x)
+    assert (bc > -1e-9).all()
+    np.testing.assert_allclose((bc[:, :, None] * fem.nodes[fem.elements[el]]).sum(1), x, atol=1e-12)
+    f = fem.nodes @ np.array([[1.0, 2.0, -1.0], [0.0, 1.0, 4.0]])
+    np.testing.assert_allclose(fem.interpolate(f, x), x @ np.array([[1.0, 2.0, -1.0], [0.0, 1.0, 4.0]]), atol=1e-12)
+    with pytest.raises(InputError, match="outside the exploration space"):
+        fem.locate(np.array([[1.5, 0.5]]))
+    _, bc = fem.locate(np.array([[1.5, 0.5]]), clamp=True)
+    assert (bc >= 0).all() and np.isclose(bc.sum(), 1)

@@ -1,0 +1,85 @@
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import Delaunay
+
+from shapespace.fem import FEMConfig, harmonic_extension, triangulate
+from shapespace.generators import load_generator
+from shapespace.generators.base import decode
+from shapespace.geodesics import GeodesicConfig, linear_path, optimize_geodesics
+from shapespace.phi import PhiConfig, barycentric_latents, boundary_values, cloud_energy, fit_phi
+
+
+@pytest.fixture(scope="module")
+def setup():
+    """Four landmarks of the shipped chair generator (prior samples) on a square with a centre
+    point, a small FEM, geodesic polylines on every Delaunay edge."""
+    G = load_generator("chair")
+    for p in G.parameters():
+        p.requires_grad_(False)
+    pos = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.45, 0.55]], float)
+    tri = Delaunay(pos).simplices
+    fem = triangulate(pos, tri, FEMConfig(elements=160))
+    z = G.sample_latent(5, seed=11)
+    e = fem.edges
+    geo = optimize_geodesics(G, z[e[:, 0]], z[e[:, 1]], GeodesicConfig(iterations=30, init_nodes=6, max_nodes=6),
+                             progress=False)
+    return G, pos, tri, fem, z, geo.nodes
+
+
+def energy(G, fem, z):
+    with torch.no_grad():
+        return float((cloud_energy(fem, decode(G, z.float()).numpy()) * fem.area).sum())
+
+
+def test_boundary_values_follow_landmarks_and_polylines(setup):
+    G, pos, tri, fem, z, nodes = setup
+    b = boundary_values(fem, z, nodes)
+    lm = fem.landmark >= 0
+    torch.testing.assert_close(b[lm].float(), z[fem.landmark[lm]])
+    # with straight polylines the edge values are the lerp of the end latents: the baseline's
+    lin = linear_path(z[fem.edges[:, 0]], z[fem.edges[:, 1]], 5)
+    bl = boundary_values(fem, z, lin)
+    bary = barycentric_latents(fem, pos, tri, z)
+    on = fem.boundary
+    torch.testing.assert_close(bl[on], bary[on], rtol=0, atol=1e-6)
+    # a node on an edge halfway is the polyline's midpoint
+    e0 = np.flatnonzero(fem.edge >= 0)[0]
+    e, t = fem.edge[e0], fem.edge_t[e0]
+    k = (nodes.shape[1] - 1) * t
+    i = int(np.floor(k))
+    want = nodes[e, i] * (1 - (k - i)) + nodes[e, i + 1] * (k - i)
+    torch.testing.assert_close(b[e0].float(), want.float(), rtol=0, atol=1e-5)
+
+
+def test_nodal_phi_lowers_the_energy_and_keeps_the_boundary(setup):
+    G, pos, tri, fem, z, nodes = setup
+    bnd = boundary_values(fem, z, nodes)
+    harm = torch.from_numpy(harmonic_extension(fem, bnd.numpy()))
+    cfg = PhiConfig(coarse_elements=0, iterations=60, lr=0.02, template_points=256)
+    r = fit_phi(G, fem, pos, tri, z, nodes, cfg, progress=False)
+    on = torch.from_numpy(fem.boundary)
+    torch.testing.assert_close(r.latents[on], bnd[on])
+    assert energy(G, fem, r.latents) < energy(G, fem, harm)
+    # geodesic edges and an optimised interior beat interpolating the latents barycentrically
+    assert energy(G, fem, r.latents) < energy(G, fem, barycentric_latents(fem, pos, tri, z))
+
+
+def test_coarse_to_fine_and_mlp(setup):
+    G, pos, tri, fem, z, nodes = setup
+    fine = triangulate(pos, tri, FEMConfig(elements=500))
+    r = fit_phi(G, fine, pos, tri, z, nodes, PhiConfig(coarse_elements=160, coarse_iterations=30, iterations=5),
+                FEMConfig(), progress=False)
+    assert {h[2] for h in r.history} == {"coarse", "fine"}
+    assert r.latents.shape == (fine.n_nodes, 128) and torch.isfinite(r.latents).all()
+    harm = torch.from_numpy(harmonic_extension(fine, boundary_values(fine, z, nodes).numpy()))
+    assert energy(G, fine, r.latents) < energy(G, fine, harm)
+    # the paper's MLP: its energy estimate falls from a random start, the boundary stays pinned
+    m = fit_phi(G, fem, pos, tri, z, nodes, PhiConfig(method="mlp", mlp_iterations=60, mlp_lr=1e-3,
+                                                      batch_elements=64), progress=False)
+    est = [h[1] for h in m.history]
+    assert np.mean(est[-2:]) < 0.5 * est[0]
+    on = torch.from_numpy(fem.boundary)
+    torch.testing.assert_close(m.latents[on], boundary_values(fem, z, nodes)[on])
+    with pytest.raises(ValueError, match="Phi method"):
+        PhiConfig(method="spline")

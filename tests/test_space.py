@@ -1,0 +1,156 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from shapespace.cli import main
+from shapespace.errors import InputError
+from shapespace.fem import FEMConfig
+from shapespace.generators import load_generator
+from shapespace.generators.base import decode
+from shapespace.geodesics import GeodesicConfig
+from shapespace.meshes import from_arrays
+from shapespace.phi import PhiConfig
+from shapespace.projection import quick_config
+from shapespace.shapes import generate_family
+from shapespace.space import STAGES, Space, SpaceConfig, resample_path
+from shapespace.switching import SwitchConfig
+
+
+def tiny_config() -> SpaceConfig:
+    return SpaceConfig(projection=quick_config(iterations=30, double_every=10, restarts=1, max_points=2048),
+                       geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=10, iterations=20),
+                       switch=SwitchConfig(steps=20, samples=512), fem=FEMConfig(elements=200),
+                       phi=PhiConfig(coarse_elements=0, iterations=10))
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 6, 7)]
+    G = load_generator("chair")
+    out = tmp_path_factory.mktemp("spaces") / "chairs.space"
+    space = Space.build(meshes, G, out, tiny_config(), generator_id="chair", progress=False)
+    return space, meshes, G, out
+
+
+def finished(out):
+    return {k: v["finished"] + str(v["seconds"]) for k, v in json.loads((out / "manifest.json").read_text())["stages"].items()}
+
+
+def test_build_writes_every_stage(built):
+    space, meshes, G, out = built
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["format"] == "shapespace-space" and set(man["stages"]) == set(STAGES)
+    assert man["config"]["fem"]["elements"] == 200 and man["generator"]["id"] == "chair"
+    assert [m["name"] for m in man["landmarks"]] == [m.name for m in meshes]
+    for f in out.glob("*.npz"):  # no pickled objects anywhere
+        with np.load(f, allow_pickle=False) as d:
+            assert all(d[k].dtype != object for k in d.files)
+    assert not list(out.glob("*.partial.*"))
+    # the landmark meshes come back in their original transform
+    re = Space.load(out)
+    for a, b in zip(re.meshes, meshes):
+        np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-9)
+        np.testing.assert_array_equal(a.faces, b.faces)
+    assert re.info()["landmarks"] == 6 and re.fem.n_nodes == len(re.clouds)
+
+
+def test_inference_at_landmarks_and_inside(built):
+    space, meshes, G, out = built
+    with torch.no_grad():
+        want = decode(G, space.latents).float()
+    got = space.clouds_at(space.positions)
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-5)  # landmark nodes hold G(z_i) exactly
+    np.testing.assert_array_equal(space.nearest_landmark(space.positions), np.arange(6))
+    # the cloud at a point is the barycentric blend of its element's node clouds
+    x = space.positions[space.triangles[0]].mean(axis=0)
+    el, bc = space.fem.locate(x[None])
+    blend = sum(float(bc[0, k]) * space.clouds[space.fem.elements[el[0], k]] for k in range(3))
+    torch.testing.assert_close(space.clouds_at(x[None])[0], blend, rtol=0, atol=1e-6)
+    with pytest.raises(InputError, match="outside"):
+        space.clouds_at(np.array([[10.0, 10.0]]))
+
+
+def test_deform_and_walk(built):
+    space, meshes, G, out = built
+    d = space.deform(0, 1, steps=30)
+    assert d.frames.shape == (31, len(meshes[0].vertices), 3)
+    np.testing.assert_allclose(d.frames[0].numpy(), meshes[0].vertices, atol=1e-5)
+    assert (d.frames[-1] - d.frames[0]).abs().max() > 0.01  # it moved
+    # a walk from landmark 0 through the middle to the landmark farthest from it switches cells
+    far = int(np.argmax(((space.positions - space.positions[0]) ** 2).sum(1)))
+    pts = np.stack([space.positions[0], space.positions.mean(0), space.positions[far]])
+    segs = space.walk(pts, steps=40)
+    assert segs[0].landmark == 0 and segs[-1].landmark == far and len(segs) >= 2
+    assert segs[0].start == 0 and segs[-1].stop == 41
+    assert all(a.stop == b.start for a, b in zip(segs, segs[1:]))
+    np.testing.assert_allclose(segs[0].frames[0].numpy(), meshes[0].vertices, atol=1e-5)
+    x = resample_path(pts, 40)
+    L = np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()
+    steps = np.linalg.norm(np.diff(x, axis=0), axis=1)  # even in arc length (chords cut the corner)
+    np.testing.assert_allclose(x[[0, -1]], pts[[0, -1]])
+    assert (steps <= L / 40 + 1e-12).all() and (np.isclose(steps, L / 40).sum() >= 39)
+
+
+def test_rebuild_reuses_and_reruns_only_what_changed(built):
+    space, meshes, G, out = built
+    before = finished(out)
+    Space.build(meshes, G, out, tiny_config(), generator_id="chair", progress=False)
+    assert finished(out) == before  # nothing reran
+    cfg = tiny_config()
+    cfg.fem.elements = 260
+    Space.build(meshes, G, out, cfg, generator_id="chair", progress=False)
+    after = finished(out)
+    changed = {k for k in STAGES if after[k] != before[k]}
+    assert changed == {"fem", "phi", "cache"}
+    Space.build(meshes, G, out, tiny_config(), generator_id="chair", progress=False)  # back, for the other tests
+
+
+def test_damaged_and_foreign_files(built, tmp_path):
+    space, meshes, G, out = built
+    bad = tmp_path / "bad.space"
+    bad.mkdir()
+    with pytest.raises(InputError, match="no manifest"):
+        Space.load(bad)
+    (bad / "manifest.json").write_text('{"format": "something-else"}')
+    with pytest.raises(InputError, match="not a shapespace .space"):
+        Space.load(bad)
+    (bad / "manifest.json").write_text("{not json")
+    with pytest.raises(InputError, match="unreadable manifest"):
+        Space.load(bad)
+    import shutil
+
+    copy = tmp_path / "copy.space"
+    shutil.copytree(out, copy)
+    (copy / "fem.npz").write_bytes(b"garbage")
+    with pytest.raises(InputError, match="fem.npz"):
+        Space.load(copy)
+    with pytest.raises(InputError, match="at least 4"):
+        Space.build(meshes[:3], G, tmp_path / "few.space", tiny_config(), progress=False)
+
+
+def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
+    space, meshes, G, out = built
+    assert main(["info", str(out)]) == 0
+    assert "6 landmarks" in capsys.readouterr().out
+    a, b = space.names[0], space.names[1]
+    assert main(["deform", str(out), "--from", a, "--to", b, "--steps", "20", "--every", "10",
+                 "--out", str(tmp_path / "d")]) == 0
+    assert len(list((tmp_path / "d" / "frames").glob("*.obj"))) == 3
+    assert (tmp_path / "d" / "filmstrip.png").stat().st_size > 1000 and (tmp_path / "d" / "map.png").exists()
+    c = space.positions.mean(0)
+    p = [f"{space.positions[0][0]},{space.positions[0][1]}", f"{c[0]},{c[1]}", space.names[2]]
+    assert main(["deform", str(out), "--path", *p, "--steps", "24", "--out", str(tmp_path / "w")]) == 0
+    first = np.load(tmp_path / "w" / "walk.npz", allow_pickle=False)
+    # the walk file replays exactly
+    assert main(["deform", str(out), "--path", str(tmp_path / "w" / "walk.json"), "--out", str(tmp_path / "r")]) == 0
+    again = np.load(tmp_path / "r" / "walk.npz", allow_pickle=False)
+    assert set(first.files) == set(again.files)
+    for k in first.files:
+        np.testing.assert_array_equal(first[k], again[k])
+    capsys.readouterr()
+    assert main(["deform", str(out), "--path", "9,9", "0,0", "--out", str(tmp_path / "x")]) == 2
+    assert "outside the exploration space" in capsys.readouterr().err
+    assert main(["deform", str(out), "--from", "nope", "--to", b, "--out", str(tmp_path / "x")]) == 2
+    assert "no such landmark" in capsys.readouterr().err
