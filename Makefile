@@ -6,10 +6,17 @@ OUT ?= out/demo
 
 .PHONY: venv demo test clean
 
-$(BIN)/shapespace: pyproject.toml
+VENDOR := src/shapespace/explorer/static/vendor
+
+$(BIN)/shapespace: pyproject.toml web/package-lock.json
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[test]'
+	# the explorer's front-end modules: from npm (pinned by the lock file), never from a CDN
+	npm ci --prefix web --no-audit --no-fund --loglevel=error
+	mkdir -p $(VENDOR)
+	cp web/node_modules/three/build/three.module.min.js $(VENDOR)/three.module.js
+	cp web/node_modules/three/examples/jsm/controls/OrbitControls.js $(VENDOR)/OrbitControls.js
 	touch $@
 
 venv: $(BIN)/shapespace

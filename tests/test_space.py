@@ -4,25 +4,18 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import tiny_space_config
 from shapespace.cli import main
 from shapespace.errors import InputError
-from shapespace.fem import FEMConfig
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
-from shapespace.geodesics import GeodesicConfig
 from shapespace.meshes import from_arrays
-from shapespace.phi import PhiConfig
-from shapespace.projection import quick_config
 from shapespace.shapes import generate_family
 from shapespace.space import STAGES, Space, SpaceConfig, resample_path
-from shapespace.switching import SwitchConfig
 
 
 def tiny_config() -> SpaceConfig:
-    return SpaceConfig(projection=quick_config(iterations=30, double_every=10, restarts=1, max_points=2048),
-                       geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=10, iterations=20),
-                       switch=SwitchConfig(steps=20, samples=512), fem=FEMConfig(elements=200),
-                       phi=PhiConfig(coarse_elements=0, iterations=10))
+    return tiny_space_config()
 
 
 @pytest.fixture(scope="module")

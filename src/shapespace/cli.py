@@ -236,6 +236,28 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_explore(args: argparse.Namespace) -> int:
+    from shapespace.explorer.server import make_server
+    from shapespace.space import Space
+
+    space = Space.load(args.space)
+    try:
+        srv = make_server(space, args.host, args.port)
+    except OSError as e:
+        raise InputError(f"{args.host}:{args.port}", f"cannot listen ({e.strerror or e})") from None
+    url = f"http://{args.host}:{srv.server_address[1]}/"
+    print(f"shapespace explorer for {args.space}: {url} (Ctrl-C stops it)", flush=True)
+    if args.open:
+        import webbrowser
+
+        webbrowser.open(url)
+    try:
+        srv.serve_forever()
+    finally:
+        srv.server_close()
+    return 0
+
+
 # -- shapes ----------------------------------------------------------------------------------
 
 
@@ -439,6 +461,13 @@ def build_parser() -> argparse.ArgumentParser:
     _projection_args(df)
     _mesh_input_args(df)
     df.set_defaults(func=cmd_deform)
+
+    ex = sub.add_parser("explore", help="serve the interactive explorer of a .space (local web app)")
+    ex.add_argument("space")
+    ex.add_argument("--port", type=int, default=8080, help="0 picks a free port")
+    ex.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    ex.add_argument("--open", action="store_true", help="open the page in the default browser")
+    ex.set_defaults(func=cmd_explore)
 
     d = sub.add_parser("demo", help="run the main job on the embedded default")
     d.add_argument("--out", default="out/demo")

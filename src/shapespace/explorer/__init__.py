@@ -1,0 +1,10 @@
+"""The interactive explorer: a local web app for walking an exploration space in real time.
+
+``serve(space_path, host, port)`` starts it; the page (static/) talks to the API of
+``server``, one ``session.Session`` per browser tab.
+"""
+
+from shapespace.explorer.server import make_server
+from shapespace.explorer.session import Session, SessionConfig
+
+__all__ = ["Session", "SessionConfig", "make_server"]

@@ -1,0 +1,110 @@
+"""The state of one explorer client: where it is in the space and the mesh it shows.
+
+A free-form move from x to x' advects the current vertices along the clouds of the straight
+2D segment between them (steps of at most ``step`` in space units), so the mesh follows the
+pointer incrementally, at the cost of the few flow steps the move spans. When x' lies in
+another landmark's Voronoi cell, that landmark's mesh takes over, brought from its landmark to
+x' by a short lead-in (at most ``lead_steps`` flow steps: a switch must stay interactive).
+
+Shape-to-shape deformations are precomputed (``frames`` frames) and played back by index.
+
+Shapes: V vertices of the shown mesh, N generator points.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from shapespace.deform import FlowConfig, advect
+from shapespace.errors import InputError
+from shapespace.space import Space, resample_path
+
+
+@dataclass
+class SessionConfig:
+    step: float = 1.0 / 180  # longest flow step, in units of the space's diameter
+    lead_steps: int = 24  # flow steps of the lead-in after a landmark switch
+    frames: int = 60  # frames of a precomputed shape-to-shape deformation
+    max_trail: int = 10_000  # points of the walk kept for export
+
+
+class Session:
+    """One client's walk through ``space``. Thread-safe: one request at a time per session."""
+
+    def __init__(self, space: Space, config: SessionConfig | None = None, flow: FlowConfig | None = None):
+        self.space = space
+        self.cfg = config or SessionConfig()
+        self.flow = flow or space.flow_config()
+        self.lock = threading.Lock()
+        self.diameter = float(np.ptp(space.positions, axis=0).max()) or 1.0
+        self.deformation: dict | None = None
+        self.reset(0)
+
+    # -- free-form -----------------------------------------------------------------------------
+
+    def reset(self, landmark) -> dict:
+        k = self.space.landmark(landmark)
+        self.landmark = k
+        self.point = self.space.positions[k].copy()
+        self.vertices = torch.as_tensor(self.space.meshes[k].vertices, dtype=torch.float32).clone()
+        self.trail = [self.point.tolist()]
+        return self.state()
+
+    def _segment(self, a: np.ndarray, b: np.ndarray, max_steps: int | None = None) -> torch.Tensor:
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / (self.cfg.step * self.diameter))))
+        if max_steps is not None:
+            n = min(n, max_steps)
+        return self.space.clouds_at(resample_path(np.stack([a, b]), n), clamp=True)
+
+    def move(self, x) -> dict:
+        """Move to the 2D point ``x`` (clamped into the space); returns ``state()``."""
+        x = np.asarray(x, dtype=np.float64).reshape(2)
+        if not np.isfinite(x).all():
+            raise InputError("move", "coordinates must be finite numbers")
+        el, bc = self.space.fem.locate(x[None], clamp=True)
+        x = (bc[0][:, None] * self.space.fem.nodes[self.space.fem.elements[el[0]]]).sum(0)  # inside
+        k = int(self.space.nearest_landmark(x[None])[0])
+        if k != self.landmark:
+            lead = self._segment(self.space.positions[k], x, self.cfg.lead_steps)
+            v = advect(self.space.meshes[k].vertices, lead, self.flow, return_frames=False)
+            self.landmark = k
+        elif np.allclose(x, self.point):
+            v = self.vertices
+        else:
+            v = advect(self.vertices, self._segment(self.point, x), self.flow, return_frames=False)
+        self.vertices = v.float()
+        self.point = x
+        if len(self.trail) < self.cfg.max_trail:
+            self.trail.append(x.tolist())
+        return self.state()
+
+    def state(self) -> dict:
+        return {"landmark": int(self.landmark), "name": self.space.names[self.landmark],
+                "point": [float(self.point[0]), float(self.point[1])], "n_vertices": int(len(self.vertices))}
+
+    # -- shape to shape ------------------------------------------------------------------------
+
+    def deform(self, source, target) -> dict:
+        """Precompute the source landmark's deformation towards ``target`` (landmark or (2,))."""
+        s = self.space.landmark(source)
+        if isinstance(target, str) or isinstance(target, int):
+            t = self.space.positions[self.space.landmark(target)]
+        else:
+            t = np.asarray(target, dtype=np.float64).reshape(2)
+            self.space.fem.locate(t[None])  # inside, or InputError
+        d = self.space.deform(s, t, steps=self.cfg.frames, flow=self.flow)
+        self.deformation = {"source": s, "target": t, "frames": d.frames.float().contiguous()}
+        return {"source": s, "name": self.space.names[s], "target": [float(t[0]), float(t[1])],
+                "frames": int(len(d.frames)), "n_vertices": int(d.frames.shape[1])}
+
+    def frame(self, i: int) -> torch.Tensor:
+        if self.deformation is None:
+            raise InputError("frame", "no deformation computed yet")
+        f = self.deformation["frames"]
+        if not 0 <= i < len(f):
+            raise InputError("frame", f"index {i} out of range 0..{len(f) - 1}")
+        return f[i]

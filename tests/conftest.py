@@ -1,0 +1,16 @@
+"""Shared test settings."""
+
+from shapespace.fem import FEMConfig
+from shapespace.geodesics import GeodesicConfig
+from shapespace.phi import PhiConfig
+from shapespace.projection import quick_config
+from shapespace.space import SpaceConfig
+from shapespace.switching import SwitchConfig
+
+
+def tiny_space_config() -> SpaceConfig:
+    """A space in seconds: short fits, a coarse FEM (tests check behaviour, not quality)."""
+    return SpaceConfig(projection=quick_config(iterations=30, double_every=10, restarts=1, max_points=2048),
+                       geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=10, iterations=20),
+                       switch=SwitchConfig(steps=20, samples=512), fem=FEMConfig(elements=200),
+                       phi=PhiConfig(coarse_elements=0, iterations=10))
