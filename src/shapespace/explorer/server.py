@@ -167,7 +167,9 @@ def _landmark(space: Space, v) -> int:
 def make_handler(app: Explorer):
     class Handler(BaseHTTPRequestHandler):
         server_version = "shapespace-explorer"
-        protocol_version = "HTTP/1.1"
+        # one request per connection: a stopped server is gone for every tab at once (no
+        # kept-alive connection lingers in a handler thread); on loopback the cost is negligible
+        protocol_version = "HTTP/1.0"
 
         def log_message(self, fmt, *args):  # requests go to logging, not stderr
             log.debug("%s " + fmt, self.address_string(), *args)

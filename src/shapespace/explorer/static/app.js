@@ -8,7 +8,7 @@ const state = {
   space: null, session: null, landmark: 0, point: [0, 0], trail: [],
   source: null, target: null, frames: [], frameIndex: 0, playing: false,
   view: { scale: 1, cx: 0, cy: 0 }, faces: {}, inflight: false, pending: null,
-  latencies: [], version: 0, mapDraws: 0, errors: [], playFps: null,
+  latencies: [], version: 0, vertexSum: 0, shownLandmark: null, mapDraws: 0, errors: [], playFps: null,
 };
 window.explorer = state; // read by the tests and the latency benchmark
 
@@ -100,6 +100,10 @@ async function showVertices(vertices, landmark) {
   mesh.geometry.computeVertexNormals();
   mesh.geometry.computeBoundingSphere();
   $("label").textContent = state.space.names[landmark];
+  let sum = 0; // a cheap fingerprint of the shown vertices (read by the tests)
+  for (let i = 0; i < vertices.length; i += 7) sum += vertices[i] * ((i % 13) + 1);
+  state.vertexSum = sum;
+  state.shownLandmark = landmark;
   state.version += 1;
   render3d();
 }

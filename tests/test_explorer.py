@@ -1,0 +1,238 @@
+"""The explorer: its API (validation, sessions, concurrency) and the page in a real browser."""
+
+import json
+import os
+import shutil
+import struct
+import threading
+import time
+import urllib.error
+import urllib.request
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from conftest import tiny_space_config
+from shapespace.explorer.server import make_server
+from shapespace.explorer.session import Session
+from shapespace.generators import load_generator
+from shapespace.meshes import from_arrays
+from shapespace.shapes import generate_family
+from shapespace.space import Space
+
+CHROMIUM = "/usr/bin/chromium"
+
+
+@pytest.fixture(scope="module")
+def space(tmp_path_factory):
+    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 21)]
+    out = tmp_path_factory.mktemp("explorer") / "chairs.space"
+    return Space.build(meshes, load_generator("chair"), out, tiny_space_config(), generator_id="chair",
+                       progress=False)
+
+
+@pytest.fixture(scope="module")
+def server(space):
+    srv = make_server(space, "127.0.0.1", 0)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    yield f"http://127.0.0.1:{srv.server_address[1]}", srv
+    srv.shutdown()
+    srv.server_close()
+
+
+def call(base, path, body=None, raw=None):
+    data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
+    req = urllib.request.Request(base + path, data=data, headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def payload(blob):
+    n = struct.unpack("<I", blob[:4])[0]
+    meta = json.loads(blob[4:4 + n])
+    off = 4 + n + (-(4 + n)) % 4
+    return meta, np.frombuffer(blob[off:], dtype=np.float32).reshape(-1, 3)
+
+
+def test_session_follows_moves_and_switches_landmark(space):
+    s = Session(space)
+    v0 = s.vertices.clone()
+    mid = space.positions[space.triangles[0]].mean(axis=0)
+    st = s.move((space.positions[0] * 0.8 + mid * 0.2))
+    assert st["landmark"] == 0 and (s.vertices - v0).abs().max() > 1e-4
+    far = int(np.argmax(((space.positions - space.positions[0]) ** 2).sum(1)))
+    st = s.move(space.positions[far])
+    assert st["landmark"] == far and len(s.vertices) == space.meshes[far].n_vertices
+    # at its own landmark a landmark's mesh is itself (the lead-in has zero length)
+    np.testing.assert_allclose(s.vertices.numpy(), space.meshes[far].vertices, atol=1e-5)
+    st = s.move([50.0, 50.0])  # clamped into the space
+    assert np.isfinite(st["point"]).all()
+
+
+def test_api_validates_everything(server, space):
+    base, _ = server
+    status, blob = call(base, "/api/session", {})
+    assert status == 200
+    meta, v = payload(blob)
+    sid = meta["session"]
+    assert v.shape == (space.meshes[0].n_vertices, 3)
+    np.testing.assert_allclose(v, space.meshes[0].vertices, atol=1e-5)
+    for body, code in [(None, 400), ({"session": sid}, 400), ({"session": sid, "x": "a", "y": 0}, 400),
+                       ({"session": sid, "x": float("nan"), "y": 0}, 400), ({"session": "nope", "x": 0, "y": 0}, 404),
+                       ({"session": sid, "x": 1e9, "y": 0}, 400), ({"session": sid, "x": True, "y": 0}, 400)]:
+        raw = b"{bad json" if body is None else json.dumps(body).encode()
+        status, blob = call(base, "/api/move", raw=raw)
+        assert status == code, (body, blob)
+        assert "error" in json.loads(blob)
+    assert call(base, "/api/reset", {"session": sid, "landmark": "nope"})[0] == 400
+    assert call(base, "/api/deform", {"session": sid, "source": 0, "target": [0, 1, 2]})[0] == 400
+    assert call(base, "/api/frame?session=" + sid + "&i=0")[0] == 400  # no deformation yet
+    assert call(base, "/api/export/walk", {"points": [[0, 0]], "steps": 10})[0] == 400
+    assert call(base, "/api/export/walk", {"points": [[0, 0], [9, 9]], "steps": 10})[0] == 400  # outside
+    # only the page's own files are served
+    for path in ("/../pyproject.toml", "/%2e%2e/%2e%2e/etc/passwd", "/static/../server.py", "/server.py",
+                 "/vendor/../../session.py"):
+        assert call(base, path)[0] == 404, path
+    status, body = call(base, "/")
+    assert status == 200 and b"shapespace explorer" in body
+    assert call(base, "/vendor/three.module.js")[0] == 200
+    desc = json.loads(call(base, "/api/space")[1])
+    assert desc["names"] == space.names and len(desc["fem"]["elements"]) == len(space.fem.elements)
+    # deformation frames and exports
+    meta = json.loads(call(base, "/api/deform", {"session": sid, "source": 0, "target": 1})[1])
+    _, f0 = payload(call(base, f"/api/frame?session={sid}&i=0")[1])
+    _, fl = payload(call(base, f"/api/frame?session={sid}&i={meta['frames'] - 1}")[1])
+    np.testing.assert_allclose(f0, space.meshes[0].vertices, atol=1e-5)
+    assert np.abs(fl - f0).max() > 1e-3
+    status, obj = call(base, f"/api/export/mesh?session={sid}&format=obj")
+    assert status == 200 and obj.count(b"\nf ") + obj.startswith(b"f ") == space.meshes[0].n_faces
+    status, z = call(base, "/api/export/walk", {"points": [space.positions[0].tolist(), space.positions[1].tolist()],
+                                                 "steps": 6})
+    assert status == 200 and z[:2] == b"PK"
+
+
+def test_load_many_clients(server, space):
+    """N clients x M moves on loopback: no errors, latency stays bounded."""
+    base, _ = server
+    lo, hi = space.bounds
+    rng = np.random.default_rng(0)
+
+    def client(c):
+        sid = payload(call(base, "/api/session", {"landmark": c % len(space.names)})[1])[0]["session"]
+        times = []
+        for _ in range(15):
+            p = lo + rng.uniform(0.1, 0.9, 2) * (hi - lo)
+            t = time.perf_counter()
+            status, blob = call(base, "/api/move", {"session": sid, "x": float(p[0]), "y": float(p[1])})
+            times.append(time.perf_counter() - t)
+            assert status == 200, blob[:200]
+        return times
+
+    with ThreadPoolExecutor(6) as ex:
+        times = np.concatenate(list(ex.map(client, range(6))))
+    assert len(times) == 90
+    # no request starves: the slowest is within a generous factor of the median
+    assert np.max(times) < 20 * np.median(times) + 1.0
+
+
+def _browser():
+    if not os.path.exists(CHROMIUM):
+        if os.environ.get("SHAPESPACE_REQUIRE_BROWSER"):
+            pytest.fail(f"{CHROMIUM} is missing (apt-get install chromium)")
+        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    return sync_playwright
+
+
+@pytest.fixture()
+def page(server, tmp_path):
+    sync_playwright = _browser()
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                              args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                                    "--enable-unsafe-swiftshader"])
+        pg = b.new_page(viewport={"width": 1240, "height": 760})
+        errors = []
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.goto(server[0] + "/")
+        pg.wait_for_function("window.explorer && window.explorer.version > 0 && window.explorer.mapDraws > 0",
+                             timeout=30000)
+        yield pg
+        assert not errors, errors
+        b.close()
+
+
+def _screen(pg, p):
+    """Page coordinates of a space point on the map canvas."""
+    box = pg.locator("#map").bounding_box()
+    x, y = pg.evaluate("(p) => { const v = explorer.view, m = document.getElementById('map');"
+                       " return [m.width / 2 + (p[0] - v.cx) * v.scale, m.height / 2 - (p[1] - v.cy) * v.scale]; }",
+                       [float(p[0]), float(p[1])])
+    return box["x"] + x, box["y"] + y
+
+
+def test_page_draws_and_shape_to_shape(page, space, tmp_path):
+    pg = page
+    # the map is drawn: Voronoi colours inside, and not blank
+    pixels = pg.evaluate("(() => { const c = document.getElementById('map').getContext('2d');"
+                         " const d = c.getImageData(0, 0, 560, 560).data; let n = 0;"
+                         " for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 0 && (d[i] < 250 || d[i + 1] < 250)) n++;"
+                         " return n; })()")
+    assert pixels > 0.2 * 560 * 560
+    assert pg.locator("#label").inner_text() == space.names[0]
+    before = pg.evaluate("explorer.vertexSum")
+    # click landmark 1 (source, blue), then landmark 2 (target, red): the deformation plays
+    pg.mouse.click(*_screen(pg, space.positions[1]))
+    pg.wait_for_function("explorer.source === 1 && explorer.shownLandmark === 1", timeout=20000)
+    at_source = pg.evaluate("explorer.vertexSum")
+    assert at_source != before
+    pg.mouse.click(*_screen(pg, space.positions[2]))
+    pg.wait_for_function("explorer.frames.length > 0 && explorer.playFps !== null", timeout=60000)
+    assert pg.evaluate("explorer.vertexSum") != at_source  # the mesh moved
+    assert pg.evaluate("explorer.target") == pytest.approx(space.positions[2].tolist())
+    pg.screenshot(path=str(tmp_path / "shape_to_shape.png"))
+
+
+def test_drag_across_a_voronoi_boundary_switches_mesh(page, space, tmp_path):
+    pg = page
+    a = space.positions[0]
+    far = int(np.argmax(((space.positions - a) ** 2).sum(1)))
+    b = space.positions[far]
+    x0, y0 = _screen(pg, a)
+    pg.mouse.move(x0, y0)
+    pg.mouse.down()
+    for t in np.linspace(0, 1, 25)[1:]:
+        pg.mouse.move(*_screen(pg, a * (1 - t) + b * t))
+        pg.wait_for_timeout(30)
+    pg.mouse.up()
+    pg.wait_for_function(f"explorer.landmark === {far} && !explorer.inflight && explorer.shownLandmark === {far}",
+                         timeout=30000)
+    assert pg.locator("#label").inner_text() == space.names[far]
+    assert len(pg.evaluate("explorer.trail")) > 2
+    assert len(pg.evaluate("explorer.latencies")) > 0
+    walk = json.loads(pg.locator("#walkJson").input_value())
+    assert walk["format"] == "shapespace-walk" and len(walk["points"]) > 2
+    pg.screenshot(path=str(tmp_path / "walk.png"))
+
+
+def test_page_says_when_the_server_is_gone(space, tmp_path):
+    sync_playwright = _browser()
+    srv = make_server(space, "127.0.0.1", 0)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                              args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                                    "--enable-unsafe-swiftshader"])
+        pg = b.new_page()
+        pg.goto(f"http://127.0.0.1:{srv.server_address[1]}/")
+        pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=30000)
+        srv.shutdown()
+        srv.server_close()
+        pg.wait_for_selector("#banner:not(.hidden)", timeout=10000)
+        assert "not reachable" in pg.locator("#banner").inner_text()
+        b.close()
