@@ -22,7 +22,7 @@ $(BIN)/shapespace: pyproject.toml web/package-lock.json
 venv: $(BIN)/shapespace
 
 demo: venv
-	$(BIN)/shapespace demo --out $(OUT)
+	$(BIN)/shapespace demo --out $(OUT) --explore
 
 test: venv
 	$(BIN)/python -m pytest tests

@@ -92,8 +92,8 @@ def main() -> None:
     bnd = boundary_values(fem, space.latents, space.edge_nodes)
     t = time.time()
     harm = torch.from_numpy(harmonic_extension(fem, bnd.numpy()))
-    e_h = energy_of(G, space, harm)
-    rows = [("harmonic extension only", time.time() - t, e_h)]
+    t_h = time.time() - t  # the solve only (the energies below decode every node: not timed)
+    rows = [("harmonic extension only", t_h, energy_of(G, space, harm))]
     r = fit_phi(G, fem, pos, tri, space.latents, space.edge_nodes, PhiConfig(), progress=False)
     rows.append(("nodal (default)", r.seconds, energy_of(G, space, r.latents)))
     r = fit_phi(G, fem, pos, tri, space.latents, space.edge_nodes,

@@ -2,7 +2,6 @@
 
 import json
 import os
-import shutil
 import struct
 import threading
 import time

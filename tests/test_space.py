@@ -119,6 +119,12 @@ def test_damaged_and_foreign_files(built, tmp_path):
     (copy / "fem.npz").write_bytes(b"garbage")
     with pytest.raises(InputError, match="fem.npz"):
         Space.load(copy)
+    # settings edited by hand (or a build killed after the manifest was updated): stale, said so
+    man = json.loads((copy / "manifest.json").read_text())
+    man["config"]["fem"]["elements"] = 999
+    (copy / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(InputError, match="out of date.*fem, phi, cache"):
+        Space.load(copy)
     with pytest.raises(InputError, match="at least 4"):
         Space.build(meshes[:3], G, tmp_path / "few.space", tiny_config(), progress=False)
 

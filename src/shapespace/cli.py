@@ -326,7 +326,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from shapespace.demo import run_demo
 
     for line in run_demo(args.out, n=args.n, seed=args.seed):
-        print(line)
+        print(line, flush=True)
+    if args.explore:
+        args.space, args.open = str(Path(args.out) / "chairs.space"), False
+        return cmd_explore(args)
     return 0
 
 
@@ -473,6 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="out/demo")
     d.add_argument("-n", type=int, default=12, help="shapes per category")
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--explore", action="store_true", help="then serve the explorer of the demo space")
+    d.add_argument("--port", type=int, default=8080)
+    d.add_argument("--host", default="127.0.0.1")
     d.set_defaults(func=cmd_demo)
     return p
 

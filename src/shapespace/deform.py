@@ -66,9 +66,10 @@ class TPS:
 
 def tps_kernel(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """phi(|x_i - y_j|) = r^2 log r for (P, 3), (M, 3) -> (P, M); 0 at r = 0."""
-    d2 = (x.square().sum(-1)[:, None] + y.square().sum(-1)[None, :] - 2.0 * x @ y.T).clamp_min_(0.0)
-    # r^2 log r = 0.5 d2 log d2; the clamp keeps log finite where d2 = 0 (then d2 * log = 0)
-    return 0.5 * d2 * torch.log(d2.clamp_min(1e-30))
+    # |x|^2 + |y|^2 - 2 x.y in one fused pass (memory-bound: the (P, M) matrix is the cost)
+    d2 = torch.addmm(x.square().sum(-1)[:, None] + y.square().sum(-1)[None, :], x, y.T, alpha=-2.0).clamp_min_(0.0)
+    # r^2 log r = 0.5 d2 log d2; xlogy is 0 where d2 = 0
+    return torch.xlogy(d2, d2).mul_(0.5)
 
 
 def _poly(x: torch.Tensor) -> torch.Tensor:
@@ -145,12 +146,14 @@ def tps_eval(tps: TPS, x, chunk: int = 8192) -> torch.Tensor:
 
 
 def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bool = True,
-           progress: bool = False) -> torch.Tensor:
+           progress: bool = False, centre_idx: torch.Tensor | None = None) -> torch.Tensor:
     """Move mesh vertices (V, 3) along corresponding clouds (T+1, N, 3) by the RBF flow.
 
     Returns (T+1, V, 3) vertex positions per step (frame 0 = the input), or with
     ``return_frames=False`` only the final (V, 3). With ``group = g`` the frames are computed
-    every g steps and linearly interpolated in between.
+    every g steps and linearly interpolated in between. ``centre_idx`` (M,): the cloud points
+    to centre the splines on (default: a farthest-point subset of clouds[0]; callers that
+    advect many short paths through corresponding clouds pass one subset for all).
     """
     cfg = config or FlowConfig()
     dtype = getattr(torch, cfg.dtype)
@@ -162,7 +165,9 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
     T, N = S.shape[0] - 1, S.shape[1]
     g = max(1, int(cfg.group))
     idx = None
-    if 0 < cfg.centres < N:
+    if centre_idx is not None and 0 < cfg.centres < N:
+        idx = torch.as_tensor(centre_idx).to(dev)
+    elif 0 < cfg.centres < N:
         # one subset for the whole path: the points correspond, so it stays well spread
         idx = farthest_point_sampling(S[0].float(), cfg.centres, start=0).to(dev)
     frames = [v.clone()] if return_frames else None

@@ -177,6 +177,14 @@ class Space:
         missing = [s for s in STAGES if s not in man.get("stages", {})]
         if missing:
             raise InputError(path, f"unfinished space ({', '.join(missing)} missing); rerun build to resume")
+        try:
+            want = stage_hashes(man)
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(path / "manifest.json", f"damaged manifest ({type(e).__name__}: {e})") from None
+        stale = [s for s in STAGES if man["stages"][s].get("hash") != want[s]]
+        if stale:
+            raise InputError(path, f"stages out of date with the manifest's settings ({', '.join(stale)}); "
+                                   "rerun build to update")
         ms = load_npz(path / "meshes.npz")
         meshes = []
         for i, info in enumerate(man["landmarks"]):
@@ -341,17 +349,7 @@ def build_space(meshes: list[Mesh], generator, out: str | Path, config: SpaceCon
         p.requires_grad_(False)
     dev = generator.device
     c = cfg
-    # Each stage's hash covers its settings and the hashes of what it reads.
-    hashes: dict[str, str] = {}
-    hashes["meshes"] = _hash([m["hash"] for m in man["landmarks"]])
-    hashes["projection"] = _hash([hashes["meshes"], g_hash, asdict(c.projection), c.projection_chunk])
-    hashes["distances"] = _hash([hashes["projection"]])
-    hashes["embedding"] = _hash([hashes["distances"], asdict(c.embedding)])
-    hashes["geodesics"] = _hash([hashes["embedding"], hashes["projection"], asdict(c.geodesics), c.geodesic_chunk])
-    hashes["switch"] = _hash([hashes["geodesics"], hashes["meshes"], asdict(c.switch), c.remap])
-    hashes["fem"] = _hash([hashes["embedding"], asdict(c.fem)])
-    hashes["phi"] = _hash([hashes["fem"], hashes["switch"], asdict(c.phi)])
-    hashes["cache"] = _hash([hashes["phi"], g_hash])
+    hashes = stage_hashes(man)
 
     def todo(name: str) -> bool:
         rec = stages.get(name)
@@ -466,6 +464,23 @@ def build_space(meshes: list[Mesh], generator, out: str | Path, config: SpaceCon
                   density=cloud_energy(fem, clouds))
         done("cache", t0, energy=e_phi, baseline_energy=e_base, energy_ratio=e_phi / max(e_base, 1e-30))
     return man
+
+
+def stage_hashes(man: dict) -> dict[str, str]:
+    """Each stage's hash: its settings and the hashes of the stages it reads, from a manifest."""
+    c = SpaceConfig.from_dict(man["config"])
+    g = man["generator"]["hash"]
+    h: dict[str, str] = {}
+    h["meshes"] = _hash([m["hash"] for m in man["landmarks"]])
+    h["projection"] = _hash([h["meshes"], g, asdict(c.projection), c.projection_chunk])
+    h["distances"] = _hash([h["projection"]])
+    h["embedding"] = _hash([h["distances"], asdict(c.embedding)])
+    h["geodesics"] = _hash([h["embedding"], h["projection"], asdict(c.geodesics), c.geodesic_chunk])
+    h["switch"] = _hash([h["geodesics"], h["meshes"], asdict(c.switch), c.remap])
+    h["fem"] = _hash([h["embedding"], asdict(c.fem)])
+    h["phi"] = _hash([h["fem"], h["switch"], asdict(c.phi)])
+    h["cache"] = _hash([h["phi"], g])
+    return h
 
 
 def _clean_partials(out: Path, name: str) -> None:

@@ -8,7 +8,7 @@ const state = {
   space: null, session: null, landmark: 0, point: [0, 0], trail: [],
   source: null, target: null, frames: [], frameIndex: 0, playing: false,
   view: { scale: 1, cx: 0, cy: 0 }, faces: {}, inflight: false, pending: null,
-  latencies: [], version: 0, vertexSum: 0, shownLandmark: null, mapDraws: 0, errors: [], playFps: null,
+  latencies: [], serverMs: [], drawMs: [], version: 0, vertexSum: 0, shownLandmark: null, mapDraws: 0, errors: [], playFps: null,
 };
 window.explorer = state; // read by the tests and the latency benchmark
 
@@ -52,7 +52,8 @@ function parsePayload(buf) {
 
 // -- 3D view ---------------------------------------------------------------------------------
 const viewEl = $("view");
-const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+// no MSAA: on software WebGL (headless, remote boxes) it multiplies the cost of every frame
+const renderer = new THREE.WebGLRenderer({ antialias: false });
 renderer.setPixelRatio(1);
 renderer.setSize(viewEl.clientWidth, viewEl.clientHeight);
 viewEl.appendChild(renderer.domElement);
@@ -67,7 +68,8 @@ const sun = new THREE.DirectionalLight(0xffffff, 1.6);
 sun.position.set(-1, 2, -1.5);
 camera.add(sun);
 scene.add(camera);
-const material = new THREE.MeshStandardMaterial({ color: 0xbfc7d9, roughness: 0.6, metalness: 0.05, side: THREE.DoubleSide });
+// Lambert shading: a cheap fragment shader keeps software WebGL (headless, remote) at 30 fps
+const material = new THREE.MeshLambertMaterial({ color: 0xbfc7d9, side: THREE.DoubleSide });
 const mesh = new THREE.Mesh(new THREE.BufferGeometry(), material);
 scene.add(mesh);
 const cloud = new THREE.Points(new THREE.BufferGeometry(), new THREE.PointsMaterial({ color: 0xd0402a, size: 0.012 }));
@@ -84,6 +86,13 @@ async function facesOf(k) {
   return state.faces[k];
 }
 
+function fingerprint(vertices, landmark) { // a cheap fingerprint of the shown vertices (read by the tests)
+  let sum = 0;
+  for (let i = 0; i < vertices.length; i += 7) sum += vertices[i] * ((i % 13) + 1);
+  state.vertexSum = sum;
+  state.shownLandmark = landmark;
+}
+
 async function showVertices(vertices, landmark) {
   const g = mesh.geometry;
   if (g.userData.landmark !== landmark || g.attributes.position?.count * 3 !== vertices.length) {
@@ -97,15 +106,14 @@ async function showVertices(vertices, landmark) {
     g.attributes.position.array.set(vertices);
     g.attributes.position.needsUpdate = true;
   }
+  const td = performance.now();
   mesh.geometry.computeVertexNormals();
   mesh.geometry.computeBoundingSphere();
   $("label").textContent = state.space.names[landmark];
-  let sum = 0; // a cheap fingerprint of the shown vertices (read by the tests)
-  for (let i = 0; i < vertices.length; i += 7) sum += vertices[i] * ((i % 13) + 1);
-  state.vertexSum = sum;
-  state.shownLandmark = landmark;
+  fingerprint(vertices, landmark);
   state.version += 1;
   render3d();
+  state.drawMs.push(performance.now() - td);
 }
 
 async function updateCloud() {
@@ -216,7 +224,8 @@ function drawMap() {
   sp.positions.forEach((p, k) => {
     dot(p, 4, "#222");
     const [x, y] = toScreen(p);
-    ctx.fillStyle = "#111"; ctx.fillText(sp.names[k], x + 6, y - 6);
+    const w = ctx.measureText(sp.names[k]).width; // names stay inside the canvas
+    ctx.fillStyle = "#111"; ctx.fillText(sp.names[k], x + 6 + w < map.width - 2 ? x + 6 : x - 6 - w, y - 6);
   });
   if (state.source !== null) dot(sp.positions[state.source], 7, "#2c5be6", "#000");
   if (state.target !== null) dot(state.target, 7, "#e02a2a", "#000");
@@ -241,7 +250,10 @@ async function applyReply(r, t0) {
   state.landmark = meta.landmark;
   state.point = meta.point;
   await showVertices(vertices, meta.landmark);
-  if (t0 !== undefined) state.latencies.push(performance.now() - t0);
+  if (t0 !== undefined) {
+    state.latencies.push(performance.now() - t0);
+    if (meta.server_ms !== undefined) state.serverMs.push(meta.server_ms);
+  }
   $("status").textContent = `${state.space.names[meta.landmark]} at (${meta.point[0].toFixed(3)}, ${meta.point[1].toFixed(3)})`;
   drawMap();
   updateCloud();
@@ -278,10 +290,19 @@ async function deformTo(target) {
   state.target = meta.target;
   state.frames = [];
   drawMap();
+  // fetch every frame and its normals up front: playback then only uploads two arrays a frame
+  const tmp = new THREE.BufferGeometry();
+  tmp.setIndex(new THREE.BufferAttribute(await facesOf(state.source), 1));
+  state.normals = [];
   for (let i = 0; i < meta.frames; i++) {
     const r = await request(`/api/frame?session=${state.session}&i=${i}`);
-    state.frames.push(parsePayload(await r.arrayBuffer()).vertices);
+    const v = parsePayload(await r.arrayBuffer()).vertices;
+    tmp.setAttribute("position", new THREE.BufferAttribute(v, 3));
+    tmp.computeVertexNormals();
+    state.frames.push(v);
+    state.normals.push(tmp.attributes.normal.array.slice());
   }
+  tmp.dispose();
   $("scrub").max = meta.frames - 1; $("scrub").disabled = false; $("play").disabled = false;
   play();
 }
@@ -289,21 +310,40 @@ async function deformTo(target) {
 function showFrame(i) {
   state.frameIndex = i;
   $("scrub").value = i;
-  showVertices(state.frames[i], state.source);
+  const g = mesh.geometry;
+  if (g.userData.landmark === state.source && g.attributes.normal && g.attributes.position.count * 3 === state.frames[i].length) {
+    g.attributes.position.array.set(state.frames[i]);
+    g.attributes.normal.array.set(state.normals[i]);
+    g.attributes.position.needsUpdate = true;
+    g.attributes.normal.needsUpdate = true;
+    fingerprint(state.frames[i], state.source);
+    state.version += 1;
+    render3d();
+  } else {
+    showVertices(state.frames[i], state.source);
+  }
 }
 function stopPlay() { state.playing = false; $("play").textContent = "play"; }
 function play() {
   if (!state.frames.length) return;
   state.playing = true; $("play").textContent = "pause";
-  let i = 0, last = 0, shown = 0;
+  // frame index from the clock at 30 frames per second (a late tick catches up, never drifts)
   const start = performance.now();
+  let shownIdx = -1, shown = 0, first = null, last = null;
   const tick = (now) => {
     if (!state.playing) return;
-    if (now - last >= 1000 / 30 - 1) { // 30 frames per second
-      last = now; showFrame(i); shown += 1; i += 1;
+    const i = Math.min(Math.floor(((now - start) * 30) / 1000), state.frames.length - 1);
+    if (i !== shownIdx) {
+      showFrame(i); shownIdx = i; shown += 1;
+      if (first === null) first = now;
+      last = now;
     }
-    if (i < state.frames.length) requestAnimationFrame(tick);
-    else { state.playFps = shown / ((performance.now() - start) / 1000); stopPlay(); }
+    if (i < state.frames.length - 1) requestAnimationFrame(tick);
+    else {
+      state.playFps = last > first ? (shown - 1) / ((last - first) / 1000) : null;
+      state.playFrames = shown;
+      stopPlay();
+    }
   };
   requestAnimationFrame(tick);
 }
@@ -313,6 +353,7 @@ map.addEventListener("pointerdown", (ev) => {
   const [cx, cy] = toScreen(state.point);
   const onPoint = (cx - ev.offsetX) ** 2 + (cy - ev.offsetY) ** 2 < 12 * 12;
   drag = { x: ev.offsetX, y: ev.offsetY, moved: false, mode: onPoint ? "walk" : "pan", view: { ...state.view } };
+  $("thumb").classList.add("hidden");
   map.setPointerCapture(ev.pointerId);
 });
 map.addEventListener("pointermove", (ev) => {

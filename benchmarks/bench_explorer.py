@@ -1,0 +1,166 @@
+"""Explorer latency in a real browser, playback rate, and a loopback load test.
+
+Builds (once, resumable) a small space whose landmark meshes are procedural chairs subdivided
+twice (about 20k vertices each), serves it, and drives Debian's Chromium with Playwright:
+- drag: the free-form point dragged along a path through several Voronoi cells; for every
+  pointer move the page records the time from the event to the new vertices drawn (median
+  target: at most 50 ms on the 2-core CPU);
+- playback: a shape-to-shape deformation (precomputed frames) played at 30 frames per second;
+- load: N clients x M moves over HTTP on loopback (no browser): errors and latency spread.
+Prints one table; --json writes the numbers; --screenshot saves the page.
+
+    python benchmarks/bench_explorer.py [--space runs/bench_explorer.space] [--screenshot F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import threading
+import time
+import urllib.request
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from shapespace.explorer.server import make_server
+from shapespace.fem import FEMConfig
+from shapespace.generators import load_generator
+from shapespace.meshes import from_arrays
+from shapespace.projection import quick_config
+from shapespace.shapes import generate_family
+from shapespace.space import Space, SpaceConfig
+
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--enable-unsafe-swiftshader"]
+
+
+def big_chairs(n: int):
+    out = []
+    for s in generate_family("chair", n, 40):
+        v, f = s.vertices, s.faces
+        for _ in range(2):
+            v, f = trimesh.remesh.subdivide(v, f)
+        out.append(from_arrays(v, f, name=s.name))
+    return out
+
+
+def post(base, path, body):
+    req = urllib.request.Request(base + path, json.dumps(body).encode(), {"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=60) as r:
+        return r.read()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--space", type=Path, default=Path("runs/bench_explorer.space"))
+    ap.add_argument("--moves", type=int, default=120)
+    ap.add_argument("--clients", type=int, default=8)
+    ap.add_argument("--client-moves", type=int, default=30)
+    ap.add_argument("--screenshot", type=Path)
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args()
+    torch.set_num_threads(2)
+    meshes = big_chairs(6)
+    cfg = SpaceConfig.quick()
+    cfg.projection = quick_config(iterations=60, double_every=20, restarts=1)
+    cfg.fem = FEMConfig(elements=600)
+    space = Space.build(meshes, load_generator("chair"), a.space, cfg, generator_id="chair", progress=False)
+    srv = make_server(space, "127.0.0.1", 0)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    base = f"http://127.0.0.1:{srv.server_address[1]}"
+    nv = [m.n_vertices for m in space.meshes]
+    print(f"space: {len(nv)} landmarks of {min(nv)}-{max(nv)} vertices, FEM {space.fem.n_nodes} nodes")
+
+    from playwright.sync_api import sync_playwright
+
+    res: dict = {"vertices": nv}
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=ARGS)
+        pg = b.new_page(viewport={"width": 1240, "height": 760})
+        pg.goto(base + "/")
+        pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=60000)
+        box = pg.locator("#map").bounding_box()
+
+        def screen(q):
+            x, y = pg.evaluate("(p) => { const v = explorer.view, m = document.getElementById('map');"
+                               " return [m.width/2 + (p[0]-v.cx)*v.scale, m.height/2 - (p[1]-v.cy)*v.scale]; }",
+                               [float(q[0]), float(q[1])])
+            return box["x"] + x, box["y"] + y
+
+        # a tour: landmark 0 -> the others in turn, through the space (crosses Voronoi cells)
+        pos = space.positions
+        tour = [pos[0]] + [pos[k] * 0.7 + pos.mean(0) * 0.3 for k in range(1, len(pos))] + [pos[0]]
+        pts = np.concatenate([np.linspace(tour[i], tour[i + 1], a.moves // (len(tour) - 1) + 1)[:-1]
+                              for i in range(len(tour) - 1)])
+        pg.mouse.move(*screen(pos[0]))
+        pg.mouse.down()
+        t0 = time.perf_counter()
+        for q in pts:
+            pg.mouse.move(*screen(q))
+            pg.wait_for_function("!explorer.inflight", timeout=30000)  # a user-paced drag
+        pg.mouse.up()
+        drag_s = time.perf_counter() - t0
+        lat = np.array(pg.evaluate("explorer.latencies"))[1:]  # the first move warms up
+        srv_ms = np.array(pg.evaluate("explorer.serverMs"))[1:]
+        draw_ms = np.array(pg.evaluate("explorer.drawMs"))[1:]
+        res["drag"] = {"moves": int(len(lat)), "median_ms": float(np.median(lat)), "p90_ms": float(np.percentile(lat, 90)),
+                       "max_ms": float(lat.max()), "seconds": drag_s,
+                       "server_median_ms": float(np.median(srv_ms)), "draw_median_ms": float(np.median(draw_ms))}
+        # playback of a precomputed shape-to-shape deformation
+        pg.mouse.click(*screen(pos[1]))
+        pg.wait_for_function("explorer.source === 1 && !explorer.inflight", timeout=30000)
+        pg.mouse.click(*screen(pos[2]))
+        pg.wait_for_function("explorer.playFps !== null", timeout=120000)
+        res["playback_fps"] = float(pg.evaluate("explorer.playFps"))
+        if a.screenshot:
+            pg.screenshot(path=str(a.screenshot))
+        b.close()
+
+    # load: N clients x M moves on loopback
+    lo, hi = space.bounds
+
+    def client(c):
+        blob = post(base, "/api/session", {"landmark": c % len(pos)})
+        n = struct.unpack("<I", blob[:4])[0]
+        sid = json.loads(blob[4:4 + n])["session"]
+        rng = np.random.default_rng(c)
+        times, errors = [], 0
+        q = pos[c % len(pos)].copy()
+        for _ in range(a.client_moves):  # a drag: small random steps, kept inside the box
+            q = np.clip(q + rng.normal(0, 0.012, 2) * (hi - lo).max(), lo, hi)
+            t = time.perf_counter()
+            try:
+                post(base, "/api/move", {"session": sid, "x": float(q[0]), "y": float(q[1])})
+            except Exception:
+                errors += 1
+            times.append(time.perf_counter() - t)
+        return times, errors
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(a.clients) as ex:
+        out = list(ex.map(client, range(a.clients)))
+    wall = time.perf_counter() - t0
+    times = np.concatenate([o[0] for o in out]) * 1000
+    res["load"] = {"clients": a.clients, "moves_each": a.client_moves, "errors": int(sum(o[1] for o in out)),
+                   "median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90)),
+                   "max_ms": float(times.max()), "moves_per_s": float(len(times) / wall)}
+    srv.shutdown()
+
+    d, L = res["drag"], res["load"]
+    print(f"browser drag ({d['moves']} pointer moves, ~{max(nv)}-vertex meshes, several Voronoi switches): "
+          f"median {d['median_ms']:.1f} ms, p90 {d['p90_ms']:.1f} ms, max {d['max_ms']:.1f} ms "
+          f"(target median <= 50 ms); of which server (flow) median {d['server_median_ms']:.1f} ms, "
+          f"page normals + draw median {d['draw_median_ms']:.1f} ms")
+    print(f"playback of precomputed frames: {res['playback_fps']:.1f} frames/s (target 30)")
+    print(f"load: {L['clients']} clients x {L['moves_each']} moves: {L['errors']} errors, median {L['median_ms']:.1f} ms, "
+          f"p90 {L['p90_ms']:.1f} ms, max {L['max_ms']:.1f} ms, {L['moves_per_s']:.1f} moves/s overall")
+    if a.json:
+        a.json.write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()
