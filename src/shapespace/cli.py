@@ -258,6 +258,35 @@ def cmd_explore(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    from shapespace.evaluation import EvalConfig, evaluate
+    from shapespace.generators import available_defaults, load_generator
+    from shapespace.space import Space, generator_hash
+
+    space = Space.load(args.space)
+    gid = args.generator or str(space.manifest["generator"]["id"])
+    if args.generator is None and gid not in available_defaults():
+        raise InputError(args.space, f"built with generator {gid!r}: pass it with --generator FILE")
+    G = load_generator(gid, device=_device(args.device))
+    if generator_hash(G) != space.manifest["generator"]["hash"]:
+        raise InputError(gid, f"is not the generator {args.space} was built with (weights differ)")
+    cfg = EvalConfig(seed=args.seed)
+    if args.quick:
+        cfg.paths, cfg.pairs, cfg.switch_edges, cfg.walks = 8, 4, 4, 2
+    m = evaluate(space, G, args.out, cfg)
+    ls, s2 = m["local_smoothness"], m["shape_to_shape"]
+    print(f"evaluated {args.space} -> {Path(args.out) / 'index.md'}, {Path(args.out) / 'metrics.json'}")
+    print(f"  local smoothness (mean path energy): ours {ls['ours']['mean']:.5f}, Z-opt {ls['z_opt']['mean']:.5f}, "
+          f"Z-linear {ls['z_linear']['mean']:.5f}")
+    print(f"  energy of Phi / barycentric baseline {m['energy']['ratio']:.3f}")
+    print(f"  switch jump (Chamfer): remapped {m['remapping']['with_remapping']['mean']:.6f}, "
+          f"at t=0.5 {m['remapping']['without_remapping']['mean']:.6f}")
+    print(f"  shape to shape EMD: ours {s2['emd']['ours']['mean']:.4f}, linear {s2['emd']['z_linear']['mean']:.4f}, "
+          f"meshed generator {s2['emd']['generator_meshed']['mean']:.4f}")
+    print(f"  seconds: {m['seconds']}")
+    return 0
+
+
 # -- shapes ----------------------------------------------------------------------------------
 
 
@@ -471,6 +500,15 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     ex.add_argument("--open", action="store_true", help="open the page in the default browser")
     ex.set_defaults(func=cmd_explore)
+
+    ev = sub.add_parser("eval", help="the paper's evaluations on a .space: report/index.md + metrics.json")
+    ev.add_argument("space")
+    ev.add_argument("--out", required=True, help="report folder")
+    ev.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--quick", action="store_true", help="fewer paths, pairs and edges")
+    ev.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    ev.set_defaults(func=cmd_eval)
 
     d = sub.add_parser("demo", help="run the main job on the embedded default")
     d.add_argument("--out", default="out/demo")
