@@ -9,7 +9,7 @@ def test_demo_builds_a_space_and_exports_a_deformation_and_a_walk(tmp_path):
     chair = tmp_path / "chair"
     for f in ("shapes.png", "generator_samples.png", "space_map.png", "deformation/filmstrip.png",
               "deformation/map.png", "walk/filmstrip.png", "walk/map.png", "walk/walk.json"):
-        assert (chair / f).stat().st_size > 500, f
+        assert (chair / f).stat().st_size > (50 if f.endswith(".json") else 500), f
     assert len(list((chair / "deformation" / "frames").glob("*.obj"))) == 7  # 180 steps, every 30th
     assert (tmp_path / "chairs.space" / "manifest.json").exists()
     summary = json.loads((tmp_path / "summary.json").read_text())

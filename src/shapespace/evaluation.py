@@ -392,8 +392,14 @@ def report_markdown(m: dict) -> str:
         L.append(f"| {name} | {s2['emd'][k]['mean']:.4f} | {s2['emd'][k]['max']:.4f} | "
                  f"{s2['frechet'][k]['0.5']:.3f} | {s2['frechet'][k]['1.0']:.3f} |")
     best_emd = min(names, key=lambda k: s2["emd"][k]["mean"])
-    L += ["", "In the paper ours has the lowest EMD and FD. "
-          + ("Here too for EMD." if best_emd == "ours" else f"**Here the lowest mean EMD is {names[best_emd]}'s.**"),
+    ours_emd = s2["emd"]["ours"]["mean"]
+    if best_emd == "ours":
+        verdict = "Here too for EMD."
+    elif ours_emd <= 1.01 * s2["emd"][best_emd]["mean"]:
+        verdict = f"Here ours and the {names[best_emd]} tie on EMD (within 1%)."
+    else:
+        verdict = f"**Here the lowest mean EMD is the {names[best_emd]}'s, not ours.**"
+    L += ["", "In the paper ours has the lowest EMD and FD. " + verdict,
           "", "![shape to shape](shape_to_shape.png)", "",
           "## 5. Free-form walks (paper figure 10)", "", "![walks](walks.png)", "",
           "## Pictures", "", "The exploration map with landmark thumbnails:", "", "![teaser](teaser.png)", "",
