@@ -7,7 +7,12 @@ Generative Models" (SIGGRAPH Asia 2023), one module per stage:
 - ``meshes``      loading and normalising real meshes
 - ``geometry``    batched point-set kernels (sampling, FPS, Chamfer, EMD, correspondence distance)
 - ``generators``  the generator G: z -> (N, 3) point clouds with dense correspondence
-- ``render``      headless PNG rendering of meshes and point clouds
+- ``render``      headless PNG rendering of meshes, point clouds and the 2D map
+- ``projection``, ``embedding``, ``geodesics``, ``landmarks``, ``selection``  the landmark graph
+- ``deform``, ``switching``  mesh deformation by flow advection, switch points
+- ``fem``, ``phi``, ``space``, ``walks``  the exploration space and walks through it
+- ``explorer``    the interactive web explorer
+- ``evaluation``, ``classifier``  the paper's experiments
 """
 
 __version__ = "0.1.0"
