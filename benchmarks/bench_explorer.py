@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import trimesh
 
+from shapespace.explorer.browser import launch, map_to_page
 from shapespace.explorer.server import make_server
 from shapespace.fem import FEMConfig
 from shapespace.generators import load_generator
@@ -34,9 +35,6 @@ from shapespace.meshes import from_arrays
 from shapespace.projection import quick_config
 from shapespace.shapes import generate_family
 from shapespace.space import Space, SpaceConfig
-
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--enable-unsafe-swiftshader"]
-
 
 def big_chairs(n: int):
     out = []
@@ -79,17 +77,12 @@ def main() -> None:
 
     res: dict = {"vertices": nv}
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=ARGS)
+        b = launch(p)
         pg = b.new_page(viewport={"width": 1240, "height": 760})
         pg.goto(base + "/")
         pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=60000)
-        box = pg.locator("#map").bounding_box()
-
         def screen(q):
-            x, y = pg.evaluate("(p) => { const v = explorer.view, m = document.getElementById('map');"
-                               " return [m.width/2 + (p[0]-v.cx)*v.scale, m.height/2 - (p[1]-v.cy)*v.scale]; }",
-                               [float(q[0]), float(q[1])])
-            return box["x"] + x, box["y"] + y
+            return map_to_page(pg, q)
 
         # a tour: landmark 0 -> the others in turn, through the space (crosses Voronoi cells)
         pos = space.positions

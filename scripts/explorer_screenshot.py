@@ -11,6 +11,7 @@ import threading
 
 import numpy as np
 
+from shapespace.explorer.browser import launch, map_to_page
 from shapespace.explorer.server import make_server
 from shapespace.space import Space
 
@@ -22,19 +23,12 @@ def main(space_path: str, out: str) -> None:
     srv = make_server(space, "127.0.0.1", 0)
     threading.Thread(target=srv.serve_forever, daemon=True).start()
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
-                              args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                                    "--enable-unsafe-swiftshader"])
+        b = launch(p)
         pg = b.new_page(viewport={"width": 1200, "height": 740})
         pg.goto(f"http://127.0.0.1:{srv.server_address[1]}/")
         pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=60000)
-        box = pg.locator("#map").bounding_box()
-
         def screen(q):
-            x, y = pg.evaluate("(p) => { const v = explorer.view, m = document.getElementById('map');"
-                               " return [m.width/2 + (p[0]-v.cx)*v.scale, m.height/2 - (p[1]-v.cy)*v.scale]; }",
-                               [float(q[0]), float(q[1])])
-            return box["x"] + x, box["y"] + y
+            return map_to_page(pg, q)
 
         pos = space.positions
         far = int(np.argmax(((pos - pos[0]) ** 2).sum(1)))

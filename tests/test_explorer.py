@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import tiny_space_config
+from shapespace.explorer.browser import CHROMIUM, launch, map_to_page
 from shapespace.explorer.server import make_server
 from shapespace.explorer.session import Session
 from shapespace.generators import load_generator
@@ -20,7 +21,6 @@ from shapespace.meshes import from_arrays
 from shapespace.shapes import generate_family
 from shapespace.space import Space
 
-CHROMIUM = "/usr/bin/chromium"
 
 
 @pytest.fixture(scope="module")
@@ -152,9 +152,7 @@ def _browser():
 def page(server, tmp_path):
     sync_playwright = _browser()
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                              args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                                    "--enable-unsafe-swiftshader"])
+        b = launch(p)
         pg = b.new_page(viewport={"width": 1240, "height": 760})
         errors = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
@@ -167,12 +165,7 @@ def page(server, tmp_path):
 
 
 def _screen(pg, p):
-    """Page coordinates of a space point on the map canvas."""
-    box = pg.locator("#map").bounding_box()
-    x, y = pg.evaluate("(p) => { const v = explorer.view, m = document.getElementById('map');"
-                       " return [m.width / 2 + (p[0] - v.cx) * v.scale, m.height / 2 - (p[1] - v.cy) * v.scale]; }",
-                       [float(p[0]), float(p[1])])
-    return box["x"] + x, box["y"] + y
+    return map_to_page(pg, p)
 
 
 def test_page_draws_and_shape_to_shape(page, space, tmp_path):
@@ -224,9 +217,7 @@ def test_page_says_when_the_server_is_gone(space, tmp_path):
     srv = make_server(space, "127.0.0.1", 0)
     threading.Thread(target=srv.serve_forever, daemon=True).start()
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                              args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                                    "--enable-unsafe-swiftshader"])
+        b = launch(p)
         pg = b.new_page()
         pg.goto(f"http://127.0.0.1:{srv.server_address[1]}/")
         pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=30000)

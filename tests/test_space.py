@@ -153,3 +153,21 @@ def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
     assert "outside the exploration space" in capsys.readouterr().err
     assert main(["deform", str(out), "--from", "nope", "--to", b, "--out", str(tmp_path / "x")]) == 2
     assert "no such landmark" in capsys.readouterr().err
+
+
+def test_cli_build_from_files(tmp_path, capsys):
+    from shapespace.shapes import export_family
+
+    export_family("chair", 5, 50, tmp_path / "meshes")
+    cfg = tmp_path / "tiny.json"
+    cfg.write_text(json.dumps(tiny_config().to_dict()))
+    out = tmp_path / "cli.space"
+    assert main(["build", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "5 landmarks" in text and "Dirichlet energy of Phi" in text
+    assert Space.load(out).manifest["config"] == json.loads(cfg.read_text())
+    assert main(["build", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.space")]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    (tmp_path / "file.space").write_text("not a directory")
+    assert main(["build", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(tmp_path / "file.space")]) == 2
+    assert "not a directory" in capsys.readouterr().err
