@@ -226,3 +226,43 @@ def test_page_says_when_the_server_is_gone(space, tmp_path):
         pg.wait_for_selector("#banner:not(.hidden)", timeout=10000)
         assert "not reachable" in pg.locator("#banner").inner_text()
         b.close()
+
+
+def test_explore_command_serves_on_loopback(space):
+    """`shapespace explore SPACE --port 0` prints its URL on 127.0.0.1 and serves the page."""
+    import re
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "shapespace", "explore", str(space.path), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"(http://127\.0\.0\.1:\d+/)", line)
+        assert m, line + proc.stderr.read()
+        with urllib.request.urlopen(m.group(1) + "api/health", timeout=30) as r:
+            assert json.loads(r.read())["ok"] is True
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    bad = subprocess.run([sys.executable, "-m", "shapespace", "explore", str(space.path / "nope")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no manifest" in bad.stderr
+
+
+def test_two_tabs_walk_independently(server, space):
+    sync_playwright = _browser()
+    with sync_playwright() as p:
+        b = launch(p)
+        tabs = [b.new_page(viewport={"width": 1240, "height": 760}) for _ in range(2)]
+        for pg in tabs:
+            pg.goto(server[0] + "/")
+            pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=30000)
+        for k, pg in zip((1, 2), tabs):  # each tab picks its own source landmark
+            pg.mouse.click(*map_to_page(pg, space.positions[k]))
+        for k, pg in zip((1, 2), tabs):
+            pg.wait_for_function(f"explorer.shownLandmark === {k}", timeout=20000)
+        sessions = [pg.evaluate("explorer.session") for pg in tabs]
+        assert sessions[0] != sessions[1]
+        assert [pg.evaluate("explorer.landmark") for pg in tabs] == [1, 2]
+        b.close()
