@@ -247,7 +247,11 @@ class Space:
         """Shape to shape: the source landmark's mesh along the straight 2D path to ``target``
         (a landmark or a point (2,)), without switching meshes. Frames (steps+1, V, 3)."""
         s = self.landmark(source)
-        b = self.positions[self.landmark(target)] if isinstance(target, (str, int)) else np.asarray(target, float)
+        if isinstance(target, (str, int, np.integer)):
+            b = self.positions[self.landmark(target)]
+        else:
+            b = np.asarray(target, dtype=np.float64).reshape(2)
+            self.fem.locate(b[None])  # inside the space, or InputError
         x = resample_path(np.stack([self.positions[s], b]), steps)
         clouds = self.clouds_at(x)
         frames = advect(self.meshes[s].vertices, clouds, flow or self.flow_config())
