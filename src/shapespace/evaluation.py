@@ -275,7 +275,10 @@ def teaser(space, camera, size: int = 960, thumb: int = 110) -> np.ndarray:
         img = Image.fromarray(render_mesh(m.vertices, m.faces, camera=camera, size=(thumb, thumb), supersample=1))
         x = size / 2 + (pos[k, 0] - centre[0]) * scale
         y = size / 2 - (pos[k, 1] - centre[1]) * scale
-        base.paste(img, (int(np.clip(x - thumb / 2, 0, size - thumb)), int(np.clip(y - thumb / 2, 0, size - thumb))))
+        # only the shape's pixels: the map stays visible around it
+        mask = Image.fromarray(((np.asarray(img) < 248).any(axis=2) * 255).astype(np.uint8))
+        base.paste(img, (int(np.clip(x - thumb / 2, 0, size - thumb)), int(np.clip(y - thumb / 2, 0, size - thumb))),
+                   mask)
     return np.asarray(base)
 
 
