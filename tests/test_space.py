@@ -171,3 +171,34 @@ def test_cli_build_from_files(tmp_path, capsys):
     (tmp_path / "file.space").write_text("not a directory")
     assert main(["build", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(tmp_path / "file.space")]) == 2
     assert "not a directory" in capsys.readouterr().err
+
+
+def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
+    import shapespace.space as space_mod
+
+    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 60)]
+    G = load_generator("chair")
+    cfg = tiny_config()
+    cfg.projection_chunk = 2
+    real = space_mod.project
+    calls = []
+
+    def dies_on_second_chunk(generator, ms, *a, **k):
+        calls.append(len(ms))
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the user's Ctrl-C in the middle of the stage
+        return real(generator, ms, *a, **k)
+
+    monkeypatch.setattr(space_mod, "project", dies_on_second_chunk)
+    with pytest.raises(KeyboardInterrupt):
+        Space.build(meshes, G, tmp_path / "k.space", cfg, progress=False)
+    assert list((tmp_path / "k.space").glob("projection.partial.*.npz"))  # the first chunk survived
+    calls.clear()
+    def counts(generator, ms, *a, **k):
+        calls.append(len(ms))
+        return real(generator, ms, *a, **k)
+
+    monkeypatch.setattr(space_mod, "project", counts)
+    space = Space.build(meshes, G, tmp_path / "k.space", cfg, progress=False)
+    assert calls == [2, 1]  # only the chunks not finished before the kill
+    assert len(space.latents) == 5 and not list((tmp_path / "k.space").glob("*.partial.*"))
