@@ -3,8 +3,8 @@
 Prints the build time of every stage (target: under 30 minutes end to end on the 2-core CPU
 with the default chair generator), the Dirichlet energy of G(Phi) against the barycentric-latent
 baseline (target: at most 0.8 of it), and, on the built space's FEM and boundary values:
-- the harmonic extension alone, the nodal solver (the default) and the paper's MLP solver, each
-  with its time and energy;
+- the harmonic extension alone, the nodal solver (the default) and the paper's MLP solver (cold,
+  as in the paper, and warm-started on the harmonic extension), each with its time and energy;
 - the nodal solver with the geodesics' own parametrisation (no switch-point remapping).
 Pictures (--images): log-energy heat maps of Phi and the baseline on one colour scale (the
 paper's figure 7), the map of the space, a shape-to-shape filmstrip and a free-form walk.
@@ -99,6 +99,9 @@ def main() -> None:
     r = fit_phi(G, fem, pos, tri, space.latents, space.edge_nodes,
                 PhiConfig(method="mlp", mlp_iterations=args.mlp_iterations), progress=False)
     rows.append((f"mlp (paper, {args.mlp_iterations} steps)", r.seconds, energy_of(G, space, r.latents)))
+    r = fit_phi(G, fem, pos, tri, space.latents, space.edge_nodes,
+                PhiConfig(method="mlp", mlp_iterations=args.mlp_iterations, mlp_init="harmonic"), progress=False)
+    rows.append(("mlp, harmonic warm start", r.seconds, energy_of(G, space, r.latents)))
     geo = torch.from_numpy(load_npz(space.path / "geodesics.npz")["nodes"])
     r = fit_phi(G, fem, pos, tri, space.latents, geo, PhiConfig(), progress=False)
     e_nr = energy_of(G, space, r.latents)

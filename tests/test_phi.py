@@ -83,3 +83,13 @@ def test_coarse_to_fine_and_mlp(setup):
     torch.testing.assert_close(m.latents[on], boundary_values(fem, z, nodes)[on])
     with pytest.raises(ValueError, match="Phi method"):
         PhiConfig(method="spline")
+
+
+def test_mlp_warm_start_begins_near_the_harmonic_extension(setup):
+    G, pos, tri, fem, z, nodes = setup
+    harm = torch.from_numpy(harmonic_extension(fem, boundary_values(fem, z, nodes).numpy()))
+    warm = fit_phi(G, fem, pos, tri, z, nodes, PhiConfig(method="mlp", mlp_iterations=0, mlp_init="harmonic",
+                                                          mlp_init_steps=800), progress=False)
+    cold = fit_phi(G, fem, pos, tri, z, nodes, PhiConfig(method="mlp", mlp_iterations=0), progress=False)
+    e_h, e_w, e_c = energy(G, fem, harm), energy(G, fem, warm.latents), energy(G, fem, cold.latents)
+    assert e_w < 1.3 * e_h < e_c

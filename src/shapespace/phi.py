@@ -62,10 +62,16 @@ class PhiConfig:
     mlp_layers: int = 4
     frequencies: int = 5  # L of the positional encoding
     batch_elements: int = 256
+    # "random": the paper's cold start; "harmonic": first regress the MLP onto the harmonic
+    # extension of the boundary latents (no generator involved, seconds), then minimise E
+    mlp_init: str = "random"
+    mlp_init_steps: int = 500
 
     def __post_init__(self):
         if self.method not in PHI_METHODS:
             raise ValueError(f"Phi method must be one of {PHI_METHODS}, not {self.method!r}")
+        if self.mlp_init not in ("random", "harmonic"):
+            raise ValueError(f"mlp_init must be 'random' or 'harmonic', not {self.mlp_init!r}")
 
 
 @dataclass
@@ -211,6 +217,15 @@ def _fit_mlp(generator, fem: FEMesh, boundary: torch.Tensor, cfg: PhiConfig, rng
     el_all, _ = _active(fem)
     x_all = torch.from_numpy(fem.nodes).float().to(dev)
     bnd = boundary.float().to(dev)
+    if cfg.mlp_init == "harmonic":
+        fi = torch.from_numpy(np.flatnonzero(free)).to(dev)
+        want = torch.from_numpy(harmonic_extension(fem, boundary.numpy())).float().to(dev)[fi]
+        pre = torch.optim.Adam(mlp.parameters(), lr=1e-3)
+        for _ in range(cfg.mlp_init_steps):
+            loss = (mlp(x_all[fi]) - want).square().mean()
+            pre.zero_grad(set_to_none=True)
+            loss.backward()
+            pre.step()
     scale = len(el_all) / min(cfg.batch_elements, len(el_all))
     bar = tqdm(range(cfg.mlp_iterations), desc=f"Phi (mlp, {int(free.sum())} free nodes)", disable=not progress,
                leave=False)

@@ -471,18 +471,21 @@ def build_space(meshes: list[Mesh], generator, out: str | Path, config: SpaceCon
 
 
 def stage_hashes(man: dict) -> dict[str, str]:
-    """Each stage's hash: its settings and the hashes of the stages it reads, from a manifest."""
-    c = SpaceConfig.from_dict(man["config"])
+    """Each stage's hash: its settings and the hashes of the stages it reads, from a manifest.
+
+    Hashes the configuration as the manifest stores it (not re-serialised through today's
+    ``SpaceConfig``), so a space stays loadable when a later version adds a setting."""
+    c = man["config"]
     g = man["generator"]["hash"]
     h: dict[str, str] = {}
     h["meshes"] = _hash([m["hash"] for m in man["landmarks"]])
-    h["projection"] = _hash([h["meshes"], g, asdict(c.projection), c.projection_chunk])
+    h["projection"] = _hash([h["meshes"], g, c["projection"], c["projection_chunk"]])
     h["distances"] = _hash([h["projection"]])
-    h["embedding"] = _hash([h["distances"], asdict(c.embedding)])
-    h["geodesics"] = _hash([h["embedding"], h["projection"], asdict(c.geodesics), c.geodesic_chunk])
-    h["switch"] = _hash([h["geodesics"], h["meshes"], asdict(c.switch), c.remap])
-    h["fem"] = _hash([h["embedding"], asdict(c.fem)])
-    h["phi"] = _hash([h["fem"], h["switch"], asdict(c.phi)])
+    h["embedding"] = _hash([h["distances"], c["embedding"]])
+    h["geodesics"] = _hash([h["embedding"], h["projection"], c["geodesics"], c["geodesic_chunk"]])
+    h["switch"] = _hash([h["geodesics"], h["meshes"], c["switch"], c["remap"]])
+    h["fem"] = _hash([h["embedding"], c["fem"]])
+    h["phi"] = _hash([h["fem"], h["switch"], c["phi"]])
     h["cache"] = _hash([h["phi"], g])
     return h
 
