@@ -31,7 +31,8 @@ from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.meshes import load_meshes
 from shapespace.phi import PhiConfig, boundary_values, cloud_energy, fit_phi
-from shapespace.render import colormap, image_grid, save_png, space_map
+from shapespace.evaluation import energy_maps
+from shapespace.render import save_png, space_map
 from shapespace.space import Space, SpaceConfig
 from shapespace.stage import load_npz
 
@@ -42,19 +43,6 @@ def energy_of(G, space, latents: torch.Tensor) -> float:
     with torch.no_grad():
         clouds = decode(G, latents.float(), 64).numpy()
     return float((cloud_energy(space.fem, clouds) * space.fem.area).sum())
-
-
-def heat_legend(vmin: float, vmax: float, width: int = 1040, height: int = 40) -> np.ndarray:
-    from PIL import Image, ImageDraw
-
-    bar = colormap(np.linspace(vmin, vmax, width - 40))[None].repeat(16, axis=0)
-    img = np.ones((height, width, 3))
-    img[4:20, 20:width - 20] = bar
-    pil = Image.fromarray((img * 255).astype(np.uint8))
-    d = ImageDraw.Draw(pil)
-    d.text((20, 24), f"log energy density {vmin:.2f}", fill=(0, 0, 0))
-    d.text((width - 160, 24), f"{vmax:.2f}", fill=(0, 0, 0))
-    return np.asarray(pil)
 
 
 def main() -> None:
@@ -112,12 +100,7 @@ def main() -> None:
     res["solvers"] = [{"name": n, "seconds": s_, "energy": e, "ratio": e / base} for n, s_, e in rows]
 
     if args.images:
-        cache = load_npz(space.path / "cache.npz")
-        lp, lb = np.log(cache["density"]), np.log(cache["baseline_density"])
-        lo, hi = float(min(lp.min(), lb.min())), float(max(lp.max(), lb.max()))
-        maps = [space_map(space, heat=lp, vmin=lo, vmax=hi, labels=False, title="Phi (ours)"),
-                space_map(space, heat=lb, vmin=lo, vmax=hi, labels=False, title="barycentric latents")]
-        img = np.concatenate([image_grid(maps, ncols=2), heat_legend(lo, hi, width=image_grid(maps, 2).shape[1])])
+        img, _ = energy_maps(space, size=512)  # the report's figure: one colour scale, a colour bar
         save_png(args.images / "space_chairs_energy.png", img)
         save_png(args.images / "space_chairs_map.png", space_map(space, size=720))
         from shapespace.walks import export_deformation, export_walk

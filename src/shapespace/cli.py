@@ -133,6 +133,7 @@ def _deform_space(args: argparse.Namespace) -> int:
 
     space = Space.load(args.source)
     out = Path(args.out)
+    kw = {"every": args.every, "fmt": args.format, "n_film": args.filmstrip}
     if args.path and len(args.path) == 1 and args.path[0].endswith(".json"):  # a walk file: replay it exactly
         from shapespace.walks import read_walk
 
@@ -143,25 +144,21 @@ def _deform_space(args: argparse.Namespace) -> int:
             args.steps = w["steps"]
         space.fem.locate(w["points"])  # inside the space, or a clear error
         if w["source"] is not None:
-            lines = export_deformation(space, w["source"], w["points"][-1], out, steps=args.steps, every=args.every,
-                                       fmt=args.format, n_film=args.filmstrip)
+            lines = export_deformation(space, w["source"], w["points"][-1], out, steps=args.steps, **kw)
         else:
-            lines = export_walk(space, w["points"], out, steps=args.steps, every=args.every, fmt=args.format,
-                                n_film=args.filmstrip)
+            lines = export_walk(space, w["points"], out, steps=args.steps, **kw)
     elif args.path:
         if args.from_ or args.to:
             raise InputError("--path", "give either --path or --from/--to, not both")
         pts = [space.point(p) for p in args.path]
         if len(pts) < 2:
             raise InputError("--path", "needs at least two points (x,y or landmark names)")
-        lines = export_walk(space, np.stack(pts), out, steps=args.steps, every=args.every, fmt=args.format,
-                            n_film=args.filmstrip)
+        lines = export_walk(space, np.stack(pts), out, steps=args.steps, **kw)
     else:
         if not (args.from_ and args.to):
             raise InputError(args.source, "give --from LANDMARK and --to LANDMARK|x,y, or --path x,y x,y ...")
         target = args.to if "," not in args.to else space.point(args.to)
-        lines = export_deformation(space, args.from_, target, out, steps=args.steps, every=args.every,
-                                   fmt=args.format, n_film=args.filmstrip)
+        lines = export_deformation(space, args.from_, target, out, steps=args.steps, **kw)
     for line in lines:
         print(line)
     return 0
@@ -283,7 +280,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
           f"at t=0.5 {m['remapping']['without_remapping']['mean']:.6f}")
     print(f"  shape to shape EMD: ours {s2['emd']['ours']['mean']:.4f}, linear {s2['emd']['z_linear']['mean']:.4f}, "
           f"meshed generator {s2['emd']['generator_meshed']['mean']:.4f}")
-    print(f"  seconds: {m['seconds']}")
+    print(f"  seconds per experiment: {m['seconds']} (total {sum(m['seconds'].values()):.0f} s)")
     return 0
 
 

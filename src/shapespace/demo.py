@@ -29,6 +29,9 @@ def run_demo(out: str | Path, n: int = 12, seed: int = 0, progress: bool = True,
     from shapespace.space import Space, SpaceConfig
     from shapespace.walks import export_deformation, export_walk
 
+    import time
+
+    t0 = time.time()
     out = Path(out)
     lines: list[str] = []
     summary: dict = {"categories": {}}
@@ -83,5 +86,5 @@ def run_demo(out: str | Path, n: int = 12, seed: int = 0, progress: bool = True,
     lines += export_walk(space, np.stack([pos[0], mid, pos[third]]), cdir / "walk", every=30)
     summary["space"] = {"path": str(space.path), **space.info()}
     write_json(out / "summary.json", summary)
-    lines.append(f"summary: {out / 'summary.json'}")
+    lines.append(f"summary: {out / 'summary.json'} (demo finished in {time.time() - t0:.0f} s)")
     return lines

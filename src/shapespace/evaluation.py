@@ -37,9 +37,10 @@ from shapespace.errors import InputError
 from shapespace.generators.base import decode
 from shapespace.geodesics import GeodesicConfig, linear_path, optimize_geodesics, path_energy
 from shapespace.geometry import emd, sample_surface
-from shapespace.render import (colormap, default_camera, filmstrip, fit_camera, image_grid, render_mesh,
-                               render_points, save_png, space_map, template_colors)
+from shapespace.render import (colormap, filmstrip, image_grid, render_mesh, render_points, save_png, space_map,
+                               template_colors)
 from shapespace.switching import switch_point
+from shapespace.walks import space_camera
 
 log = logging.getLogger(__name__)
 
@@ -282,12 +283,6 @@ def teaser(space, camera, size: int = 960, thumb: int = 110) -> np.ndarray:
     return np.asarray(base)
 
 
-def _camera(space):
-    gid = str(space.manifest["generator"]["id"])
-    return default_camera(gid) if gid in ("chair", "table", "airplane") else fit_camera(
-        np.concatenate([m.vertices for m in space.meshes]))
-
-
 def evaluate(space, generator, out: str | Path, config: EvalConfig | None = None, classifier=None,
              progress: bool = True) -> dict:
     """Run the five experiments on ``space``; writes out/index.md, out/metrics.json and PNGs."""
@@ -299,7 +294,7 @@ def evaluate(space, generator, out: str | Path, config: EvalConfig | None = None
     for p in generator.parameters():
         p.requires_grad_(False)
     classifier = classifier or load_classifier()
-    cam = _camera(space)
+    cam = space_camera(space)
     seconds, metrics = {}, {"space": str(space.path), "landmarks": len(space.names), "config": asdict(cfg)}
 
     def timed(name, fn):

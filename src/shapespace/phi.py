@@ -29,14 +29,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from shapespace.fem import FEMConfig, FEMesh, harmonic_extension, triangulate
+from shapespace.fem import FEMConfig, FEMesh, element_energy, harmonic_extension, triangulate
 from shapespace.generators.base import decode, template_subset
 from shapespace.geodesics import polyline_at
 
@@ -113,8 +113,6 @@ def barycentric_latents(fem: FEMesh, positions: np.ndarray, triangles: np.ndarra
 def cloud_energy(fem: FEMesh, clouds) -> np.ndarray:
     """Per-element energy density mean_i ||J_f,i||_F^2 (F,) of nodal clouds (V, N, 3); the
     energy is ``(density * fem.area).sum()``."""
-    from shapespace.fem import element_energy
-
     c = np.asarray(clouds, dtype=np.float64)
     return element_energy(fem, c.reshape(len(c), -1)) / c.shape[1]
 
@@ -140,6 +138,17 @@ class _Energy:
         return (J.square().sum((-1, -2)).mean(-1) * self.area.to(Y.device)).sum()
 
 
+def _submesh(fem: FEMesh, el: np.ndarray) -> tuple[FEMesh, np.ndarray]:
+    """The FEM restricted to elements ``el``, its nodes renumbered; and those nodes' (U,) indices
+    in ``fem``."""
+    used = np.unique(fem.elements[el])
+    loc = -np.ones(fem.n_nodes, dtype=np.int64)
+    loc[used] = np.arange(len(used))
+    sub = FEMesh(fem.nodes[used], loc[fem.elements[el]], fem.facet[el], fem.landmark[used], fem.edge[used],
+                 fem.edge_t[used], fem.edges, fem.area[el], fem.grad[el])
+    return sub, used
+
+
 def _active(fem: FEMesh) -> tuple[np.ndarray, np.ndarray]:
     """Elements touching a free node (the others' energy is fixed) and the nodes they use."""
     free = ~fem.boundary
@@ -151,14 +160,9 @@ def _optimize_nodal(generator, fem: FEMesh, z0: torch.Tensor, iterations: int, c
                     rng: torch.Generator, level: str, t_start: float, history: list, progress: bool) -> torch.Tensor:
     dev = generator.device
     free = ~fem.boundary
-    el, used = _active(fem)
     if iterations <= 0 or not free.any():
         return z0
-    # local numbering over the used nodes
-    loc = -np.ones(fem.n_nodes, dtype=np.int64)
-    loc[used] = np.arange(len(used))
-    sub = FEMesh(fem.nodes[used], loc[fem.elements[el]], fem.facet[el], fem.landmark[used], fem.edge[used],
-                 fem.edge_t[used], fem.edges, fem.area[el], fem.grad[el])
+    sub, used = _submesh(fem, _active(fem)[0])
     energy = _Energy(sub)
     f_idx = torch.from_numpy(np.flatnonzero(free[used])).to(dev)
     b_idx = torch.from_numpy(np.flatnonzero(~free[used])).to(dev)
@@ -231,21 +235,16 @@ def _fit_mlp(generator, fem: FEMesh, boundary: torch.Tensor, cfg: PhiConfig, rng
                leave=False)
     for it in bar:
         pick = torch.randperm(len(el_all), generator=rng)[: cfg.batch_elements].numpy()
-        el = el_all[pick]
-        used = np.unique(fem.elements[el])
-        loc = -np.ones(fem.n_nodes, dtype=np.int64)
-        loc[used] = np.arange(len(used))
-        uf = used[free[used]]
-        ub = used[~free[used]]
+        sub, used = _submesh(fem, el_all[pick])
+        fl, bl = np.flatnonzero(free[used]), np.flatnonzero(~free[used])  # local indices
+        uf, ub = used[fl], used[bl]
         idx = template_subset(generator, cfg.template_points, rng)
         kw = {} if idx is None else {"template_idx": idx}
         Yf = _decode(generator, mlp(x_all[torch.from_numpy(uf).to(dev)]), kw)
         with torch.no_grad():
             Yb = _decode(generator, bnd[torch.from_numpy(ub).to(dev)], kw)
         Y = torch.empty((len(used),) + tuple(Yf.shape[1:]), device=dev, dtype=Yf.dtype)
-        Y = Y.index_copy(0, torch.from_numpy(loc[ub]).to(dev), Yb).index_copy(0, torch.from_numpy(loc[uf]).to(dev), Yf)
-        sub = FEMesh(fem.nodes[used], loc[fem.elements[el]], fem.facet[el], fem.landmark[used], fem.edge[used],
-                     fem.edge_t[used], fem.edges, fem.area[el], fem.grad[el])
+        Y = Y.index_copy(0, torch.from_numpy(bl).to(dev), Yb).index_copy(0, torch.from_numpy(fl).to(dev), Yf)
         E = _Energy(sub)(Y) * scale  # unbiased estimate of the active elements' energy
         opt.zero_grad(set_to_none=True)
         E.backward()
@@ -281,8 +280,7 @@ def fit_phi(generator, fem: FEMesh, positions: np.ndarray, triangles: np.ndarray
         return PhiResult(z, history, time.time() - t0)
     z = torch.from_numpy(harmonic_extension(fem, bnd.numpy()))
     if 0 < cfg.coarse_elements < len(fem.elements) and cfg.coarse_iterations > 0:
-        fc = FEMConfig(**{**(fem_config.__dict__ if fem_config else {}), "elements": cfg.coarse_elements})
-        coarse = triangulate(positions, triangles, fc)
+        coarse = triangulate(positions, triangles, replace(fem_config or FEMConfig(), elements=cfg.coarse_elements))
         cb = boundary_values(coarse, lat, edge_nodes)
         zc = torch.from_numpy(harmonic_extension(coarse, cb.numpy()))
         zc = _optimize_nodal(generator, coarse, zc, cfg.coarse_iterations, cfg, rng, "coarse", t0, history, progress)

@@ -262,8 +262,7 @@ class Space:
         points by arc length; the mesh shown switches at Voronoi boundaries, each landmark's
         mesh being brought to the walk by a straight lead-in from its landmark."""
         x = resample_path(np.asarray(points, dtype=np.float64), steps)
-        self.fem.locate(x)  # every point inside the space, or InputError
-        clouds = self.clouds_at(x)
+        clouds = self.clouds_at(x)  # InputError if any point is outside the space
         nearest = self.nearest_landmark(x)
         step = max(np.linalg.norm(np.diff(x, axis=0), axis=1).mean(), 1e-6)
 

@@ -16,7 +16,7 @@ import numpy as np
 from shapespace.atomic import write_json, write_npz
 from shapespace.errors import InputError
 from shapespace.meshes import save_mesh
-from shapespace.render import filmstrip, fit_camera, render_mesh, save_png, space_map
+from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png, space_map
 
 WALK_FORMAT = "shapespace-walk"
 
@@ -49,12 +49,13 @@ def write_walk(path: str | Path, points: np.ndarray, steps: int, space: str | No
     write_json(path, d)
 
 
-def _camera(space, vertices: np.ndarray):
-    from shapespace.render import default_camera
-
-    gid = str(space.manifest["generator"]["id"])
-    cat = Path(gid).stem if Path(gid).stem in ("chair", "table", "airplane") else None
-    return default_camera(cat) if cat else fit_camera(vertices.reshape(-1, 3))
+def space_camera(space):
+    """The category's standard camera when the space's generator is a shipped default
+    (chair, table, airplane), else one framing all the landmark meshes."""
+    gid = Path(str(space.manifest["generator"]["id"])).stem
+    if gid in ("chair", "table", "airplane"):
+        return default_camera(gid)
+    return fit_camera(np.concatenate([m.vertices for m in space.meshes]))
 
 
 def export_deformation(space, source, target, out: str | Path, steps: int = 180, every: int = 10,
@@ -72,7 +73,7 @@ def export_deformation(space, source, target, out: str | Path, steps: int = 180,
               clouds=d.clouds.numpy().astype(np.float32))
     write_walk(out / "walk.json", path2d[[0, -1]], steps, str(space.path), source=space.names[space.landmark(source)])
     pick = np.linspace(0, len(frames) - 1, n_film).round().astype(int)
-    cam = _camera(space, d.frames.numpy())
+    cam = space_camera(space)
     tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=cam, size=(240, 240)) for t in pick]
     labels = [f"t={t / (len(frames) - 1):.2f}" for t in pick]
     if not isinstance(target, np.ndarray):
@@ -114,7 +115,7 @@ def export_walk(space, points: np.ndarray, out: str | Path, steps: int = 180, ev
     write_walk(out / "walk.json", points, steps, str(space.path))
     pick = np.linspace(0, steps, n_film).round().astype(int)
     seg_of = {t: s for s in segs for t in range(s.start, s.stop)}
-    cam = _camera(space, np.concatenate([s.frames.numpy().reshape(-1, 3) for s in segs]))
+    cam = space_camera(space)
     tiles, labels = [], []
     for t in pick:
         s = seg_of[int(t)]
@@ -129,4 +130,4 @@ def export_walk(space, points: np.ndarray, out: str | Path, steps: int = 180, ev
             f"{out / 'walk.npz'}, replay with {out / 'walk.json'}"]
 
 
-__all__ = ["export_deformation", "export_walk", "read_walk", "write_walk"]
+__all__ = ["export_deformation", "export_walk", "read_walk", "space_camera", "write_walk"]
