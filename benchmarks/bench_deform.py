@@ -70,18 +70,18 @@ def main() -> None:
     exact_rate = a.steps / (time.perf_counter() - t0)
     diag = np.linalg.norm(np.ptp(exact, axis=0))
     print(f"{'setting':44s} {'steps/s':>8s} {'x scipy':>8s} {'max error':>10s} {'mean error':>10s}")
-    print(f"{'exact (float64, 2048 centres)':44s} {exact_rate:8.1f} {exact_rate / scipy_rate:8.1f} "
+    print(f"{'exact (float64, 2048 centers)':44s} {exact_rate:8.1f} {exact_rate / scipy_rate:8.1f} "
           f"{0.0:10.2e} {0.0:10.2e}")
-    for centres, group, dtype in [(2048, 1, "float32"), (2048, 6, "float32"), (512, 1, "float32"),
+    for centers, group, dtype in [(2048, 1, "float32"), (2048, 6, "float32"), (512, 1, "float32"),
                                   (256, 1, "float32"), (256, 6, "float32"), (128, 6, "float32"),
                                   (256, 12, "float32")]:
-        cfg = FlowConfig(smoothing=15.0, centres=0 if centres >= clouds.shape[1] else centres, group=group, dtype=dtype)
+        cfg = FlowConfig(smoothing=15.0, centers=0 if centers >= clouds.shape[1] else centers, group=group, dtype=dtype)
         advect(v, clouds[:3], cfg, return_frames=False)  # warm-up
         t0 = time.perf_counter()
         out = advect(v, clouds, cfg, return_frames=False).numpy()
         rate = a.steps / (time.perf_counter() - t0)
         err = np.linalg.norm(out - exact, axis=1) / diag
-        name = f"{centres} centres, group {group}, {dtype}"
+        name = f"{centers} centers, group {group}, {dtype}"
         print(f"{name:44s} {rate:8.1f} {rate / scipy_rate:8.1f} {err.max():10.2e} {err.mean():10.2e}")
     # a large mesh: the same chair subdivided once more (speed only; the flow is per vertex)
     vb, fb = trimesh.remesh.subdivide(v, f)

@@ -29,10 +29,10 @@ import trimesh
 
 from shapespace.explorer.browser import launch, map_to_page
 from shapespace.explorer.server import make_server
-from shapespace.fem import FEMConfig
+from shapespace.space.fem import FEMConfig
 from shapespace.generators import load_generator
 from shapespace.meshes import from_arrays
-from shapespace.projection import quick_config
+from shapespace.landmarks.projection import quick_config
 from shapespace.shapes import generate_family
 from shapespace.space import Space, SpaceConfig
 

@@ -6,7 +6,7 @@ baseline (target: at most 0.8 of it), and, on the built space's FEM and boundary
 - the harmonic extension alone, the nodal solver (the default) and the paper's MLP solver (cold,
   as in the paper, and warm-started on the harmonic extension), each with its time and energy;
 - the nodal solver with the geodesics' own parametrisation (no switch-point remapping).
-Pictures (--images): log-energy heat maps of Phi and the baseline on one colour scale (the
+Pictures (--images): log-energy heat maps of Phi and the baseline on one color scale (the
 paper's figure 7), the map of the space, a shape-to-shape filmstrip and a free-form walk.
 
 The .space directory resumes (delete --out to time the build from scratch; the stage times of
@@ -26,15 +26,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shapespace.fem import harmonic_extension
+from shapespace.space.fem import harmonic_extension
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.meshes import load_meshes
-from shapespace.phi import PhiConfig, boundary_values, cloud_energy, fit_phi
+from shapespace.space.phi import PhiConfig, boundary_values, cloud_energy, fit_phi
 from shapespace.evaluation import energy_maps
 from shapespace.render import save_png, space_map
 from shapespace.space import Space, SpaceConfig
-from shapespace.stage import load_npz
+from shapespace.store.files import load_npz
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
 
@@ -100,10 +100,10 @@ def main() -> None:
     res["solvers"] = [{"name": n, "seconds": s_, "energy": e, "ratio": e / base} for n, s_, e in rows]
 
     if args.images:
-        img, _ = energy_maps(space, size=512)  # the report's figure: one colour scale, a colour bar
+        img, _ = energy_maps(space, size=512)  # the report's figure: one color scale, a color bar
         save_png(args.images / "space_chairs_energy.png", img)
         save_png(args.images / "space_chairs_map.png", space_map(space, size=720))
-        from shapespace.walks import export_deformation, export_walk
+        from shapespace.space.export import export_deformation, export_walk
 
         outd = args.out.parent / "chairs22_exports"
         t = time.time()

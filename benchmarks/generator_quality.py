@@ -11,7 +11,7 @@ For each of chair, table, airplane:
   training-shape latents (below 1: the paper's geodesics have something to do);
 - projection readiness (chair only): the Chamfer fit of a short projection to the real chairs
   in ../shared/data/real/chairs, as a fraction of the bounding-box diagonal.
-Pictures go to --images (samples coloured by template index); the table is printed.
+Pictures go to --images (samples colored by template index); the table is printed.
 
     python benchmarks/generator_quality.py [--n 64] [--images docs/images] [--json out.json]
     python benchmarks/generator_quality.py --categories chair --checkpoint runs/chair_gan.pt
@@ -29,9 +29,9 @@ import torch
 
 from shapespace.generators import load_generator
 from shapespace.generators.quality import gan_metrics, label_points, part_consistency
-from shapespace.geodesics import GeodesicConfig, optimize_geodesics
+from shapespace.landmarks.geodesics import GeodesicConfig, optimize_geodesics
 from shapespace.geometry import sample_surface
-from shapespace.projection import project, quick_config
+from shapespace.landmarks.projection import project, quick_config
 from shapespace.render import default_camera, image_grid, render_points, save_png, template_colors
 from shapespace.shapes import generate
 
@@ -153,7 +153,7 @@ def main() -> None:
               f"{r['part_consistency']:6.3f} {r['part_consistency_chance']:8.3f} {geo:8.3f} "
               f"{'' if pp is None else f'{pp:7.3f}'} {'' if fit is None else f'{fit:9.4f}'}")
     if a.json:
-        from shapespace.atomic import write_json
+        from shapespace.store.atomic import write_json
 
         write_json(a.json, results)
 

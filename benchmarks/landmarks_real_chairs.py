@@ -35,7 +35,7 @@ def draw_embedding(positions: np.ndarray, triangles: np.ndarray, names: list[str
     lo, hi = lo - pad, hi + pad
     scale = (size - 1) / (hi - lo).max()
     to_px = lambda p: ((p - lo) * scale).astype(float)  # noqa: E731
-    # Voronoi cells as the nearest-landmark label of every pixel, in soft colours
+    # Voronoi cells as the nearest-landmark label of every pixel, in soft colors
     ys, xs = np.mgrid[0:size, 0:size]
     world = np.stack([xs.ravel(), (size - 1 - ys).ravel()], 1) / scale + lo
     label = cKDTree(positions).query(world)[1].reshape(size, size)
@@ -100,7 +100,7 @@ def main() -> None:
         save_png(a.images / "landmarks_chairs_embedding.png",
                  draw_embedding(graph.embedding.positions, graph.embedding.triangles, [m.name.replace("Chair", "") for m in meshes]))
     if a.json:
-        from shapespace.atomic import write_json
+        from shapespace.store.atomic import write_json
 
         write_json(a.json, {"steps_seconds": steps, "fit": graph.fit.tolist(), "embedding_quality": q,
                             "geodesic_ratio": r.tolist()})

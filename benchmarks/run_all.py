@@ -51,10 +51,10 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(2)
     from shapespace.generators import load_generator
-    from shapespace.geodesics import optimize_geodesics
+    from shapespace.landmarks.geodesics import optimize_geodesics
     from shapespace.meshes import from_arrays
-    from shapespace.phi import fit_phi
-    from shapespace.projection import project
+    from shapespace.space.phi import fit_phi
+    from shapespace.landmarks.projection import project
     from shapespace.shapes import generate_family
     from shapespace.space import Space, SpaceConfig
 
@@ -92,7 +92,7 @@ def main() -> None:
         rows.append(("  of which projection / geodesics / switch / phi / cache",
                      f"{st['projection']:.0f} / {st['geodesics']:.0f} / {st['switch']:.0f} / {st['phi']:.0f} / "
                      f"{st['cache']:.0f} s", "run_all.py"))
-        from shapespace.fem import FEMConfig, triangulate
+        from shapespace.space.fem import FEMConfig, triangulate
 
         fem = triangulate(space.positions, space.triangles, FEMConfig())
         t0 = time.time()

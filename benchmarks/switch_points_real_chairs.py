@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shapespace.atomic import write_npz
+from shapespace.store.atomic import write_npz
 from shapespace.generators import load_generator
 from shapespace.landmarks import load_landmarks
 from shapespace.meshes import load_meshes
-from shapespace.switching import SwitchConfig, switch_points
+from shapespace.deform.switching import SwitchConfig, switch_points
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
 

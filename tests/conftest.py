@@ -1,11 +1,11 @@
 """Shared test settings."""
 
-from shapespace.fem import FEMConfig
-from shapespace.geodesics import GeodesicConfig
-from shapespace.phi import PhiConfig
-from shapespace.projection import quick_config
+from shapespace.space.fem import FEMConfig
+from shapespace.landmarks.geodesics import GeodesicConfig
+from shapespace.space.phi import PhiConfig
+from shapespace.landmarks.projection import quick_config
 from shapespace.space import SpaceConfig
-from shapespace.switching import SwitchConfig
+from shapespace.deform.switching import SwitchConfig
 
 
 def tiny_space_config() -> SpaceConfig:

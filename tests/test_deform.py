@@ -19,7 +19,7 @@ def test_tps_matches_scipy_rbf_interpolator(smoothing):
     ref = RBFInterpolator(c, f, kernel="thin_plate_spline", smoothing=smoothing, degree=1)(x)
     ours = tps_eval(tps_fit(c, f, smoothing), x).numpy()
     np.testing.assert_allclose(ours, ref, atol=1e-9, rtol=1e-7)
-    if smoothing == 0.0:  # interpolation reproduces the data at the centres
+    if smoothing == 0.0:  # interpolation reproduces the data at the centers
         np.testing.assert_allclose(tps_eval(tps_fit(c, f), c).numpy(), f, atol=1e-8)
 
 
@@ -70,7 +70,7 @@ def test_bad_shapes_are_rejected():
         tps_fit(np.zeros((5, 3)), np.zeros((4, 3)))
 
 
-def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centres():
+def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centers():
     from shapespace.deform import tps_fit_subset
 
     rng = np.random.default_rng(5)
@@ -83,7 +83,7 @@ def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centres():
     from shapespace.deform import TPS
 
     torch.testing.assert_close(TPS(p, w, a)(x), exact, atol=1e-6, rtol=1e-5)
-    # fewer centres: still close to the exact spline, since every value is fitted
+    # fewer centers: still close to the exact spline, since every value is fitted
     idx = torch.arange(0, 80, 2)
     w, a = tps_fit_subset(p[idx], p, f, 2.0)
     assert (TPS(p[idx], w, a)(x) - exact).abs().max() < 0.05 * (exact.abs().max())

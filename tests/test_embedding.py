@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from shapespace.embedding import (
+from shapespace.landmarks.embedding import (
     EmbeddingConfig,
     classical_mds,
     delaunay,

@@ -170,7 +170,7 @@ def _screen(pg, p):
 
 def test_page_draws_and_shape_to_shape(page, space, tmp_path):
     pg = page
-    # the map is drawn: Voronoi colours inside, and not blank
+    # the map is drawn: Voronoi colors inside, and not blank
     pixels = pg.evaluate("(() => { const c = document.getElementById('map').getContext('2d');"
                          " const d = c.getImageData(0, 0, 560, 560).data; let n = 0;"
                          " for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 0 && (d[i] < 250 || d[i + 1] < 250)) n++;"

@@ -3,7 +3,7 @@ import pytest
 from scipy.spatial import Delaunay
 
 from shapespace.errors import InputError
-from shapespace.fem import FEMConfig, dirichlet_energy, harmonic_extension, triangulate
+from shapespace.space.fem import FEMConfig, dirichlet_energy, harmonic_extension, triangulate
 
 
 @pytest.fixture(scope="module")

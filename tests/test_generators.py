@@ -259,7 +259,7 @@ def test_shipped_defaults_load_by_name_and_fit_unseen_shapes(category):
     """The shipped weights load in one line and reproduce held-out procedural shapes."""
     from shapespace.generators import available_defaults, load_generator
     from shapespace.geometry import sample_surface
-    from shapespace.projection import chamfer_fit
+    from shapespace.landmarks.projection import chamfer_fit
     from shapespace.shapes import generate
 
     assert category in available_defaults()

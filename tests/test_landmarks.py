@@ -9,13 +9,13 @@ import pytest
 import torch
 
 import shapespace.landmarks as landmarks
-from shapespace.embedding import EmbeddingConfig, signed_areas
+from shapespace.landmarks.embedding import EmbeddingConfig, signed_areas
 from shapespace.errors import InputError
 from shapespace.generators import load_generator
-from shapespace.geodesics import GeodesicConfig
+from shapespace.landmarks.geodesics import GeodesicConfig
 from shapespace.landmarks import LandmarkConfig, build_landmarks, load_landmarks
 from shapespace.meshes import from_arrays
-from shapespace.projection import ProjectionConfig
+from shapespace.landmarks.projection import ProjectionConfig
 from shapespace.shapes import generate
 
 

@@ -52,7 +52,7 @@ def up_axis(v: np.ndarray, f: np.ndarray) -> int:
     return int(np.argmax([a[np.abs(n[:, k]) > 0.95].sum() for k in range(3)]))
 
 
-def check_normalised(m: Mesh) -> None:
+def check_normalized(m: Mesh) -> None:
     assert m.vertices.dtype == np.float64 and m.faces.dtype == np.int64
     assert np.all(np.isfinite(m.vertices))
     lo, hi = m.vertices.min(0), m.vertices.max(0)
@@ -79,15 +79,15 @@ def check_round_trip(m: Mesh, path: Path) -> None:
 
 
 @needs_real
-def test_real_chairs_load_normalised_and_round_trip():
+def test_real_chairs_load_normalized_and_round_trip():
     meshes = load_meshes(CHAIRS)
     files = sorted(p for p in CHAIRS.iterdir() if p.suffix == ".obj")
     assert [m.name for m in meshes] == [p.stem for p in files]
     for m, p in zip(meshes, files):
-        check_normalised(m)
+        check_normalized(m)
         check_round_trip(m, p)
         assert m.source == str(p)
-        # README: y is up and the height is normalised to [-1, 1]; now it spans [-0.5, 0.5].
+        # README: y is up and the height is normalized to [-1, 1]; now it spans [-0.5, 0.5].
         np.testing.assert_allclose(np.ptp(m.original_vertices()[:, 1]), 2.0, atol=1e-5)
         np.testing.assert_allclose(np.ptp(m.vertices[:, 1]), 1.0, atol=1e-12)
     assert max(m.n_parts for m in meshes) > 10  # real data: many disconnected parts
@@ -98,7 +98,7 @@ def test_real_chairs_turned_to_face_minus_z():
     """The real chairs face +x (backrest at -x); forward="+x" turns them into the working frame
     (backrest behind, at +z) like the procedural chairs, and original_vertices() undoes it."""
     for m in load_meshes(CHAIRS, forward="+x"):
-        check_normalised(m)
+        check_normalized(m)
         v = m.vertices
         back = v[v[:, 1] > v[:, 1].max() - 0.2]  # the top of the backrest
         assert back[:, 2].mean() > 0.1 and abs(back[:, 0].mean()) < 0.05, m.name
@@ -113,7 +113,7 @@ def test_real_tables_load_and_up_axis(tmp_path):
     meshes = load_meshes(TABLES)
     assert len(meshes) == 9
     for m in meshes:
-        check_normalised(m)
+        check_normalized(m)
         check_round_trip(m, Path(m.source))
         # The README says the tables mix up axes, but by their geometry all nine files are
         # y-up (the top's area faces along y); this pins that down.
@@ -150,7 +150,7 @@ def test_scene_glb_is_merged_with_transforms(tmp_path):
     path.write_bytes(scene.export(file_type="glb"))
 
     m = load_mesh(path)
-    check_normalised(m)
+    check_normalized(m)
     assert m.name == "scene" and m.n_parts == 2
     assert len(m.vertices) == len(box.vertices) + len(ball.vertices)
     np.testing.assert_allclose(m.original_vertices().min(0), scene.bounds[0], atol=1e-5)
@@ -228,10 +228,10 @@ def test_holes_parts_and_orientation_are_kept(tmp_path):
 def test_any_scale_and_offset(tmp_path):
     v = np.asarray(TETRA_V, float) * 1234.5 + [1e5, -3e4, 7.0]
     m = load_mesh(write_obj(tmp_path / "big.obj", v, TETRA_F))
-    check_normalised(m)
+    check_normalized(m)
     np.testing.assert_allclose(m.original_vertices(), v, rtol=1e-12)
     tiny = from_arrays(np.asarray(TETRA_V, float) * 1e-6, TETRA_F)
-    check_normalised(tiny)
+    check_normalized(tiny)
 
 
 def test_folder_loading_sorted_and_filtered(tmp_path):

@@ -3,16 +3,16 @@ import pytest
 import torch
 from scipy.spatial import Delaunay
 
-from shapespace.fem import FEMConfig, harmonic_extension, triangulate
+from shapespace.space.fem import FEMConfig, harmonic_extension, triangulate
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
-from shapespace.geodesics import GeodesicConfig, linear_path, optimize_geodesics
-from shapespace.phi import PhiConfig, barycentric_latents, boundary_values, cloud_energy, fit_phi
+from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics
+from shapespace.space.phi import PhiConfig, barycentric_latents, boundary_values, cloud_energy, fit_phi
 
 
 @pytest.fixture(scope="module")
 def setup():
-    """Four landmarks of the shipped chair generator (prior samples) on a square with a centre
+    """Four landmarks of the shipped chair generator (prior samples) on a square with a center
     point, a small FEM, geodesic polylines on every Delaunay edge."""
     G = load_generator("chair")
     for p in G.parameters():

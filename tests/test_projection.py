@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from shapespace.generators import load_generator
-from shapespace.projection import ProjectionConfig, chamfer_fit, project
+from shapespace.landmarks.projection import ProjectionConfig, chamfer_fit, project
 from shapespace.shapes import generate
 
 

@@ -39,7 +39,7 @@ def _foreground(img, bg=(255, 255, 255)):
 FRONT_ORTHO = Camera(eye=(0, 0, -5), target=(0, 0, 0), orthographic=True, ortho_height=2.0)
 
 
-def test_cube_render_centred_and_shaded():
+def test_cube_render_centered_and_shaded():
     v, f = _box((-0.5,) * 3, (0.5,) * 3)
     img = render_mesh(v, f, size=(128, 128))
     assert img.shape == (128, 128, 3) and img.dtype == np.uint8
@@ -72,7 +72,7 @@ def test_zbuffer_near_box_wins_regardless_of_face_order(reverse):
         f, fc = f[::-1], fc[::-1]
     img = render_mesh(v, f, camera=FRONT_ORTHO, size=(64, 64), face_colors=fc, edges=0).astype(int)
     r, g, b = img[32, 32]
-    assert r > g + 80 and r > b + 80  # red box in front, at the centre
+    assert r > g + 80 and r > b + 80  # red box in front, at the center
     r, g, b = img[32, 8]
     assert abs(r - g) < 10 and abs(g - b) < 10 and r < 240  # grey box around it
 
@@ -80,8 +80,8 @@ def test_zbuffer_near_box_wins_regardless_of_face_order(reverse):
 @pytest.mark.parametrize("reverse", [False, True])
 def test_zbuffer_is_per_pixel_not_per_triangle(reverse):
     # A slanted triangle (near on the left, far on the right, centroid farther than the flat
-    # strip) against a flat strip at z=0: left of centre the slanted one must win, right of
-    # centre the strip. Sorting whole triangles by depth (painter's) gets one side wrong.
+    # strip) against a flat strip at z=0: left of center the slanted one must win, right of
+    # center the strip. Sorting whole triangles by depth (painter's) gets one side wrong.
     v = np.array(
         [[-1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [3.0, 0.0, 3.0],
          [-0.7, -0.2, 0.0], [0.7, -0.2, 0.0], [0.7, 0.2, 0.0], [-0.7, 0.2, 0.0]]
@@ -106,7 +106,7 @@ def test_two_sided_lighting():
     assert a[30, 24].astype(int).sum() > 300  # lit, not black
 
 
-def test_render_points_positions_and_colours():
+def test_render_points_positions_and_colors():
     pts = np.array([[-0.5, 0.4, 0.0], [0.5, 0.0, 0.0], [0.0, -0.5, 0.0]])
     cols = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     size = (80, 80)
@@ -179,7 +179,7 @@ def test_template_colors():
     c = template_colors(p)
     assert c.shape == (400, 3) and c.min() >= 0.0 and c.max() <= 1.0
     np.testing.assert_array_equal(c, template_colors(p))
-    # Smooth: nearby template points get nearby colours; far apart ones differ.
+    # Smooth: nearby template points get nearby colors; far apart ones differ.
     q = p + 1e-3
     assert np.abs(template_colors(np.concatenate([p, q]))[400:] - c).max() < 0.05
     assert np.linalg.norm(c[np.argmin(p[:, 0])] - c[np.argmax(p[:, 0])]) > 0.2

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from shapespace.selection import select_landmarks
+from shapespace.landmarks.selection import select_landmarks
 from shapespace.shapes import export_family
 
 

@@ -138,7 +138,7 @@ def test_airplanes_point_their_nose_to_minus_z(shapes):
         ext = v.max(axis=0) - v.min(axis=0)
         assert ext[0] > 2 * ext[1] and ext[2] > 2 * ext[1]  # wings span x; flat in y
         nose = v[np.argmin(v[:, 2])]
-        assert abs(nose[0]) < 0.02, s.name  # the nose is on the centre line
+        assert abs(nose[0]) < 0.02, s.name  # the nose is on the center line
         # the tail is at the back: it rises well above the middle of the height (a nose
         # propeller may be taller still)
         rear_top = v[v[:, 2] > 0.1, 1].max()
@@ -202,12 +202,12 @@ def test_face_labels_name_the_semantic_parts(shapes):
         for s in family:
             lab = s.face_labels
             assert lab.shape == (len(s.faces),) and lab.min() >= 0 and lab.max() < len(names)
-            centre = {names[k]: s.vertices[s.faces[lab == k]].mean(axis=(0, 1)) for k in np.unique(lab)}
+            center = {names[k]: s.vertices[s.faces[lab == k]].mean(axis=(0, 1)) for k in np.unique(lab)}
             if cat == "chair":  # base below the seat below the top of the back, back behind
-                assert centre["base"][1] < centre["seat"][1] < centre["back"][1], s.name
-                assert centre["back"][2] > centre["seat"][2], s.name
-                assert ("arms" in centre) == (s.params["arm_style"] != "none"), s.name
+                assert center["base"][1] < center["seat"][1] < center["back"][1], s.name
+                assert center["back"][2] > center["seat"][2], s.name
+                assert ("arms" in center) == (s.params["arm_style"] != "none"), s.name
             elif cat == "table":
-                assert centre["base"][1] < centre["top"][1], s.name
+                assert center["base"][1] < center["top"][1], s.name
             else:  # the tail is behind the wing
-                assert centre["tail"][2] > centre["wing"][2], s.name
+                assert center["tail"][2] > center["wing"][2], s.name

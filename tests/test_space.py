@@ -11,7 +11,7 @@ from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate_family
-from shapespace.space import STAGES, Space, SpaceConfig, resample_path
+from shapespace.space import STAGE_NAMES as STAGES, Space, SpaceConfig, resample_path
 
 
 def tiny_config() -> SpaceConfig:
@@ -174,7 +174,7 @@ def test_cli_build_from_files(tmp_path, capsys):
 
 
 def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
-    import shapespace.space as space_mod
+    import shapespace.space.build as space_mod
 
     meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 60)]
     G = load_generator("chair")

@@ -4,7 +4,7 @@ The package mirrors the pipeline of "Explorable Mesh Deformation Subspaces from 
 Generative Models" (SIGGRAPH Asia 2023), one module per stage:
 
 - ``shapes``      procedural shape families (the embedded default data)
-- ``meshes``      loading and normalising real meshes
+- ``meshes``      loading and normalizing real meshes
 - ``geometry``    batched point-set kernels (sampling, FPS, Chamfer, EMD, correspondence distance)
 - ``generators``  the generator G: z -> (N, 3) point clouds with dense correspondence
 - ``render``      headless PNG rendering of meshes, point clouds and the 2D map

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from shapespace.atomic import write_bytes
+from shapespace.store.atomic import write_bytes
 from shapespace.errors import InputError
 
 log = logging.getLogger(__name__)

@@ -51,7 +51,7 @@ def cmd_landmarks(args: argparse.Namespace) -> int:
 def cmd_select(args: argparse.Namespace) -> int:
     from shapespace.generators import load_generator
     from shapespace.meshes import load_meshes
-    from shapespace.selection import project_collection, select_landmarks, write_selection
+    from shapespace.landmarks.selection import project_collection, select_landmarks, write_selection
 
     meshes = load_meshes(args.collection, up=args.up, forward=args.forward)
     names = [Path(m.source).name for m in meshes]
@@ -99,7 +99,7 @@ def cmd_deform(args: argparse.Namespace) -> int:
         raise InputError(args.source, "mesh-to-mesh deformation needs a TARGET mesh (or pass a .space directory)")
     if args.path or args.from_ or args.to:
         raise InputError(args.source, "--from/--to/--path need a .space directory as the first argument")
-    from shapespace.atomic import write_npz
+    from shapespace.store.atomic import write_npz
     from shapespace.deform import deform_between
     from shapespace.generators import load_generator
     from shapespace.meshes import load_mesh
@@ -129,13 +129,13 @@ def cmd_deform(args: argparse.Namespace) -> int:
 
 def _deform_space(args: argparse.Namespace) -> int:
     from shapespace.space import Space
-    from shapespace.walks import export_deformation, export_walk
+    from shapespace.space.export import export_deformation, export_walk
 
     space = Space.load(args.source)
     out = Path(args.out)
     kw = {"every": args.every, "fmt": args.format, "n_film": args.filmstrip}
     if args.path and len(args.path) == 1 and args.path[0].endswith(".json"):  # a walk file: replay it exactly
-        from shapespace.walks import read_walk
+        from shapespace.space.export import read_walk
 
         if args.from_ or args.to:
             raise InputError("--path", "give either a walk file or --from/--to, not both")
@@ -364,7 +364,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _projection_config(args: argparse.Namespace):
     """ProjectionConfig with --iterations / --restarts applied (schedule kept at three levels)."""
-    from shapespace.projection import ProjectionConfig
+    from shapespace.landmarks.projection import ProjectionConfig
 
     cfg = ProjectionConfig()
     if args.iterations is not None:

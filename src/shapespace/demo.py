@@ -20,14 +20,14 @@ import torch
 
 def run_demo(out: str | Path, n: int = 12, seed: int = 0, progress: bool = True, space_category: str = "chair",
              config=None) -> list[str]:
-    from shapespace.atomic import write_json
+    from shapespace.store.atomic import write_json
     from shapespace.generators import available_defaults, load_generator
     from shapespace.meshes import load_meshes
     from shapespace.render import default_camera, image_grid, render_mesh, render_points, save_png, space_map, \
         template_colors
     from shapespace.shapes import CATEGORIES, export_family, generate_family
     from shapespace.space import Space, SpaceConfig
-    from shapespace.walks import export_deformation, export_walk
+    from shapespace.space.export import export_deformation, export_walk
 
     import time
 
@@ -77,7 +77,7 @@ def run_demo(out: str | Path, n: int = 12, seed: int = 0, progress: bool = True,
     pos = space.positions
     far = int(np.argmax(((pos - pos[0]) ** 2).sum(axis=1)))
     lines += export_deformation(space, 0, far, cdir / "deformation", every=30)
-    # a free-form walk: landmark 0 -> the centre of the space -> the landmark farthest from the
+    # a free-form walk: landmark 0 -> the center of the space -> the landmark farthest from the
     # middle of the first deformation (a different direction)
     mid = pos.mean(axis=0)
     d = ((pos - (pos[0] + pos[far]) / 2) ** 2).sum(axis=1)

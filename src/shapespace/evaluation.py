@@ -6,7 +6,7 @@
    inference sees them) versus the straight latent path between the same end latents
    (Z-linear) and an optimised latent geodesic between them (Z-opt).
 2. Energy over the space (figure 7): log-energy density of Phi and of the barycentric-latent
-   baseline, one colour scale.
+   baseline, one color scale.
 3. Boundary remapping (table 3): at random Delaunay edges, the Chamfer distance between the two
    deforming meshes where the shown mesh switches: at the switch point t* (with remapping)
    and at t = 0.5 (without).
@@ -31,16 +31,16 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.atomic import write_json
+from shapespace.store.atomic import write_json
 from shapespace.deform import advect, path_clouds
 from shapespace.errors import InputError
 from shapespace.generators.base import decode
-from shapespace.geodesics import GeodesicConfig, linear_path, optimize_geodesics, path_energy
+from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics, path_energy
 from shapespace.geometry import emd, sample_surface
 from shapespace.render import (colormap, filmstrip, image_grid, render_mesh, render_points, save_png, space_map,
                                template_colors)
-from shapespace.switching import switch_point
-from shapespace.walks import space_camera
+from shapespace.deform.switching import switch_point
+from shapespace.space.export import space_camera
 
 log = logging.getLogger(__name__)
 
@@ -130,8 +130,8 @@ def local_smoothness(space, generator, cfg: EvalConfig, rng: np.random.Generator
 
 
 def energy_maps(space, size: int = 480) -> tuple[np.ndarray, dict]:
-    """Side-by-side log-energy maps (Phi | baseline) with a colour bar, and the totals."""
-    from shapespace.stage import load_npz
+    """Side-by-side log-energy maps (Phi | baseline) with a color bar, and the totals."""
+    from shapespace.store.files import load_npz
 
     c = load_npz(space.path / "cache.npz")
     lp, lb = np.log(np.maximum(c["density"], 1e-30)), np.log(np.maximum(c["baseline_density"], 1e-30))
@@ -153,7 +153,7 @@ def energy_maps(space, size: int = 480) -> tuple[np.ndarray, dict]:
 
 def remapping(space, generator, cfg: EvalConfig, rng: np.random.Generator, progress: bool = True) -> dict:
     from shapespace.space import SpaceConfig
-    from shapespace.stage import load_npz
+    from shapespace.store.files import load_npz
 
     geo = torch.from_numpy(load_npz(space.path / "geodesics.npz")["nodes"])
     sc = SpaceConfig.from_dict(space.manifest["config"]).switch
@@ -271,11 +271,11 @@ def teaser(space, camera, size: int = 960, thumb: int = 110) -> np.ndarray:
     lo, hi = pos.min(0), pos.max(0)
     margin = thumb // 2 + 20
     scale = (size - 2 * margin) / (hi - lo).max()
-    centre = (lo + hi) / 2
+    center = (lo + hi) / 2
     for k, m in enumerate(space.meshes):
         img = Image.fromarray(render_mesh(m.vertices, m.faces, camera=camera, size=(thumb, thumb), supersample=1))
-        x = size / 2 + (pos[k, 0] - centre[0]) * scale
-        y = size / 2 - (pos[k, 1] - centre[1]) * scale
+        x = size / 2 + (pos[k, 0] - center[0]) * scale
+        y = size / 2 - (pos[k, 1] - center[1]) * scale
         # only the shape's pixels: the map stays visible around it
         mask = Image.fromarray(((np.asarray(img) < 248).any(axis=2) * 255).astype(np.uint8))
         base.paste(img, (int(np.clip(x - thumb / 2, 0, size - thumb)), int(np.clip(y - thumb / 2, 0, size - thumb))),
@@ -401,7 +401,7 @@ def report_markdown(m: dict) -> str:
           "", "![shape to shape](shape_to_shape.png)", "",
           "## 5. Free-form walks (paper figure 10)", "", "![walks](walks.png)", "",
           "## Pictures", "", "The exploration map with landmark thumbnails:", "", "![teaser](teaser.png)", "",
-          "Generated clouds at landmarks, coloured by template index (correspondence):", "",
+          "Generated clouds at landmarks, colored by template index (correspondence):", "",
           "![point clouds](point_clouds.png)", ""]
     return "\n".join(L)
 

@@ -1,6 +1,6 @@
-"""Mesh input: loading real-world meshes and normalising them into the working frame.
+"""Mesh input: loading real-world meshes and normalizing them into the working frame.
 
-The working frame is y-up, -z forward, the axis-aligned bounding box centred at the origin
+The working frame is y-up, -z forward, the axis-aligned bounding box centered at the origin
 with its longest side of length 1 (so every shape fits in [-0.5, 0.5]^3). The transform is
 kept so results can be written back in the mesh's original frame.
 
@@ -18,9 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
-from shapespace.atomic import write_bytes
 from shapespace.errors import InputError
+from shapespace.store.atomic import write_bytes
 
 # Rotation taking a z-up frame to y-up (x stays, z -> y, y -> -z).
 _Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -91,7 +94,7 @@ def normalization_for(vertices: np.ndarray, up: str = "y", forward: str = "-z") 
     lo, hi = v.min(axis=0), v.max(axis=0)
     extent = float((hi - lo).max())
     if not np.isfinite(extent) or extent <= 0:
-        raise ValueError("cannot normalise a mesh with zero extent")
+        raise ValueError("cannot normalize a mesh with zero extent")
     scale = 1.0 / extent
     offset = scale * (lo + hi) / 2.0
     return Normalization(rot, scale, offset)
@@ -99,7 +102,7 @@ def normalization_for(vertices: np.ndarray, up: str = "y", forward: str = "-z") 
 
 def normalize_vertices(vertices: np.ndarray, up: str = "y",
                        forward: str = "-z") -> tuple[np.ndarray, Normalization]:
-    """Normalise (V, 3) vertices into the working frame; returns (V', normalization)."""
+    """Normalize (V, 3) vertices into the working frame; returns (V', normalization)."""
     norm = normalization_for(vertices, up, forward)
     return norm.apply(vertices), norm
 
@@ -150,8 +153,6 @@ class Mesh:
 
 
 def _count_components(n_vertices: int, faces: np.ndarray) -> int:
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
 
     if n_vertices == 0:
         return 0
@@ -226,8 +227,6 @@ def _geometry_arrays(loaded: object, path: Path) -> tuple[np.ndarray, np.ndarray
     contained nothing at all. Without any triangle geometry, vertices is (P, 3) zeros, P
     counting the points and line vertices found (only its length is used, for the message).
     """
-    import trimesh
-
     if isinstance(loaded, trimesh.Scene):
         parts = []
         for node in loaded.graph.nodes_geometry:
@@ -260,8 +259,6 @@ def _geometry_arrays(loaded: object, path: Path) -> tuple[np.ndarray, np.ndarray
 
 def _read_arrays(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Raw (V, 3) float64 vertices and (F, 3) int64 faces of a mesh file, or InputError."""
-    import trimesh
-
     if not path.exists():
         raise InputError(path, "file not found")
     if path.is_dir():
@@ -442,7 +439,7 @@ def load_meshes(path_or_paths, up: str = "y", min_vertices: int = 4,
 
 def from_arrays(vertices, faces, name: str = "mesh", up: str = "y", min_vertices: int = 4,
                 forward: str = "-z") -> Mesh:
-    """Validate, clean and normalise in-memory arrays: (V, 3) vertices, (F, 3) faces.
+    """Validate, clean and normalize in-memory arrays: (V, 3) vertices, (F, 3) faces.
 
     Same cleaning and errors as ``load_mesh`` (InputError names ``name``); source is ``""``.
     """
@@ -459,24 +456,16 @@ _SAVE_TYPES = {".obj": "obj", ".ply": "ply", ".off": "off", ".stl": "stl", ".glb
                ".gltf": "gltf"}
 
 
-def save_mesh(path: str | os.PathLike, vertices, faces) -> None:
-    """Write (V, 3) vertices and (F, 3) faces to ``path``, format by suffix, atomically.
-
-    Vertices are written as given (pass ``mesh.original_vertices()`` for the file's frame).
-    An existing file is replaced only once the new one is complete. Raises InputError for an
-    unsupported suffix or bad arrays, and when the exporter fails.
-    """
-    import trimesh
-
-    p = Path(path)
-    file_type = _SAVE_TYPES.get(p.suffix.lower())
+def mesh_bytes(vertices, faces, fmt: str, source: object = "mesh") -> bytes:
+    """(V, 3) vertices and (F, 3) faces encoded as a file of format ``fmt`` (obj, ply, off,
+    stl, glb, gltf), in memory. InputError (naming ``source``) for bad arrays or formats."""
+    file_type = _SAVE_TYPES.get("." + fmt.lower().lstrip("."))
     if file_type is None:
-        raise InputError(p, f"cannot save format {p.suffix or '(no suffix)'!r} "
-                            f"(expected one of {_suffix_list()})")
+        raise InputError(source, f"cannot save format {fmt!r} (expected one of {_suffix_list()})")
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
-        raise InputError(p, f"need (V, 3) vertices and (F, 3) faces, got {v.shape} and {f.shape}")
+        raise InputError(source, f"need (V, 3) vertices and (F, 3) faces, got {v.shape} and {f.shape}")
     try:
         mesh = trimesh.Trimesh(vertices=v, faces=f, process=False)
         if file_type == "obj":
@@ -487,5 +476,19 @@ def save_mesh(path: str | os.PathLike, vertices, faces) -> None:
         else:
             blob = mesh.export(file_type=file_type)
     except Exception as e:
-        raise InputError(p, f"could not export mesh ({_one_line(e)})") from None
-    write_bytes(p, blob.encode("utf-8") if isinstance(blob, str) else blob)
+        raise InputError(source, f"could not export mesh ({_one_line(e)})") from None
+    return blob.encode("utf-8") if isinstance(blob, str) else blob
+
+
+def save_mesh(path: str | os.PathLike, vertices, faces) -> None:
+    """Write (V, 3) vertices and (F, 3) faces to ``path``, format by suffix, atomically.
+
+    Vertices are written as given (pass ``mesh.original_vertices()`` for the file's frame).
+    An existing file is replaced only once the new one is complete. Raises InputError for an
+    unsupported suffix or bad arrays, and when the exporter fails.
+    """
+    p = Path(path)
+    if p.suffix.lower() not in _SAVE_TYPES:
+        raise InputError(p, f"cannot save format {p.suffix or '(no suffix)'!r} "
+                            f"(expected one of {_suffix_list()})")
+    write_bytes(p, mesh_bytes(vertices, faces, p.suffix, source=p))

@@ -13,7 +13,7 @@ are made on headless machines), so rasterisation is done in numpy:
   anti-aliases edges and outlines.
 
 Conventions (the working frame of :mod:`shapespace.meshes`): y is up, objects face -z, shapes
-are normalised into the unit box ``[-0.5, 0.5]^3``. ``size`` arguments are ``(width, height)``
+are normalized into the unit box ``[-0.5, 0.5]^3``. ``size`` arguments are ``(width, height)``
 in pixels (as in PIL); returned images are ``(height, width, 3)`` uint8 arrays.
 """
 
@@ -26,7 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
-from shapespace.atomic import atomic_open
+from shapespace.store.atomic import atomic_open
 
 __all__ = [
     "Camera",
@@ -224,7 +224,7 @@ def _box_corners(extent: Sequence[float]) -> np.ndarray:
 
 
 def default_camera(category: str | None = None, *, size: Sequence[int] = (512, 512), fov_deg: float = 30.0) -> Camera:
-    """The standard 3/4 view for a category, for shapes normalised into ``[-0.5, 0.5]^3``.
+    """The standard 3/4 view for a category, for shapes normalized into ``[-0.5, 0.5]^3``.
 
     Looks at the origin; the distance is fixed per category (its typical envelope inside the
     unit box fills ~95% of the frame), so every shape of a category is seen at the same scale,
@@ -252,7 +252,7 @@ def fit_camera(
     The projected bounding box of the points spans ``fill`` of the image's limiting dimension
     (solved exactly per point for perspective: a point at lateral offset x and relative depth
     z needs distance >= |x| / (fill * tan_half_fov) - z). With ``recenter`` the target is also
-    shifted sideways so the projection is centred. Orthographic cameras get ``ortho_height``.
+    shifted sideways so the projection is centered. Orthographic cameras get ``ortho_height``.
     """
     cam = camera if camera is not None else default_camera(None, size=size)
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -265,7 +265,7 @@ def fit_camera(
     basis = cam.basis()  # right, up, back
     target = np.asarray(cam.target, dtype=np.float64)
     if recenter:
-        # Start from the bounding-box centre: projections are then nearly centred already.
+        # Start from the bounding-box center: projections are then nearly centered already.
         lo, hi = p.min(axis=0), p.max(axis=0)
         c = (lo + hi) / 2.0
         target = target + (c - target) @ basis[:2].T @ basis[:2]
@@ -322,7 +322,7 @@ def _crease_normals(
 ) -> np.ndarray:
     """Per-corner normals (K, 3, 3) of the faces ``needed`` (K,), smooth across flat edges.
 
-    face_normals: (F, 3) unnormalised (length = twice the area, used as weights). A corner
+    face_normals: (F, 3) unnormalized (length = twice the area, used as weights). A corner
     averages the normals of all faces sharing its vertex that lie within ``crease_deg`` of its
     own face, so edges sharper than that stay sharp. Vertices are welded by position first
     (real meshes are often split per face or per part), and neighbouring normals are
@@ -382,7 +382,7 @@ def _rasterize(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, width: int,
     keep = np.all(dz > near, axis=1) & np.all(np.isfinite(xy[faces]).reshape(len(faces), -1), axis=1)
     tx, ty = xy[faces, 0], xy[faces, 1]  # (F, 3)
     tx, ty = np.where(np.isfinite(tx), tx, -1.0), np.where(np.isfinite(ty), ty, -1.0)
-    # Pixel (i, j) is covered when its centre (i + 0.5, j + 0.5) lies in the triangle.
+    # Pixel (i, j) is covered when its center (i + 0.5, j + 0.5) lies in the triangle.
     x0 = np.clip(np.ceil(tx.min(axis=1) - 0.5), 0, width).astype(np.int64)
     x1 = np.clip(np.floor(tx.max(axis=1) - 0.5), -1, width - 1).astype(np.int64)
     y0 = np.clip(np.ceil(ty.min(axis=1) - 0.5), 0, height).astype(np.int64)
@@ -393,14 +393,14 @@ def _rasterize(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, width: int,
     fidx, x0, y0, bw, bh, tx, ty, area2, dz = (a[keep] for a in (fidx, x0, y0, bw, bh, tx, ty, area2, dz))
     if len(fidx) == 0:
         return face_id, np.zeros((0, 3), np.float32), np.zeros(0, dtype=np.int64)
-    # Barycentric b_k(P) = A_k * (P.x - X0) + B_k * (P.y - Y0) + C_k, with (X0, Y0) the centre of
+    # Barycentric b_k(P) = A_k * (P.x - X0) + B_k * (P.y - Y0) + C_k, with (X0, Y0) the center of
     # the triangle's first bbox pixel: local offsets keep float32 accurate on large images.
     ox, oy = x0 + 0.5, y0 + 0.5
     inv = 1.0 / area2
     coef = np.empty((12, len(fidx)), dtype=np.float64)
     for k in range(3):
         i, j = (k + 1) % 3, (k + 2) % 3
-        # Edge function of edge (i, j) evaluated at P, normalised by twice the signed area.
+        # Edge function of edge (i, j) evaluated at P, normalized by twice the signed area.
         coef[k] = (ty[:, i] - ty[:, j]) * inv  # A_k
         coef[3 + k] = (tx[:, j] - tx[:, i]) * inv  # B_k
         coef[6 + k] = ((tx[:, i] - ox) * (ty[:, j] - oy) - (tx[:, j] - ox) * (ty[:, i] - oy)) * inv
@@ -676,7 +676,7 @@ def render_points(
 ) -> np.ndarray:
     """Render points as z-buffered, softly shaded disc splats; returns (H, W, 3) uint8.
 
-    points (N, 3); colors (N, 3) floats in [0, 1] or None (one uniform colour). radius_px:
+    points (N, 3); colors (N, 3) floats in [0, 1] or None (one uniform color). radius_px:
     splat radius in output pixels (constant on screen). Splats are shaded like small spheres
     facing the camera (depth-correct where they overlap) and darkened slightly with distance,
     which keeps the cloud's depth readable. camera defaults as in :func:`render_mesh`.
@@ -749,12 +749,12 @@ def render_points(
 
 
 def template_colors(template_points: np.ndarray) -> np.ndarray:
-    """Colour each template point by its position: (N, 3) points -> (N, 3) RGB in [0, 1].
+    """Color each template point by its position: (N, 3) points -> (N, 3) RGB in [0, 1].
 
-    Coordinates are normalised per axis to [-1, 1] over the template's bounding box and mapped
+    Coordinates are normalized per axis to [-1, 1] over the template's bounding box and mapped
     smoothly (x -> red, y -> green, z -> blue, kept within [0.2, 0.95] so no point is black or
     white and shading stays visible). Points that correspond across shapes of one generator share a template index,
-    hence a colour.
+    hence a color.
     """
     p = np.asarray(template_points, dtype=np.float64).reshape(-1, 3)
     if len(p) == 0:
@@ -764,7 +764,7 @@ def template_colors(template_points: np.ndarray) -> np.ndarray:
     # Smoothstep-like sine easing spreads mid values apart; rescale into [0.2, 0.95].
     e = 0.5 + 0.5 * np.sin(np.clip(q, -1.0, 1.0) * (math.pi / 2.0))
     c = 0.2 + 0.75 * e
-    # Lift the dark corner of the colour cube (continuously) so no region reads as black.
+    # Lift the dark corner of the color cube (continuously) so no region reads as black.
     c += np.clip(0.5 - c.mean(axis=1, keepdims=True), 0.0, None)
     return np.clip(c, 0.0, 0.95)
 
@@ -798,7 +798,7 @@ def image_grid(
 ) -> np.ndarray:
     """Tile (H, W, 3) uint8 images into a grid; returns (H', W', 3) uint8.
 
-    Cells are the size of the largest image (smaller ones are centred), separated and framed
+    Cells are the size of the largest image (smaller ones are centered), separated and framed
     by ``pad`` pixels. With ``labels`` (one per image) a caption strip in PIL's default font is
     drawn under each cell.
     """
@@ -875,7 +875,7 @@ def colormap(values: np.ndarray, vmin: float | None = None, vmax: float | None =
 
 
 def landmark_palette(n: int) -> np.ndarray:
-    """(n, 3) distinct light colours in [0, 1] (golden-angle hues) for Voronoi cells."""
+    """(n, 3) distinct light colors in [0, 1] (golden-angle hues) for Voronoi cells."""
     import colorsys
 
     return np.array([colorsys.hls_to_rgb((i * 0.618034) % 1.0, 0.82, 0.55) for i in range(n)])
@@ -893,15 +893,15 @@ def space_map(space, size: int = 512, path: np.ndarray | None = None, heat: np.n
     pos = np.asarray(space.positions, dtype=np.float64)
     lo, hi = pos.min(axis=0), pos.max(axis=0)
     scale = (size - 2 * margin) / max(float((hi - lo).max()), 1e-12)
-    centre = (lo + hi) / 2
+    center = (lo + hi) / 2
 
     def px(p):  # space -> pixel (y up)
-        q = (np.asarray(p, float) - centre) * scale
+        q = (np.asarray(p, float) - center) * scale
         return np.column_stack([size / 2 + q[:, 0], size / 2 - q[:, 1]])
 
     ys, xs = np.mgrid[0:size, 0:size]
-    world = np.column_stack([(xs.ravel() + 0.5 - size / 2) / scale + centre[0],
-                             (size / 2 - ys.ravel() - 0.5) / scale + centre[1]])
+    world = np.column_stack([(xs.ravel() + 0.5 - size / 2) / scale + center[0],
+                             (size / 2 - ys.ravel() - 0.5) / scale + center[1]])
     inside = Delaunay(pos).find_simplex(world) >= 0
     img = np.ones((size * size, 3))
     if heat is not None:

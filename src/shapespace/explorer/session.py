@@ -29,10 +29,10 @@ class SessionConfig:
     step: float = 1.0 / 180  # longest flow step, in units of the space's diameter
     lead_steps: int = 24  # flow steps of the lead-in after a landmark switch
     max_steps: int = 30  # flow steps of one move at most (a jump takes longer Euler steps)
-    # spline centres of the interactive flow: on a 20k-vertex mesh 128 centres halve a step's
+    # spline centers of the interactive flow: on a 20k-vertex mesh 128 centers halve a step's
     # cost against the default 256, for an error below the grouped flow's own (measured:
     # 1.5e-4 vs 2.4e-4 of the box diagonal after 180 steps)
-    centres: int = 128
+    centers: int = 128
     frames: int = 60  # frames of a precomputed shape-to-shape deformation
     max_trail: int = 10_000  # points of the walk kept for export
 
@@ -43,17 +43,17 @@ class Session:
     def __init__(self, space: Space, config: SessionConfig | None = None, flow: FlowConfig | None = None):
         self.space = space
         self.cfg = config or SessionConfig()
-        self.flow = flow or replace(space.flow_config(), centres=self.cfg.centres)
+        self.flow = flow or replace(space.flow_config(), centers=self.cfg.centers)
         self.lock = threading.Lock()
         self.diameter = float(np.ptp(space.positions, axis=0).max()) or 1.0
         self.deformation: dict | None = None
         # the clouds correspond point to point everywhere in the space: one set of spline
-        # centres serves every move (saves a farthest-point sampling per request)
-        self.centre_idx = None
-        if 0 < self.flow.centres < space.clouds.shape[1]:
+        # centers serves every move (saves a farthest-point sampling per request)
+        self.center_idx = None
+        if 0 < self.flow.centers < space.clouds.shape[1]:
             from shapespace.geometry import farthest_point_sampling
 
-            self.centre_idx = farthest_point_sampling(space.clouds[0].float(), self.flow.centres, start=0)
+            self.center_idx = farthest_point_sampling(space.clouds[0].float(), self.flow.centers, start=0)
         self.reset(0)
 
     # -- free-form -----------------------------------------------------------------------------
@@ -82,13 +82,13 @@ class Session:
         k = int(self.space.nearest_landmark(x[None])[0])
         if k != self.landmark:
             lead = self._segment(self.space.positions[k], x, self.cfg.lead_steps)
-            v = advect(self.space.meshes[k].vertices, lead, self.flow, return_frames=False, centre_idx=self.centre_idx)
+            v = advect(self.space.meshes[k].vertices, lead, self.flow, return_frames=False, center_idx=self.center_idx)
             self.landmark = k
         elif np.allclose(x, self.point):
             v = self.vertices
         else:
             v = advect(self.vertices, self._segment(self.point, x, self.cfg.max_steps), self.flow,
-                       return_frames=False, centre_idx=self.centre_idx)
+                       return_frames=False, center_idx=self.center_idx)
         self.vertices = v.float()
         self.point = x
         if len(self.trail) < self.cfg.max_trail:

@@ -13,7 +13,7 @@ import torch
 
 from shapespace.errors import InputError
 from shapespace.generators.base import (
-    LATENT_MODES, GeneratorProtocol, SphereTemplateGenerator, check_generator, decode, template_subset,
+    LATENT_MODES, Generator, SphereTemplateGenerator, check_generator, decode, template_subset,
 )
 from shapespace.generators.checkpoint import load_checkpoint, save_generator
 from shapespace.generators.spgan import SPGANConfig, SPGANDiscriminator, SPGANGenerator, load_spgan_state_dict
@@ -70,7 +70,7 @@ def import_spgan(path: str | Path, template: str | Path | None = None) -> SPGANG
 
 
 __all__ = [
-    "GeneratorProtocol", "SphereTemplateGenerator", "check_generator", "LATENT_MODES", "decode", "template_subset",
+    "Generator", "SphereTemplateGenerator", "check_generator", "LATENT_MODES", "decode", "template_subset",
     "SPGANConfig", "SPGANGenerator", "SPGANDiscriminator", "load_spgan_state_dict", "import_spgan",
     "StyleSphereConfig", "StyleSphereGenerator", "fibonacci_sphere", "load_template_xyz",
     "load_generator", "save_generator", "load_checkpoint", "available_defaults", "DEFAULT_NAMES",

@@ -2,7 +2,8 @@
 
 A generator G maps a latent z to a point cloud of N points whose i-th point corresponds across
 all shapes (one output point per point of a fixed template). Any ``torch.nn.Module`` with the
-attributes and methods of :class:`GeneratorProtocol` plugs into the pipeline unchanged.
+members of :class:`Generator` plugs into the pipeline unchanged (a test builds a space with a
+generator written in the test file).
 
 Latent layouts (the SP-GAN paper's two uses of its latent):
 - ``"global"``: one C-vector per shape, z of shape (B, C), broadcast to every template point;
@@ -14,6 +15,7 @@ Both built-in generators accept either shape in ``forward``; ``latent_mode`` onl
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
 from typing import Protocol, runtime_checkable
 
 import torch
@@ -23,8 +25,16 @@ LATENT_MODES = ("global", "per_point")
 
 
 @runtime_checkable
-class GeneratorProtocol(Protocol):
-    """What the pipeline needs from a generator."""
+class Generator(Protocol):
+    """What the pipeline really needs from a generator (checked by ``check_generator``).
+
+    Any object with these members plugs in: a ``torch.nn.Module`` subclass provides
+    ``parameters``, ``state_dict`` and ``__call__`` itself. ``device`` says where latents go
+    (``decode``); ``state_dict`` is hashed into a space's manifest, so that a space is never
+    evaluated or rebuilt with other weights than it was built with; ``parameters`` are frozen
+    while latents are optimised. Decoding a template subset (``template_idx``) is optional:
+    only :class:`SphereTemplateGenerator` subclasses are asked for it (``template_subset``).
+    """
 
     n_points: int
 
@@ -32,10 +42,20 @@ class GeneratorProtocol(Protocol):
     def latent_shape(self) -> tuple[int, ...]:  # (C,) or (N, C)
         ...
 
+    @property
+    def device(self) -> torch.device:
+        ...
+
     def __call__(self, z: torch.Tensor) -> torch.Tensor:  # (B, *latent_shape) -> (B, N, 3)
         ...
 
     def sample_latent(self, n: int, seed: int | None = None) -> torch.Tensor:  # (n, *latent_shape)
+        ...
+
+    def parameters(self) -> Iterator[nn.Parameter]:
+        ...
+
+    def state_dict(self) -> Mapping[str, torch.Tensor]:
         ...
 
 
@@ -148,12 +168,13 @@ class SphereTemplateGenerator(nn.Module):
 
 def check_generator(obj: object) -> None:
     """Raise TypeError unless ``obj`` satisfies the generator contract (duck-typed)."""
-    missing = [a for a in ("n_points", "latent_shape", "sample_latent") if not hasattr(obj, a)]
+    missing = [a for a in ("n_points", "latent_shape", "device", "sample_latent", "parameters", "state_dict")
+               if not hasattr(obj, a)]
     if missing or not callable(obj):
         raise TypeError(f"{type(obj).__name__} is not a generator: missing {missing or ['__call__']}")
 
 
-def template_subset(generator, k: int, gen: torch.Generator | None = None) -> torch.Tensor | None:
+def template_subset(generator: Generator, k: int, gen: torch.Generator | None = None) -> torch.Tensor | None:
     """Random (k,) template indices for ``generator(z, template_idx=...)``, or None (decode all
     points) when k <= 0, k >= N, or the generator is not a :class:`SphereTemplateGenerator`
     (a user's module need not support subsets)."""
@@ -163,7 +184,7 @@ def template_subset(generator, k: int, gen: torch.Generator | None = None) -> to
     return torch.randperm(n, generator=gen)[:k].to(generator.device)
 
 
-def decode(generator, z: torch.Tensor, chunk: int = 64, **kwargs) -> torch.Tensor:
+def decode(generator: Generator, z: torch.Tensor, chunk: int = 64, **kwargs) -> torch.Tensor:
     """G(z) for a long (M, *latent_shape) batch, ``chunk`` latents at a time, on the generator's
     device -> (M, N, 3) there. Keeps autograd (wrap in ``torch.no_grad()`` when not needed)."""
     z = z.to(generator.device)

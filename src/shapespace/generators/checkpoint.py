@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from shapespace.atomic import write_bytes
+from shapespace.store.atomic import write_bytes
 from shapespace.errors import InputError
 
 FORMAT = "shapespace-generator"

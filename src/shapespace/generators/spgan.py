@@ -51,8 +51,8 @@ def knn_edge_features(x: torch.Tensor, k: int) -> torch.Tensor:
         d = sq[:, :, None] + sq[:, None, :] - 2.0 * torch.bmm(xt, xt.transpose(1, 2))
         idx = d.topk(k + 1, dim=-1, largest=False).indices[:, :, 1:]  # drop self
     nbr = _gather_rows(xt, idx)
-    centre = xt[:, :, None, :].expand(B, N, k, C)
-    edge = torch.cat([centre, nbr - centre], dim=-1)  # (B, N, k, 2C)
+    center = xt[:, :, None, :].expand(B, N, k, C)
+    edge = torch.cat([center, nbr - center], dim=-1)  # (B, N, k, 2C)
     return edge.permute(0, 3, 1, 2).contiguous()
 
 
@@ -65,7 +65,7 @@ def _gather_rows(xt: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 
 
 class AdaptivePointNorm(nn.Module):
-    """Instance-normalise features per channel, then scale/shift them with a per-point style."""
+    """Instance-normalize features per channel, then scale/shift them with a per-point style."""
 
     def __init__(self, channels: int, style_dim: int):
         super().__init__()
@@ -83,7 +83,7 @@ class AdaptivePointNorm(nn.Module):
 
 
 class EdgeBlock(nn.Module):
-    """EdgeConv with learned, softmax-normalised neighbour weights: (B, Fin, N) -> (B, Fout, N)."""
+    """EdgeConv with learned, softmax-normalized neighbour weights: (B, Fin, N) -> (B, Fout, N)."""
 
     def __init__(self, fin: int, fout: int, k: int, neg: float = 0.01):
         super().__init__()

@@ -1,10 +1,10 @@
 """StyleSphere: a small, fast sphere-template generator sized for laptop CPUs.
 
 It keeps SP-GAN's structure -- a fixed sphere template, a style head on [template point,
-latent], adaptive point normalisation (AdaIN over points), a max-pooled global feature and a
+latent], adaptive point normalization (AdaIN over points), a max-pooled global feature and a
 tanh tail -- but replaces the two EdgeConv blocks (a kNN search over all points per layer,
 about 300 ms per shape on 2 CPU cores) with per-point layers on a positional encoding of the
-template. Points still interact through the instance normalisation and the global feature.
+template. Points still interact through the instance normalization and the global feature.
 About 0.3 M parameters, a few ms per shape in a batch: later stages evaluate G tens of
 thousands of times.
 
@@ -55,8 +55,8 @@ class _PointAdaIN(nn.Module):
             self.style.bias[:channels] = 1.0
 
     def forward(self, h: torch.Tensor, style: torch.Tensor) -> torch.Tensor:  # (B, N, W) or (N, W), (B, N, S)
-        # statistics in one pass over h; normalise and modulate in one fused multiply-add. A
-        # 2-d h is shared by the whole batch: normalised once, broadcast in the multiply-add.
+        # statistics in one pass over h; normalize and modulate in one fused multiply-add. A
+        # 2-d h is shared by the whole batch: normalized once, broadcast in the multiply-add.
         dim = h.dim() - 2
         mu = h.mean(dim=dim, keepdim=True)
         var = (h * h).mean(dim=dim, keepdim=True) - mu * mu

@@ -23,7 +23,7 @@ def fibonacci_sphere(n: int) -> torch.Tensor:
 def load_template_xyz(path: str | Path) -> torch.Tensor:
     """(N, 3) template from an ``.xyz`` text file (SP-GAN's ``template/balls/N.xyz``).
 
-    Normalised as SP-GAN does: centred on its mean, scaled to unit max radius.
+    Normalized as SP-GAN does: centered on its mean, scaled to unit max radius.
     """
     try:
         pts = np.loadtxt(path, dtype=np.float64, ndmin=2)[:, :3]

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.atomic import write_bytes, write_npz
+from shapespace.store.atomic import write_bytes, write_npz
 from shapespace.errors import InputError
 from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator

@@ -11,8 +11,8 @@ Three categories of part-based triangle meshes whose topology varies from shape 
 - ``airplane``: lofted fuselage, swept and tapered wings (low / mid / high), conventional,
   T, V or twin tails, none / 2 / 4 wing engines, rear engines or a nose propeller.
 
-Every shape is deterministic in its integer seed and normalised into the working frame
-(y up, -z forward, bounding box centred at the origin with longest side 1).
+Every shape is deterministic in its integer seed and normalized into the working frame
+(y up, -z forward, bounding box centered at the origin with longest side 1).
 """
 
 from .family import CATEGORIES, PART_LABELS, ProceduralShape, export_family, family_seed, generate, generate_family

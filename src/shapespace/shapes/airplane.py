@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import primitives as P
-from .primitives import Part
+from shapespace.shapes.primitives import Part
 
 WING_POSITIONS = ("low", "mid", "high")
 TAIL_STYLES = ("conventional", "t_tail", "v_tail", "twin")
@@ -116,7 +116,7 @@ def sample_params(rng: np.random.Generator) -> AirplaneParams:
 
 
 class _Fuselage:
-    """Radius and centre-line of the fuselage along t in [0, 1] (nose to tail, z = t - 0.5)."""
+    """Radius and center-line of the fuselage along t in [0, 1] (nose to tail, z = t - 0.5)."""
 
     def __init__(self, p: AirplaneParams):
         self.p = p
@@ -130,8 +130,8 @@ class _Fuselage:
         tail = 1.0 - (1.0 - p.tail_radius_ratio) * (3 * u**2 - 2 * u**3)
         return np.where(t < p.nose_fraction, nose, tail)
 
-    def centre_y(self, t: np.ndarray) -> np.ndarray:
-        """Centre-line height (...,): a slightly drooped nose, an upswept tail."""
+    def center_y(self, t: np.ndarray) -> np.ndarray:
+        """Center-line height (...,): a slightly drooped nose, an upswept tail."""
         p = self.p
         t = np.asarray(t, float)
         u = np.clip((t - (1.0 - p.tail_fraction)) / p.tail_fraction, 0.0, 1.0)
@@ -140,10 +140,10 @@ class _Fuselage:
         return droop + up * (3 * u**2 - 2 * u**3)
 
     def at_z(self, z: float) -> tuple[float, float, float]:
-        """(centre y, half-width, half-height) of the cross-section at z."""
+        """(center y, half-width, half-height) of the cross-section at z."""
         t = z + 0.5
         r = self.p.fuselage_radius * float(self.f(t))
-        return float(self.centre_y(t)), r, r * self.p.fuselage_aspect
+        return float(self.center_y(t)), r, r * self.p.fuselage_aspect
 
     def mesh(self, segments: int = 24) -> Part:
         p = self.p
@@ -157,11 +157,11 @@ class _Fuselage:
         )
         a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
         r = p.fuselage_radius * self.f(t)
-        yc = self.centre_y(t)
+        yc = self.center_y(t)
         rings = np.stack(
             [np.stack([ri * np.cos(a), yc_i + ri * p.fuselage_aspect * np.sin(a), np.full(segments, ti - 0.5)], 1) for ti, ri, yc_i in zip(t, r, yc)]
         )
-        return P.loft(rings, start_apex=np.array([0.0, float(self.centre_y(0.0)), -0.5]))
+        return P.loft(rings, start_apex=np.array([0.0, float(self.center_y(0.0)), -0.5]))
 
 
 class _Wing:
@@ -276,11 +276,11 @@ def _engines(p: AirplaneParams, fus: _Fuselage, wing: _Wing) -> list[Part]:
                 lead = wing.le(x)
                 c = wing.chord(x)
                 y_wing = lead[1] - 0.5 * p.wing_thickness * c  # underside of the wing
-                centre_y = y_wing - 0.25 * re - re
-                front = np.array([x, centre_y, lead[2] - 0.55 * le])
+                center_y = y_wing - 0.25 * re - re
+                front = np.array([x, center_y, lead[2] - 0.55 * le])
                 parts.append(_nacelle(front, le, re))
                 # Pylon from the nacelle's top into the wing.
-                parts.append(P.box_between((x - 0.2 * re, centre_y + 0.7 * re, lead[2] - 0.25 * le), (x + 0.2 * re, lead[1], lead[2] + 0.5 * c)))
+                parts.append(P.box_between((x - 0.2 * re, center_y + 0.7 * re, lead[2] - 0.25 * le), (x + 0.2 * re, lead[1], lead[2] + 0.5 * c)))
     elif p.engine_layout == "rear2":
         z_front = 0.5 - p.vtail_chord - 0.02 - 0.9 * le
         yc, hw, hh = fus.at_z(z_front + 0.5 * le)
@@ -290,7 +290,7 @@ def _engines(p: AirplaneParams, fus: _Fuselage, wing: _Wing) -> list[Part]:
             parts.append(_nacelle(front, le, re))
             parts.append(P.box_between((min(0.0, x), yc + 0.25 * hh - 0.15 * re, z_front + 0.3 * le), (max(0.0, x), yc + 0.25 * hh + 0.15 * re, z_front + 0.75 * le)))
     elif p.engine_layout == "prop":
-        yc = float(fus.centre_y(0.0))
+        yc = float(fus.center_y(0.0))
         r = 0.55 * p.fuselage_radius
         hub = np.array([0.0, yc, -0.5 - 0.25 * r])
         parts.append(_spinner(hub, r))

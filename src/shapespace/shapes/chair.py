@@ -1,7 +1,7 @@
 """Procedural chairs: a seat on a leg assembly, a back rising from the seat's rear, optional arms.
 
 Built in metres, y up, the seat's front edge towards -z and the back at +z; the caller
-normalises into the working frame.
+normalizes into the working frame.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import primitives as P
-from .primitives import Part
+from shapespace.shapes.primitives import Part
 
 SEAT_SHAPES = ("rectangular", "rounded", "round", "trapezoid")
 LEG_STYLES = ("straight4", "splayed4", "sled", "cantilever", "pedestal_star", "pedestal_disk")

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_open, write_json
-from ..errors import InputError
-from ..meshes import normalize_vertices
+from shapespace.store.atomic import atomic_open, write_json
+from shapespace.errors import InputError
+from shapespace.meshes import normalize_vertices
 from . import airplane, chair, table
-from .primitives import concat
+from shapespace.shapes.primitives import concat
 
 CATEGORIES: tuple[str, ...] = ("chair", "table", "airplane")
 
@@ -33,7 +33,7 @@ PART_LABELS: dict[str, tuple[str, ...]] = {
 class ProceduralShape:
     """One generated shape.
 
-    vertices (V, 3) float64 in the working frame (y up, -z forward, bounding box centred at the
+    vertices (V, 3) float64 in the working frame (y up, -z forward, bounding box centered at the
     origin, longest side 1); faces (F, 3) int64; params: JSON-serialisable style choices and
     continuous parameters; n_parts: number of primitive parts (= connected components);
     face_labels: (F,) int64 semantic part of each face, an index into PART_LABELS[category].

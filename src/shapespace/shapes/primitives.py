@@ -84,13 +84,13 @@ def mirror_x(part: Part) -> Part:
 
 
 def rectangle(width: float, depth: float) -> np.ndarray:
-    """(4, 2) axis-aligned rectangle centred at the origin."""
+    """(4, 2) axis-aligned rectangle centered at the origin."""
     w, d = width / 2.0, depth / 2.0
     return np.array([[-w, -d], [w, -d], [w, d], [-w, d]])
 
 
 def ellipse(width: float, depth: float, n: int = 48) -> np.ndarray:
-    """(n, 2) ellipse with the given full axes, centred at the origin."""
+    """(n, 2) ellipse with the given full axes, centered at the origin."""
     a = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
     return np.stack([0.5 * width * np.cos(a), 0.5 * depth * np.sin(a)], axis=1)
 
@@ -111,19 +111,19 @@ def round_corners(polygon: np.ndarray, radius: float, n_corner: int = 6) -> np.n
         dist = min(radius / np.tan(theta / 2.0), 0.45 * np.linalg.norm(a - b), 0.45 * np.linalg.norm(c - b))
         r = dist * np.tan(theta / 2.0)
         bis = _unit2(ua + uc)
-        centre = b + bis * (r / np.sin(theta / 2.0))
+        center = b + bis * (r / np.sin(theta / 2.0))
         p1, p2 = b + ua * dist, b + uc * dist
-        a1 = np.arctan2(*(p1 - centre)[::-1])
-        a2 = np.arctan2(*(p2 - centre)[::-1])
+        a1 = np.arctan2(*(p1 - center)[::-1])
+        a2 = np.arctan2(*(p2 - center)[::-1])
         da = (a2 - a1 + np.pi) % (2.0 * np.pi) - np.pi  # shortest way round
         for t in np.linspace(0.0, 1.0, n_corner):
             ang = a1 + t * da
-            out.append(centre + r * np.array([np.cos(ang), np.sin(ang)]))
+            out.append(center + r * np.array([np.cos(ang), np.sin(ang)]))
     return np.asarray(out)
 
 
 def rounded_rectangle(width: float, depth: float, radius: float, n_corner: int = 6) -> np.ndarray:
-    """(4 * n_corner, 2) rectangle with rounded corners, centred at the origin."""
+    """(4 * n_corner, 2) rectangle with rounded corners, centered at the origin."""
     return round_corners(rectangle(width, depth), radius, n_corner)
 
 
@@ -162,7 +162,7 @@ def hexahedron(corners: np.ndarray) -> Part:
 
 
 def box(center, size) -> Part:
-    """Axis-aligned box: centre (3,), full size (3,)."""
+    """Axis-aligned box: center (3,), full size (3,)."""
     c, h = np.asarray(center, float), 0.5 * np.asarray(size, float)
     sx, sz = np.array([-1, 1, 1, -1]), np.array([-1, -1, 1, 1])
     bottom = np.stack([c[0] + sx * h[0], np.full(4, c[1] - h[1]), c[2] + sz * h[2]], axis=1)
@@ -233,8 +233,8 @@ def loft(rings: np.ndarray, start_apex=None, end_apex=None) -> Part:
         if apex is None and n == 4:
             cap = np.array([[0, 1, 2], [0, 2, 3]]) + base
         else:
-            centre = r[ring_index].mean(axis=0) if apex is None else np.asarray(apex, float)
-            verts.append(centre[None])
+            center = r[ring_index].mean(axis=0) if apex is None else np.asarray(apex, float)
+            verts.append(center[None])
             cap = np.stack([np.full(n, count), base + j, base + jn], 1)
             count += 1
         # The start cap must traverse the ring against the side faces' direction.
@@ -259,7 +259,7 @@ def cylinder(p0, p1, radius: float, segments: int = 16) -> Part:
 def revolve(ys: np.ndarray, radii: np.ndarray, center=(0.0, 0.0, 0.0), segments: int = 24) -> Part:
     """Solid of revolution about the vertical line through ``center`` (3,).
 
-    ys (S,) heights relative to centre (increasing), radii (S,) > 0: profile of a turned column,
+    ys (S,) heights relative to center (increasing), radii (S,) > 0: profile of a turned column,
     a tulip base, a nacelle (use :func:`loft` for other axes).
     """
     c = np.asarray(center, float)
@@ -271,7 +271,7 @@ def revolve(ys: np.ndarray, radii: np.ndarray, center=(0.0, 0.0, 0.0), segments:
 
 
 def ellipsoid(center, radii, segments: int = 16, stacks: int = 8) -> Part:
-    """UV ellipsoid: centre (3,), semi-axes (3,); poles along y are single vertices."""
+    """UV ellipsoid: center (3,), semi-axes (3,); poles along y are single vertices."""
     c, r = np.asarray(center, float), np.asarray(radii, float)
     phi = np.linspace(0.0, np.pi, stacks + 1)[1:-1]
     a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
@@ -285,7 +285,7 @@ def prism(profile: np.ndarray, y0: float, y1: float, bevel: float = 0.0) -> Part
     """Vertical extrusion of an (N, 2) profile in the xz-plane from height y0 to y1.
 
     ``bevel`` > 0 softens the top and bottom edges (a cushion, a table top's eased edge): the
-    outermost rings are shrunk by about ``bevel`` towards the profile's centre.
+    outermost rings are shrunk by about ``bevel`` towards the profile's center.
     """
     p = np.asarray(profile, dtype=np.float64)
     c = p.mean(axis=0)

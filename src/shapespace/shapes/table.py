@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import primitives as P
-from .primitives import Part
+from shapespace.shapes.primitives import Part
 
 KINDS = ("coffee", "side", "dining", "desk", "bar")
 TOP_SHAPES = ("rectangular", "rounded", "round", "oval")

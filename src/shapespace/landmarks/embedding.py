@@ -145,8 +145,8 @@ def classical_mds(distances: np.ndarray) -> np.ndarray:
     return v[:, top] * np.sqrt(np.maximum(w[top], 0.0))
 
 
-def _normalise(x: np.ndarray) -> np.ndarray:
-    """Centre and scale so the point set's diameter (max pairwise distance) is 1."""
+def _normalize(x: np.ndarray) -> np.ndarray:
+    """Center and scale so the point set's diameter (max pairwise distance) is 1."""
     x = x - x.mean(axis=0)
     diam = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1)).max()
     return x / max(diam, 1e-12)
@@ -185,7 +185,7 @@ def stage1(distances: np.ndarray, knn: np.ndarray, cfg: EmbeddingConfig, progres
     """Stage 1 by the configured method -> (n, 2) unit-diameter positions."""
     m = cfg.method
     if m == "triplet":
-        x = triplet_embedding(knn, cfg, init=_normalise(classical_mds(distances)), progress=progress)
+        x = triplet_embedding(knn, cfg, init=_normalize(classical_mds(distances)), progress=progress)
     elif m == "mds":
         x = classical_mds(distances)
     elif m == "tsne":
@@ -199,7 +199,7 @@ def stage1(distances: np.ndarray, knn: np.ndarray, cfg: EmbeddingConfig, progres
         x = umap.UMAP(n_neighbors=cfg.k, metric="precomputed", random_state=cfg.seed).fit_transform(distances)
     else:
         raise ValueError(f"method must be one of {STAGE1_METHODS}, not {m!r}")
-    return _normalise(np.asarray(x, dtype=np.float64))
+    return _normalize(np.asarray(x, dtype=np.float64))
 
 
 # -- stage 2 -----------------------------------------------------------------------------------

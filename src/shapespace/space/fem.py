@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
-from shapespace.embedding import triangle_edges
+from shapespace.landmarks.embedding import triangle_edges
 from shapespace.errors import InputError
 
 

@@ -16,15 +16,18 @@ Shapes: K+1 polyline nodes, N generator points, P surface samples.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.deform import FlowConfig, advect, path_clouds
-from shapespace.geodesics import polyline_at
+from shapespace.deform.flow import FlowConfig, advect
+from shapespace.deform.paths import path_clouds
+from shapespace.landmarks.geodesics import polyline_at
+from shapespace.generators.base import Generator
 from shapespace.geometry import chamfer_distance, sample_surface
+from shapespace.meshes import Mesh
 
 
 @dataclass
@@ -33,7 +36,6 @@ class SwitchConfig:
     t_min: float = 0.35
     t_max: float = 0.65
     samples: int = 2048  # surface samples per mesh for the Chamfer distance
-    flow: FlowConfig = field(default_factory=FlowConfig)
     seed: int = 0
 
 
@@ -56,18 +58,21 @@ def remap_polyline(nodes: torch.Tensor, t_star: float, n_nodes: int | None = Non
     return polyline_at(nodes[None], u)[0]
 
 
-def switch_point(mesh_i, mesh_j, nodes: torch.Tensor, generator, config: SwitchConfig | None = None,
+def switch_point(mesh_i: Mesh, mesh_j: Mesh, nodes: torch.Tensor, generator: Generator,
+                 config: SwitchConfig | None = None, flow: FlowConfig | None = None,
                  clouds: torch.Tensor | None = None) -> SwitchPoint:
     """The switch point of the edge from mesh_i to mesh_j (``Mesh``, working frame) along the
-    latent polyline ``nodes`` (K+1, *latent_shape) from z_i to z_j."""
+    latent polyline ``nodes`` (K+1, *latent_shape) from z_i to z_j, both meshes carried by
+    ``flow`` (the flow the space shows)."""
     cfg = config or SwitchConfig()
+    flow = flow or FlowConfig()
     if clouds is None:
         clouds = path_clouds(generator, nodes, cfg.steps)
     T = clouds.shape[0] - 1
     pi = sample_surface(mesh_i.vertices, mesh_i.faces, cfg.samples, seed=cfg.seed)
     pj = sample_surface(mesh_j.vertices, mesh_j.faces, cfg.samples, seed=cfg.seed + 1)
-    fwd = advect(pi, clouds, cfg.flow).float()  # (T+1, P, 3): M_i towards j
-    bwd = advect(pj, clouds.flip(0), cfg.flow).float().flip(0)  # M_j towards i, indexed by t
+    fwd = advect(pi, clouds, flow).float()  # (T+1, P, 3): M_i towards j
+    bwd = advect(pj, clouds.flip(0), flow).float().flip(0)  # M_j towards i, indexed by t
     k0, k1 = int(np.ceil(cfg.t_min * T)), int(np.floor(cfg.t_max * T))
     ks = np.arange(k0, k1 + 1)
     d = chamfer_distance(fwd[ks], bwd[ks]).numpy()
@@ -76,8 +81,9 @@ def switch_point(mesh_i, mesh_j, nodes: torch.Tensor, generator, config: SwitchC
     return SwitchPoint(float(ks[best] / T), float(d[best]), float(half), ks / T, d)
 
 
-def switch_points(meshes, edges: np.ndarray, geodesic_nodes: torch.Tensor, generator,
-                  config: SwitchConfig | None = None, progress: bool = True) -> dict[str, np.ndarray]:
+def switch_points(meshes: list[Mesh], edges: np.ndarray, geodesic_nodes: torch.Tensor, generator: Generator,
+                  config: SwitchConfig | None = None, flow: FlowConfig | None = None,
+                  progress: bool = True) -> dict[str, np.ndarray]:
     """Switch points of every edge (E, 2) with geodesics (E, K+1, *S); returns arrays
     t_star, d_star, d_half (E,) and the remapped polylines (E, K+1, *S)."""
     cfg = config or SwitchConfig()
@@ -85,7 +91,7 @@ def switch_points(meshes, edges: np.ndarray, geodesic_nodes: torch.Tensor, gener
     for p in generator.parameters():
         p.requires_grad_(False)
     for e, (i, j) in enumerate(tqdm(edges, desc=f"switch points ({len(edges)} edges)", disable=not progress)):
-        sp = switch_point(meshes[i], meshes[j], geodesic_nodes[e], generator, cfg)
+        sp = switch_point(meshes[i], meshes[j], geodesic_nodes[e], generator, cfg, flow)
         out["t_star"].append(sp.t_star)
         out["d_star"].append(sp.d_star)
         out["d_half"].append(sp.d_half)

@@ -1,7 +1,7 @@
 """Resumable stage directories: a JSON manifest that pins what a directory was made from, npz
 results without pickle, and chunked loops whose finished chunks survive a kill.
 
-Used by the landmark stage (``landmarks``) and the collection cache (``selection``).
+Used by the stage runner (``stages``) and the collection cache (``landmarks.selection``).
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from shapespace.atomic import write_npz
 from shapespace.errors import InputError
+from shapespace.store.atomic import write_npz
 
 
 def load_npz(path: Path) -> dict[str, np.ndarray]:
@@ -24,6 +24,14 @@ def load_npz(path: Path) -> dict[str, np.ndarray]:
             return {k: d[k] for k in d.files}
     except Exception as e:  # damaged or foreign file: say which, suggest the fix
         raise InputError(path, f"unreadable stage file ({type(e).__name__}); delete it to recompute") from None
+
+
+def read_json(path: str | Path) -> object:
+    """A JSON file's content; InputError naming the file if it is unreadable or not JSON."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise InputError(path, f"unreadable JSON ({type(e).__name__})") from None
 
 
 def open_manifest(path: Path, fmt: str, version: int, ident: dict, what: str) -> dict | None:

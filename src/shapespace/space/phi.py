@@ -36,9 +36,9 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from shapespace.fem import FEMConfig, FEMesh, element_energy, harmonic_extension, triangulate
+from shapespace.space.fem import FEMConfig, FEMesh, element_energy, harmonic_extension, triangulate
 from shapespace.generators.base import decode, template_subset
-from shapespace.geodesics import polyline_at
+from shapespace.landmarks.geodesics import polyline_at
 
 log = logging.getLogger(__name__)
 

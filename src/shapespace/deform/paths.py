@@ -1,0 +1,121 @@
+"""Deformations along latent paths and walks that switch meshes (paper sections 5.1, 6).
+
+A latent path (K+1, *S) is decoded into corresponding clouds and the mesh is advected along
+them (``flow.advect``). A walk shows, at each frame, the mesh of the nearest landmark; when it
+changes, the new landmark's own mesh is brought to the walk by a lead-in (clouds from its own
+shape to the walk's) and then follows the walk.
+
+Vocabulary used across the package: a *latent path* is a polyline in latent space; *points*
+are positions in the 2D space; a *walk* is a deformation whose shown mesh switches between
+landmarks (``walk_clouds``: given its clouds; ``walk_latent_path``: along a latent path).
+
+Shapes: V mesh vertices, N cloud points, T steps, K+1 latent nodes, S the latent shape.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from shapespace.deform.flow import FlowConfig, advect
+from shapespace.generators.base import Generator, decode
+from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics, resample_polyline
+from shapespace.landmarks.projection import ProjectionConfig, project
+from shapespace.meshes import Mesh
+
+
+def path_clouds(generator: Generator, nodes: torch.Tensor, steps: int, chunk: int = 32) -> torch.Tensor:
+    """Decode a latent polyline (K+1, *latent_shape), resampled to ``steps`` + 1 evenly spaced
+    parameter values, into corresponding clouds (steps+1, N, 3)."""
+    z = resample_polyline(nodes[None], steps + 1)[0]
+    with torch.no_grad():
+        return decode(generator, z, chunk).cpu()
+
+
+@dataclass
+class Deformation:
+    """A mesh deformed along corresponding clouds: frames (T+1, V, 3) in the working frame,
+    faces (F, 3), clouds (T+1, N, 3), the mesh; and where the clouds came from:
+    ``latent_path`` (K+1, *S) nodes of a latent path, or ``points`` (T+1, 2) the 2D points of a
+    path through a space (one frame each)."""
+
+    frames: torch.Tensor
+    faces: np.ndarray
+    clouds: torch.Tensor
+    mesh: Mesh
+    latent_path: torch.Tensor | None = None
+    points: np.ndarray | None = None
+
+    def original_frames(self) -> np.ndarray:
+        """(T+1, V, 3) frames in the mesh file's own coordinate frame."""
+        return np.stack([self.mesh.normalization.invert(f.numpy()) for f in self.frames])
+
+
+def deform_between(mesh_a: Mesh, mesh_b: Mesh, generator: Generator, steps: int = 180,
+                   flow: FlowConfig | None = None, projection: ProjectionConfig | None = None,
+                   geodesic: GeodesicConfig | None = None, progress: bool = True) -> Deformation:
+    """Deform ``mesh_a`` towards ``mesh_b`` (``Mesh`` objects, working frame) along the latent
+    geodesic between their projections; frame 0 is mesh_a as loaded."""
+    for p in generator.parameters():
+        p.requires_grad_(False)
+    res = project(generator, [(mesh_a.vertices, mesh_a.faces), (mesh_b.vertices, mesh_b.faces)], projection,
+                  progress=progress)
+    z = res.latents.to(generator.device)
+    geo = optimize_geodesics(generator, z[:1], z[1:], geodesic, progress=progress)
+    latent_path = geo.nodes[0].cpu()
+    clouds = path_clouds(generator, latent_path, steps)
+    frames = advect(mesh_a.vertices, clouds, flow, progress=progress)
+    return Deformation(frames.float(), mesh_a.faces, clouds, mesh_a, latent_path=latent_path)
+
+
+@dataclass
+class WalkSegment:
+    """Frames start..stop-1 of a walk show landmark ``landmark``'s mesh: frames (n, V, 3)."""
+
+    landmark: int
+    start: int
+    stop: int
+    frames: torch.Tensor
+
+
+def walk_clouds(meshes: list[Mesh], clouds: torch.Tensor, nearest: np.ndarray,
+                lead_in: Callable[[int, int], torch.Tensor], flow: FlowConfig | None = None) -> list[WalkSegment]:
+    """The topology-aware walk through corresponding clouds (T+1, N, 3), frame t showing the mesh
+    of landmark ``nearest[t]`` (T+1,). When the shown landmark changes at frame s to k, k's own
+    mesh takes over, deformed to that point by integrating the flow along ``lead_in(k, s)``
+    (L+1, N, 3), clouds from landmark k's own shape to clouds[s], and then along the walk."""
+    segments, start, n = [], 0, len(clouds)
+    for t in range(1, n + 1):
+        if t == n or nearest[t] != nearest[start]:
+            k = int(nearest[start])
+            # lead-in first, on its own: the walk's frames then start exactly at its end
+            v0 = advect(meshes[k].vertices, lead_in(k, start), flow, return_frames=False)
+            frames = advect(v0, clouds[start:t], flow)
+            segments.append(WalkSegment(k, start, t, frames.float()))
+            start = t
+    return segments
+
+
+def walk_latent_path(meshes: list[Mesh], landmark_latents: torch.Tensor, latent_path: torch.Tensor,
+                     generator: Generator, flow: FlowConfig | None = None, lead_in: int = 60) -> list[WalkSegment]:
+    """A walk along the latent path ``latent_path`` (T+1, *latent_shape), one frame per node.
+
+    Each frame shows the mesh of the nearest landmark (dense-correspondence distance between
+    G(path_t) and G(z_l): the Voronoi cell of the landmark in shape space); see ``walk_clouds``,
+    with a straight latent lead-in of ``lead_in`` steps. meshes: ``Mesh`` per landmark (working
+    frame); landmark_latents (L, *latent_shape).
+    """
+    pts = path_clouds(generator, latent_path, len(latent_path) - 1)  # the nodes themselves
+    with torch.no_grad():
+        lm = decode(generator, landmark_latents).cpu()
+    # (T+1, L) mean distance between corresponding points
+    d = torch.stack([(pts - lm[k]).norm(dim=-1).mean(-1) for k in range(len(lm))], dim=1)
+    nearest = d.argmin(dim=1).numpy()
+
+    def lead(k: int, s: int) -> torch.Tensor:
+        return path_clouds(generator, linear_path(landmark_latents[k:k + 1], latent_path[s:s + 1], lead_in + 1)[0], lead_in)
+
+    return walk_clouds(meshes, pts, nearest, lead, flow)

@@ -1,0 +1,294 @@
+"""Building a space: the paper's pipeline as a table of resumable stages (``store.stages``).
+
+  stage       reads                        settings                      result
+  meshes      (the landmark meshes)        -                             meshes in their file frames
+  projection  meshes                       projection, projection_chunk  latents (n, *S), fit (n,)
+  distances   projection                   -                             (n, n) shape distances
+  embedding   distances                    embedding                     2D positions, facets, edges
+  geodesics   embedding, projection        geodesics, geodesic_chunk     edge polylines (E, K+1, *S)
+  switch      geodesics, meshes            switch, remap, flow           switch points, remapped edges
+  fem         embedding                    fem                           the FEM triangulation
+  phi         fem, embedding, projection,  phi, fem                      nodal latents of Phi (V, *S)
+              switch
+  cache       phi, fem                     -                             G at every node (V, N, 3)
+
+(paper sections 4-5, supplement A). ``build_space(..., until="geodesics")`` stops after the
+landmark graph; a later build finishes the directory without redoing a finished stage.
+Projection and geodesics run in chunks that survive a kill.
+
+Shapes: n landmarks, E edges, K+1 polyline nodes, V FEM nodes, N generator points, S latent shape.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import platform
+import sys
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from shapespace import __version__
+from shapespace.deform.switching import switch_points
+from shapespace.errors import InputError
+from shapespace.generators.base import Generator, decode
+from shapespace.landmarks.distances import shape_distances
+from shapespace.landmarks.embedding import embed_landmarks
+from shapespace.landmarks.geodesics import optimize_geodesics
+from shapespace.landmarks.projection import project
+from shapespace.meshes import Mesh
+from shapespace.space.config import SpaceConfig, migrate_config
+from shapespace.space.fem import FEMesh, triangulate
+from shapespace.space.phi import barycentric_latents, cloud_energy, fit_phi
+from shapespace.space.store import VERSION, SpaceStore, input_hash
+from shapespace.store.stages import Stage, StageResult, StageRun, StageTable, json_hash, run_stages
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class BuildInputs:
+    """What every stage function may use besides its declared reads and settings."""
+
+    meshes: list[Mesh]
+    generator: Generator
+
+
+def generator_hash(generator: Generator) -> str:
+    """A hash of the generator's weights and buffers (what its outputs depend on)."""
+    h = hashlib.sha256()
+    for k, v in sorted(generator.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+# -- the stages ---------------------------------------------------------------------------------
+
+
+def _meshes(run: StageRun) -> StageResult:
+    arrays = {}
+    for i, m in enumerate(run.inputs.meshes):
+        arrays[f"vertices_{i}"] = m.original_vertices()
+        arrays[f"faces_{i}"] = m.faces
+    return arrays, {}
+
+
+def _projection(run: StageRun) -> StageResult:
+    meshes, G = run.inputs.meshes, run.inputs.generator
+    cfg = run.config("projection")
+
+    def chunk(s: int, e: int) -> dict[str, np.ndarray]:
+        r = project(G, [(m.vertices, m.faces) for m in meshes[s:e]], cfg, progress=run.progress)
+        return {"latents": r.latents.numpy(), "chamfer": r.chamfer, "fit": r.fit}
+
+    res = run.chunks(len(meshes), run.config("projection_chunk"), chunk, f"projection ({len(meshes)} meshes)")
+    return res, {"fit_mean": float(res["fit"].mean()), "fit_max": float(res["fit"].max()),
+                 "fit": {m.name: float(f) for m, f in zip(meshes, res["fit"])}}
+
+
+def _distances(run: StageRun) -> StageResult:
+    G = run.inputs.generator
+    latents = torch.from_numpy(run.read("projection")["latents"]).to(G.device)
+    return {"distances": shape_distances(G, latents)}, {}
+
+
+def _embedding(run: StageRun) -> StageResult:
+    emb = embed_landmarks(run.read("distances")["distances"], run.config("embedding"), progress=run.progress)
+    return {"positions": emb.positions, "triangles": emb.triangles, "hull": emb.hull, "knn": emb.knn,
+            "edges": emb.edges}, emb.quality
+
+
+def _geodesics(run: StageRun) -> StageResult:
+    G = run.inputs.generator
+    edges = run.read("embedding")["edges"]
+    z = torch.from_numpy(run.read("projection")["latents"]).to(G.device)
+    cfg = run.config("geodesics")
+
+    def chunk(s: int, e: int) -> dict[str, np.ndarray]:
+        ed = edges[s:e]
+        r = optimize_geodesics(G, z[ed[:, 0]], z[ed[:, 1]], cfg, progress=False)
+        return {"nodes": r.nodes.cpu().numpy(), "energy": r.energy, "linear_energy": r.linear_energy}
+
+    g = run.chunks(len(edges), run.config("geodesic_chunk"), chunk, f"geodesics ({len(edges)} edges)")
+    ratio = g["energy"] / np.maximum(g["linear_energy"], 1e-30)
+    return {"edges": edges, **g}, {"edges": int(len(edges)), "ratio_mean": float(ratio.mean()),
+                                   "ratio_min": float(ratio.min()), "ratio_max": float(ratio.max())}
+
+
+def _switch(run: StageRun) -> StageResult:
+    geo = run.read("geodesics")
+    if not run.config("remap"):  # the Voronoi boundaries stay at the middle of every geodesic
+        return {"t_star": np.full(len(geo["edges"]), 0.5), "nodes": geo["nodes"]}, {"remap": False}
+    cfg = run.config("switch")
+    sw = switch_points(run.inputs.meshes, geo["edges"], torch.from_numpy(geo["nodes"]), run.inputs.generator, cfg,
+                       run.config("flow"), progress=run.progress)
+    at_end = (sw["t_star"] <= cfg.t_min + 1e-9) | (sw["t_star"] >= cfg.t_max - 1e-9)
+    return sw, {"remap": True, "t_star_mean": float(np.mean(sw["t_star"])), "at_range_end": int(at_end.sum())}
+
+
+def _fem(run: StageRun) -> StageResult:
+    e = run.read("embedding")
+    fem = triangulate(e["positions"], e["triangles"], run.config("fem"))
+    return fem.to_arrays(), {"nodes": fem.n_nodes, "elements": int(len(fem.elements)),
+                             "boundary_nodes": int(fem.boundary.sum())}
+
+
+def _phi(run: StageRun) -> StageResult:
+    G = run.inputs.generator
+    fem = FEMesh.from_arrays(run.read("fem"))
+    e = run.read("embedding")
+    latents = torch.from_numpy(run.read("projection")["latents"])
+    edge_nodes = torch.from_numpy(run.read("switch")["nodes"])
+    cfg = run.config("phi")
+    r = fit_phi(G, fem, e["positions"], e["triangles"], latents, edge_nodes, cfg, run.config("fem"),
+                progress=run.progress)
+    hist = np.array([(h[0], h[1]) for h in r.history]).reshape(-1, 2)
+    base = barycentric_latents(fem, e["positions"], e["triangles"], latents)
+    return {"latents": r.latents.float().numpy(), "history": hist, "baseline": base.float().numpy()}, \
+        {"method": cfg.method}
+
+
+def _cache(run: StageRun) -> StageResult:
+    G = run.inputs.generator
+    fem = FEMesh.from_arrays(run.read("fem"))
+    ph = run.read("phi")
+    with torch.no_grad():
+        clouds = decode(G, torch.from_numpy(ph["latents"]), 64).cpu().float().numpy()
+        base = decode(G, torch.from_numpy(ph["baseline"]), 64).cpu().float().numpy()
+    density, base_density = cloud_energy(fem, clouds), cloud_energy(fem, base)
+    e_phi, e_base = float((density * fem.area).sum()), float((base_density * fem.area).sum())
+    return {"clouds": clouds, "density": density, "baseline_density": base_density}, \
+        {"energy": e_phi, "baseline_energy": e_base, "energy_ratio": e_phi / max(e_base, 1e-30)}
+
+
+STAGES = StageTable((
+    Stage("meshes", _meshes, inputs=True),
+    Stage("projection", _projection, reads=("meshes",), config=("projection", "projection_chunk"), generator=True),
+    Stage("distances", _distances, reads=("projection",), generator=True),
+    Stage("embedding", _embedding, reads=("distances",), config=("embedding",)),
+    Stage("geodesics", _geodesics, reads=("embedding", "projection"), config=("geodesics", "geodesic_chunk"),
+          generator=True),
+    Stage("switch", _switch, reads=("geodesics", "meshes"), config=("switch", "remap", "flow"), generator=True),
+    Stage("fem", _fem, reads=("embedding",), config=("fem",)),
+    Stage("phi", _phi, reads=("fem", "embedding", "projection", "switch"), config=("phi", "fem"), generator=True),
+    Stage("cache", _cache, reads=("phi", "fem"), generator=True),
+))
+STAGE_NAMES = STAGES.names
+
+
+# -- the build ----------------------------------------------------------------------------------
+
+
+def _check_meshes(meshes: list[Mesh]) -> None:
+    if len(meshes) < 4:
+        raise InputError("meshes", f"need at least 4 landmark meshes for a 2D space, got {len(meshes)}")
+    names = [m.name for m in meshes]
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise InputError("meshes", f"landmark names must be unique (repeated: {', '.join(dup)})")
+
+
+def stage_hashes(man: dict) -> dict[str, str]:
+    """Each stage's hash from a (current-version) manifest: its stored config, generator hash
+    and landmark hashes, through the stage table's declarations."""
+    return STAGES.hashes(man["config"], man["generator"]["hash"], input_hash(man["landmarks"]))
+
+
+def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, config: SpaceConfig | None = None,
+                generator_id: str | None = None, progress: bool = True, provenance: dict | None = None,
+                until: str | None = None) -> dict:
+    """Run the stages of ``out`` that are missing or out of date, up to ``until`` (a stage
+    name; default: all); returns the manifest. An existing space in an older format is upgraded
+    in place (its finished stages are kept)."""
+    cfg = config or SpaceConfig()
+    if until is not None and until not in STAGE_NAMES:
+        raise InputError("--until", f"unknown stage {until!r} (stages: {', '.join(STAGE_NAMES)})")
+    _check_meshes(meshes)
+    store = SpaceStore(out)
+    if store.path.exists() and not store.path.is_dir():
+        raise InputError(store.path, "exists and is not a directory")
+    man = store.read_manifest() if store.exists() else None
+    if man is not None and man["version"] < store.version:
+        man = upgrade_manifest(man)
+        log.warning("%s: upgraded from manifest version %s to %s (finished stages kept)", store.path,
+                    man["upgraded_from"], store.version)
+    store.path.mkdir(parents=True, exist_ok=True)
+    store.clean()
+    man = man or {"format": store.fmt, "version": store.version, "stages": {}}
+    man.update({
+        "version": store.version,
+        "generator": {"id": generator_id or getattr(generator, "kind", "generator"), "hash": generator_hash(generator),
+                      "n_points": int(generator.n_points), "latent_shape": list(generator.latent_shape)},
+        "config": cfg.to_dict(),
+        "landmarks": [{"name": m.name, "source": m.source, "hash": mesh_hash(m), "n_vertices": m.n_vertices,
+                       "n_faces": m.n_faces, "normalization": m.normalization.to_dict()} for m in meshes],
+        "provenance": {"shapespace": __version__, "python": platform.python_version(), "torch": torch.__version__,
+                       "numpy": np.__version__, "platform": platform.platform(), "argv": sys.argv,
+                       "updated": datetime.now(timezone.utc).isoformat(timespec="seconds"), **(provenance or {})},
+    })
+    store.write_manifest(man)
+    for p in generator.parameters():  # only latents are optimised from here on
+        p.requires_grad_(False)
+    return run_stages(STAGES, store, man, stage_hashes(man), cfg, BuildInputs(meshes, generator), until, progress)
+
+
+def _v1_hashes(man: dict) -> dict[str, str]:
+    """Stage hashes as version 1 listed them by hand (to recognise its finished stages)."""
+    c, g = man["config"], man["generator"]["hash"]
+    h = {"meshes": json_hash([m["hash"] for m in man["landmarks"]])}
+    h["projection"] = json_hash([h["meshes"], g, c["projection"], c["projection_chunk"]])
+    h["distances"] = json_hash([h["projection"]])
+    h["embedding"] = json_hash([h["distances"], c["embedding"]])
+    h["geodesics"] = json_hash([h["embedding"], h["projection"], c["geodesics"], c["geodesic_chunk"]])
+    h["switch"] = json_hash([h["geodesics"], h["meshes"], c["switch"], c["remap"]])
+    h["fem"] = json_hash([h["embedding"], c["fem"]])
+    h["phi"] = json_hash([h["fem"], h["switch"], c["phi"]])
+    h["cache"] = json_hash([h["phi"], g])
+    return h
+
+
+def upgrade_manifest(man: dict) -> dict:
+    """A version-1 manifest as version 2: the config under today's names, and every stage that
+    was up to date under version 1 recorded with its version-2 hash (files are unchanged).
+
+    The switch points were computed with the switch settings' own flow; when that flow
+    differed from the space's flow (possible only through a hand-written config), the switch
+    stage and those after it are left to rerun."""
+    if man.get("version") != 1:
+        return man
+    try:
+        old = _v1_hashes(man)
+        cfg = man["config"]
+        new_cfg = SpaceConfig.from_dict(cfg, "manifest.json").to_dict()
+        same_flow = migrate_config({"flow": cfg["switch"].get("flow", cfg["flow"])})["flow"] == \
+            migrate_config({"flow": cfg["flow"]})["flow"]
+    except (KeyError, TypeError, AttributeError) as e:
+        raise InputError("manifest.json", f"damaged version-1 manifest ({type(e).__name__}: {e})") from None
+    up = {**man, "version": VERSION, "config": new_cfg, "upgraded_from": 1}
+    new = stage_hashes(up)
+    stages = {}
+    for name in STAGE_NAMES:
+        rec = man.get("stages", {}).get(name)
+        if not isinstance(rec, dict) or rec.get("hash") != old[name] or (name == "switch" and not same_flow):
+            break  # this stage and everything after it reruns
+        stages[name] = {**rec, "hash": new[name]}
+    up["stages"] = stages
+    return up
+
+
+def mesh_hash(mesh: Mesh) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    h.update(json.dumps(mesh.normalization.to_dict(), sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
+__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "generator_hash", "mesh_hash", "stage_hashes",
+           "upgrade_manifest"]

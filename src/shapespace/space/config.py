@@ -1,0 +1,155 @@
+"""Every setting of a space, as typed dataclasses with the paper's (or the CPU's) defaults.
+
+``SpaceConfig()`` is the CPU default, ``SpaceConfig.paper()`` the paper's counts and
+``SpaceConfig.quick()`` the demo's (minutes for a dozen landmarks). Options are applied to a
+preset with ``dataclasses.replace`` (``with_options``), so an option never resets what the
+preset chose. ``to_dict`` / ``from_dict`` round-trip through the manifest's JSON; ``from_dict``
+checks every field (name, type) and says which one is wrong.
+
+The flow's smoothing lambda lives once, in ``flow``: the switch points are computed with the
+same flow the space shows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from typing import Any
+
+from shapespace.deform.flow import FlowConfig
+from shapespace.deform.switching import SwitchConfig
+from shapespace.errors import InputError
+from shapespace.landmarks.embedding import EmbeddingConfig
+from shapespace.landmarks.geodesics import GeodesicConfig
+from shapespace.landmarks.projection import ProjectionConfig, quick_config
+from shapespace.space.fem import FEMConfig
+from shapespace.space.phi import PhiConfig
+
+
+@dataclass
+class SpaceConfig:
+    """Every parameter of a space, with the CPU defaults (``paper()``: the paper's counts)."""
+
+    projection: ProjectionConfig = field(default_factory=ProjectionConfig)
+    projection_chunk: int = 8  # meshes projected (and checkpointed) together
+    embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
+    geodesics: GeodesicConfig = field(default_factory=GeodesicConfig)
+    geodesic_chunk: int = 16  # edges optimised (and checkpointed) together
+    switch: SwitchConfig = field(default_factory=SwitchConfig)
+    remap: bool = True  # remap every edge so its switch point is at t = 0.5
+    fem: FEMConfig = field(default_factory=FEMConfig)
+    phi: PhiConfig = field(default_factory=PhiConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)  # switch points and the deformations shown
+
+    @classmethod
+    def paper(cls) -> SpaceConfig:
+        return cls(projection=ProjectionConfig.paper(), geodesics=GeodesicConfig.paper(),
+                   fem=FEMConfig(elements=15000), phi=PhiConfig(method="mlp"))
+
+    @classmethod
+    def quick(cls) -> SpaceConfig:
+        """Minutes for a dozen landmarks: the demo's settings (short fits, coarse FEM)."""
+        return cls(projection=quick_config(iterations=120, double_every=40, restarts=2),
+                   geodesics=GeodesicConfig(init_nodes=8, max_nodes=16, subdivide_every=50, iterations=100,
+                                            template_points=256),
+                   switch=SwitchConfig(steps=60, samples=1024),
+                   fem=FEMConfig(elements=800),
+                   phi=PhiConfig(coarse_elements=300, coarse_iterations=80, iterations=20))
+
+    @classmethod
+    def preset(cls, name: str) -> SpaceConfig:
+        presets = {"default": cls, "paper": cls.paper, "quick": cls.quick}
+        if name not in presets:
+            raise InputError("preset", f"unknown preset {name!r} (have {', '.join(presets)})")
+        return presets[name]()
+
+    def with_options(self, **options: Any) -> SpaceConfig:
+        """A copy with nested options applied on top of this config: ``fem={"elements": 800}``,
+        ``remap=False``; each sub-config is ``replace``d, so the rest of it is kept."""
+        kw: dict[str, Any] = {}
+        for key, value in options.items():
+            current = getattr(self, key)
+            kw[key] = replace(current, **value) if is_dataclass(current) and isinstance(value, dict) else value
+        return replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: object, source: str = "config") -> SpaceConfig:
+        """A config from its JSON dict (``to_dict``, a manifest's ``config`` or a user's file);
+        missing fields take the defaults, anything wrong is an InputError naming the field."""
+        return dataclass_from_dict(cls, migrate_config(d), source)
+
+
+#: fields renamed since version 1 of the manifest: (sub-config, old name) -> new name
+_RENAMED = {("flow", "centres"): "centers"}
+
+
+def migrate_config(d: object) -> object:
+    """A stored config dict brought to today's field names (version-1 manifests: the flow's
+    ``centres``; the switch's own flow, whose lambda now lives once in ``flow``)."""
+    if not isinstance(d, dict):
+        return d
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items()}
+    for (sub, old), new in _RENAMED.items():
+        if isinstance(d.get(sub), dict) and old in d[sub]:
+            d[sub].setdefault(new, d[sub].pop(old))
+    if isinstance(d.get("switch"), dict):
+        d["switch"].pop("flow", None)
+    return d
+
+
+def _type_ok(value: object, tp: object) -> bool:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        return any(_type_ok(value, a) for a in typing.get_args(tp))
+    if tp is type(None):
+        return value is None
+    if tp is bool:
+        return isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if tp is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if tp is str:
+        return isinstance(value, str)
+    return True  # anything richer is checked by the dataclass itself
+
+
+def _type_name(tp: object) -> str:
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    return {int: "an integer", float: "a number", bool: "true or false", str: "a string",
+            type(None): "null"}.get(tp, str(tp))  # type: ignore[call-overload]
+
+
+def dataclass_from_dict(cls: type, d: object, source: str, where: str = "") -> Any:
+    """``cls(**d)`` recursively, with every key and value checked against the dataclass."""
+    if not isinstance(d, dict):
+        raise InputError(source, f"{where or 'the config'} must be a JSON object, not {type(d).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise InputError(source, f"unknown setting {where + '.' if where else ''}{unknown[0]} "
+                                 f"(known: {', '.join(names)})")
+    kw = {}
+    for name, value in d.items():
+        f, tp, path = names[name], hints[name], f"{where}.{name}" if where else name
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if is_dataclass(default):
+            kw[name] = dataclass_from_dict(type(default), value, source, path)
+            continue
+        if not _type_ok(value, tp):
+            raise InputError(source, f"{path} must be {_type_name(tp)}, not {value!r}")
+        kw[name] = float(value) if tp is float else value
+    try:
+        return cls(**kw)
+    except (TypeError, ValueError) as e:
+        raise InputError(source, f"{where or 'config'}: {e}") from None
+
+
+__all__ = ["SpaceConfig", "dataclass_from_dict", "migrate_config"]

@@ -1,0 +1,214 @@
+"""Exporting deformations and walks: mesh frames, arrays, a replayable walk file and pictures.
+
+One frame writer (``frame_files`` encodes, ``write_frames`` writes a folder; the explorer
+zips the same encoded files) and one walk-file writer (``walk_record`` / ``write_walk``).
+Frames are in each landmark mesh's own file frame (its original transform undone); every
+``every``-th frame is written, and always the last one. Exports return what they wrote
+(:class:`Export`); sentences for a user are the CLI's business.
+
+A walk file (``walk.json``: the 2D points, the step count and, for a shape-to-shape
+deformation, its source landmark) replays exactly with ``shapespace deform SPACE --path
+walk.json``.
+
+Shapes: T+1 frames, V vertices, F faces, P points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from shapespace.deform.paths import Deformation, WalkSegment
+from shapespace.errors import InputError
+from shapespace.meshes import mesh_bytes
+from shapespace.render import Camera, default_camera, filmstrip, fit_camera, render_mesh, save_png, space_map
+from shapespace.space.space import Space, resample_path
+from shapespace.store.atomic import write_bytes, write_json, write_npz
+from shapespace.store.files import read_json
+
+WALK_FORMAT = "shapespace-walk"
+
+#: (frame index, vertices (V, 3) in the mesh file's frame, faces (F, 3))
+Frame = tuple[int, np.ndarray, np.ndarray]
+
+
+@dataclass
+class Export:
+    """What an export wrote: the frame files, the other files by role, and what was shown."""
+
+    frames: list[Path] = field(default_factory=list)
+    files: dict[str, Path] = field(default_factory=dict)
+    steps: int = 0
+    landmarks: list[str] = field(default_factory=list)  # the landmarks shown, in order
+
+
+# -- frames ---------------------------------------------------------------------------------------
+
+
+def frame_indices(n_frames: int, every: int) -> list[int]:
+    """Every ``every``-th of ``n_frames`` frames, and the last one."""
+    if every < 1:
+        raise InputError("--every", "must be at least 1")
+    idx = list(range(0, n_frames, every))
+    if idx and idx[-1] != n_frames - 1:
+        idx.append(n_frames - 1)
+    return idx
+
+
+def deformation_frames(d: Deformation, every: int = 1) -> Iterator[Frame]:
+    """The chosen frames of a deformation, in its mesh file's frame."""
+    for t in frame_indices(len(d.frames), every):
+        yield t, d.mesh.normalization.invert(d.frames[t].numpy()), d.faces
+
+
+def walk_frames(space: Space, segments: list[WalkSegment], every: int = 1) -> Iterator[Frame]:
+    """The chosen frames of a walk, each in the file frame of the landmark mesh it shows."""
+    n = segments[-1].stop if segments else 0
+    keep = set(frame_indices(n, every))
+    for s in segments:
+        m = space.meshes[s.landmark]
+        for t in range(s.start, s.stop):
+            if t in keep:
+                yield t, m.normalization.invert(s.frames[t - s.start].numpy()), m.faces
+
+
+def frame_files(frames: Iterable[Frame], fmt: str) -> Iterator[tuple[str, bytes]]:
+    """(file name, encoded mesh) of every frame: ``frame_XXXX.FMT``."""
+    for t, v, f in frames:
+        name = f"frame_{t:04d}.{fmt}"
+        yield name, mesh_bytes(v, f, fmt, source=name)
+
+
+def write_frames(folder: str | Path, frames: Iterable[Frame], fmt: str) -> list[Path]:
+    """Write every frame as ``folder/frame_XXXX.FMT`` (atomically); returns the paths."""
+    folder = Path(folder)
+    written = []
+    for name, blob in frame_files(frames, fmt):
+        write_bytes(folder / name, blob)
+        written.append(folder / name)
+    return written
+
+
+# -- walk files -----------------------------------------------------------------------------------
+
+
+def walk_record(points: np.ndarray, steps: int, space: str | None = None, source: str | None = None) -> dict:
+    """The JSON content of a walk file (see ``read_walk``)."""
+    d = {"format": WALK_FORMAT, "space": space, "points": np.asarray(points, dtype=float).tolist(),
+         "steps": int(steps)}
+    if source is not None:
+        d["source"] = source
+    return d
+
+
+def write_walk(path: str | Path, points: np.ndarray, steps: int, space: str | None = None,
+               source: str | None = None) -> Path:
+    write_json(path, walk_record(points, steps, space, source))
+    return Path(path)
+
+
+def read_walk(path: str | Path) -> dict:
+    """A walk file: {"points": (P, 2) array, "steps": int or None, "source": landmark name or
+    None}. With a source it is a shape-to-shape deformation of that landmark's mesh towards the
+    last point; without, a free-form walk."""
+    d = read_json(path)
+    try:
+        pts = np.asarray(d["points"], dtype=np.float64)  # type: ignore[index]
+        steps = d.get("steps")  # type: ignore[union-attr]
+        steps = None if steps is None else int(steps)
+        source = d.get("source")  # type: ignore[union-attr]
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(path, f"not a walk file ({type(e).__name__}); expected {{\"points\": [[x, y], ...]}}") from None
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
+        raise InputError(path, "points must be at least two finite [x, y] pairs")
+    if steps is not None and steps < 1:
+        raise InputError(path, "steps must be at least 1")
+    return {"points": pts, "steps": steps, "source": None if source is None else str(source)}
+
+
+# -- exports of a space ---------------------------------------------------------------------------
+
+
+def space_camera(space: Space) -> Camera:
+    """The category's standard camera when the space's generator is a shipped default
+    (chair, table, airplane), else one framing all the landmark meshes."""
+    gid = Path(str(space.manifest["generator"]["id"])).stem
+    if gid in ("chair", "table", "airplane"):
+        return default_camera(gid)
+    return fit_camera(np.concatenate([m.vertices for m in space.meshes]))
+
+
+def _film_picks(n_frames: int, n_film: int) -> np.ndarray:
+    if n_film < 1:
+        raise InputError("--filmstrip", "must be at least 1")
+    return np.linspace(0, n_frames - 1, n_film).round().astype(int)
+
+
+def export_deformation(space: Space, source, target, out: str | Path, steps: int = 180, every: int = 10,
+                       fmt: str = "obj", n_film: int = 6) -> Export:
+    """The source landmark's mesh along the straight path to ``target`` (landmark, "x,y" or
+    (2,) point): frames, ``deformation.npz``, ``walk.json``, ``filmstrip.png``, ``map.png``."""
+    out = Path(out)
+    s = space.landmark(source)
+    b, k = space.resolve(target)
+    d = space.deform(s, b, steps)
+    ex = Export(steps=steps, landmarks=[space.names[s]])
+    ex.frames = write_frames(out / "frames", deformation_frames(d, every), fmt)
+    ex.files["npz"] = out / "deformation.npz"
+    write_npz(ex.files["npz"], frames=d.frames.numpy(), faces=d.faces, points=d.points,
+              clouds=d.clouds.numpy().astype(np.float32))
+    ex.files["walk"] = write_walk(out / "walk.json", d.points[[0, -1]], steps, str(space.path), source=space.names[s])
+    cam = space_camera(space)
+    pick = _film_picks(len(d.frames), n_film)
+    tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=cam, size=(240, 240)) for t in pick]
+    labels = [f"t={t / (len(d.frames) - 1):.2f}" for t in pick]
+    if k is not None:
+        tiles.append(render_mesh(space.meshes[k].vertices, space.meshes[k].faces, camera=cam, size=(240, 240)))
+        labels.append(space.names[k])
+    ex.files["filmstrip"] = out / "filmstrip.png"
+    save_png(ex.files["filmstrip"], filmstrip(tiles, labels))
+    ex.files["map"] = out / "map.png"
+    save_png(ex.files["map"], space_map(space, path=d.points))
+    return ex
+
+
+def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 180, every: int = 10,
+                fmt: str = "obj", n_film: int = 6) -> Export:
+    """A free-form walk through ``points`` (P, 2), frames showing the nearest landmark's mesh:
+    frames, ``walk.npz``, ``walk.json``, ``filmstrip.png``, ``map.png``."""
+    out = Path(out)
+    points = np.asarray(points, dtype=np.float64)
+    segs = space.walk(points, steps)
+    x = resample_path(points, steps)
+    ex = Export(steps=steps, landmarks=[space.names[s.landmark] for s in segs])
+    ex.frames = write_frames(out / "frames", walk_frames(space, segs, every), fmt)
+    arrays: dict[str, np.ndarray] = {"points": x, "waypoints": points,
+                                     "landmark": np.array([s.landmark for s in segs]),
+                                     "start": np.array([s.start for s in segs]), "stop": np.array([s.stop for s in segs])}
+    for i, s in enumerate(segs):
+        arrays[f"frames_{i}"] = s.frames.numpy()
+        arrays[f"faces_{i}"] = space.meshes[s.landmark].faces
+    ex.files["npz"] = out / "walk.npz"
+    write_npz(ex.files["npz"], **arrays)
+    ex.files["walk"] = write_walk(out / "walk.json", points, steps, str(space.path))
+    seg_of = {t: s for s in segs for t in range(s.start, s.stop)}
+    cam = space_camera(space)
+    tiles, labels = [], []
+    for t in _film_picks(steps + 1, n_film):
+        s = seg_of[int(t)]
+        tiles.append(render_mesh(s.frames[t - s.start].numpy(), space.meshes[s.landmark].faces, camera=cam,
+                                 size=(240, 240)))
+        labels.append(f"t={t / steps:.2f} {space.names[s.landmark]}")
+    ex.files["filmstrip"] = out / "filmstrip.png"
+    save_png(ex.files["filmstrip"], filmstrip(tiles, labels))
+    ex.files["map"] = out / "map.png"
+    save_png(ex.files["map"], space_map(space, path=x))
+    return ex
+
+
+__all__ = ["WALK_FORMAT", "Export", "Frame", "deformation_frames", "export_deformation", "export_walk",
+           "frame_files", "frame_indices", "read_walk", "space_camera", "walk_frames", "walk_record", "write_frames",
+           "write_walk"]

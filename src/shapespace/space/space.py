@@ -1,0 +1,247 @@
+"""The exploration space: a built ``.space`` loaded for queries, deformations and walks.
+
+Inference needs no generator: the cloud at a point x of the space is the barycentric
+interpolation of the cached node clouds of the FEM element containing x (supplement A.6), and
+the mesh shown is that of the nearest landmark (its Voronoi cell; with remapped edges the cell
+boundaries are the switch points).
+
+Shapes: n landmarks, V FEM nodes, N generator points, S latent shape, P query points,
+T+1 frames.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from shapespace.deform.flow import FlowConfig, advect
+from shapespace.deform.paths import Deformation, WalkSegment, walk_clouds
+from shapespace.errors import InputError
+from shapespace.generators.base import Generator
+from shapespace.meshes import Mesh
+from shapespace.space.build import STAGE_NAMES, build_space, stage_hashes, upgrade_manifest
+from shapespace.space.config import SpaceConfig
+from shapespace.space.fem import FEMesh
+from shapespace.space.phi import cloud_energy
+from shapespace.space.store import SpaceStore
+
+log = logging.getLogger(__name__)
+
+
+def resample_path(points: np.ndarray, steps: int) -> np.ndarray:
+    """A 2D polyline (P, 2) -> (steps+1, 2) points evenly spaced by arc length."""
+    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 1:
+        raise InputError("path", f"need 2D points (P, 2), got shape {p.shape}")
+    if steps < 1:
+        raise InputError("steps", "must be at least 1")
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return np.repeat(p[:1], steps + 1, axis=0)
+    u = np.linspace(0, s[-1], steps + 1)
+    return np.column_stack([np.interp(u, s, p[:, 0]), np.interp(u, s, p[:, 1])])
+
+
+def _parse_point(text: str) -> np.ndarray:
+    try:
+        x, y = (float(v) for v in text.strip().split(","))
+    except ValueError:
+        raise InputError(text, "expected a 2D point as x,y") from None
+    return np.array([x, y])
+
+
+@dataclass
+class Space:
+    """A built exploration space.
+
+    names (n,); meshes (n,) ``Mesh`` in the working frame; positions (n, 2); triangles (T, 3);
+    edges (E, 2); latents (n, *S); edge_nodes (E, K+1, *S) the (remapped) edge polylines;
+    fem; phi (V, *S) nodal latents; clouds (V, N, 3) G at the nodes; config (the settings it
+    was built with); manifest; store (its directory, the only code that knows its files).
+    """
+
+    names: list[str]
+    meshes: list[Mesh]
+    positions: np.ndarray
+    triangles: np.ndarray
+    edges: np.ndarray
+    latents: torch.Tensor
+    edge_nodes: torch.Tensor
+    fem: FEMesh
+    phi: torch.Tensor
+    clouds: torch.Tensor
+    config: SpaceConfig
+    manifest: dict
+    store: SpaceStore | None = None
+
+    # -- building and loading -------------------------------------------------------------------
+
+    @classmethod
+    def build(cls, meshes: list[Mesh], generator: Generator, out: str | Path, config: SpaceConfig | None = None,
+              generator_id: str | None = None, progress: bool = True, provenance: dict | None = None) -> Space:
+        """Build (or resume, or update) the space of ``meshes`` under ``generator`` in ``out``."""
+        build_space(meshes, generator, out, config, generator_id, progress, provenance)
+        return cls.load(out)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Space:
+        store = SpaceStore(path)
+        man = store.read_manifest()
+        if man["version"] < store.version:
+            man = upgrade_manifest(man)  # in memory; ``build`` writes the upgrade
+        missing = [s for s in STAGE_NAMES if s not in man.get("stages", {})]
+        if missing:
+            raise InputError(store.path, f"unfinished space ({', '.join(missing)} missing); "
+                                         "run build to finish it")
+        try:
+            want = stage_hashes(man)
+            config = SpaceConfig.from_dict(man["config"], str(store.manifest_path))
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise InputError(store.manifest_path, f"damaged manifest ({type(e).__name__}: {e})") from None
+        stale = [s for s in STAGE_NAMES if man["stages"][s].get("hash") != want[s]]
+        if stale:
+            raise InputError(store.path, f"stages out of date with the manifest's settings ({', '.join(stale)}); "
+                                         "rerun build to update")
+        emb, fem = store.arrays("embedding"), FEMesh.from_arrays(store.arrays("fem"))
+        return cls([m["name"] for m in man["landmarks"]], store.meshes(man["landmarks"]), emb["positions"],
+                   emb["triangles"], emb["edges"], torch.from_numpy(store.arrays("projection")["latents"]),
+                   torch.from_numpy(store.arrays("switch")["nodes"]), fem,
+                   torch.from_numpy(store.arrays("phi")["latents"]), torch.from_numpy(store.arrays("cache")["clouds"]),
+                   config, man, store)
+
+    @property
+    def path(self) -> Path | None:
+        return self.store.path if self.store is not None else None
+
+    @property
+    def flow(self) -> FlowConfig:
+        """The flow the space shows its deformations with (and computed its switch points with)."""
+        return self.config.flow
+
+    # -- stored results other than the ones loaded above ---------------------------------------
+
+    def geodesics(self) -> dict[str, np.ndarray]:
+        """The edges' geodesics before remapping: nodes (E, K+1, *S), energy and linear_energy (E,)."""
+        return self._stored("geodesics")
+
+    def switch_points(self) -> dict[str, np.ndarray]:
+        """t_star (E,) where each edge's shown mesh switches (0.5 without remapping), nodes."""
+        return self._stored("switch")
+
+    def energy_density(self) -> dict[str, np.ndarray]:
+        """Per-element Dirichlet energy density (n_elements,) of G(Phi) ("phi") and of the
+        barycentric-latent baseline ("baseline")."""
+        c = self._stored("cache")
+        return {"phi": c["density"], "baseline": c["baseline_density"]}
+
+    def baseline_latents(self) -> torch.Tensor:
+        """(V, *S) the barycentric-latent baseline at the FEM nodes."""
+        return torch.from_numpy(self._stored("phi")["baseline"])
+
+    def _stored(self, stage: str) -> dict[str, np.ndarray]:
+        if self.store is None:
+            raise InputError("space", "this space was not loaded from a directory")
+        return self.store.arrays(stage)
+
+    # -- queries --------------------------------------------------------------------------------
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.positions.min(axis=0), self.positions.max(axis=0)
+
+    def landmark(self, key: str | int) -> int:
+        """Index of a landmark given by name, file name or index."""
+        if isinstance(key, (int, np.integer)) or (isinstance(key, str) and key.isascii() and key.isdigit()):
+            i = int(key)
+            if 0 <= i < len(self.names):
+                return i
+        for i, (n, m) in enumerate(zip(self.names, self.meshes)):
+            if str(key) in (n, Path(m.source).name, m.source):
+                return i
+        raise InputError(str(key), f"no such landmark (have {', '.join(self.names)})")
+
+    def resolve(self, key) -> tuple[np.ndarray, int | None]:
+        """A target given as a landmark (name, file name, index) or a point ("x,y" or (2,)) ->
+        its 2D point (2,) inside the space, and the landmark index (None for a point)."""
+        if isinstance(key, str) and "," in key:
+            key = _parse_point(key)
+        if isinstance(key, (str, int, np.integer)):
+            k = self.landmark(key)
+            return self.positions[k].copy(), k
+        p = np.asarray(key, dtype=np.float64).reshape(-1)
+        if p.shape != (2,) or not np.isfinite(p).all():
+            raise InputError(str(key), "a point must be two finite coordinates x,y")
+        self.fem.locate(p[None])  # outside the space: InputError
+        return p, None
+
+    def point(self, key) -> np.ndarray:
+        """A 2D point (2,) from 'x,y', a (2,) array or a landmark name/index."""
+        return self.resolve(key)[0]
+
+    def clouds_at(self, x, clamp: bool = False) -> torch.Tensor:
+        """(P, 2) points -> (P, N, 3) generated clouds (barycentric in the FEM element)."""
+        return self.fem.interpolate(self.clouds, np.atleast_2d(x), clamp)
+
+    def latents_at(self, x, clamp: bool = False) -> torch.Tensor:
+        """(P, 2) points -> (P, *S) latents Phi(x)."""
+        return self.fem.interpolate(self.phi, np.atleast_2d(x), clamp)
+
+    def segment_clouds(self, a: np.ndarray, b: np.ndarray, step: float, max_steps: int | None = None) -> torch.Tensor:
+        """Clouds (L+1, N, 3) along the straight 2D segment a -> b (2,), in steps of at most
+        ``step`` (capped at ``max_steps``: longer steps then), clamped into the space. The one
+        lead-in of the package: walks, the explorer and exports bring a landmark's mesh to a
+        point along such a segment from the landmark."""
+        n = max(1, int(np.ceil(np.linalg.norm(np.asarray(b) - np.asarray(a)) / max(step, 1e-12))))
+        if max_steps is not None:
+            n = min(n, max(1, int(max_steps)))
+        return self.clouds_at(resample_path(np.stack([a, b]), n), clamp=True)
+
+    def nearest_landmark(self, x) -> np.ndarray:
+        """(P, 2) -> (P,) the landmark whose Voronoi cell contains each point."""
+        x = np.atleast_2d(x)
+        return ((x[:, None, :] - self.positions[None]) ** 2).sum(-1).argmin(axis=1)
+
+    def energy(self) -> float:
+        """The Dirichlet energy of G(Phi) over the space (from the cached node clouds)."""
+        return float((cloud_energy(self.fem, self.clouds.numpy()) * self.fem.area).sum())
+
+    # -- deformations ---------------------------------------------------------------------------
+
+    def deform(self, source: str | int, target, steps: int = 180, flow: FlowConfig | None = None) -> Deformation:
+        """Shape to shape: the source landmark's mesh along the straight 2D path to ``target``
+        (a landmark, "x,y" or a point (2,)), without switching meshes. Frames (steps+1, V, 3)."""
+        s = self.landmark(source)
+        b, _ = self.resolve(target)
+        x = resample_path(np.stack([self.positions[s], b]), steps)
+        clouds = self.clouds_at(x)
+        frames = advect(self.meshes[s].vertices, clouds, flow or self.flow)
+        return Deformation(frames.float(), self.meshes[s].faces, clouds, self.meshes[s], points=x)
+
+    def walk(self, points, steps: int = 180, flow: FlowConfig | None = None) -> list[WalkSegment]:
+        """A free-form walk along the 2D polyline ``points`` (P, 2), resampled to ``steps`` + 1
+        points by arc length; the mesh shown switches at Voronoi boundaries, each landmark's
+        mesh being brought to the walk by a lead-in from its landmark (``segment_clouds``)."""
+        x = resample_path(np.asarray(points, dtype=np.float64), steps)
+        clouds = self.clouds_at(x)  # InputError if any point is outside the space
+        step = max(np.linalg.norm(np.diff(x, axis=0), axis=1).mean(), 1e-6)
+
+        def lead(k: int, s: int) -> torch.Tensor:
+            return self.segment_clouds(self.positions[k], x[s], step)
+
+        return walk_clouds(self.meshes, clouds, self.nearest_landmark(x), lead, flow or self.flow)
+
+    def info(self) -> dict:
+        m = self.manifest
+        return {"path": str(self.path), "landmarks": len(self.names), "names": self.names,
+                "generator": m["generator"], "triangles": int(len(self.triangles)), "edges": int(len(self.edges)),
+                "fem_nodes": self.fem.n_nodes, "fem_elements": int(len(self.fem.elements)),
+                "bounds": [b.tolist() for b in self.bounds], "summary": m.get("summary", {}),
+                "stage_seconds": {k: v.get("seconds") for k, v in m["stages"].items()}}
+
+
+__all__ = ["Space", "resample_path"]
