@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import struct
+import sys
 import threading
 import time
 import urllib.request
@@ -27,14 +28,17 @@ import numpy as np
 import torch
 import trimesh
 
-from shapespace.explorer.browser import launch, map_to_page
 from shapespace.explorer.server import make_server
-from shapespace.space.fem import FEMConfig
 from shapespace.generators import load_generator
-from shapespace.meshes import from_arrays
 from shapespace.landmarks.projection import quick_config
+from shapespace.meshes import from_arrays
 from shapespace.shapes import generate_family
 from shapespace.space import Space, SpaceConfig
+from shapespace.space.fem import FEMConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from browser import launch, map_to_page, metrics, wait_ready  # noqa: E402  (the tests' page driver)
+
 
 def big_chairs(n: int):
     out = []
@@ -80,7 +84,7 @@ def main() -> None:
         b = launch(p)
         pg = b.new_page(viewport={"width": 1240, "height": 760})
         pg.goto(base + "/")
-        pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=60000)
+        wait_ready(pg, timeout=60000)
         def screen(q):
             return map_to_page(pg, q)
 
@@ -94,21 +98,23 @@ def main() -> None:
         t0 = time.perf_counter()
         for q in pts:
             pg.mouse.move(*screen(q))
-            pg.wait_for_function("!explorer.inflight", timeout=30000)  # a user-paced drag
+            pg.wait_for_function("!shapespace.state().inflight", timeout=30000)  # a user-paced drag
         pg.mouse.up()
         drag_s = time.perf_counter() - t0
-        lat = np.array(pg.evaluate("explorer.latencies"))[1:]  # the first move warms up
-        srv_ms = np.array(pg.evaluate("explorer.serverMs"))[1:]
-        draw_ms = np.array(pg.evaluate("explorer.drawMs"))[1:]
+        m = metrics(pg)
+        lat = np.array(m["latencies"])[1:]  # the first move warms up
+        srv_ms = np.array(m["serverMs"])[1:]
+        draw_ms = np.array(m["drawMs"])[1:]
         res["drag"] = {"moves": int(len(lat)), "median_ms": float(np.median(lat)), "p90_ms": float(np.percentile(lat, 90)),
                        "max_ms": float(lat.max()), "seconds": drag_s,
                        "server_median_ms": float(np.median(srv_ms)), "draw_median_ms": float(np.median(draw_ms))}
         # playback of a precomputed shape-to-shape deformation
         pg.mouse.click(*screen(pos[1]))
-        pg.wait_for_function("explorer.source === 1 && !explorer.inflight", timeout=30000)
+        pg.wait_for_function("shapespace.state().source === 1 && shapespace.metrics.shownLandmark === 1",
+                             timeout=30000)
         pg.mouse.click(*screen(pos[2]))
-        pg.wait_for_function("explorer.playFps !== null", timeout=120000)
-        res["playback_fps"] = float(pg.evaluate("explorer.playFps"))
+        pg.wait_for_function("shapespace.metrics.playFps !== null", timeout=120000)
+        res["playback_fps"] = float(metrics(pg, "playFps"))
         if a.screenshot:
             pg.screenshot(path=str(a.screenshot))
         b.close()

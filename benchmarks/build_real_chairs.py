@@ -26,15 +26,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shapespace.space.fem import harmonic_extension
+from shapespace.evaluation import energy_maps
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.meshes import load_meshes
-from shapespace.space.phi import PhiConfig, boundary_values, cloud_energy, fit_phi
-from shapespace.evaluation import energy_maps
 from shapespace.render import save_png, space_map
 from shapespace.space import Space, SpaceConfig
-from shapespace.store.files import load_npz
+from shapespace.space.fem import harmonic_extension
+from shapespace.space.phi import PhiConfig, boundary_values, cloud_energy, fit_phi
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
 
@@ -90,7 +89,7 @@ def main() -> None:
     r = fit_phi(G, fem, pos, tri, space.latents, space.edge_nodes,
                 PhiConfig(method="mlp", mlp_iterations=args.mlp_iterations, mlp_init="harmonic"), progress=False)
     rows.append(("mlp, harmonic warm start", r.seconds, energy_of(G, space, r.latents)))
-    geo = torch.from_numpy(load_npz(space.path / "geodesics.npz")["nodes"])
+    geo = torch.from_numpy(space.geodesics()["nodes"])
     r = fit_phi(G, fem, pos, tri, space.latents, geo, PhiConfig(), progress=False)
     e_nr = energy_of(G, space, r.latents)
     rows.append(("nodal, edges not remapped", r.seconds, e_nr))

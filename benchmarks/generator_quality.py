@@ -29,8 +29,8 @@ import torch
 
 from shapespace.generators import load_generator
 from shapespace.generators.quality import gan_metrics, label_points, part_consistency
-from shapespace.landmarks.geodesics import GeodesicConfig, optimize_geodesics
 from shapespace.geometry import sample_surface
+from shapespace.landmarks.geodesics import GeodesicConfig, optimize_geodesics
 from shapespace.landmarks.projection import project, quick_config
 from shapespace.render import default_camera, image_grid, render_points, save_png, template_colors
 from shapespace.shapes import generate

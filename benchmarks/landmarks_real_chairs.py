@@ -2,11 +2,13 @@
 
 Prints the time of each step (projection, distances, embedding, geodesics), every chair's
 Chamfer fit, the embedding's triangle quality and the geodesic / straight-line energy ratios.
-The stage directory is resumable: a killed run continues where it stopped (delete --out to
+The output is a partial .space (``build_space(..., until="geodesics")``), resumable: a killed run continues where it stopped (delete --out to
 time it from scratch). Pictures (--images): every chair beside its projected point cloud, and
 the 2D embedding with its Delaunay triangulation and Voronoi cells.
 
-    python benchmarks/landmarks_real_chairs.py [--out runs/landmarks_chairs] [--images docs/images]
+    python benchmarks/landmarks_real_chairs.py [--out runs/landmarks_chairs.space] [--images docs/images]
+
+A later ``shapespace build`` of the same chairs into the same directory finishes the space.
 """
 
 from __future__ import annotations
@@ -17,19 +19,20 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from PIL import Image, ImageDraw
+from scipy.spatial import cKDTree
 
 from shapespace.generators import load_generator
-from shapespace.landmarks import LandmarkConfig, build_landmarks
 from shapespace.meshes import load_meshes
+from shapespace.render import default_camera, image_grid, render_mesh, render_points, save_png, template_colors
+from shapespace.space import SpaceConfig, SpaceStore, build_space
+from shapespace.store.atomic import write_json
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
 
 
 def draw_embedding(positions: np.ndarray, triangles: np.ndarray, names: list[str], size: int = 720) -> np.ndarray:
     """An RGB picture of the 2D embedding: Voronoi cells (clipped), Delaunay edges, landmarks."""
-    from PIL import Image, ImageDraw
-    from scipy.spatial import cKDTree
-
     lo, hi = positions.min(0), positions.max(0)
     pad = 0.08 * (hi - lo).max()
     lo, hi = lo - pad, hi + pad
@@ -56,53 +59,51 @@ def draw_embedding(positions: np.ndarray, triangles: np.ndarray, names: list[str
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", type=Path, default=Path("runs/landmarks_chairs"))
+    ap.add_argument("--out", type=Path, default=Path("runs/landmarks_chairs.space"))
     ap.add_argument("--images", type=Path)
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
     meshes = load_meshes(REAL_CHAIRS, forward="+x")
     G = load_generator("chair")
     t0 = time.time()
-    graph = build_landmarks(meshes, G, a.out, LandmarkConfig(), generator_id="chair")
+    man = build_space(meshes, G, a.out, SpaceConfig(), generator_id="chair", until="geodesics")
     wall = time.time() - t0
-    man = graph.manifest
-    steps = {k: round(v["seconds"], 1) for k, v in man["steps"].items()}
+    store = SpaceStore(a.out)
+    fit, latents = store.arrays("projection")["fit"], torch.from_numpy(store.arrays("projection")["latents"])
+    emb, geo = store.arrays("embedding"), store.arrays("geodesics")
+    steps = {k: round(v["seconds"], 1) for k, v in man["stages"].items() if k != "meshes"}
     print(f"# landmark stage: {len(meshes)} real chairs, shipped chair generator, "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"step seconds (as first computed): {steps}; total {sum(steps.values()):.0f} s "
           f"(this run: {wall:.0f} s, resumed steps are not recomputed)")
-    print(f"projection: {steps['projection'] / len(meshes):.1f} s per mesh; fit mean {graph.fit.mean():.4f}, "
-          f"max {graph.fit.max():.4f} of the bbox diagonal")
-    for name, f in zip(graph.names, graph.fit):
+    print(f"projection: {steps['projection'] / len(meshes):.1f} s per mesh; fit mean {fit.mean():.4f}, "
+          f"max {fit.max():.4f} of the bbox diagonal")
+    for name, f in zip([m.name for m in meshes], fit):
         print(f"  {name:28s} fit {f:.4f}")
-    q = man["embedding_quality"]
+    q = man["summary"]["embedding"]
     print(f"embedding: {q['triangles']} triangles, min angle {q['min_angle_deg']:.1f} deg "
           f"(before regularisation {q['before_regularization']['min_angle_deg']:.1f}), mean min angle "
           f"{q['mean_min_angle_deg']:.1f} (before {q['before_regularization']['mean_min_angle_deg']:.1f}), "
           f"area cv {q['area_cv']:.2f} (before {q['before_regularization']['area_cv']:.2f}), "
           f"kNN kept {q['knn_preserved']:.2f}, snapped to hull {len(q['snapped_to_hull'])}")
-    r = graph.ratio
-    print(f"geodesics: {len(graph.edges)} edges, energy ratio geodesic/linear mean {r.mean():.3f}, "
+    r = geo["energy"] / np.maximum(geo["linear_energy"], 1e-30)
+    print(f"geodesics: {len(geo['edges'])} edges, energy ratio geodesic/linear mean {r.mean():.3f}, "
           f"min {r.min():.3f}, max {r.max():.3f}")
     if a.images:
-        from shapespace.render import default_camera, image_grid, render_mesh, render_points, save_png, template_colors
-
         cam = default_camera("chair")
         cols = template_colors(G.template.numpy())
         with torch.no_grad():
-            pts = G(graph.latents).numpy()
+            pts = G(latents).numpy()
         tiles, labels = [], []
-        for m, p, f in zip(meshes, pts, graph.fit):
+        for m, p, f in zip(meshes, pts, fit):
             tiles += [render_mesh(m.vertices, m.faces, camera=cam, size=(200, 200)),
                       render_points(p, cols, camera=cam, size=(200, 200))]
             labels += [m.name[:22], f"fit {f:.4f}"]
         save_png(a.images / "landmarks_chairs_projections.png", image_grid(tiles, ncols=8, labels=labels))
         save_png(a.images / "landmarks_chairs_embedding.png",
-                 draw_embedding(graph.embedding.positions, graph.embedding.triangles, [m.name.replace("Chair", "") for m in meshes]))
+                 draw_embedding(emb["positions"], emb["triangles"], [m.name.replace("Chair", "") for m in meshes]))
     if a.json:
-        from shapespace.store.atomic import write_json
-
-        write_json(a.json, {"steps_seconds": steps, "fit": graph.fit.tolist(), "embedding_quality": q,
+        write_json(a.json, {"steps_seconds": steps, "fit": fit.tolist(), "embedding_quality": q,
                             "geodesic_ratio": r.tolist()})
 
 

@@ -52,11 +52,11 @@ def main() -> None:
     torch.set_num_threads(2)
     from shapespace.generators import load_generator
     from shapespace.landmarks.geodesics import optimize_geodesics
-    from shapespace.meshes import from_arrays
-    from shapespace.space.phi import fit_phi
     from shapespace.landmarks.projection import project
+    from shapespace.meshes import from_arrays
     from shapespace.shapes import generate_family
     from shapespace.space import Space, SpaceConfig
+    from shapespace.space.phi import fit_phi
 
     rows: list[tuple[str, str, str]] = []
     logs: dict[str, str] = {}

@@ -1,10 +1,11 @@
 """Switch points for every edge of the 22-real-chair landmark graph.
 
-Needs the stage directory of benchmarks/landmarks_real_chairs.py (default runs/landmarks_chairs).
+Needs the partial .space of benchmarks/landmarks_real_chairs.py (default runs/landmarks_chairs.space);
+the flow is the space's (its config's ``flow``).
 Prints the time, the distribution of t* and how much the switch at t* saves against t = 0.5;
 writes the results (t_star, d_star, d_half, remapped polylines) to STAGE/switch_points.npz.
 
-    python benchmarks/switch_points_real_chairs.py [--stage runs/landmarks_chairs]
+    python benchmarks/switch_points_real_chairs.py [--stage runs/landmarks_chairs.space]
 """
 
 from __future__ import annotations
@@ -16,26 +17,29 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shapespace.store.atomic import write_npz
-from shapespace.generators import load_generator
-from shapespace.landmarks import load_landmarks
-from shapespace.meshes import load_meshes
 from shapespace.deform.switching import SwitchConfig, switch_points
+from shapespace.generators import load_generator
+from shapespace.meshes import load_meshes
+from shapespace.space import SpaceConfig, SpaceStore
+from shapespace.store.atomic import write_npz
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--stage", type=Path, default=Path("runs/landmarks_chairs"))
+    ap.add_argument("--stage", type=Path, default=Path("runs/landmarks_chairs.space"))
     a = ap.parse_args()
-    st = load_landmarks(a.stage)
+    store = SpaceStore(a.stage)
+    man = store.read_manifest()
+    st = store.arrays("geodesics")
     meshes = load_meshes(REAL_CHAIRS, forward="+x")
-    assert [m.name for m in meshes] == [m["name"] for m in st["manifest"]["meshes"]]
+    assert [m.name for m in meshes] == [m["name"] for m in man["landmarks"]]
+    flow = SpaceConfig.from_dict(man["config"]).flow
     G = load_generator("chair")
     cfg = SwitchConfig()
     t0 = time.time()
-    res = switch_points(meshes, st["edges"], torch.from_numpy(st["nodes"]), G, cfg)
+    res = switch_points(meshes, st["edges"], torch.from_numpy(st["nodes"]), G, cfg, flow)
     dt = time.time() - t0
     write_npz(a.stage / "switch_points.npz", edges=st["edges"], **res)
     t, ds, dh = res["t_star"], res["d_star"], res["d_half"]

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 
-from shapespace.explorer.browser import launch, map_to_page
 from shapespace.explorer.server import make_server
 from shapespace.space import Space
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from browser import launch, map_to_page, wait_ready  # noqa: E402  (the tests' page driver)
 
 
 def main(space_path: str, out: str) -> None:
@@ -26,7 +29,7 @@ def main(space_path: str, out: str) -> None:
         b = launch(p)
         pg = b.new_page(viewport={"width": 1200, "height": 740})
         pg.goto(f"http://127.0.0.1:{srv.server_address[1]}/")
-        pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=60000)
+        wait_ready(pg, timeout=60000)
         def screen(q):
             return map_to_page(pg, q)
 
@@ -38,7 +41,7 @@ def main(space_path: str, out: str) -> None:
         pg.mouse.down()
         for q in pts:
             pg.mouse.move(*screen(q))
-            pg.wait_for_function("!explorer.inflight", timeout=30000)
+            pg.wait_for_function("!shapespace.state().inflight", timeout=30000)
         pg.mouse.up()
         pg.wait_for_timeout(300)
         pg.screenshot(path=out)

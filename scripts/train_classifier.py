@@ -1,6 +1,6 @@
 """Train the PointNet classifier the evaluation uses for Frechet distances, and ship it.
 
-    python scripts/train_classifier.py [--out src/shapespace/weights/pointnet_classifier.pt]
+    python scripts/train_classifier.py [--out src/shapespace/evaluation/weights/pointnet_classifier.pt]
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import time
 
 import torch
 
-from shapespace.classifier import WEIGHTS, ClassifierTrainConfig, save_classifier, train_classifier
+from shapespace.evaluation.classifier import WEIGHTS, ClassifierTrainConfig, save_classifier, train_classifier
 
 
 def main() -> None:

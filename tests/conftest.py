@@ -1,11 +1,11 @@
 """Shared test settings."""
 
-from shapespace.space.fem import FEMConfig
+from shapespace.deform.switching import SwitchConfig
 from shapespace.landmarks.geodesics import GeodesicConfig
-from shapespace.space.phi import PhiConfig
 from shapespace.landmarks.projection import quick_config
 from shapespace.space import SpaceConfig
-from shapespace.deform.switching import SwitchConfig
+from shapespace.space.fem import FEMConfig
+from shapespace.space.phi import PhiConfig
 
 
 def tiny_space_config() -> SpaceConfig:

@@ -47,3 +47,102 @@ def test_train_generator_refuses_to_clobber_a_training_state(tmp_path):
     r = run("train-generator", "chair", "--out", str(out), "--steps", "1")
     assert r.returncode == 2
     assert "pass --resume" in r.stderr and "Traceback" not in r.stderr
+
+
+# -- presets and options: every option changes its own field and keeps the preset's others ------
+
+from dataclasses import asdict  # noqa: E402
+
+import pytest  # noqa: E402
+
+from shapespace.cli import build_parser, main  # noqa: E402
+from shapespace.cli.commands import eval_config  # noqa: E402
+from shapespace.cli.options import space_config  # noqa: E402
+from shapespace.errors import InputError  # noqa: E402
+from shapespace.evaluation import EvalConfig  # noqa: E402
+from shapespace.space import SpaceConfig  # noqa: E402
+
+
+def _build_args(*opts):
+    return build_parser().parse_args(["build", "m/", "--out", "x.space", *opts])
+
+
+@pytest.mark.parametrize("preset,flag", [(SpaceConfig.quick, "--quick"), (SpaceConfig.paper, "--paper"),
+                                         (SpaceConfig, None)])
+def test_every_build_option_keeps_the_rest_of_the_preset(preset, flag):
+    base = preset()
+    pre = [flag] if flag else []
+    assert space_config(_build_args(*pre)) == base
+    cases = {
+        ("--restarts", "2"): lambda c: c.with_options(projection={"restarts": 2}),
+        ("--iterations", "60"): lambda c: c.with_options(projection={
+            "iterations": 60, "double_every": max(1, round(60 * c.projection.double_every / c.projection.iterations))}),
+        ("--elements", "500"): lambda c: c.with_options(fem={"elements": 500}),
+        ("--phi", "mlp"): lambda c: c.with_options(phi={"method": "mlp"}),
+        ("--no-remap",): lambda c: c.with_options(remap=False),
+        ("--smoothing", "30"): lambda c: c.with_options(flow={"smoothing": 30.0}),
+    }
+    for opt, want in cases.items():
+        got = space_config(_build_args(*pre, *opt))
+        assert asdict(got) == asdict(want(base)), opt
+    # all of them at once
+    all_opts = [a for opt in cases for a in opt]
+    want = base
+    for f in cases.values():
+        want = f(want)
+    assert asdict(space_config(_build_args(*pre, *all_opts))) == asdict(want)
+
+
+def test_quick_with_restarts_keeps_the_quick_schedule_in_the_manifest(tmp_path):
+    from shapespace.shapes import export_family
+
+    export_family("chair", 4, 3, tmp_path / "m")
+    out = tmp_path / "q.space"
+    assert main(["build", str(tmp_path / "m"), "--quick", "--restarts", "2", "--until", "meshes", "--out", str(out)]) == 0
+    p = json.loads((out / "manifest.json").read_text())["config"]["projection"]
+    q = SpaceConfig.quick().projection
+    assert (p["iterations"], p["double_every"], p["restarts"]) == (q.iterations, q.double_every, 2)
+    assert p["max_points"] == q.max_points
+
+
+def test_config_file_with_options_and_conflicts(tmp_path):
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps(SpaceConfig.quick().to_dict()))
+    got = space_config(_build_args("--config", str(cfg), "--elements", "321"))
+    assert got == SpaceConfig.quick().with_options(fem={"elements": 321})
+    with pytest.raises(InputError, match="not both"):
+        space_config(_build_args("--config", str(cfg), "--quick"))
+    cfg.write_text(json.dumps({"fem": {"elements": "many"}}))
+    with pytest.raises(InputError, match="fem.elements must be an integer"):
+        space_config(_build_args("--config", str(cfg)))
+
+
+def test_eval_options_keep_the_preset():
+    quick = eval_config(build_parser().parse_args(["eval", "s.space", "--out", "r", "--quick", "--seed", "3"]))
+    assert (quick.paths, quick.pairs, quick.switch_edges, quick.walks, quick.seed) == (8, 4, 4, 2, 3)
+    assert quick.path_nodes == EvalConfig().path_nodes and quick.geodesic == EvalConfig().geodesic
+    plain = eval_config(build_parser().parse_args(["eval", "s.space", "--out", "r", "--seed", "3"]))
+    assert asdict(plain) == asdict(EvalConfig(seed=3))
+
+
+def test_help_strings_read_the_defaults():
+    from shapespace.space.fem import FEMConfig
+
+    sub = build_parser()._subparsers._group_actions[0].choices["build"]
+    helps = {a.dest: a.help for a in sub._actions}
+    assert f"default {FEMConfig().elements}" in helps["elements"]
+    assert f"default {SpaceConfig().flow.smoothing:g}" in helps["smoothing"]
+
+
+def test_bad_numbers_and_devices_are_one_line(tmp_path):
+    for args in (["deform", "a.obj", "b.obj", "--out", str(tmp_path), "--filmstrip", "-2"],
+                 ["deform", "a.obj", "b.obj", "--out", str(tmp_path), "--steps", "²"],
+                 ["build", "m/", "--out", str(tmp_path / "x"), "--smoothing", "nan"]):
+        r = run(*args)
+        assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr, args
+    r = run("shapes", "chair", "-n", "0", "--out", str(tmp_path))
+    assert r.returncode == 2 and "expected a whole number" in r.stderr
+    from shapespace.cli.options import device
+
+    with pytest.raises(InputError, match="unknown device 'tpu'"):
+        device("tpu")

@@ -1,11 +1,13 @@
 import json
 
 from conftest import tiny_space_config
+from shapespace.cli.text import demo_lines
 from shapespace.demo import run_demo
 
 
 def test_demo_builds_a_space_and_exports_a_deformation_and_a_walk(tmp_path):
-    lines = run_demo(tmp_path, n=5, progress=False, config=tiny_space_config())
+    result = run_demo(tmp_path, n=5, progress=False, config=tiny_space_config())
+    lines = demo_lines(result)  # what `shapespace demo` prints
     chair = tmp_path / "chair"
     for f in ("shapes.png", "generator_samples.png", "space_map.png", "deformation/filmstrip.png",
               "deformation/map.png", "walk/filmstrip.png", "walk/map.png", "walk/walk.json"):

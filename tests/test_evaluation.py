@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from conftest import tiny_space_config
-from shapespace.classifier import features, frechet_distance, load_classifier
 from shapespace.cli import main
 from shapespace.evaluation import EvalConfig, evaluate, mesh_cloud
+from shapespace.evaluation.classifier import features, frechet_distance, load_classifier
 from shapespace.generators import load_generator
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.meshes import from_arrays

@@ -1,5 +1,6 @@
 """The explorer: its API (validation, sessions, concurrency) and the page in a real browser."""
 
+import io
 import json
 import os
 import struct
@@ -7,20 +8,22 @@ import threading
 import time
 import urllib.error
 import urllib.request
+import zipfile
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from PIL import Image
 
+from browser import CHROMIUM, launch, map_to_page, metrics, state, wait_ready
 from conftest import tiny_space_config
-from shapespace.explorer.browser import CHROMIUM, launch, map_to_page
-from shapespace.explorer.server import make_server
+from shapespace.explorer.server import content_disposition, hex_colors, make_server
 from shapespace.explorer.session import Session
 from shapespace.generators import load_generator
 from shapespace.meshes import from_arrays
+from shapespace.render import landmark_palette
 from shapespace.shapes import generate_family
 from shapespace.space import Space
-
 
 
 @pytest.fixture(scope="module")
@@ -40,14 +43,16 @@ def server(space):
     srv.server_close()
 
 
-def call(base, path, body=None, raw=None):
+def call(base, path, body=None, raw=None, headers=False):
+    """(status, body), or (status, body, response headers) with ``headers``."""
     data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
     req = urllib.request.Request(base + path, data=data, headers={"Content-Type": "application/json"})
     try:
         with urllib.request.urlopen(req, timeout=30) as r:
-            return r.status, r.read()
+            out = r.status, r.read(), r.headers
     except urllib.error.HTTPError as e:
-        return e.code, e.read()
+        out = e.code, e.read(), e.headers
+    return out if headers else out[:2]
 
 
 def payload(blob):
@@ -99,19 +104,51 @@ def test_api_validates_everything(server, space):
     status, body = call(base, "/")
     assert status == 200 and b"shapespace explorer" in body
     assert call(base, "/vendor/three.module.js")[0] == 200
+    # the page's own ES modules, served as JavaScript (a browser refuses a module otherwise)
+    for path in ("/main.js", "/api.js", "/map.js", "/view3d.js", "/metrics.js"):
+        status, _, h = call(base, path, headers=True)
+        assert status == 200 and h["Content-Type"].startswith("text/javascript"), path
+    assert b'type="module" src="/main.js"' in call(base, "/")[1]
     desc = json.loads(call(base, "/api/space")[1])
     assert desc["names"] == space.names and len(desc["fem"]["elements"]) == len(space.fem.elements)
+    # one palette with the report's maps; the heat map is the stored energy density
+    assert desc["colors"] == hex_colors(landmark_palette(len(space.names)))
+    assert all(len(c) == 7 and c[0] == "#" for c in desc["colors"])
+    np.testing.assert_allclose(desc["heat"]["phi"], np.log(np.maximum(space.energy_density()["phi"], 1e-30)),
+                               atol=1e-3)
     # deformation frames and exports
     meta = json.loads(call(base, "/api/deform", {"session": sid, "source": 0, "target": 1})[1])
     _, f0 = payload(call(base, f"/api/frame?session={sid}&i=0")[1])
     _, fl = payload(call(base, f"/api/frame?session={sid}&i={meta['frames'] - 1}")[1])
     np.testing.assert_allclose(f0, space.meshes[0].vertices, atol=1e-5)
     assert np.abs(fl - f0).max() > 1e-3
-    status, obj = call(base, f"/api/export/mesh?session={sid}&format=obj")
+    status, obj, h = call(base, f"/api/export/mesh?session={sid}&format=obj", headers=True)
     assert status == 200 and obj.count(b"\nf ") + obj.startswith(b"f ") == space.meshes[0].n_faces
+    assert h["Content-Disposition"].startswith("attachment; filename=")
+    status, glb = call(base, f"/api/export/mesh?session={sid}&format=glb")
+    assert status == 200 and glb[:4] == b"glTF"
+    assert call(base, f"/api/export/mesh?session={sid}&format=stl")[0] == 400
     status, z = call(base, "/api/export/walk", {"points": [space.positions[0].tolist(), space.positions[1].tolist()],
                                                  "steps": 6})
     assert status == 200 and z[:2] == b"PK"
+    with zipfile.ZipFile(io.BytesIO(z)) as zf:
+        names = zf.namelist()
+        walk = json.loads(zf.read("walk.json"))
+        last = zf.read("frame_0006.obj")
+    assert [n for n in names if n.endswith(".obj")] == [f"frame_{t:04d}.obj" for t in range(7)]
+    assert walk["format"] == "shapespace-walk" and walk["steps"] == 6
+    np.testing.assert_allclose(walk["points"], space.positions[:2])
+    assert last.count(b"\nf ") + last.startswith(b"f ") == space.meshes[1].n_faces  # the walk ends in cell 1
+
+
+def test_download_names_are_safe_headers():
+    """A landmark's name goes into Content-Disposition as plain ASCII plus RFC 5987 UTF-8."""
+    h = content_disposition('chaise "longue"\r\nX-Evil: 1 ü.obj')
+    assert "\r" not in h and "\n" not in h and h.isascii()
+    plain = h.split('filename="', 1)[1].split('"', 1)[0]
+    assert plain == "chaise__longue___X-Evil__1__.obj"
+    assert h.endswith("filename*=UTF-8''chaise%20%22longue%22%0D%0AX-Evil%3A%201%20%C3%BC.obj")
+    assert content_disposition("walk.zip") == "attachment; filename=\"walk.zip\"; filename*=UTF-8''walk.zip"
 
 
 def test_load_many_clients(server, space):
@@ -157,8 +194,7 @@ def page(server, tmp_path):
         errors = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
         pg.goto(server[0] + "/")
-        pg.wait_for_function("window.explorer && window.explorer.version > 0 && window.explorer.mapDraws > 0",
-                             timeout=30000)
+        wait_ready(pg)
         yield pg
         assert not errors, errors
         b.close()
@@ -176,17 +212,32 @@ def test_page_draws_and_shape_to_shape(page, space, tmp_path):
                          " for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 0 && (d[i] < 250 || d[i + 1] < 250)) n++;"
                          " return n; })()")
     assert pixels > 0.2 * 560 * 560
+    # ... in the landmark colors of /api/space (the report's palette)
+    rgb = [[int(c[i:i + 2], 16) for i in (1, 3, 5)] for c in hex_colors(landmark_palette(len(space.names)))]
+    in_palette = pg.evaluate("(rgb) => { const c = document.getElementById('map').getContext('2d');"
+                             " const d = c.getImageData(0, 0, 560, 560).data, want = new Set(rgb.map(String)); let n = 0;"
+                             " for (let i = 0; i < d.length; i += 4) if (want.has([d[i], d[i + 1], d[i + 2]].join(','))) n++;"
+                             " return n; }", rgb)
+    assert in_palette > 0.2 * 560 * 560
     assert pg.locator("#label").inner_text() == space.names[0]
-    before = pg.evaluate("explorer.vertexSum")
+    # the measurements are their own object, apart from the app state
+    assert "vertexSum" not in state(pg) and "source" not in metrics(pg)
+    before = metrics(pg, "vertexSum")
     # click landmark 1 (source, blue), then landmark 2 (target, red): the deformation plays
     pg.mouse.click(*_screen(pg, space.positions[1]))
-    pg.wait_for_function("explorer.source === 1 && explorer.shownLandmark === 1", timeout=20000)
-    at_source = pg.evaluate("explorer.vertexSum")
+    pg.wait_for_function("shapespace.state().source === 1 && shapespace.metrics.shownLandmark === 1", timeout=20000)
+    at_source = metrics(pg, "vertexSum")
     assert at_source != before
     pg.mouse.click(*_screen(pg, space.positions[2]))
-    pg.wait_for_function("explorer.frames.length > 0 && explorer.playFps !== null", timeout=60000)
-    assert pg.evaluate("explorer.vertexSum") != at_source  # the mesh moved
-    assert pg.evaluate("explorer.target") == pytest.approx(space.positions[2].tolist())
+    pg.wait_for_function("shapespace.state().frames > 0 && shapespace.metrics.playFps !== null", timeout=60000)
+    assert metrics(pg, "vertexSum") != at_source  # the mesh moved
+    assert state(pg, "target") == pytest.approx(space.positions[2].tolist())
+    # the generator's points overlay the 3D view (red)
+    pg.click("#cloud")
+    pg.wait_for_function("shapespace.metrics.cloudPoints > 0", timeout=20000)
+    assert metrics(pg, "cloudPoints") == space.clouds.shape[1]
+    view = np.asarray(Image.open(io.BytesIO(pg.locator("#view").screenshot())).convert("RGB")).astype(int)
+    assert ((view[..., 0] > 150) & (view[..., 1] < 120) & (view[..., 2] < 120)).sum() > 50
     pg.screenshot(path=str(tmp_path / "shape_to_shape.png"))
 
 
@@ -202,11 +253,11 @@ def test_drag_across_a_voronoi_boundary_switches_mesh(page, space, tmp_path):
         pg.mouse.move(*_screen(pg, a * (1 - t) + b * t))
         pg.wait_for_timeout(30)
     pg.mouse.up()
-    pg.wait_for_function(f"explorer.landmark === {far} && !explorer.inflight && explorer.shownLandmark === {far}",
-                         timeout=30000)
+    pg.wait_for_function(f"shapespace.state().landmark === {far} && !shapespace.state().inflight"
+                         f" && shapespace.metrics.shownLandmark === {far}", timeout=30000)
     assert pg.locator("#label").inner_text() == space.names[far]
-    assert len(pg.evaluate("explorer.trail")) > 2
-    assert len(pg.evaluate("explorer.latencies")) > 0
+    assert len(state(pg, "trail")) > 2
+    assert len(metrics(pg, "latencies")) > 0
     walk = json.loads(pg.locator("#walkJson").input_value())
     assert walk["format"] == "shapespace-walk" and len(walk["points"]) > 2
     pg.screenshot(path=str(tmp_path / "walk.png"))
@@ -220,11 +271,12 @@ def test_page_says_when_the_server_is_gone(space, tmp_path):
         b = launch(p)
         pg = b.new_page()
         pg.goto(f"http://127.0.0.1:{srv.server_address[1]}/")
-        pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=30000)
+        wait_ready(pg)
         srv.shutdown()
         srv.server_close()
         pg.wait_for_selector("#banner:not(.hidden)", timeout=10000)
         assert "not reachable" in pg.locator("#banner").inner_text()
+        assert any("not reachable" in e for e in metrics(pg, "errors"))
         b.close()
 
 
@@ -257,12 +309,12 @@ def test_two_tabs_walk_independently(server, space):
         tabs = [b.new_page(viewport={"width": 1240, "height": 760}) for _ in range(2)]
         for pg in tabs:
             pg.goto(server[0] + "/")
-            pg.wait_for_function("window.explorer && window.explorer.version > 0", timeout=30000)
+            wait_ready(pg)
         for k, pg in zip((1, 2), tabs):  # each tab picks its own source landmark
             pg.mouse.click(*map_to_page(pg, space.positions[k]))
         for k, pg in zip((1, 2), tabs):
-            pg.wait_for_function(f"explorer.shownLandmark === {k}", timeout=20000)
-        sessions = [pg.evaluate("explorer.session") for pg in tabs]
+            pg.wait_for_function(f"shapespace.metrics.shownLandmark === {k}", timeout=20000)
+        sessions = [state(pg, "session") for pg in tabs]
         assert sessions[0] != sessions[1]
-        assert [pg.evaluate("explorer.landmark") for pg in tabs] == [1, 2]
+        assert [state(pg, "landmark") for pg in tabs] == [1, 2]
         b.close()

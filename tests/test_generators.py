@@ -14,10 +14,10 @@ from shapespace.generators import (
     StyleSphereGenerator,
     check_generator,
     fibonacci_sphere,
-    load_template_xyz,
     import_spgan,
     load_checkpoint,
     load_generator,
+    load_template_xyz,
     save_generator,
 )
 from shapespace.generators.train import TrainConfig, Trainer
@@ -78,6 +78,10 @@ def test_user_module_with_the_contract_is_accepted():
         def __init__(self):
             super().__init__()
             self.lin = nn.Linear(4, 30)
+
+        @property
+        def device(self):
+            return self.lin.weight.device
 
         def forward(self, z):
             return self.lin(z).view(-1, 10, 3)

@@ -7,7 +7,13 @@ import math
 import torch
 from torch import nn
 
-from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics, path_energy, resample_polyline
+from shapespace.landmarks.geodesics import (
+    GeodesicConfig,
+    linear_path,
+    optimize_geodesics,
+    path_energy,
+    resample_polyline,
+)
 
 
 class LinearG(nn.Module):

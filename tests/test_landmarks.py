@@ -1,31 +1,66 @@
-"""The landmark stage: projection, embedding and geodesics, resumable after a kill."""
+"""The landmark graph: projection, embedding and geodesics, as the first stages of a build
+(``build_space(..., until="geodesics")``, ``shapespace landmarks``), resumable after a kill."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 import torch
 
-import shapespace.landmarks as landmarks
-from shapespace.landmarks.embedding import EmbeddingConfig, signed_areas
+import shapespace.space.build as build
+from conftest import tiny_space_config
+from shapespace.cli import main
 from shapespace.errors import InputError
 from shapespace.generators import load_generator
+from shapespace.landmarks.embedding import EmbeddingConfig, signed_areas
 from shapespace.landmarks.geodesics import GeodesicConfig
-from shapespace.landmarks import LandmarkConfig, build_landmarks, load_landmarks
-from shapespace.meshes import from_arrays
 from shapespace.landmarks.projection import ProjectionConfig
-from shapespace.shapes import generate
+from shapespace.meshes import from_arrays
+from shapespace.shapes import export_family, generate
+from shapespace.space import Space, SpaceConfig, SpaceStore, build_space
 
 
-def _quick() -> LandmarkConfig:
-    return LandmarkConfig(
+def _quick() -> SpaceConfig:
+    return tiny_space_config().with_options(
         projection=ProjectionConfig(iterations=40, start_points=1024, max_points=2048, double_every=20, restarts=2),
         embedding=EmbeddingConfig(k=3, stage1_iterations=150, stage2_iterations=60),
         geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=15, iterations=30),
         geodesic_chunk=4,
     )
+
+
+@dataclass
+class Graph:
+    """The landmark graph as stored in a partial .space."""
+
+    names: list
+    latents: torch.Tensor
+    fit: np.ndarray
+    distances: np.ndarray
+    positions: np.ndarray
+    triangles: np.ndarray
+    hull: np.ndarray
+    edges: np.ndarray
+    geodesic_nodes: torch.Tensor
+    energy: np.ndarray
+    linear_energy: np.ndarray
+
+
+def read_graph(out) -> Graph:
+    st = SpaceStore(out)
+    man = st.read_manifest()
+    p, e, g = st.arrays("projection"), st.arrays("embedding"), st.arrays("geodesics")
+    return Graph([m["name"] for m in man["landmarks"]], torch.from_numpy(p["latents"]), p["fit"],
+                 st.arrays("distances")["distances"], e["positions"], e["triangles"], e["hull"], g["edges"],
+                 torch.from_numpy(g["nodes"]), g["energy"], g["linear_energy"])
+
+
+def landmarks(meshes, G, out, cfg):
+    build_space(meshes, G, out, cfg, generator_id="chair", progress=False, until="geodesics")
+    return read_graph(out)
 
 
 @pytest.fixture(scope="module")
@@ -42,18 +77,18 @@ def G():
 
 @pytest.fixture(scope="module")
 def built(meshes, G, tmp_path_factory):
-    out = tmp_path_factory.mktemp("lm")
-    return out, build_landmarks(meshes, G, out, _quick(), generator_id="chair", progress=False)
+    out = tmp_path_factory.mktemp("lm") / "lm.space"
+    return out, landmarks(meshes, G, out, _quick())
 
 
 def test_stage_builds_a_sound_graph(built, meshes):
     out, graph = built
     assert graph.latents.shape == (6, 128)
     assert (graph.fit < 0.03).all()  # unseen chairs of the training family fit closely
-    x, tri = graph.embedding.positions, graph.embedding.triangles
+    x, tri = graph.positions, graph.triangles
     assert x.shape == (6, 2) and (signed_areas(x, tri) > 0).all()
     # a triangulation of n points with h on the hull has 3n - 3 - h edges
-    assert len(graph.edges) == 3 * 6 - 3 - len(graph.embedding.hull)
+    assert len(graph.edges) == 3 * 6 - 3 - len(graph.hull)
     assert (graph.energy <= graph.linear_energy + 1e-9).all()
     assert graph.geodesic_nodes.shape[:2] == (len(graph.edges), 8)
     # geodesic endpoints are the landmarks' latents
@@ -64,17 +99,17 @@ def test_stage_builds_a_sound_graph(built, meshes):
     np.testing.assert_allclose(d, d.T)
     assert (np.diag(d) == 0).all() and (d[~np.eye(6, dtype=bool)] > 0).all()
     man = json.loads((out / "manifest.json").read_text())
-    assert set(man["steps"]) == {"projection", "distances", "embedding", "geodesics"}
-    assert set(man["fit"]) == {m.name for m in meshes}
-    loaded = load_landmarks(out)
-    np.testing.assert_array_equal(loaded["positions"], x)
+    assert set(man["stages"]) == {"meshes", "projection", "distances", "embedding", "geodesics"}
+    assert set(man["summary"]["projection"]["fit"]) == {m.name for m in meshes}
+    with pytest.raises(InputError, match="unfinished space"):  # a partial space is not explorable yet
+        Space.load(out)
 
 
 def test_killed_run_resumes_to_the_same_result(meshes, G, built, tmp_path, monkeypatch):
     cfg = _quick()
     ref = built[1]
 
-    real = landmarks.optimize_geodesics
+    real = build.optimize_geodesics
     calls = {"n": 0}
 
     def dies_on_second_chunk(*a, **k):
@@ -83,28 +118,56 @@ def test_killed_run_resumes_to_the_same_result(meshes, G, built, tmp_path, monke
             raise KeyboardInterrupt  # as a kill would, mid-stage
         return real(*a, **k)
 
-    monkeypatch.setattr(landmarks, "optimize_geodesics", dies_on_second_chunk)
+    monkeypatch.setattr(build, "optimize_geodesics", dies_on_second_chunk)
     with pytest.raises(KeyboardInterrupt):
-        build_landmarks(meshes, G, tmp_path / "run", cfg, generator_id="chair", progress=False)
-    assert (tmp_path / "run" / "geodesics.partial.npz").exists()
+        landmarks(meshes, G, tmp_path / "run", cfg)
+    assert list((tmp_path / "run").glob("geodesics.partial.*.npz"))
     assert not (tmp_path / "run" / "geodesics.npz").exists()
-    monkeypatch.setattr(landmarks, "optimize_geodesics", real)
-    again = build_landmarks(meshes, G, tmp_path / "run", cfg, generator_id="chair", progress=False)
-    np.testing.assert_array_equal(again.embedding.positions, ref.embedding.positions)
+    monkeypatch.setattr(build, "optimize_geodesics", real)
+    again = landmarks(meshes, G, tmp_path / "run", cfg)
+    np.testing.assert_array_equal(again.positions, ref.positions)
     np.testing.assert_allclose(again.energy, ref.energy, rtol=1e-6)
     torch.testing.assert_close(again.geodesic_nodes, ref.geodesic_nodes)
-    assert not (tmp_path / "run" / "geodesics.partial.npz").exists()
+    assert not list((tmp_path / "run").glob("geodesics.partial.*.npz"))
 
 
-def test_other_settings_in_an_existing_stage_are_refused(meshes, G, tmp_path):
-    cfg = _quick()
-    cfg.geodesics = GeodesicConfig(init_nodes=4, max_nodes=4, iterations=2)
-    build_landmarks(meshes[:4], G, tmp_path / "lm", cfg, generator_id="chair", progress=False)
-    with pytest.raises(InputError, match="different meshes"):
-        build_landmarks(meshes[:5], G, tmp_path / "lm", cfg, generator_id="chair", progress=False)
-    cfg2 = _quick()
-    cfg2.geodesics = GeodesicConfig(init_nodes=4, max_nodes=4, iterations=3)
-    with pytest.raises(InputError, match="different config"):
-        build_landmarks(meshes[:4], G, tmp_path / "lm", cfg2, generator_id="chair", progress=False)
+def finished(out):
+    return {k: v["finished"] + str(v["seconds"]) for k, v in json.loads((out / "manifest.json").read_text())["stages"].items()}
+
+
+def test_other_settings_in_an_existing_stage_rerun_only_what_they_change(meshes, G, tmp_path):
+    # one stage machinery: a changed setting reruns its stage and those after it (the old
+    # landmark stage refused instead); other meshes rerun everything
+    cfg = _quick().with_options(geodesics={"init_nodes": 4, "max_nodes": 4, "iterations": 2})
+    landmarks(meshes[:4], G, tmp_path / "lm", cfg)
+    before = finished(tmp_path / "lm")
+    landmarks(meshes[:4], G, tmp_path / "lm", cfg.with_options(geodesics={"iterations": 3}))
+    after = finished(tmp_path / "lm")
+    assert {k for k in after if after[k] != before[k]} == {"geodesics"}
+    landmarks(meshes[:5], G, tmp_path / "lm", cfg)
+    again = finished(tmp_path / "lm")
+    assert all(again[k] != after[k] for k in after) and len(read_graph(tmp_path / "lm").names) == 5
     with pytest.raises(InputError, match="at least 4"):
-        build_landmarks(meshes[:3], G, tmp_path / "other", cfg, progress=False)
+        landmarks(meshes[:3], G, tmp_path / "other", cfg)
+
+
+def test_a_partial_space_is_finished_by_build_without_redoing_a_stage(meshes, G, tmp_path, capsys):
+    export_family("chair", 5, 50, tmp_path / "meshes")
+    cfg = tmp_path / "tiny.json"
+    cfg.write_text(json.dumps(tiny_space_config().to_dict()))
+    out = tmp_path / "p.space"
+    # the old command is the same build stopped after the geodesics
+    assert main(["landmarks", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "stages done: meshes, projection, distances, embedding, geodesics" in text and "geodesic/linear" in text
+    first = finished(out)
+    assert set(first) == {"meshes", "projection", "distances", "embedding", "geodesics"}
+    assert main(["info", str(out)]) == 0 and "to do: switch" in capsys.readouterr().out
+    assert main(["build", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(out), "--until",
+                 "fem"]) == 0
+    second = finished(out)
+    assert {k: second[k] for k in first} == first and "fem" in second and "phi" not in second
+    assert main(["build", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(out)]) == 0
+    third = finished(out)
+    assert {k: third[k] for k in second} == second and set(third) == set(build.STAGE_NAMES)
+    assert Space.load(out).fem.n_nodes > 5

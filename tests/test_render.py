@@ -10,10 +10,12 @@ from PIL import Image
 
 from shapespace.render import (
     Camera,
+    MapTransform,
     default_camera,
     filmstrip,
     fit_camera,
     image_grid,
+    landmark_palette,
     render_mesh,
     render_points,
     save_png,
@@ -215,7 +217,7 @@ def test_save_png_round_trip(tmp_path):
 
 
 def test_chunking_and_banding_do_not_change_the_image(monkeypatch):
-    import shapespace.render as render
+    import shapespace.render.raster as render
 
     v, f = _box((-0.5,) * 3, (0.5,) * 3)
     ref = render_mesh(v, f, size=(64, 64))
@@ -230,3 +232,29 @@ def test_non_finite_vertices_are_skipped():
     with np.errstate(all="raise"):
         img = render_mesh(v, f, camera=default_camera(None), size=(48, 48))
     assert _foreground(img).mean() > 0.2
+
+
+def test_map_transform_frames_the_landmarks_and_inverts():
+    pos = np.array([[-1.0, 0.0], [3.0, 1.0], [0.5, -2.0]])
+    tf = MapTransform.fit(pos, 200, margin=20)
+    px = tf.to_pixels(pos)
+    assert px.shape == (3, 2)
+    lo, hi = px.min(axis=0), px.max(axis=0)
+    np.testing.assert_allclose((lo + hi) / 2, (100, 100))  # centered
+    np.testing.assert_allclose((hi - lo).max(), 160)  # the longer side spans size - 2 * margin
+    assert px[2, 1] > px[1, 1]  # y up in the space is up (smaller row) in the picture
+    np.testing.assert_allclose(tf.to_space(px), pos, atol=1e-12)
+    centers = tf.pixel_centers()
+    assert centers.shape == (200 * 200, 2)
+    np.testing.assert_allclose(tf.to_pixels(centers[:2]), [[0.5, 0.5], [1.5, 0.5]], atol=1e-9)
+
+
+def test_landmark_palette_hues_a_golden_angle_apart():
+    import colorsys
+
+    c = landmark_palette(7)
+    assert c.shape == (7, 3) and c.min() >= 0.0 and c.max() <= 1.0
+    # hsl((i * 222.5) % 360, 55%, 82%): the explorer draws with these colors (test_explorer checks it)
+    for i in range(7):
+        np.testing.assert_allclose(c[i], colorsys.hls_to_rgb(((i * 222.5) % 360) / 360, 0.82, 0.55))
+    assert len({tuple(np.round(x, 3)) for x in c}) == 7

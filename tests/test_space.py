@@ -11,7 +11,8 @@ from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate_family
-from shapespace.space import STAGE_NAMES as STAGES, Space, SpaceConfig, resample_path
+from shapespace.space import STAGE_NAMES as STAGES
+from shapespace.space import Space, SpaceConfig, resample_path
 
 
 def tiny_config() -> SpaceConfig:
@@ -202,3 +203,48 @@ def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
     space = Space.build(meshes, G, tmp_path / "k.space", cfg, progress=False)
     assert calls == [2, 1]  # only the chunks not finished before the kill
     assert len(space.latents) == 5 and not list((tmp_path / "k.space").glob("*.partial.*"))
+
+
+class PlainGenerator(torch.nn.Module):
+    """A generator written here, not one of ours: only what ``generators.base.Generator`` asks."""
+
+    n_points = 64
+    latent_shape = (6,)
+
+    def __init__(self):
+        super().__init__()
+        g = torch.Generator().manual_seed(0)
+        self.register_buffer("sphere", torch.nn.functional.normalize(torch.randn(64, 3, generator=g), dim=1))
+        self.lin = torch.nn.Linear(6, 3)
+
+    @property
+    def device(self):
+        return self.sphere.device
+
+    def forward(self, z):  # (B, 6) -> (B, 64, 3): the sphere stretched per axis and moved
+        s = self.lin(z)
+        return self.sphere[None] * (1.0 + 0.3 * torch.tanh(s))[:, None, :] + 0.1 * z[:, None, 3:6]
+
+    def sample_latent(self, n, seed=None):
+        return torch.randn(n, 6, generator=torch.Generator().manual_seed(seed or 0))
+
+
+def test_a_space_builds_with_a_generator_written_elsewhere(tmp_path):
+    import trimesh
+
+    from shapespace.generators import check_generator
+
+    G = PlainGenerator()
+    check_generator(G)
+    meshes = []
+    for i, ext in enumerate([(1, 1, 1), (1.6, 0.8, 1), (0.7, 1.5, 1.2), (1.2, 1.2, 0.6), (0.9, 0.6, 1.4)]):
+        b = trimesh.creation.box(extents=ext)
+        meshes.append(from_arrays(b.vertices, b.faces, name=f"box_{i}"))
+    cfg = tiny_config().with_options(projection={"start_points": 256, "max_points": 256},
+                                     switch={"samples": 128}, fem={"elements": 60})
+    space = Space.build(meshes, G, tmp_path / "plain.space", cfg, generator_id="plain", progress=False)
+    assert space.clouds.shape[1:] == (64, 3) and space.latents.shape == (5, 6)
+    with torch.no_grad():
+        torch.testing.assert_close(space.clouds_at(space.positions), G(space.latents).float(), rtol=0, atol=1e-5)
+    d = space.deform("box_0", "box_1", steps=8)
+    assert d.frames.shape == (9, 8, 3) and (d.frames[-1] - d.frames[0]).abs().max() > 1e-3

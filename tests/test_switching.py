@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from shapespace.deform import FlowConfig
+from shapespace.deform import FlowConfig, walk_latent_path
+from shapespace.deform.switching import SwitchConfig, remap_polyline, switch_point
 from shapespace.generators import load_generator
+from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.geodesics import linear_path
-from shapespace.geometry import sample_surface
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate
-from shapespace.deform.switching import SwitchConfig, remap_polyline, switch_point
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +39,8 @@ def test_remap_puts_the_switch_point_at_the_middle():
 def test_switch_point_between_two_chairs(two_chairs):
     G, meshes, z = two_chairs
     nodes = linear_path(z[:1], z[1:], 5)[0]
-    cfg = SwitchConfig(steps=30, samples=1024, flow=FlowConfig(centers=128, group=3))
-    sp = switch_point(meshes[0], meshes[1], nodes, G, cfg)
+    cfg = SwitchConfig(steps=30, samples=1024)
+    sp = switch_point(meshes[0], meshes[1], nodes, G, cfg, FlowConfig(centers=128, group=3))
     assert 0.35 <= sp.t_star <= 0.65
     assert sp.d_star <= sp.d_half + 1e-12 and sp.d_star == sp.d.min()
     assert len(sp.t) == len(sp.d) == 9  # t = 11/30 .. 19/30
@@ -53,12 +53,9 @@ def test_switch_point_between_two_chairs(two_chairs):
 
 
 def test_walk_switches_meshes_once_and_continues_smoothly(two_chairs):
-    from shapespace.deform import walk
-    from shapespace.geometry import chamfer_distance
-
     G, meshes, z = two_chairs
     path = linear_path(z[:1], z[1:], 41)[0]
-    segs = walk(meshes, z, path, G, FlowConfig(centers=128, group=2), lead_in=20)
+    segs = walk_latent_path(meshes, z, path, G, FlowConfig(centers=128, group=2), lead_in=20)
     assert [s.landmark for s in segs] == [0, 1]  # A's mesh, then B's: one switch
     assert segs[0].start == 0 and segs[0].stop == segs[1].start and segs[1].stop == 41
     assert all(s.frames.shape == (s.stop - s.start, len(meshes[s.landmark].vertices), 3) for s in segs)

@@ -1,18 +1,19 @@
 """shapespace: explorable 2D mesh deformation spaces from pre-trained point-cloud generators.
 
 The package mirrors the pipeline of "Explorable Mesh Deformation Subspaces from Unstructured 3D
-Generative Models" (SIGGRAPH Asia 2023), one module per stage:
+Generative Models" (SIGGRAPH Asia 2023), one package per stage, each importing only the ones
+below it (``tests/test_layers.py`` checks it; ``docs/architecture.md`` draws it):
 
-- ``shapes``      procedural shape families (the embedded default data)
-- ``meshes``      loading and normalizing real meshes
-- ``geometry``    batched point-set kernels (sampling, FPS, Chamfer, EMD, correspondence distance)
-- ``generators``  the generator G: z -> (N, 3) point clouds with dense correspondence
-- ``render``      headless PNG rendering of meshes, point clouds and the 2D map
-- ``projection``, ``embedding``, ``geodesics``, ``landmarks``, ``selection``  the landmark graph
-- ``deform``, ``switching``  mesh deformation by flow advection, switch points
-- ``fem``, ``phi``, ``space``, ``walks``  the exploration space and walks through it
-- ``explorer``    the interactive web explorer
-- ``evaluation``, ``classifier``  the paper's experiments
+- ``errors``, ``store``       one-line user errors; atomic files, npz/JSON, the stage table
+- ``geometry``, ``meshes``    batched point-set kernels; loading and normalizing real meshes
+- ``shapes``                  procedural shape families (the embedded default data)
+- ``render``                  headless rendering: camera, rasterizer, figures, the 2D map
+- ``generators``              the generator G: z -> (N, 3) point clouds with dense correspondence
+- ``landmarks``               projection, distances, 2D embedding, geodesics, selection
+- ``deform``                  the smoothing-TPS flow, latent paths and walks, switch points
+- ``space``                   config, the stage table, FEM, Phi, the ``.space`` store, ``Space``, exports
+- ``evaluation``, ``explorer``  the paper's experiments and report; the interactive web explorer
+- ``demo``, ``cli``           the main job on the embedded default; the command line
 """
 
 __version__ = "0.1.0"

@@ -7,8 +7,7 @@
 """
 
 from shapespace.deform.flow import TPS, FlowConfig, advect, scipy_flow, tps_eval, tps_fit, tps_fit_subset
-from shapespace.deform.paths import (Deformation, WalkSegment, deform_between, path_clouds, walk_clouds,
-                                     walk_latent_path)
+from shapespace.deform.paths import Deformation, WalkSegment, deform_between, path_clouds, walk_clouds, walk_latent_path
 from shapespace.deform.switching import SwitchConfig, remap_polyline, switch_point, switch_points
 
 __all__ = ["TPS", "Deformation", "FlowConfig", "SwitchConfig", "WalkSegment", "advect", "deform_between",

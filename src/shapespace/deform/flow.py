@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.interpolate import RBFInterpolator
 from tqdm.auto import tqdm
 
-from shapespace.generators.base import decode
 from shapespace.geometry import farthest_point_sampling
 
 
@@ -192,8 +192,6 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
 
 def scipy_flow(vertices: np.ndarray, clouds: np.ndarray, smoothing: float = 15.0) -> np.ndarray:
     """The reference: the same flow with scipy's RBFInterpolator per step -> final (V, 3)."""
-    from scipy.interpolate import RBFInterpolator
-
     v = np.array(vertices, dtype=np.float64)
     for t in range(len(clouds) - 1):
         f = RBFInterpolator(clouds[t], clouds[t + 1] - clouds[t], kernel="thin_plate_spline",

@@ -24,9 +24,9 @@ from tqdm.auto import tqdm
 
 from shapespace.deform.flow import FlowConfig, advect
 from shapespace.deform.paths import path_clouds
-from shapespace.landmarks.geodesics import polyline_at
 from shapespace.generators.base import Generator
 from shapespace.geometry import chamfer_distance, sample_surface
+from shapespace.landmarks.geodesics import polyline_at
 from shapespace.meshes import Mesh
 
 

@@ -1,7 +1,8 @@
 """The interactive explorer: a local web app for walking an exploration space in real time.
 
-``serve(space_path, host, port)`` starts it; the page (static/) talks to the API of
-``server``, one ``session.Session`` per browser tab.
+``make_server(space, host, port)`` makes its server (``shapespace explore`` runs it); the page
+(static/: plain ES modules, entry ``main.js``) talks to the API of ``server``, one
+``session.Session`` per browser tab.
 """
 
 from shapespace.explorer.server import make_server

@@ -8,7 +8,7 @@ positions travel as binary: a response with vertices is
 
 API (every error is a JSON {"error": "..."} with a 4xx status, never a crash):
 
-  GET  /api/space                 landmarks, positions, edges, hull, FEM + log-energy heat
+  GET  /api/space                 landmarks, their colors, positions, edges, hull, FEM + log-energy heat
   GET  /api/faces/K               uint32 (F, 3) faces of landmark K's mesh
   GET  /api/thumb/K.png           a small rendering of landmark K
   GET  /api/cloud?x=&y=           binary: the generated cloud (N, 3) at a point
@@ -27,6 +27,7 @@ import io
 import json
 import logging
 import math
+import re
 import struct
 import threading
 import time
@@ -35,14 +36,19 @@ import zipfile
 from collections import OrderedDict
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from urllib.parse import parse_qs, urlparse
+from urllib.parse import parse_qs, quote, urlparse
 
 import numpy as np
 import torch
+from PIL import Image
+from scipy.spatial import ConvexHull
 
 from shapespace.errors import InputError, ShapespaceError
 from shapespace.explorer.session import Session, SessionConfig
+from shapespace.meshes import mesh_bytes
+from shapespace.render import landmark_palette, render_mesh
 from shapespace.space import Space
+from shapespace.space.export import frame_files, walk_frames, walk_record
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +78,20 @@ def static_files() -> dict[str, Path]:
     return files
 
 
+def hex_colors(rgb: np.ndarray) -> list[str]:
+    """(n, 3) colors in [0, 1] -> ["#rrggbb", ...]."""
+    c = np.clip(np.round(np.asarray(rgb, dtype=np.float64) * 255), 0, 255).astype(int)
+    return ["#%02x%02x%02x" % tuple(row) for row in c]
+
+
+def content_disposition(name: str) -> str:
+    """An attachment header for a download named ``name`` (any text, e.g. a landmark name): a
+    plain ASCII ``filename`` with every other character replaced, and the exact name as RFC 5987
+    ``filename*`` (percent-encoded UTF-8), so nothing from the name can break the header."""
+    plain = re.sub(r"[^A-Za-z0-9._-]", "_", name).strip("._") or "download"
+    return f"attachment; filename=\"{plain}\"; filename*=UTF-8''{quote(name, safe='')}"
+
+
 def vertices_payload(state: dict, vertices: torch.Tensor | np.ndarray) -> bytes:
     head = json.dumps(state).encode()
     pad = (-(4 + len(head))) % 4
@@ -94,17 +114,17 @@ class Explorer:
 
     def _describe(self) -> dict:
         s, fem = self.space, self.space.fem
-        from scipy.spatial import ConvexHull
-
         hull = ConvexHull(s.positions).vertices  # counter-clockwise
         heat = {}
-        cache = s.path / "cache.npz" if s.path else None
-        if cache is not None and cache.exists():
-            with np.load(cache, allow_pickle=False) as d:
-                if "density" in d.files:
-                    heat = {"phi": np.log(np.maximum(d["density"], 1e-30)).round(4).tolist()}
+        try:
+            density = s.energy_density()["phi"]
+        except (InputError, KeyError, OSError) as e:  # not loaded from a directory, or an old cache
+            log.info("no energy heat map: %s", e)
+        else:
+            heat = {"phi": np.log(np.maximum(density, 1e-30)).round(4).tolist()}
         summ = s.manifest.get("summary", {}).get("cache", {})
-        return {"names": s.names, "positions": s.positions.tolist(), "edges": s.edges.tolist(),
+        return {"names": s.names, "colors": hex_colors(landmark_palette(len(s.names))),
+                "positions": s.positions.tolist(), "edges": s.edges.tolist(),
                 "triangles": s.triangles.tolist(), "hull": hull.tolist(),
                 "fem": {"nodes": fem.nodes.round(6).tolist(), "elements": fem.elements.tolist()},
                 "heat": heat, "energy": summ, "generator": s.manifest["generator"]["id"],
@@ -135,10 +155,6 @@ class Explorer:
     def thumbnail(self, k: int) -> bytes:
         with self.thumb_lock:
             if k not in self.thumbs:
-                from PIL import Image
-
-                from shapespace.render import render_mesh
-
                 m = self.space.meshes[k]
                 img = render_mesh(m.vertices, m.faces, size=(128, 128), supersample=1)
                 buf = io.BytesIO()
@@ -308,17 +324,13 @@ def make_handler(app: Explorer):
             fmt = q.get("format", "obj")
             if fmt not in ("obj", "glb"):
                 raise ApiError(400, "format must be obj or glb")
-            import trimesh
-
             with s.lock:
                 m = app.space.meshes[s.landmark]
                 v = m.normalization.invert(s.vertices.numpy())
                 name = f"{app.space.names[s.landmark]}_at_{s.point[0]:.3f}_{s.point[1]:.3f}.{fmt}"
-            tm = trimesh.Trimesh(vertices=v, faces=m.faces, process=False)
-            blob = tm.export(file_type=fmt)
-            blob = blob.encode() if isinstance(blob, str) else blob
+            blob = mesh_bytes(v, m.faces, fmt, source=name)
             self._send(200, blob, "model/obj" if fmt == "obj" else "model/gltf-binary",
-                       {"Content-Disposition": f'attachment; filename="{name}"'})
+                       {"Content-Disposition": content_disposition(name)})
 
         def _export_walk(self, d: dict):
             pts = d.get("points")
@@ -337,15 +349,10 @@ def make_handler(app: Explorer):
             segs = app.space.walk(arr, steps)
             buf = io.BytesIO()
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-                for seg in segs:
-                    m = app.space.meshes[seg.landmark]
-                    for t in range(seg.start, seg.stop):
-                        v = m.normalization.invert(seg.frames[t - seg.start].numpy())
-                        lines = ["v %.6f %.6f %.6f" % tuple(p) for p in v] + ["f %d %d %d" % tuple(f + 1) for f in m.faces]
-                        z.writestr(f"frame_{t:04d}.obj", "\n".join(lines) + "\n")
-                z.writestr("walk.json", json.dumps({"format": "shapespace-walk", "points": arr.tolist(), "steps": steps}))
-            self._send(200, buf.getvalue(), "application/zip",
-                       {"Content-Disposition": 'attachment; filename="walk.zip"'})
+                for name, blob in frame_files(walk_frames(app.space, segs, every=1), "obj"):
+                    z.writestr(name, blob)
+                z.writestr("walk.json", json.dumps(walk_record(arr, steps)))
+            self._send(200, buf.getvalue(), "application/zip", {"Content-Disposition": content_disposition("walk.zip")})
 
     return Handler
 
@@ -380,4 +387,4 @@ def make_server(space: Space, host: str = "127.0.0.1", port: int = 8080,
     return srv
 
 
-__all__ = ["Explorer", "make_server", "static_files", "vertices_payload"]
+__all__ = ["Explorer", "content_disposition", "hex_colors", "make_server", "static_files", "vertices_payload"]

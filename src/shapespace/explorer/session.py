@@ -1,10 +1,11 @@
 """The state of one explorer client: where it is in the space and the mesh it shows.
 
 A free-form move from x to x' advects the current vertices along the clouds of the straight
-2D segment between them (steps of at most ``step`` in space units), so the mesh follows the
-pointer incrementally, at the cost of the few flow steps the move spans. When x' lies in
-another landmark's Voronoi cell, that landmark's mesh takes over, brought from its landmark to
-x' by a short lead-in (at most ``lead_steps`` flow steps: a switch must stay interactive).
+2D segment between them (``Space.segment_clouds``, steps of at most ``step`` of the space's
+diameter), so the mesh follows the pointer incrementally, at the cost of the few flow steps
+the move spans. When x' lies in another landmark's Voronoi cell, that landmark's mesh takes
+over, brought from its landmark to x' by a short lead-in along such a segment (at most
+``lead_steps`` flow steps: a switch must stay interactive).
 
 Shape-to-shape deformations are precomputed (``frames`` frames) and played back by index.
 
@@ -21,7 +22,8 @@ import torch
 
 from shapespace.deform import FlowConfig, advect
 from shapespace.errors import InputError
-from shapespace.space import Space, resample_path
+from shapespace.geometry import farthest_point_sampling
+from shapespace.space import Space
 
 
 @dataclass
@@ -43,7 +45,7 @@ class Session:
     def __init__(self, space: Space, config: SessionConfig | None = None, flow: FlowConfig | None = None):
         self.space = space
         self.cfg = config or SessionConfig()
-        self.flow = flow or replace(space.flow_config(), centers=self.cfg.centers)
+        self.flow = flow or replace(space.flow, centers=self.cfg.centers)
         self.lock = threading.Lock()
         self.diameter = float(np.ptp(space.positions, axis=0).max()) or 1.0
         self.deformation: dict | None = None
@@ -51,8 +53,6 @@ class Session:
         # centers serves every move (saves a farthest-point sampling per request)
         self.center_idx = None
         if 0 < self.flow.centers < space.clouds.shape[1]:
-            from shapespace.geometry import farthest_point_sampling
-
             self.center_idx = farthest_point_sampling(space.clouds[0].float(), self.flow.centers, start=0)
         self.reset(0)
 
@@ -66,12 +66,6 @@ class Session:
         self.trail = [self.point.tolist()]
         return self.state()
 
-    def _segment(self, a: np.ndarray, b: np.ndarray, max_steps: int | None = None) -> torch.Tensor:
-        n = max(1, int(np.ceil(np.linalg.norm(b - a) / (self.cfg.step * self.diameter))))
-        if max_steps is not None:
-            n = min(n, max_steps)
-        return self.space.clouds_at(resample_path(np.stack([a, b]), n), clamp=True)
-
     def move(self, x) -> dict:
         """Move to the 2D point ``x`` (clamped into the space); returns ``state()``."""
         x = np.asarray(x, dtype=np.float64).reshape(2)
@@ -80,15 +74,16 @@ class Session:
         el, bc = self.space.fem.locate(x[None], clamp=True)
         x = (bc[0][:, None] * self.space.fem.nodes[self.space.fem.elements[el[0]]]).sum(0)  # inside
         k = int(self.space.nearest_landmark(x[None])[0])
+        step = self.cfg.step * self.diameter
         if k != self.landmark:
-            lead = self._segment(self.space.positions[k], x, self.cfg.lead_steps)
+            lead = self.space.segment_clouds(self.space.positions[k], x, step, self.cfg.lead_steps)
             v = advect(self.space.meshes[k].vertices, lead, self.flow, return_frames=False, center_idx=self.center_idx)
             self.landmark = k
         elif np.allclose(x, self.point):
             v = self.vertices
         else:
-            v = advect(self.vertices, self._segment(self.point, x, self.cfg.max_steps), self.flow,
-                       return_frames=False, center_idx=self.center_idx)
+            v = advect(self.vertices, self.space.segment_clouds(self.point, x, step, self.cfg.max_steps),
+                       self.flow, return_frames=False, center_idx=self.center_idx)
         self.vertices = v.float()
         self.point = x
         if len(self.trail) < self.cfg.max_trail:
@@ -104,11 +99,7 @@ class Session:
     def deform(self, source, target) -> dict:
         """Precompute the source landmark's deformation towards ``target`` (landmark or (2,))."""
         s = self.space.landmark(source)
-        if isinstance(target, str) or isinstance(target, int):
-            t = self.space.positions[self.space.landmark(target)]
-        else:
-            t = np.asarray(target, dtype=np.float64).reshape(2)
-            self.space.fem.locate(t[None])  # inside, or InputError
+        t, _ = self.space.resolve(target)  # outside the space: InputError
         d = self.space.deform(s, t, steps=self.cfg.frames, flow=self.flow)
         self.deformation = {"source": s, "target": t, "frames": d.frames.float().contiguous()}
         return {"source": s, "name": self.space.names[s], "target": [float(t[0]), float(t[1])],

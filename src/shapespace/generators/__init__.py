@@ -13,9 +13,14 @@ import torch
 
 from shapespace.errors import InputError
 from shapespace.generators.base import (
-    LATENT_MODES, Generator, SphereTemplateGenerator, check_generator, decode, template_subset,
+    LATENT_MODES,
+    Generator,
+    SphereTemplateGenerator,
+    check_generator,
+    decode,
+    template_subset,
 )
-from shapespace.generators.checkpoint import load_checkpoint, save_generator
+from shapespace.generators.checkpoint import load_checkpoint, read_checkpoint, save_generator
 from shapespace.generators.spgan import SPGANConfig, SPGANDiscriminator, SPGANGenerator, load_spgan_state_dict
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.generators.template import fibonacci_sphere, load_template_xyz
@@ -62,8 +67,6 @@ def import_spgan(path: str | Path, template: str | Path | None = None) -> SPGANG
     template: their ``template/balls/N.xyz`` file; without it a Fibonacci sphere of 2048 points
     is used (the authors' exact sphere sampling matters for reproducing their outputs).
     """
-    from shapespace.generators.checkpoint import read_checkpoint
-
     payload = read_checkpoint(path)
     tpl = load_template_xyz(template) if template is not None else None
     return load_spgan_state_dict(payload, tpl, source=str(path))

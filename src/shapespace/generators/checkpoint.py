@@ -15,17 +15,17 @@ from pathlib import Path
 
 import torch
 
-from shapespace.store.atomic import write_bytes
 from shapespace.errors import InputError
+from shapespace.generators.encoder import PointEncoder
+from shapespace.generators.spgan import SPGANConfig, SPGANGenerator
+from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
+from shapespace.store.atomic import write_bytes
 
 FORMAT = "shapespace-generator"
 VERSION = 1
 
 
 def _kinds() -> dict:
-    from shapespace.generators.spgan import SPGANConfig, SPGANGenerator
-    from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
-
     return {"spgan": (SPGANGenerator, SPGANConfig), "stylesphere": (StyleSphereGenerator, StyleSphereConfig)}
 
 
@@ -93,8 +93,6 @@ def generator_from_payload(payload: dict, source: str | Path):
             gen.set_latent_prior(state["latent_loc"], state["latent_scale_tril"])
         gen.load_state_dict(state, strict=True)
         if "encoder_state_dict" in payload:
-            from shapespace.generators.encoder import PointEncoder
-
             enc = PointEncoder(**json.loads(payload["encoder_config"]))
             enc.load_state_dict(payload["encoder_state_dict"], strict=True)
             gen.encoder = enc.eval()

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.geometry import chamfer_distance
+from shapespace.geometry import chamfer_distance, nearest_neighbors
 
 
 def pairwise_chamfer(a: torch.Tensor, b: torch.Tensor, batch: int = 64, progress: bool = False) -> torch.Tensor:
@@ -65,7 +65,5 @@ def part_consistency(labels: np.ndarray) -> float:
 
 def label_points(points: torch.Tensor, surface: torch.Tensor, surface_labels: torch.Tensor) -> torch.Tensor:
     """Label each of (B, N, 3) points with the label of its nearest (B, M, 3) surface sample."""
-    from shapespace.geometry import nearest_neighbors
-
     _, idx = nearest_neighbors(points, surface)
     return torch.gather(surface_labels, 1, idx)

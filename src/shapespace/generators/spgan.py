@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from shapespace.errors import InputError
 from shapespace.generators.base import SphereTemplateGenerator
 from shapespace.generators.template import fibonacci_sphere
 
@@ -195,8 +196,6 @@ def load_spgan_state_dict(state: dict, template: torch.Tensor | None = None, sou
     ``use_head`` from tensor shapes. Raises :class:`~shapespace.errors.InputError` naming
     ``source`` when the keys do not describe an SP-GAN generator.
     """
-    from shapespace.errors import InputError
-
     for key in ("G_model", "G", "generator", "state_dict"):
         if isinstance(state.get(key), dict):
             state = state[key]

@@ -15,6 +15,7 @@ is seeded from (seed, step), so a resumed run continues exactly as an uninterrup
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import logging
 import math
@@ -26,14 +27,16 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.store.atomic import write_bytes, write_npz
 from shapespace.errors import InputError
 from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator
 from shapespace.generators.encoder import PointEncoder
 from shapespace.generators.spgan import SPGANConfig, SPGANDiscriminator, SPGANGenerator
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
-from shapespace.geometry import chamfer_distance
+from shapespace.geometry import chamfer_distance, sample_surface
+from shapespace.meshes import load_meshes
+from shapespace.shapes import CATEGORIES, generate
+from shapespace.store.atomic import write_bytes, write_npz
 
 log = logging.getLogger(__name__)
 
@@ -73,9 +76,6 @@ def build_point_pool(source: str | Path, n_shapes: int, pool_points: int, data_s
                      up: str = "y", forward: str = "-z") -> tuple[np.ndarray, list[str]]:
     """(S, pool_points, 3) float32 surface samples and shape names, from a procedural category
     name (``chair``, ``table``, ``airplane``) or a mesh file/folder."""
-    from shapespace.geometry import sample_surface
-    from shapespace.shapes import CATEGORIES, generate
-
     meshes: list[tuple[str, np.ndarray, np.ndarray]] = []
     if str(source) in CATEGORIES:
         # seeds offset from 0 so held-out evaluation shapes (seeds from 10^6) never overlap
@@ -83,8 +83,6 @@ def build_point_pool(source: str | Path, n_shapes: int, pool_points: int, data_s
             s = generate(str(source), data_seed * 100_003 + k)
             meshes.append((s.name, s.vertices, s.faces))
     else:
-        from shapespace.meshes import load_meshes
-
         for m in load_meshes(source, up=up, forward=forward):
             meshes.append((m.name, m.vertices, m.faces))
     pool = np.stack([sample_surface(v, f, pool_points, seed=data_seed * 7919 + i).astype(np.float32)
@@ -151,8 +149,6 @@ class Trainer:
 
     # -- checkpoints
     def save_state(self) -> None:
-        import io
-
         state = {
             "format": TRAIN_STATE_FORMAT,
             "version": 1,

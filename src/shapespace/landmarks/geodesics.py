@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.generators.base import decode, template_subset
+from shapespace.generators.base import Generator, decode, template_subset
 
 
 @dataclass
@@ -76,7 +76,7 @@ def resample_polyline(nodes: torch.Tensor, n_nodes: int) -> torch.Tensor:
     return polyline_at(nodes, torch.linspace(0, 1, n_nodes, dtype=torch.float64))
 
 
-def path_energy(generator, nodes: torch.Tensor, chunk: int = 256,
+def path_energy(generator: Generator, nodes: torch.Tensor, chunk: int = 256,
                 template_idx: torch.Tensor | None = None) -> torch.Tensor:
     """(E, K+1, *S) polylines -> (E,) discrete Dirichlet energy (see module docstring).
 
@@ -89,7 +89,7 @@ def path_energy(generator, nodes: torch.Tensor, chunk: int = 256,
     return (K1 - 1) * seg.sum(dim=1)
 
 
-def optimize_geodesics(generator, z_a: torch.Tensor, z_b: torch.Tensor, config: GeodesicConfig | None = None,
+def optimize_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor, config: GeodesicConfig | None = None,
                        progress: bool = True) -> GeodesicResult:
     """Geodesic polylines between (E, *S) start and end latents."""
     cfg = config or GeodesicConfig()

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.generators.base import template_subset
+from shapespace.generators.base import Generator, template_subset
 from shapespace.geometry import chamfer_distance, sample_surface
 
 
@@ -62,11 +62,11 @@ def chamfer_fit(points: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return d / diag
 
 
-def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: ProjectionConfig | None = None,
+def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: ProjectionConfig | None = None,
             progress: bool = True) -> ProjectionResult:
     """Project (V, F) meshes (working frame) into the latent space of ``generator``."""
     cfg = config or ProjectionConfig()
-    dev = next(iter(generator.parameters())).device if hasattr(generator, "parameters") else torch.device("cpu")
+    dev = generator.device
     M, R = len(meshes), cfg.restarts
     z0 = generator.sample_latent(M * R, seed=cfg.seed)
     if z0.dim() == 3:  # per-point generators: start from a global fit, refine per point later
@@ -85,7 +85,7 @@ def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: Proj
     bar = tqdm(total=total, desc=f"projecting {M} meshes x {R} restarts", disable=not progress, leave=False)
     rng = torch.Generator().manual_seed(cfg.seed)
 
-    def decode(latent):
+    def decode_subset(latent):  # a fresh random template subset each iteration (an estimate)
         idx = template_subset(generator, cfg.template_points, rng)
         return generator(latent) if idx is None else generator(latent, template_idx=idx)
 
@@ -93,7 +93,7 @@ def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: Proj
         if it > 0 and it % cfg.double_every == 0 and n_pts < cfg.max_points:
             n_pts = min(2 * n_pts, cfg.max_points)
             target = _targets(meshes, n_pts, cfg.seed + it, dev)
-        pts = decode(z)
+        pts = decode_subset(z)
         loss = chamfer_distance(pts, target.repeat_interleave(R, dim=0))
         opt.zero_grad(set_to_none=True)
         loss.sum().backward()
@@ -103,7 +103,7 @@ def project(generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: Proj
         zp = z.detach()[:, None, :].expand(M * R, generator.n_points, z.shape[-1]).clone().requires_grad_(True)
         opt = torch.optim.Adam([zp], lr=cfg.lr * 0.3)
         for _ in range(cfg.per_point_iterations):
-            loss = chamfer_distance(decode(zp), target.repeat_interleave(R, dim=0))
+            loss = chamfer_distance(decode_subset(zp), target.repeat_interleave(R, dim=0))
             opt.zero_grad(set_to_none=True)
             loss.sum().backward()
             opt.step()

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shapespace.store.atomic import atomic_open, write_json, write_npz
 from shapespace.landmarks.distances import shape_distances
 from shapespace.landmarks.projection import ProjectionConfig, project
+from shapespace.store.atomic import atomic_open, write_json, write_npz
 from shapespace.store.files import load_npz, open_manifest, resumable_chunks
 
 CACHE_FORMAT = "shapespace-collection"

@@ -10,8 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import primitives as P
 from shapespace.shapes.primitives import Part
+
+from . import primitives as P
 
 WING_POSITIONS = ("low", "mid", "high")
 TAIL_STYLES = ("conventional", "t_tail", "v_tail", "twin")

@@ -10,8 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import primitives as P
 from shapespace.shapes.primitives import Part
+
+from . import primitives as P
 
 SEAT_SHAPES = ("rectangular", "rounded", "round", "trapezoid")
 LEG_STYLES = ("straight4", "splayed4", "sled", "cantilever", "pedestal_star", "pedestal_disk")

@@ -9,11 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from shapespace.store.atomic import atomic_open, write_json
 from shapespace.errors import InputError
 from shapespace.meshes import normalize_vertices
-from . import airplane, chair, table
 from shapespace.shapes.primitives import concat
+from shapespace.store.atomic import atomic_open, write_json
+
+from . import airplane, chair, table
 
 CATEGORIES: tuple[str, ...] = ("chair", "table", "airplane")
 

@@ -10,8 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import primitives as P
 from shapespace.shapes.primitives import Part
+
+from . import primitives as P
 
 KINDS = ("coffee", "side", "dining", "desk", "bar")
 TOP_SHAPES = ("rectangular", "rounded", "round", "oval")

@@ -22,11 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import torch
+import triangle as tr
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
-from shapespace.landmarks.embedding import triangle_edges
 from shapespace.errors import InputError
+from shapespace.landmarks.embedding import triangle_edges
 
 
 @dataclass
@@ -98,8 +100,6 @@ class FEMesh:
 
 
 def _like(w: np.ndarray, v):
-    import torch
-
     return torch.as_tensor(w, dtype=v.dtype, device=v.device)
 
 
@@ -142,8 +142,6 @@ def triangulate(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig 
 
     positions (n, 2) landmark positions; triangles (T, 3) their Delaunay facets. Node i < n is
     landmark i (Triangle keeps input vertices first)."""
-    import triangle as tr
-
     cfg = config or FEMConfig()
     pos = np.asarray(positions, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)

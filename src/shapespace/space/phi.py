@@ -36,9 +36,9 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from shapespace.space.fem import FEMConfig, FEMesh, element_energy, harmonic_extension, triangulate
-from shapespace.generators.base import decode, template_subset
+from shapespace.generators.base import Generator, decode, template_subset
 from shapespace.landmarks.geodesics import polyline_at
+from shapespace.space.fem import FEMConfig, FEMesh, element_energy, harmonic_extension, triangulate
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,7 @@ def cloud_energy(fem: FEMesh, clouds) -> np.ndarray:
     return element_energy(fem, c.reshape(len(c), -1)) / c.shape[1]
 
 
-def _decode(generator, z: torch.Tensor, kw: dict) -> torch.Tensor:
+def _decode_nodes(generator: Generator, z: torch.Tensor, kw: dict) -> torch.Tensor:
     if z.shape[0] == 0:
         k = len(kw["template_idx"]) if kw else generator.n_points
         return torch.zeros((0, k, 3), device=generator.device)
@@ -156,7 +156,7 @@ def _active(fem: FEMesh) -> tuple[np.ndarray, np.ndarray]:
     return el, np.unique(fem.elements[el])
 
 
-def _optimize_nodal(generator, fem: FEMesh, z0: torch.Tensor, iterations: int, cfg: PhiConfig,
+def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterations: int, cfg: PhiConfig,
                     rng: torch.Generator, level: str, t_start: float, history: list, progress: bool) -> torch.Tensor:
     dev = generator.device
     free = ~fem.boundary
@@ -175,8 +175,8 @@ def _optimize_nodal(generator, fem: FEMesh, z0: torch.Tensor, iterations: int, c
         idx = template_subset(generator, cfg.template_points, rng)
         kw = {} if idx is None else {"template_idx": idx}
         with torch.no_grad():
-            Yb = _decode(generator, zb, kw)
-        Yf = _decode(generator, zf, kw)
+            Yb = _decode_nodes(generator, zb, kw)
+        Yf = _decode_nodes(generator, zf, kw)
         Y = torch.empty((len(used),) + tuple(Yf.shape[1:]), device=dev, dtype=Yf.dtype)
         Y = Y.index_copy(0, b_idx, Yb).index_copy(0, f_idx, Yf)
         E = energy(Y)
@@ -211,7 +211,7 @@ class PhiMLP(nn.Module):
         return self.net(enc).view(len(x), *self.latent_shape)
 
 
-def _fit_mlp(generator, fem: FEMesh, boundary: torch.Tensor, cfg: PhiConfig, rng: torch.Generator,
+def _fit_mlp(generator: Generator, fem: FEMesh, boundary: torch.Tensor, cfg: PhiConfig, rng: torch.Generator,
              t_start: float, history: list, progress: bool) -> torch.Tensor:
     dev = generator.device
     free = ~fem.boundary
@@ -240,9 +240,9 @@ def _fit_mlp(generator, fem: FEMesh, boundary: torch.Tensor, cfg: PhiConfig, rng
         uf, ub = used[fl], used[bl]
         idx = template_subset(generator, cfg.template_points, rng)
         kw = {} if idx is None else {"template_idx": idx}
-        Yf = _decode(generator, mlp(x_all[torch.from_numpy(uf).to(dev)]), kw)
+        Yf = _decode_nodes(generator, mlp(x_all[torch.from_numpy(uf).to(dev)]), kw)
         with torch.no_grad():
-            Yb = _decode(generator, bnd[torch.from_numpy(ub).to(dev)], kw)
+            Yb = _decode_nodes(generator, bnd[torch.from_numpy(ub).to(dev)], kw)
         Y = torch.empty((len(used),) + tuple(Yf.shape[1:]), device=dev, dtype=Yf.dtype)
         Y = Y.index_copy(0, torch.from_numpy(bl).to(dev), Yb).index_copy(0, torch.from_numpy(fl).to(dev), Yf)
         E = _Energy(sub)(Y) * scale  # unbiased estimate of the active elements' energy
@@ -259,7 +259,7 @@ def _fit_mlp(generator, fem: FEMesh, boundary: torch.Tensor, cfg: PhiConfig, rng
     return z
 
 
-def fit_phi(generator, fem: FEMesh, positions: np.ndarray, triangles: np.ndarray, landmark_latents: torch.Tensor,
+def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles: np.ndarray, landmark_latents: torch.Tensor,
             edge_nodes: torch.Tensor, config: PhiConfig | None = None, fem_config: FEMConfig | None = None,
             progress: bool = True) -> PhiResult:
     """Nodal latents (V, *S) of Phi on ``fem`` with the hard boundary values of the landmark

@@ -135,9 +135,9 @@ class Space:
 
     def energy_density(self) -> dict[str, np.ndarray]:
         """Per-element Dirichlet energy density (n_elements,) of G(Phi) ("phi") and of the
-        barycentric-latent baseline ("baseline")."""
+        barycentric-latent baseline ("baseline"), those the cache stored."""
         c = self._stored("cache")
-        return {"phi": c["density"], "baseline": c["baseline_density"]}
+        return {k: c[f] for k, f in (("phi", "density"), ("baseline", "baseline_density")) if f in c}
 
     def baseline_latents(self) -> torch.Tensor:
         """(V, *S) the barycentric-latent baseline at the FEM nodes."""

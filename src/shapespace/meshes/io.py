@@ -1,115 +1,23 @@
-"""Mesh input: loading real-world meshes and normalizing them into the working frame.
-
-The working frame is y-up, -z forward, the axis-aligned bounding box centered at the origin
-with its longest side of length 1 (so every shape fits in [-0.5, 0.5]^3). The transform is
-kept so results can be written back in the mesh's original frame.
+"""Mesh files: reading real-world meshes into the working frame, and writing meshes.
 
 ``load_mesh`` / ``load_meshes`` read OBJ, PLY, OFF, STL, GLB and glTF through trimesh without
 trimesh's processing, then clean the arrays themselves (out-of-range and zero-area faces
 dropped, coincident vertices merged, unused vertices dropped) and otherwise keep the mesh as
 made: disconnected parts, holes and normals are left alone. Anything unusable raises
-``InputError("<file>: <problem>")``.
+``InputError("<file>: <problem>")``. ``save_mesh`` / ``mesh_bytes`` write them (atomically).
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from shapespace.errors import InputError
+from shapespace.meshes.mesh import Mesh, check_axes, normalize_vertices
 from shapespace.store.atomic import write_bytes
-
-# Rotation taking a z-up frame to y-up (x stays, z -> y, y -> -z).
-_Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-
-# Rotations about y taking a (y-up) mesh's forward axis to the working frame's -z.
-FORWARD_AXES = ("-z", "+z", "+x", "-x")
-_FORWARD_TO_MINUS_Z = {
-    "-z": np.eye(3),
-    "+z": np.diag([-1.0, 1.0, -1.0]),
-    "+x": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),
-    "-x": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
-}
-
-
-def _check_axes(up: str, forward: str) -> None:
-    if up not in ("y", "z"):
-        raise InputError("up", f"must be 'y' or 'z', not {up!r}")
-    if forward not in FORWARD_AXES:
-        raise InputError("forward", f"must be one of {', '.join(FORWARD_AXES)}, not {forward!r}")
-
-
-@dataclass(frozen=True)
-class Normalization:
-    """Similarity transform original frame -> working frame: ``x' = scale * (R @ x) - offset``.
-
-    rotation: (3, 3) orthonormal; scale: float; offset: (3,).
-    """
-
-    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
-    scale: float = 1.0
-    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
-
-    def apply(self, points: np.ndarray) -> np.ndarray:
-        """(..., 3) original-frame points -> (..., 3) working-frame points."""
-        p = np.asarray(points, dtype=np.float64)
-        return self.scale * (p @ self.rotation.T) - self.offset
-
-    def invert(self, points: np.ndarray) -> np.ndarray:
-        """(..., 3) working-frame points -> (..., 3) original-frame points."""
-        p = np.asarray(points, dtype=np.float64)
-        return ((p + self.offset) / self.scale) @ self.rotation
-
-    def to_dict(self) -> dict:
-        return {
-            "rotation": np.asarray(self.rotation).tolist(),
-            "scale": float(self.scale),
-            "offset": np.asarray(self.offset).tolist(),
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Normalization":
-        return cls(np.asarray(d["rotation"], float), float(d["scale"]), np.asarray(d["offset"], float))
-
-
-def normalization_for(vertices: np.ndarray, up: str = "y", forward: str = "-z") -> Normalization:
-    """The Normalization that maps ``vertices`` (V, 3) into the working frame.
-
-    up: ``"y"`` (no rotation) or ``"z"`` (rotate z-up to y-up).
-    forward: the way the mesh faces once y is up (``"-z"``, ``"+z"``, ``"+x"``, ``"-x"``);
-    it is turned about y to face -z.
-    """
-    if up not in ("y", "z"):
-        raise ValueError(f"up must be 'y' or 'z', not {up!r}")
-    if forward not in FORWARD_AXES:
-        raise ValueError(f"forward must be one of {', '.join(FORWARD_AXES)}, not {forward!r}")
-    rot = _FORWARD_TO_MINUS_Z[forward] @ (np.eye(3) if up == "y" else _Z_UP_TO_Y_UP)
-    v = np.asarray(vertices, dtype=np.float64) @ rot.T
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    extent = float((hi - lo).max())
-    if not np.isfinite(extent) or extent <= 0:
-        raise ValueError("cannot normalize a mesh with zero extent")
-    scale = 1.0 / extent
-    offset = scale * (lo + hi) / 2.0
-    return Normalization(rot, scale, offset)
-
-
-def normalize_vertices(vertices: np.ndarray, up: str = "y",
-                       forward: str = "-z") -> tuple[np.ndarray, Normalization]:
-    """Normalize (V, 3) vertices into the working frame; returns (V', normalization)."""
-    norm = normalization_for(vertices, up, forward)
-    return norm.apply(vertices), norm
-
-
-# --------------------------------------------------------------------------------------------
-# Loading real meshes
-# --------------------------------------------------------------------------------------------
 
 MESH_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
 
@@ -117,51 +25,6 @@ MESH_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
 # areas). Vertices closer than _MERGE_TOL are one vertex; a face with less area is degenerate.
 _MERGE_TOL = 1e-9
 _AREA_TOL = 1e-12
-
-
-@dataclass
-class Mesh:
-    """A triangle mesh in the working frame (see the module docstring).
-
-    vertices: (V, 3) float64, working frame; faces: (F, 3) int64 indices into ``vertices``.
-    name: file stem (or the name given to ``from_arrays``); source: the path it came from,
-    ``""`` if built in memory; normalization: original frame -> working frame.
-    """
-
-    vertices: np.ndarray
-    faces: np.ndarray
-    name: str = "mesh"
-    source: str = ""
-    normalization: Normalization = field(default_factory=Normalization)
-
-    def original_vertices(self) -> np.ndarray:
-        """(V, 3) vertices back in the frame (axes and units) of the file they came from."""
-        return self.normalization.invert(self.vertices)
-
-    @property
-    def n_parts(self) -> int:
-        """Number of connected components (vertices joined by face edges)."""
-        return _count_components(len(self.vertices), self.faces)
-
-    @property
-    def n_vertices(self) -> int:
-        return int(len(self.vertices))
-
-    @property
-    def n_faces(self) -> int:
-        return int(len(self.faces))
-
-
-def _count_components(n_vertices: int, faces: np.ndarray) -> int:
-
-    if n_vertices == 0:
-        return 0
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    rows = f.ravel()
-    cols = f[:, [1, 2, 0]].ravel()
-    graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n_vertices,) * 2)
-    n, _ = connected_components(graph, directed=False)
-    return int(n)
 
 
 def _one_line(text: object, limit: int = 160) -> str:
@@ -399,7 +262,7 @@ def load_mesh(path: str | os.PathLike, up: str = "y", min_vertices: int = 4,
     axis (``"y"`` or ``"z"``), ``forward`` the way it faces once y is up (turned to -z). Raises InputError naming the file for anything unusable: missing,
     unreadable or unsupported, no faces, NaN/inf vertices, zero area, < min_vertices vertices.
     """
-    _check_axes(up, forward)
+    check_axes(up, forward)
     p = Path(path)
     vertices, faces = _read_arrays(p)
     return _finish(vertices, faces, p.stem, str(p), up, min_vertices, p, forward)
@@ -433,7 +296,7 @@ def load_meshes(path_or_paths, up: str = "y", min_vertices: int = 4,
             files.extend(found)
         else:
             files.append(p)
-    _check_axes(up, forward)
+    check_axes(up, forward)
     return [load_mesh(p, up=up, min_vertices=min_vertices, forward=forward) for p in files]
 
 
@@ -443,7 +306,7 @@ def from_arrays(vertices, faces, name: str = "mesh", up: str = "y", min_vertices
 
     Same cleaning and errors as ``load_mesh`` (InputError names ``name``); source is ``""``.
     """
-    _check_axes(up, forward)
+    check_axes(up, forward)
     try:
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)

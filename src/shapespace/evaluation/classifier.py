@@ -4,26 +4,28 @@ The evaluation (paper table 1) compares deformed shapes with the collection in t
 space of a point-cloud classifier. Ours is trained on the embedded procedural families with
 labels ``category:style`` (chair leg style, table base style, airplane engine layout), so its
 features separate structure within a category, not only categories. Weights ship in
-``weights/pointnet_classifier.pt`` (trained by ``scripts/train_classifier.py``).
+``evaluation/weights/pointnet_classifier.pt`` (trained by ``scripts/train_classifier.py``) and are
+saved and loaded as a plain state dict (``torch.load(weights_only=True)``, no pickled code).
 
 Shapes: B clouds, N points (any N), C classes, D feature width.
 """
 
 from __future__ import annotations
 
-import logging
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.linalg import sqrtm
 from torch import nn
 from tqdm.auto import tqdm
 
-from shapespace.store.atomic import write_bytes
 from shapespace.errors import InputError
-
-log = logging.getLogger(__name__)
+from shapespace.geometry import sample_surface
+from shapespace.shapes import CATEGORIES, generate
+from shapespace.store.atomic import write_bytes
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "pointnet_classifier.pt"
 STYLE_KEY = {"chair": "leg_style", "table": "base_style", "airplane": "engine_layout"}
@@ -64,10 +66,8 @@ class ClassifierTrainConfig:
     held_out: int = 60  # per category, seeds >= 1e6
 
 
-def _dataset(n: int, start_seed: int, points: int, seed: int):
-    from shapespace.geometry import sample_surface
-    from shapespace.shapes import CATEGORIES, generate
-
+def _dataset(n: int, start_seed: int, points: int, seed: int) -> tuple[np.ndarray, list[str]]:
+    """n shapes per category from seed ``start_seed`` on: clouds (B, points, 3) float32, labels (B,)."""
     clouds, labels = [], []
     for cat in CATEGORIES:
         for i in range(n):
@@ -108,8 +108,7 @@ def train_classifier(config: ClassifierTrainConfig | None = None, progress: bool
 
 
 def save_classifier(model: PointNetClassifier, path: str | Path = WEIGHTS, metadata: dict | None = None) -> None:
-    import io
-
+    """Write the model's classes, width and state dict (tensors and plain data only), atomically."""
     buf = io.BytesIO()
     torch.save({"format": "shapespace-classifier", "classes": model.classes, "width": model.width,
                 "state_dict": model.state_dict(), "metadata": metadata or {}}, buf)
@@ -117,6 +116,7 @@ def save_classifier(model: PointNetClassifier, path: str | Path = WEIGHTS, metad
 
 
 def load_classifier(path: str | Path = WEIGHTS) -> PointNetClassifier:
+    """The classifier saved at ``path`` (default: the shipped weights), in eval mode."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "classifier weights not found (train them with scripts/train_classifier.py)")
@@ -138,8 +138,6 @@ def features(model: PointNetClassifier, clouds) -> np.ndarray:
 def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Frechet distance between Gaussians fitted to feature sets a (n, D), b (m, D):
     |mu_a - mu_b|^2 + tr(S_a + S_b - 2 (S_a S_b)^(1/2))."""
-    from scipy.linalg import sqrtm
-
     mu_a, mu_b = a.mean(0), b.mean(0)
     sa, sb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
     covmean = sqrtm(sa @ sb)

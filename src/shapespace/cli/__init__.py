@@ -1,0 +1,177 @@
+"""Command-line interface: a thin layer over the library.
+
+Every subcommand parses arguments, calls library functions and prints what they wrote
+(``commands``; sentences in ``text``; options into settings in ``options``). Errors the user
+can fix (:class:`~shapespace.errors.ShapespaceError`, bad arguments) print as one line,
+``shapespace: error: WHERE: WHAT``, with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+import sys
+
+from shapespace import __version__
+from shapespace.cli import commands as c
+from shapespace.cli.options import device_arg, mesh_input_args, positive_int, projection_args, space_args
+from shapespace.errors import ShapespaceError
+from shapespace.space.build import STAGE_NAMES
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block): ``shapespace: error: ...``."""
+
+    def error(self, message: str):  # type: ignore[override]
+        print(f"shapespace: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="shapespace",
+                description="Explorable 2D mesh deformation spaces from pre-trained point-cloud generators.")
+    p.add_argument("--version", action="version", version=f"shapespace {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    s = sub.add_parser("shapes", help="export a procedural shape family (OBJ + meta.json)")
+    s.add_argument("category", help="chair, table or airplane")
+    s.add_argument("-n", type=positive_int, default=50, help="number of shapes (default 50)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="output folder")
+    s.set_defaults(func=c.cmd_shapes)
+
+    g = sub.add_parser("generator", help="inspect or import generators")
+    gsub = g.add_subparsers(dest="generator_command", metavar="ACTION", parser_class=_Parser)
+    gi = gsub.add_parser("info", help="describe a generator (default name or checkpoint)")
+    gi.add_argument("generator", help="chair, table, airplane or a checkpoint file")
+    gi.set_defaults(func=c.cmd_generator_info)
+    gs = gsub.add_parser("import-spgan", help="convert the SP-GAN authors' generator weights")
+    gs.add_argument("file", help="their .pth checkpoint (state dict, or dict with G_model)")
+    gs.add_argument("--template", help="their template/balls/N.xyz sphere sampling")
+    gs.add_argument("--out", help="output checkpoint (default FILE.shapespace.pt)")
+    gs.set_defaults(func=c.cmd_import_spgan)
+
+    t = sub.add_parser("train-generator", help="train a generator on meshes or a procedural family")
+    t.add_argument("source", help="a mesh folder/file, or a category: chair, table, airplane")
+    t.add_argument("--out", required=True, help="output checkpoint (.pt)")
+    t.add_argument("--objective", choices=["vae", "gan"], help="training objective (default vae)")
+    t.add_argument("--architecture", choices=["stylesphere", "spgan"], help="generator (default stylesphere)")
+    t.add_argument("--steps", type=positive_int)
+    t.add_argument("--batch-size", type=positive_int)
+    t.add_argument("--n-shapes", type=positive_int, help="procedural families: training shapes to generate")
+    t.add_argument("--seed", type=int)
+    t.add_argument("--checkpoint-every", type=positive_int)
+    t.add_argument("--config", help="JSON file of TrainConfig fields")
+    t.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
+    mesh_input_args(t)
+    t.set_defaults(func=c.cmd_train_generator)
+
+    def space_build_args(b: argparse.ArgumentParser) -> None:
+        b.add_argument("meshes", nargs="+", help="mesh files and/or folders (>= 4 meshes)")
+        b.add_argument("--generator", default="chair", help="a default name or a checkpoint file")
+        b.add_argument("--out", required=True, help="the .space directory (resumed / updated if it exists)")
+        space_args(b)
+        mesh_input_args(b)
+
+    bd = sub.add_parser("build", help="build an exploration space (.space) from landmark meshes")
+    space_build_args(bd)
+    bd.add_argument("--until", choices=STAGE_NAMES, help="stop after this stage (a later build finishes it)")
+    bd.set_defaults(func=c.cmd_build)
+
+    lm = sub.add_parser("landmarks", help="the landmark graph only: build --until geodesics")
+    space_build_args(lm)
+    lm.set_defaults(func=c.cmd_landmarks)
+
+    se = sub.add_parser("select", help="choose landmarks from a large collection (supplement A.8)")
+    se.add_argument("collection", help="a folder of meshes")
+    se.add_argument("--start", required=True, help="comma-separated file names of hand-picked start shapes")
+    se.add_argument("--n", type=positive_int, default=50, help="landmarks to select (start shapes included)")
+    se.add_argument("--k", type=positive_int, default=200, help="retrieve among the k nearest of an anchor")
+    se.add_argument("--temperature", type=float, default=1.0, help="softmax temperature gamma")
+    se.add_argument("--seed", type=int, default=0)
+    projection_args(se)
+    se.add_argument("--generator", default="chair")
+    se.add_argument("--out", required=True, help="output folder (its cache/ is resumed)")
+    mesh_input_args(se)
+    se.set_defaults(func=c.cmd_select)
+
+    inf = sub.add_parser("info", help="summarize a .space (finished or not)")
+    inf.add_argument("space")
+    inf.add_argument("--json", action="store_true")
+    inf.set_defaults(func=c.cmd_info)
+
+    df = sub.add_parser("deform", help="deform meshes: mesh to mesh, or along walks in a .space")
+    df.add_argument("source", help="the mesh to deform, or a .space directory")
+    df.add_argument("target", nargs="?", help="the mesh it deforms towards (mesh-to-mesh mode)")
+    df.add_argument("--from", dest="from_", help=".space: the source landmark (name or index)")
+    df.add_argument("--to", help=".space: the target, a landmark or a point x,y")
+    df.add_argument("--path", nargs="+", help=".space: a free-form walk through points x,y (or landmarks)")
+    df.add_argument("--generator", default="chair")
+    df.add_argument("--out", required=True, help="output folder")
+    df.add_argument("--steps", type=positive_int, help="flow steps (default 180, or the walk file's)")
+    df.add_argument("--every", type=positive_int, default=10, help="write every k-th frame (and the last)")
+    df.add_argument("--format", choices=["obj", "ply", "off", "stl", "glb"], default="obj")
+    df.add_argument("--filmstrip", type=positive_int, default=6, help="frames in the filmstrip")
+    df.add_argument("--category", choices=["chair", "table", "airplane"], help="camera preset")
+    projection_args(df)
+    mesh_input_args(df)
+    df.set_defaults(func=c.cmd_deform)
+
+    ex = sub.add_parser("explore", help="serve the interactive explorer of a .space (local web app)")
+    ex.add_argument("space")
+    ex.add_argument("--port", type=int, default=8080, help="0 picks a free port")
+    ex.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    ex.add_argument("--open", action="store_true", help="open the page in the default browser")
+    ex.set_defaults(func=c.cmd_explore)
+
+    ev = sub.add_parser("eval", help="the paper's evaluations on a .space: report/index.md + metrics.json")
+    ev.add_argument("space")
+    ev.add_argument("--out", required=True, help="report folder")
+    ev.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--quick", action="store_true", help="fewer paths, pairs and edges")
+    device_arg(ev)
+    ev.set_defaults(func=c.cmd_eval)
+
+    d = sub.add_parser("demo", help="run the main job on the embedded default")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("-n", type=positive_int, default=12, help="shapes per category")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--explore", action="store_true", help="then serve the explorer of the demo space")
+    d.add_argument("--port", type=int, default=8080)
+    d.add_argument("--host", default="127.0.0.1")
+    d.set_defaults(func=c.cmd_demo)
+    return p
+
+
+_POINT = re.compile(r"^-[\d.]")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # "x,y" points with a negative x ("-0.3,0.1") would read as options; a leading space keeps
+    # them values (points are parsed with surrounding spaces stripped)
+    argv = [" " + a if _POINT.match(a) and "," in a else a for a in argv]
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:
+        return int(e.code or 0)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    try:
+        return int(args.func(args) or 0)
+    except ShapespaceError as e:
+        print(f"shapespace: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("shapespace: interrupted", file=sys.stderr)
+        return 130
+
+
+__all__ = ["build_parser", "main"]

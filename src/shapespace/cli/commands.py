@@ -1,0 +1,275 @@
+"""The subcommands: each parses its arguments into library calls and prints what was written."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import webbrowser
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from shapespace.cli import text
+from shapespace.cli.options import device, projection_options, space_config
+from shapespace.deform.paths import deform_between
+from shapespace.demo import run_demo
+from shapespace.errors import InputError
+from shapespace.evaluation import EvalConfig, evaluate
+from shapespace.explorer.server import make_server
+from shapespace.generators import available_defaults, import_spgan, load_generator, save_generator
+from shapespace.generators.train import TrainConfig, config_from_json, train_generator
+from shapespace.landmarks.projection import ProjectionConfig
+from shapespace.landmarks.selection import project_collection, select_landmarks, write_selection
+from shapespace.meshes import load_mesh, load_meshes
+from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
+from shapespace.shapes import export_family
+from shapespace.space.build import build_space, generator_hash
+from shapespace.space.export import deformation_frames, export_deformation, export_walk, read_walk, write_frames
+from shapespace.space.space import Space
+from shapespace.space.store import SpaceStore
+from shapespace.store.atomic import write_npz
+
+# -- landmarks and spaces ----------------------------------------------------------------------
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    cfg = space_config(args)
+    meshes = load_meshes(args.meshes, up=args.up, forward=args.forward)
+    G = load_generator(args.generator, device=device(args.device))
+    man = build_space(meshes, G, args.out, cfg, generator_id=str(args.generator), until=args.until)
+    if args.until is not None and args.until != "cache":
+        print(text.partial_text(args.out, man))
+    else:
+        print(text.space_text(Space.load(args.out)))
+    return 0
+
+
+def cmd_landmarks(args: argparse.Namespace) -> int:
+    """The old landmark stage: ``build --until geodesics`` (a partial .space)."""
+    args.until = "geodesics"
+    return cmd_build(args)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    man = SpaceStore(args.space).read_manifest()
+    done = set(man.get("stages", {}))
+    try:
+        space = Space.load(args.space)
+    except InputError:
+        if args.json or not done:
+            raise
+        print(text.partial_text(args.space, man))  # unfinished: say what is there and what is not
+        return 0
+    print(json.dumps(space.info(), indent=2) if args.json else text.space_text(space))
+    return 0
+
+
+def cmd_select(args: argparse.Namespace) -> int:
+    meshes = load_meshes(args.collection, up=args.up, forward=args.forward)
+    names = [Path(m.source).name for m in meshes]
+    start = []
+    for s in args.start.split(","):
+        s = s.strip()
+        hits = [i for i, (n, m) in enumerate(zip(names, meshes)) if s in (n, m.name, m.source)]
+        if not hits:
+            raise InputError(s, f"start shape not found in {args.collection}")
+        start.append(hits[0])
+    G = load_generator(args.generator, device=device(args.device))
+    col = project_collection(meshes, G, Path(args.out) / "cache", projection_options(args, ProjectionConfig()),
+                             generator_id=str(args.generator))
+    try:
+        chosen = select_landmarks(col["distances"], start, args.n, args.k, args.temperature, args.seed)
+    except ValueError as e:
+        raise InputError("select", str(e)) from None
+    settings = {"collection": str(args.collection), "start": args.start, "n": args.n, "k": args.k,
+                "temperature": args.temperature, "seed": args.seed, "generator": str(args.generator)}
+    mdir = write_selection(args.out, col, chosen, settings)
+    print(f"selected {len(chosen)} of {len(meshes)} meshes -> {mdir} (list in {Path(args.out) / 'selection.json'})")
+    return 0
+
+
+# -- deformations ------------------------------------------------------------------------------
+
+
+def cmd_deform(args: argparse.Namespace) -> int:
+    args.steps_given = args.steps is not None
+    if args.steps is None:
+        args.steps = 180
+    if Path(args.source).is_dir() and (Path(args.source) / "manifest.json").exists():
+        return _deform_space(args)
+    if args.target is None:
+        raise InputError(args.source, "mesh-to-mesh deformation needs a TARGET mesh (or pass a .space directory)")
+    if args.path or args.from_ or args.to:
+        raise InputError(args.source, "--from/--to/--path need a .space directory as the first argument")
+    a = load_mesh(args.source, up=args.up, forward=args.forward)
+    b = load_mesh(args.target, up=args.up, forward=args.forward)
+    G = load_generator(args.generator, device=device(args.device))
+    d = deform_between(a, b, G, steps=args.steps, projection=projection_options(args, ProjectionConfig()))
+    out = Path(args.out)
+    frames = write_frames(out / "frames", deformation_frames(d, args.every), args.format)
+    write_npz(out / "deformation.npz", frames=d.frames.numpy(), faces=d.faces, latent_path=d.latent_path.numpy(),
+              clouds=d.clouds.numpy().astype(np.float32))
+    # filmstrip in the working frame: the chosen frames side by side, then the target
+    pick = np.linspace(0, len(d.frames) - 1, args.filmstrip).round().astype(int)
+    cam = default_camera(args.category) if args.category else fit_camera(d.frames.numpy().reshape(-1, 3))
+    tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=cam, size=(240, 240)) for t in pick]
+    tiles.append(render_mesh(b.vertices, b.faces, camera=cam, size=(240, 240)))
+    labels = [f"t={t / (len(d.frames) - 1):.2f}" for t in pick] + ["target"]
+    save_png(out / "filmstrip.png", filmstrip(tiles, labels))
+    print(f"deformed {Path(args.source).name} towards {Path(args.target).name} in {args.steps} steps: "
+          f"{len(frames)} {args.format.upper()} frames in {out / 'frames'}, {out / 'filmstrip.png'}, "
+          f"{out / 'deformation.npz'}")
+    return 0
+
+
+def _deform_space(args: argparse.Namespace) -> int:
+    space = Space.load(args.source)
+    kw = {"every": args.every, "fmt": args.format, "n_film": args.filmstrip}
+    if args.path and len(args.path) == 1 and args.path[0].endswith(".json"):  # a walk file: replay it exactly
+        if args.from_ or args.to:
+            raise InputError("--path", "give either a walk file or --from/--to, not both")
+        w = read_walk(args.path[0])
+        steps = w["steps"] if w["steps"] is not None and not args.steps_given else args.steps
+        space.fem.locate(w["points"])  # inside the space, or a clear error
+        if w["source"] is not None:
+            ex = export_deformation(space, w["source"], w["points"][-1], args.out, steps=steps, **kw)
+            print(text.deformation_text(ex, _point_name(w["points"][-1]), args.format))
+        else:
+            ex = export_walk(space, w["points"], args.out, steps=steps, **kw)
+            print(text.walk_text(ex, len(w["points"]), args.format))
+    elif args.path:
+        if args.from_ or args.to:
+            raise InputError("--path", "give either --path or --from/--to, not both")
+        pts = [space.point(p) for p in args.path]
+        if len(pts) < 2:
+            raise InputError("--path", "needs at least two points (x,y or landmark names)")
+        ex = export_walk(space, np.stack(pts), args.out, steps=args.steps, **kw)
+        print(text.walk_text(ex, len(pts), args.format))
+    else:
+        if not (args.from_ and args.to):
+            raise InputError(args.source, "give --from LANDMARK and --to LANDMARK|x,y, or --path x,y x,y ...")
+        point, k = space.resolve(args.to)
+        ex = export_deformation(space, args.from_, args.to, args.out, steps=args.steps, **kw)
+        print(text.deformation_text(ex, space.names[k] if k is not None else _point_name(point), args.format))
+    return 0
+
+
+def _point_name(p) -> str:
+    return f"({p[0]:.3f}, {p[1]:.3f})"
+
+
+# -- the explorer and the evaluation -----------------------------------------------------------
+
+
+def cmd_explore(args: argparse.Namespace) -> int:
+    space = Space.load(args.space)
+    try:
+        srv = make_server(space, args.host, args.port)
+    except OSError as e:
+        raise InputError(f"{args.host}:{args.port}", f"cannot listen ({e.strerror or e})") from None
+    url = f"http://{args.host}:{srv.server_address[1]}/"
+    print(f"shapespace explorer for {args.space}: {url} (Ctrl-C stops it)", flush=True)
+    if args.open:
+        webbrowser.open(url)
+    try:
+        srv.serve_forever()
+    finally:
+        srv.server_close()
+    return 0
+
+
+def eval_config(args: argparse.Namespace) -> EvalConfig:
+    """The evaluation preset (``--quick``: fewer paths, pairs, edges and walks) with the options."""
+    cfg = EvalConfig()
+    if args.quick:
+        cfg = replace(cfg, paths=8, pairs=4, switch_edges=4, walks=2)
+    return replace(cfg, seed=args.seed)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    space = Space.load(args.space)
+    gid = args.generator or str(space.manifest["generator"]["id"])
+    if args.generator is None and gid not in available_defaults():
+        raise InputError(args.space, f"built with generator {gid!r}: pass it with --generator FILE")
+    G = load_generator(gid, device=device(args.device))
+    if generator_hash(G) != space.manifest["generator"]["hash"]:
+        raise InputError(gid, f"is not the generator {args.space} was built with (weights differ)")
+    m = evaluate(space, G, args.out, eval_config(args))
+    ls, s2 = m["local_smoothness"], m["shape_to_shape"]
+    print(f"evaluated {args.space} -> {Path(args.out) / 'index.md'}, {Path(args.out) / 'metrics.json'}")
+    print(f"  local smoothness (mean path energy): ours {ls['ours']['mean']:.5f}, Z-opt {ls['z_opt']['mean']:.5f}, "
+          f"Z-linear {ls['z_linear']['mean']:.5f}")
+    print(f"  energy of Phi / barycentric baseline {m['energy']['ratio']:.3f}")
+    print(f"  switch jump (Chamfer): remapped {m['remapping']['with_remapping']['mean']:.6f}, "
+          f"at t=0.5 {m['remapping']['without_remapping']['mean']:.6f}")
+    print(f"  shape to shape EMD: ours {s2['emd']['ours']['mean']:.4f}, linear {s2['emd']['z_linear']['mean']:.4f}, "
+          f"meshed generator {s2['emd']['generator_meshed']['mean']:.4f}")
+    print(f"  seconds per experiment: {m['seconds']} (total {sum(m['seconds'].values()):.0f} s)")
+    return 0
+
+
+# -- shapes and generators ---------------------------------------------------------------------
+
+
+def cmd_shapes(args: argparse.Namespace) -> int:
+    paths = export_family(args.category, args.n, args.seed, args.out)
+    print(f"wrote {len(paths)} {args.category} meshes and meta.json to {args.out}")
+    return 0
+
+
+def cmd_generator_info(args: argparse.Namespace) -> int:
+    g = load_generator(args.generator)
+    enc = getattr(g, "encoder", None)
+    n_enc = sum(p.numel() for p in enc.parameters()) if enc is not None else 0
+    info = {
+        "kind": g.kind,
+        "n_points": g.n_points,
+        "latent_shape": list(g.latent_shape),
+        "latent_std": g.latent_std,
+        "parameters": sum(p.numel() for p in g.parameters()) - n_enc,
+        "encoder_parameters": n_enc,
+        "config": g.config_dict(),
+        "metadata": getattr(g, "metadata", {}),
+    }
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def cmd_import_spgan(args: argparse.Namespace) -> int:
+    g = import_spgan(args.file, template=args.template)
+    out = Path(args.out) if args.out else Path(args.file).with_suffix(".shapespace.pt")
+    save_generator(g, out, {"source": str(args.file), "imported_from": "SP-GAN"})
+    print(f"imported SP-GAN generator ({g.n_points} points, latent {g.latent_dim}) -> {out}")
+    return 0
+
+
+def cmd_train_generator(args: argparse.Namespace) -> int:
+    if args.config:
+        try:
+            cfg = config_from_json(Path(args.config).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as e:
+            raise InputError(args.config, f"unreadable training config ({type(e).__name__})") from None
+    else:
+        cfg = TrainConfig()
+    opts = {k: getattr(args, k) for k in ("objective", "architecture", "steps", "batch_size", "n_shapes", "seed",
+                                          "checkpoint_every") if getattr(args, k) is not None}
+    cfg = replace(cfg, **opts, device=device(args.device))
+    command = "shapespace " + " ".join(sys.argv[1:])
+    train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up, forward=args.forward,
+                    command=command)
+    print(f"wrote generator {args.out} ({cfg.objective}, {cfg.steps} steps)")
+    return 0
+
+
+# -- demo --------------------------------------------------------------------------------------
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    for line in text.demo_lines(run_demo(args.out, n=args.n, seed=args.seed)):
+        print(line, flush=True)
+    if args.explore:
+        args.space, args.open = str(Path(args.out) / "chairs.space"), False
+        return cmd_explore(args)
+    return 0

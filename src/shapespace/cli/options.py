@@ -1,0 +1,130 @@
+"""Command-line options turned into library settings.
+
+Every option is applied with ``dataclasses.replace`` on the preset the user chose (``--quick``,
+``--paper``, or a ``--config`` file), so an option changes its own field and nothing else.
+Help strings read their defaults from the dataclasses.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import torch
+
+from shapespace.errors import InputError
+from shapespace.landmarks.projection import ProjectionConfig
+from shapespace.space.config import SpaceConfig
+from shapespace.space.fem import FEMConfig
+from shapespace.store.files import read_json
+
+DEVICES = "cpu, cuda, cuda:N or auto"
+
+
+def device(name: str) -> str:
+    """A torch device name that exists on this machine ('auto': CUDA if present, else CPU)."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cpu":
+        return name
+    if name == "cuda" or (name.startswith("cuda:") and name[5:].isascii() and name[5:].isdigit()):
+        if not torch.cuda.is_available():
+            raise InputError("--device", "CUDA is not available on this machine (use cpu or auto)")
+        if ":" in name and int(name[5:]) >= torch.cuda.device_count():
+            raise InputError("--device", f"no CUDA device {name[5:]} (this machine has {torch.cuda.device_count()})")
+        return name
+    raise InputError("--device", f"unknown device {name!r} (expected {DEVICES})")
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 written in ASCII digits."""
+    t = text.strip()
+    if not (t.isascii() and t.isdigit()) or int(t) < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return int(t)
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if v != v or v in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def projection_options(args: argparse.Namespace, base: ProjectionConfig) -> ProjectionConfig:
+    """``base`` with --iterations / --restarts applied. A new iteration count keeps the
+    preset's coarse-to-fine schedule in proportion (the same number of point doublings)."""
+    kw: dict = {}
+    if getattr(args, "iterations", None) is not None:
+        n = args.iterations
+        kw["iterations"] = n
+        kw["double_every"] = max(1, round(n * base.double_every / max(base.iterations, 1)))
+    if getattr(args, "restarts", None) is not None:
+        kw["restarts"] = args.restarts
+    return replace(base, **kw)
+
+
+def space_config(args: argparse.Namespace) -> SpaceConfig:
+    """The preset (``--paper`` / ``--quick`` / ``--config FILE`` / the default) with every
+    option of ``build`` applied on top of it."""
+    if args.config:
+        if args.paper or args.quick:
+            raise InputError("--config", "give either a config file or --paper/--quick, not both")
+        cfg = SpaceConfig.from_dict(read_json(args.config), args.config)
+    else:
+        cfg = SpaceConfig.paper() if args.paper else SpaceConfig.quick() if args.quick else SpaceConfig()
+    opts: dict = {"projection": projection_options(args, cfg.projection)}
+    if args.phi:
+        opts["phi"] = {"method": args.phi}
+    if args.elements is not None:
+        if args.elements < 10:
+            raise InputError("--elements", "must be at least 10")
+        opts["fem"] = {"elements": args.elements}
+    if args.no_remap:
+        opts["remap"] = False
+    if args.smoothing is not None:
+        if args.smoothing < 0:
+            raise InputError("--smoothing", "must be >= 0")
+        opts["flow"] = {"smoothing": args.smoothing}
+    return cfg.with_options(**opts)
+
+
+def projection_args(p: argparse.ArgumentParser) -> None:
+    d = ProjectionConfig()
+    p.add_argument("--iterations", type=positive_int,
+                   help=f"projection iterations (default {d.iterations}; the preset's schedule is kept)")
+    p.add_argument("--restarts", type=positive_int, help=f"projection restarts (default {d.restarts})")
+
+
+def space_args(p: argparse.ArgumentParser) -> None:
+    """The options of ``build`` (and ``landmarks``) that choose a space's settings."""
+    c = SpaceConfig()
+    p.add_argument("--quick", action="store_true", help="short fits and a coarse FEM (the demo's settings)")
+    p.add_argument("--paper", action="store_true", help="the paper's (slow) settings")
+    p.add_argument("--config", help="JSON file of a full SpaceConfig (as in a manifest's config)")
+    p.add_argument("--phi", choices=["nodal", "mlp"], help=f"how Phi is optimized (default {c.phi.method})")
+    p.add_argument("--elements", type=int, help=f"FEM elements over the space (default {FEMConfig().elements})")
+    p.add_argument("--no-remap", action="store_true", help="keep the geodesics' own parametrization")
+    p.add_argument("--smoothing", type=finite_float,
+                   help=f"RBF smoothing lambda of the flow (default {c.flow.smoothing:g})")
+    projection_args(p)
+
+
+def mesh_input_args(p: argparse.ArgumentParser) -> None:
+    """--up, --forward (how input meshes are oriented) and --device, shared by the subcommands."""
+    p.add_argument("--up", choices=["y", "z"], default="y", help="up axis of the input meshes")
+    p.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z",
+                   help="the way the input meshes face once y is up (turned to -z)")
+    device_arg(p)
+
+
+def device_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", default="cpu", help=DEVICES)
+
+
+__all__ = ["device", "device_arg", "finite_float", "mesh_input_args", "positive_int", "projection_args",
+           "projection_options", "space_args", "space_config"]

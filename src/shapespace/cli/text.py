@@ -1,0 +1,94 @@
+"""What the CLI prints: sentences made from the library's results (the library returns data)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from shapespace.space.build import STAGE_NAMES
+from shapespace.space.export import Export
+from shapespace.space.space import Space
+
+
+def export_text(ex: Export, what: str, fmt: str) -> str:
+    """One line: what an export wrote."""
+    files = ", ".join(str(p) for k, p in ex.files.items() if k != "walk")
+    folder = ex.frames[0].parent if ex.frames else "(none)"
+    text = f"{what} in {ex.steps} steps: {len(ex.frames)} {fmt.upper()} frames in {folder}, {files}"
+    if "walk" in ex.files:
+        text += f"; replay with {ex.files['walk']}"
+    return text
+
+
+def deformation_text(ex: Export, target: str, fmt: str) -> str:
+    return export_text(ex, f"deformed {ex.landmarks[0]} towards {target}", fmt)
+
+
+def walk_text(ex: Export, n_points: int, fmt: str) -> str:
+    cells = " -> ".join(ex.landmarks)
+    return export_text(ex, f"walked {n_points} points through {len(ex.landmarks)} landmark cells ({cells})", fmt)
+
+
+def summary_lines(summary: dict) -> list[str]:
+    """The per-stage summaries of a manifest (finished stages only)."""
+    s, lines = summary, []
+    if "projection" in s:
+        lines.append(f"  projection fit mean {s['projection']['fit_mean']:.4f} (max {s['projection']['fit_max']:.4f}) "
+                     f"of the bbox diagonal")
+    if "embedding" in s and "min_angle_deg" in s["embedding"]:
+        lines.append(f"  embedding: minimum facet angle {s['embedding']['min_angle_deg']:.1f} deg")
+    if "geodesics" in s:
+        g = s["geodesics"]
+        lines.append(f"  {g['edges']} edges; geodesic/linear energy mean {g['ratio_mean']:.3f} "
+                     f"(min {g['ratio_min']:.3f}, max {g['ratio_max']:.3f})")
+    if "cache" in s:
+        c = s["cache"]
+        lines.append(f"  Dirichlet energy of Phi {c['energy']:.4g}, barycentric baseline {c['baseline_energy']:.4g} "
+                     f"(ratio {c['energy_ratio']:.3f})")
+    return lines
+
+
+def space_text(space: Space) -> str:
+    i = space.info()
+    lines = [f"{i['path']}: {i['landmarks']} landmarks, generator {i['generator']['id']}, "
+             f"{i['triangles']} facets, {i['edges']} edges, FEM {i['fem_nodes']} nodes / {i['fem_elements']} elements",
+             f"  space x in [{i['bounds'][0][0]:.3f}, {i['bounds'][1][0]:.3f}], "
+             f"y in [{i['bounds'][0][1]:.3f}, {i['bounds'][1][1]:.3f}]",
+             f"  landmarks: {', '.join(i['names'])}"]
+    lines += summary_lines(i["summary"])
+    secs = ", ".join(f"{k} {v:.0f}s" for k, v in i["stage_seconds"].items() if v is not None)
+    lines.append(f"  stage times: {secs}")
+    return "\n".join(lines)
+
+
+def partial_text(path: str | Path, manifest: dict) -> str:
+    """A space whose build stopped early (``--until``), from its manifest."""
+    done = [s for s in STAGE_NAMES if s in manifest.get("stages", {})]
+    todo = [s for s in STAGE_NAMES if s not in done]
+    lines = [f"{path}: {len(manifest.get('landmarks', []))} landmarks, generator "
+             f"{manifest.get('generator', {}).get('id')}; stages done: {', '.join(done) or 'none'}"
+             + (f"; to do: {', '.join(todo)} (run build to finish)" if todo else "")]
+    return "\n".join(lines + summary_lines(manifest.get("summary", {})))
+
+
+def demo_lines(r: dict) -> list[str]:
+    """The demo's results (``demo.run_demo``) as the lines it prints."""
+    lines = []
+    for cat, c in r["categories"].items():
+        lines.append(f"{cat}: {c['meshes']} meshes in {c['folder']} (faces {min(c['faces'])}-{max(c['faces'])}, "
+                     f"parts {min(c['parts'])}-{max(c['parts'])}), picture {c['picture']}")
+        if "samples" in c:
+            lines.append(f"{cat}: samples of the shipped generator in {c['samples']}")
+    s = r["space"]
+    lines.append(f"{s['category']} space: {s['path']} ({s['landmarks']} landmarks, {s['triangles']} facets, "
+                 f"FEM {s['fem_nodes']} nodes; built in {s['build_seconds']:.0f} s); projection fit "
+                 f"{s['summary']['projection']['fit_mean']:.4f} of the bbox diagonal; energy of Phi / barycentric "
+                 f"baseline {s['summary']['cache']['energy_ratio']:.3f}")
+    lines.append(f"{s['category']} space: map {s['map']}")
+    lines.append(deformation_text(r["deformation"], r["deformation_target"], "obj"))
+    lines.append(walk_text(r["walk"], r["walk_points"], "obj"))
+    lines.append(f"summary: {r['summary_file']} (demo finished in {r['seconds']:.0f} s)")
+    return lines
+
+
+__all__ = ["deformation_text", "demo_lines", "export_text", "partial_text", "space_text", "summary_lines",
+           "walk_text"]

@@ -1,0 +1,77 @@
+// The server's API (see server.py): requests, errors, and the binary vertex payloads.
+//
+// A failed request is reported to the status listener (main.js shows it in the banner) and
+// rejects; a successful one reports "ok" (the banner goes).
+
+export const UNREACHABLE = "The shapespace server is not reachable (stopped?). Restart `shapespace explore` and reload.";
+
+let listener = { error: () => {}, ok: () => {} };
+
+/** Set who hears about failed ({error(message)}) and successful ({ok()}) requests. */
+export function onStatus(l) { listener = l; }
+
+async function request(path, body) {
+  let r;
+  try {
+    r = await fetch(path, body === undefined ? {} : {
+      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+    });
+  } catch (e) {
+    listener.error(UNREACHABLE);
+    throw e;
+  }
+  if (!r.ok) {
+    let msg = `${r.status} ${r.statusText}`;
+    try { msg = (await r.json()).error || msg; } catch (e) { /* not JSON */ }
+    listener.error(`Request failed: ${msg}`);
+    throw new Error(msg);
+  }
+  listener.ok();
+  return r;
+}
+
+/** Binary replies: uint32 n (little endian) | n bytes of JSON | padding to 4 | float32 vertices. */
+export function parsePayload(buf) {
+  const n = new DataView(buf).getUint32(0, true);
+  const meta = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+  const off = 4 + n + ((4 - ((4 + n) % 4)) % 4);
+  return { meta, vertices: new Float32Array(buf, off) };
+}
+
+async function payload(path, body) {
+  return parsePayload(await (await request(path, body)).arrayBuffer());
+}
+
+const faceCache = new Map();
+
+/** The space: names, colors, positions, edges, hull, FEM, heat (GET /api/space). */
+export async function space() { return (await request("/api/space")).json(); }
+
+/** Uint32Array (F * 3) faces of landmark k's mesh (fetched once). */
+export function faces(k) {
+  if (!faceCache.has(k)) {
+    const p = request(`/api/faces/${k}`).then(async (r) => new Uint32Array(await r.arrayBuffer()));
+    p.catch(() => faceCache.delete(k)); // a failed fetch is retried next time
+    faceCache.set(k, p);
+  }
+  return faceCache.get(k);
+}
+
+/** A new session at a landmark: {meta: {session, landmark, point, ...}, vertices}. */
+export function newSession(landmark) { return payload("/api/session", { landmark }); }
+export function reset(session, landmark) { return payload("/api/reset", { session, landmark }); }
+/** Move the session's point to p = [x, y]: meta has landmark, point, server_ms. */
+export function move(session, p) { return payload("/api/move", { session, x: p[0], y: p[1] }); }
+/** Precompute the deformation of landmark source towards target (a landmark or [x, y]). */
+export async function deform(session, source, target) {
+  return (await request("/api/deform", { session, source, target })).json();
+}
+export async function frame(session, i) { return (await payload(`/api/frame?session=${session}&i=${i}`)).vertices; }
+export async function cloud(p) { return (await payload(`/api/cloud?x=${p[0]}&y=${p[1]}`)).vertices; }
+/** A Blob: the zip of the walk's OBJ frames and its walk.json. */
+export async function walkZip(points, steps) { return (await request("/api/export/walk", { points, steps })).blob(); }
+export const meshUrl = (session, format) => `/api/export/mesh?session=${session}&format=${format}`;
+export const thumbUrl = (k) => `/api/thumb/${k}.png`;
+
+/** Whether the server answers OK; rejects when it is unreachable (no banner: the caller decides). */
+export async function health() { return (await fetch("/api/health")).ok; }

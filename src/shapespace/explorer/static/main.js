@@ -1,0 +1,220 @@
+// The shapespace explorer page: a 2D map of the space (map.js) beside a 3D view (view3d.js).
+// All heavy work happens on the server (api.js); this module holds the app state and wires
+// the controls. Measurements for tests and benchmarks live apart, in metrics.js.
+import * as api from "./api.js";
+import { SpaceMap } from "./map.js";
+import { metrics } from "./metrics.js";
+import { View3D } from "./view3d.js";
+
+const $ = (id) => document.getElementById(id);
+const WALK_STEPS = 180;
+
+const state = {
+  space: null, session: null,
+  landmark: 0, point: [0, 0], trail: [], // the free-form walk
+  source: null, target: null, // shape to shape: a landmark, and a landmark's or any point
+  frames: [], normals: [], playing: false, // the precomputed deformation
+  inflight: false, pending: null, // one move in flight; the latest pointer position waits
+};
+
+// read-only views for tests, benchmarks and the screenshot script
+window.shapespace = {
+  metrics,
+  state: () => ({ session: state.session, landmark: state.landmark, point: [...state.point],
+                  trail: state.trail.map((p) => [...p]), source: state.source, target: state.target,
+                  frames: state.frames.length, playing: state.playing, inflight: state.inflight }),
+  /** Viewport (client) coordinates of the space point p on the map. */
+  mapToClient: (p) => {
+    const [x, y] = map.toScreen(p), r = map.canvas.getBoundingClientRect();
+    return [r.left + (x * r.width) / map.canvas.width, r.top + (y * r.height) / map.canvas.height];
+  },
+};
+
+// -- errors ----------------------------------------------------------------------------------
+function showError(msg) {
+  const b = $("banner");
+  b.textContent = msg;
+  b.classList.remove("hidden");
+  $("status").textContent = "error";
+  metrics.errors.push(msg);
+}
+function clearError() { $("banner").classList.add("hidden"); }
+api.onStatus({ error: showError, ok: clearError });
+
+// -- views -----------------------------------------------------------------------------------
+const view = new View3D($("view"));
+let map = null; // made once the space is known
+
+async function show(vertices, landmark) {
+  const faces = await api.faces(landmark);
+  $("label").textContent = state.space.names[landmark];
+  view.show(vertices, landmark, faces);
+}
+
+async function updateCloud() {
+  if (!view.cloudVisible) return;
+  view.setCloud(await api.cloud(state.point));
+}
+
+function setStatus(meta) {
+  $("status").textContent = `${state.space.names[meta.landmark]} at (${meta.point[0].toFixed(3)}, ${meta.point[1].toFixed(3)})`;
+}
+
+// -- free-form walk --------------------------------------------------------------------------
+async function apply({ meta, vertices }, t0) {
+  state.landmark = meta.landmark;
+  state.point = meta.point;
+  await show(vertices, meta.landmark);
+  if (t0 !== undefined) {
+    metrics.latencies.push(performance.now() - t0);
+    if (meta.server_ms !== undefined) metrics.serverMs.push(meta.server_ms);
+  }
+  setStatus(meta);
+  map.draw();
+  updateCloud().catch(() => { /* shown in the banner */ });
+  return meta;
+}
+
+async function moveTo(p, t0) {
+  // one move in flight per tab; the latest position waits and goes next (a flood collapses)
+  if (state.inflight) { state.pending = [p, t0]; return; }
+  state.inflight = true;
+  try {
+    const meta = await apply(await api.move(state.session, p), t0);
+    state.trail.push(meta.point);
+    updateWalkJson();
+  } catch (e) { /* shown in the banner */ }
+  state.inflight = false;
+  if (state.pending) { const [q, t] = state.pending; state.pending = null; moveTo(q, t); }
+}
+
+async function resetTo(k) {
+  stopPlay();
+  await apply(await api.reset(state.session, k));
+  state.trail = [state.point];
+  updateWalkJson();
+}
+
+// -- shape to shape --------------------------------------------------------------------------
+async function deformTo(target) {
+  stopPlay();
+  const meta = await api.deform(state.session, state.source, target);
+  state.target = meta.target;
+  state.frames = []; state.normals = [];
+  map.draw();
+  // fetch every frame and compute its normals up front: playback then only uploads two arrays
+  const frames = [];
+  for (let i = 0; i < meta.frames; i++) frames.push(await api.frame(state.session, i));
+  state.normals = View3D.normals(frames, await api.faces(state.source));
+  state.frames = frames;
+  $("scrub").max = meta.frames - 1; $("scrub").disabled = false; $("play").disabled = false;
+  play();
+}
+
+function showFrame(i) {
+  $("scrub").value = i;
+  if (!view.showFrame(state.frames[i], state.normals[i], state.source)) {
+    show(state.frames[i], state.source).catch(() => { /* shown in the banner */ });
+  }
+}
+
+function stopPlay() { state.playing = false; $("play").textContent = "play"; }
+
+function play() {
+  if (!state.frames.length) return;
+  state.playing = true; $("play").textContent = "pause";
+  // frame index from the clock at 30 frames per second (a late tick catches up, never drifts),
+  // started by the first tick (its timestamp, the frame's start, may precede this call), half a
+  // 60 Hz tick early so that frame boundaries fall between ticks, not on them
+  const n = state.frames.length;
+  let start = null, shownIdx = -1, shown = 0, first = null, last = null;
+  const tick = (now) => {
+    if (!state.playing) return;
+    if (start === null) start = now - 1000 / 120;
+    const i = Math.min(Math.floor(((now - start) * 30) / 1000), n - 1);
+    if (i !== shownIdx) {
+      showFrame(i); shownIdx = i; shown += 1;
+      if (first === null) first = now;
+      last = now;
+    }
+    if (i < n - 1) requestAnimationFrame(tick);
+    else {
+      metrics.playFps = last > first ? (shown - 1) / ((last - first) / 1000) : null;
+      metrics.playFrames = shown;
+      stopPlay();
+    }
+  };
+  requestAnimationFrame(tick);
+}
+
+function onClick(k, p) {
+  if (state.source === null || (k !== null && state.target !== null)) {
+    if (k === null) return;
+    state.source = k; state.target = null;
+    resetTo(k).catch(() => { /* shown in the banner */ });
+  } else {
+    deformTo(k !== null ? k : p).catch(() => { /* shown in the banner */ });
+  }
+}
+
+// -- walk files and exports ------------------------------------------------------------------
+function walkJson() {
+  return JSON.stringify({ format: "shapespace-walk", points: state.trail, steps: WALK_STEPS });
+}
+function updateWalkJson() { $("walkJson").value = walkJson(); }
+
+function wireControls() {
+  $("heat").addEventListener("change", () => map.setHeat($("heat").checked));
+  $("fit").addEventListener("click", () => map.fit());
+  $("resetBtn").addEventListener("click", () => resetTo(Number($("resetSel").value)).catch(() => {}));
+  $("scrub").addEventListener("input", () => { stopPlay(); showFrame(Number($("scrub").value)); });
+  $("play").addEventListener("click", () => (state.playing ? stopPlay() : play()));
+  $("cloud").addEventListener("change", () => {
+    view.cloudVisible = $("cloud").checked;
+    updateCloud().catch(() => {});
+  });
+  $("expObj").addEventListener("click", () => { location.href = api.meshUrl(state.session, "obj"); });
+  $("expGlb").addEventListener("click", () => { location.href = api.meshUrl(state.session, "glb"); });
+  $("copyWalk").addEventListener("click", async () => {
+    updateWalkJson();
+    try { await navigator.clipboard.writeText(walkJson()); $("status").textContent = "walk JSON copied"; }
+    catch (e) { $("walkJson").select(); }
+  });
+  $("expWalk").addEventListener("click", async () => {
+    if (state.trail.length < 2) { showError("Walk first: drag the black point."); return; }
+    let zip;
+    try { zip = await api.walkZip(state.trail, WALK_STEPS); } catch (e) { return; } // shown in the banner
+    const a = document.createElement("a");
+    a.href = URL.createObjectURL(zip); a.download = "walk.zip"; a.click();
+  });
+}
+
+// -- start -----------------------------------------------------------------------------------
+async function start() {
+  const sp = await api.space();
+  state.space = sp;
+  $("title").textContent = `${sp.names.length} landmarks · ${sp.generator}`;
+  sp.names.forEach((n, k) => {
+    const o = document.createElement("option"); o.value = k; o.textContent = n; $("resetSel").appendChild(o);
+  });
+  if (!sp.heat.phi) $("heat").disabled = true;
+  const first = await api.newSession(0);
+  state.session = first.meta.session;
+  map = new SpaceMap($("map"), $("thumb"), sp, {
+    marks: () => state,
+    onWalk: (p, t0) => { stopPlay(); moveTo(p, t0); },
+    onClick,
+    thumbUrl: api.thumbUrl,
+  });
+  wireControls();
+  map.fit();
+  await apply(first);
+  state.trail = [state.point];
+  updateWalkJson();
+  // the server going away is noticed within seconds, not at the next click
+  setInterval(async () => {
+    try { if (await api.health() && metrics.errors.length) clearError(); }
+    catch (e) { showError(api.UNREACHABLE); }
+  }, 3000);
+}
+start().catch((e) => showError(`Could not start: ${e.message}`));

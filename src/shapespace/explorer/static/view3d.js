@@ -1,0 +1,99 @@
+// The 3D view (three.js): the current mesh, orbit controls, and the generator's points.
+import * as THREE from "three";
+import { OrbitControls } from "./vendor/OrbitControls.js";
+
+import { fingerprint, metrics } from "./metrics.js";
+
+export class View3D {
+  constructor(el) {
+    // no MSAA: on software WebGL (headless, remote boxes) it multiplies the cost of every frame
+    this.renderer = new THREE.WebGLRenderer({ antialias: false });
+    this.renderer.setPixelRatio(1);
+    this.renderer.setSize(el.clientWidth, el.clientHeight);
+    el.appendChild(this.renderer.domElement);
+    this.scene = new THREE.Scene();
+    this.scene.background = new THREE.Color(0xffffff);
+    this.camera = new THREE.PerspectiveCamera(30, el.clientWidth / el.clientHeight, 0.01, 50);
+    this.camera.position.set(-1.4, 1.0, -2.0);
+    this.controls = new OrbitControls(this.camera, this.renderer.domElement);
+    this.controls.addEventListener("change", () => this.render());
+    this.scene.add(new THREE.HemisphereLight(0xffffff, 0x8088a0, 1.6));
+    const sun = new THREE.DirectionalLight(0xffffff, 1.6);
+    sun.position.set(-1, 2, -1.5);
+    this.camera.add(sun);
+    this.scene.add(this.camera);
+    // Lambert shading: a cheap fragment shader keeps software WebGL (headless, remote) at 30 fps
+    const material = new THREE.MeshLambertMaterial({ color: 0xbfc7d9, side: THREE.DoubleSide });
+    this.mesh = new THREE.Mesh(new THREE.BufferGeometry(), material);
+    this.scene.add(this.mesh);
+    this.cloud = new THREE.Points(new THREE.BufferGeometry(),
+                                  new THREE.PointsMaterial({ color: 0xd0402a, size: 0.012 }));
+    this.cloud.visible = false;
+    this.scene.add(this.cloud);
+  }
+
+  render() { this.renderer.render(this.scene, this.camera); }
+
+  /** Show vertices (Float32Array, V * 3) of landmark's mesh with faces (Uint32Array, F * 3). */
+  show(vertices, landmark, faces) {
+    const g = this.mesh.geometry;
+    if (g.userData.landmark !== landmark || g.attributes.position?.count * 3 !== vertices.length) {
+      const ng = new THREE.BufferGeometry();
+      ng.setIndex(new THREE.BufferAttribute(faces, 1));
+      ng.setAttribute("position", new THREE.BufferAttribute(new Float32Array(vertices), 3));
+      ng.userData.landmark = landmark;
+      g.dispose();
+      this.mesh.geometry = ng;
+    } else {
+      g.attributes.position.array.set(vertices);
+      g.attributes.position.needsUpdate = true;
+    }
+    const t0 = performance.now();
+    this.mesh.geometry.computeVertexNormals();
+    this.mesh.geometry.computeBoundingSphere();
+    fingerprint(vertices, landmark);
+    this.render();
+    metrics.drawMs.push(performance.now() - t0);
+  }
+
+  /** Show a frame with precomputed normals, if the view already shows landmark's mesh at this
+   * size (returns false otherwise: then call show). Playback only uploads two arrays a frame. */
+  showFrame(vertices, normals, landmark) {
+    const g = this.mesh.geometry;
+    if (g.userData.landmark !== landmark || !g.attributes.normal || g.attributes.position.count * 3 !== vertices.length) {
+      return false;
+    }
+    g.attributes.position.array.set(vertices);
+    g.attributes.normal.array.set(normals);
+    g.attributes.position.needsUpdate = true;
+    g.attributes.normal.needsUpdate = true;
+    fingerprint(vertices, landmark);
+    this.render();
+    return true;
+  }
+
+  /** Vertex normals (Float32Array) of each of frames (Float32Arrays) of a mesh with faces. */
+  static normals(frames, faces) {
+    const tmp = new THREE.BufferGeometry();
+    tmp.setIndex(new THREE.BufferAttribute(faces, 1));
+    const out = frames.map((v) => {
+      tmp.setAttribute("position", new THREE.BufferAttribute(v, 3));
+      tmp.computeVertexNormals();
+      return tmp.attributes.normal.array.slice();
+    });
+    tmp.dispose();
+    return out;
+  }
+
+  get cloudVisible() { return this.cloud.visible; }
+  set cloudVisible(v) { this.cloud.visible = v; this.render(); }
+
+  /** The generator's points (Float32Array, N * 3). */
+  setCloud(points) {
+    const g = this.cloud.geometry;
+    g.setAttribute("position", new THREE.BufferAttribute(new Float32Array(points), 3));
+    g.computeBoundingSphere(); // else the sphere of the empty first draw culls the points for good
+    this.render();
+    metrics.cloudPoints = points.length / 3;
+  }
+}
