@@ -97,7 +97,7 @@ def cmd_deform(args: argparse.Namespace) -> int:
     args.steps_given = args.steps is not None
     if args.steps is None:
         args.steps = 180
-    if Path(args.source).is_dir() and (Path(args.source) / "manifest.json").exists():
+    if Path(args.source).is_dir() and SpaceStore(args.source).exists():
         return _deform_space(args)
     if args.target is None:
         raise InputError(args.source, "mesh-to-mesh deformation needs a TARGET mesh (or pass a .space directory)")
