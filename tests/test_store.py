@@ -155,7 +155,8 @@ def test_config_files_are_checked_field_by_field():
     SpaceConfig.from_dict(SpaceConfig.quick().to_dict())  # round trip
     for bad, msg in [([1, 2], "must be a JSON object"), ({"fem": {"elements": "many"}}, "fem.elements must be an integer"),
                      ({"fem": 3}, "fem must be a JSON object"), ({"nope": 1}, "unknown setting nope"),
-                     ({"flow": {"smoothing": True}}, "flow.smoothing must be a number"),
+                     ({"flow": {"smoothing": True}}, "flow.smoothing must be a finite number"),
+                     ({"flow": {"smoothing": float("nan")}}, "flow.smoothing must be a finite number"),
                      ({"phi": {"method": "magic"}}, "Phi method")]:
         with pytest.raises(InputError, match=msg):
             SpaceConfig.from_dict(bad, "cfg.json")

@@ -15,7 +15,7 @@ import sys
 
 from shapespace import __version__
 from shapespace.cli import commands as c
-from shapespace.cli.options import device_arg, mesh_input_args, positive_int, projection_args, space_args
+from shapespace.cli.options import device_arg, mesh_input_args, positive_int, projection_args, space_args, threads
 from shapespace.errors import ShapespaceError
 from shapespace.space.build import STAGE_NAMES
 
@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                 description="Explorable 2D mesh deformation spaces from pre-trained point-cloud generators.")
     p.add_argument("--version", action="version", version=f"shapespace {__version__}")
     p.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     s = sub.add_parser("shapes", help="export a procedural shape family (OBJ + meta.json)")
@@ -122,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("explore", help="serve the interactive explorer of a .space (local web app)")
     ex.add_argument("space")
     ex.add_argument("--port", type=int, default=8080, help="0 picks a free port")
-    ex.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    ex.add_argument("--host", default="127.0.0.1",
+                    help="address to bind (default loopback only; another one warns: the token is the only protection)")
     ex.add_argument("--open", action="store_true", help="open the page in the default browser")
     ex.set_defaults(func=c.cmd_explore)
 
@@ -165,13 +167,31 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0 if args.command is None else 2
     try:
+        threads(args)
         return int(args.func(args) or 0)
     except ShapespaceError as e:
-        print(f"shapespace: error: {e}", file=sys.stderr)
+        print(f"shapespace: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("shapespace: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # the disk is full, a file vanished, permissions changed mid-run
+        if args.debug:
+            raise
+        where = e.filename or "shapespace"
+        print(f"shapespace: error: {where}: {e.strerror or type(e).__name__}", file=sys.stderr)
+        return 2
+    except Exception as e:  # a bug: one line, and how to see more
+        if args.debug:
+            raise
+        print(f"shapespace: error: unexpected {type(e).__name__}: {_one_line(e)} (run with --debug for the "
+              "traceback)", file=sys.stderr)
+        return 1
+
+
+def _one_line(e: object, limit: int = 300) -> str:
+    s = " ".join(str(e).split())
+    return s if len(s) <= limit else s[: limit - 3] + "..."
 
 
 __all__ = ["build_parser", "main"]

@@ -25,17 +25,19 @@ from shapespace.landmarks.selection import project_collection, select_landmarks,
 from shapespace.meshes import load_mesh, load_meshes
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
 from shapespace.shapes import export_family
-from shapespace.space.build import build_space, generator_hash
+from shapespace.space.build import STAGE_NAMES, build_space, generator_hash
 from shapespace.space.export import deformation_frames, export_deformation, export_walk, read_walk, write_frames
 from shapespace.space.space import Space
 from shapespace.space.store import SpaceStore
 from shapespace.store.atomic import write_npz
+from shapespace.store.files import prepare_output_dir, prepare_output_file
 
 # -- landmarks and spaces ----------------------------------------------------------------------
 
 
 def cmd_build(args: argparse.Namespace) -> int:
     cfg = space_config(args)
+    prepare_output_dir(args.out)  # before any long work
     meshes = load_meshes(args.meshes, up=args.up, forward=args.forward)
     G = load_generator(args.generator, device=device(args.device))
     man = build_space(meshes, G, args.out, cfg, generator_id=str(args.generator), until=args.until)
@@ -55,18 +57,16 @@ def cmd_landmarks(args: argparse.Namespace) -> int:
 def cmd_info(args: argparse.Namespace) -> int:
     man = SpaceStore(args.space).read_manifest()
     done = set(man.get("stages", {}))
-    try:
-        space = Space.load(args.space)
-    except InputError:
-        if args.json or not done:
-            raise
+    if done and not set(STAGE_NAMES) <= done and not args.json:
         print(text.partial_text(args.space, man))  # unfinished: say what is there and what is not
         return 0
+    space = Space.load(args.space)  # finished: checked completely, every problem named
     print(json.dumps(space.info(), indent=2) if args.json else text.space_text(space))
     return 0
 
 
 def cmd_select(args: argparse.Namespace) -> int:
+    prepare_output_dir(args.out)
     meshes = load_meshes(args.collection, up=args.up, forward=args.forward)
     names = [Path(m.source).name for m in meshes]
     start = []
@@ -97,6 +97,7 @@ def cmd_deform(args: argparse.Namespace) -> int:
     args.steps_given = args.steps is not None
     if args.steps is None:
         args.steps = 180
+    prepare_output_dir(args.out)
     if Path(args.source).is_dir() and SpaceStore(args.source).exists():
         return _deform_space(args)
     if args.target is None:
@@ -169,8 +170,10 @@ def cmd_explore(args: argparse.Namespace) -> int:
         srv = make_server(space, args.host, args.port)
     except OSError as e:
         raise InputError(f"{args.host}:{args.port}", f"cannot listen ({e.strerror or e})") from None
-    url = f"http://{args.host}:{srv.server_address[1]}/"
+    url = srv.url  # with the launch's token, which the page's API requires
     print(f"shapespace explorer for {args.space}: {url} (Ctrl-C stops it)", flush=True)
+    if srv.warning:
+        print(f"shapespace: warning: {srv.warning}", file=sys.stderr, flush=True)
     if args.open:
         webbrowser.open(url)
     try:
@@ -189,6 +192,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    prepare_output_dir(args.out)
     space = Space.load(args.space)
     gid = args.generator or str(space.manifest["generator"]["id"])
     if args.generator is None and gid not in available_defaults():
@@ -214,6 +218,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_shapes(args: argparse.Namespace) -> int:
+    prepare_output_dir(args.out)
     paths = export_family(args.category, args.n, args.seed, args.out)
     print(f"wrote {len(paths)} {args.category} meshes and meta.json to {args.out}")
     return 0
@@ -239,7 +244,7 @@ def cmd_generator_info(args: argparse.Namespace) -> int:
 
 def cmd_import_spgan(args: argparse.Namespace) -> int:
     g = import_spgan(args.file, template=args.template)
-    out = Path(args.out) if args.out else Path(args.file).with_suffix(".shapespace.pt")
+    out = prepare_output_file(args.out if args.out else Path(args.file).with_suffix(".shapespace.pt"))
     save_generator(g, out, {"source": str(args.file), "imported_from": "SP-GAN"})
     print(f"imported SP-GAN generator ({g.n_points} points, latent {g.latent_dim}) -> {out}")
     return 0
@@ -248,14 +253,15 @@ def cmd_import_spgan(args: argparse.Namespace) -> int:
 def cmd_train_generator(args: argparse.Namespace) -> int:
     if args.config:
         try:
-            cfg = config_from_json(Path(args.config).read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, ValueError) as e:
+            cfg = config_from_json(Path(args.config).read_text(encoding="utf-8"), args.config)
+        except (OSError, UnicodeDecodeError) as e:
             raise InputError(args.config, f"unreadable training config ({type(e).__name__})") from None
     else:
         cfg = TrainConfig()
     opts = {k: getattr(args, k) for k in ("objective", "architecture", "steps", "batch_size", "n_shapes", "seed",
                                           "checkpoint_every") if getattr(args, k) is not None}
     cfg = replace(cfg, **opts, device=device(args.device))
+    prepare_output_file(args.out)
     command = "shapespace " + " ".join(sys.argv[1:])
     train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up, forward=args.forward,
                     command=command)
@@ -267,6 +273,7 @@ def cmd_train_generator(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    prepare_output_dir(args.out)
     for line in text.demo_lines(run_demo(args.out, n=args.n, seed=args.seed)):
         print(line, flush=True)
     if args.explore:

@@ -21,6 +21,12 @@ from shapespace.store.files import read_json
 DEVICES = "cpu, cuda, cuda:N or auto"
 
 
+def threads(args: argparse.Namespace) -> None:
+    """Apply --threads (torch's intra-op threads) if given."""
+    if getattr(args, "threads", None):
+        torch.set_num_threads(args.threads)
+
+
 def device(name: str) -> str:
     """A torch device name that exists on this machine ('auto': CUDA if present, else CPU)."""
     if name == "auto":
@@ -124,6 +130,9 @@ def mesh_input_args(p: argparse.ArgumentParser) -> None:
 
 def device_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help=DEVICES)
+    p.add_argument("--threads", type=positive_int,
+                   help=f"CPU threads for torch (default {torch.get_num_threads()} here; results are "
+                        "reproducible bit for bit for the same thread count)")
 
 
 __all__ = ["device", "device_arg", "finite_float", "mesh_input_args", "positive_int", "projection_args",

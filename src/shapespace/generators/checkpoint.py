@@ -97,8 +97,17 @@ def generator_from_payload(payload: dict, source: str | Path):
             enc.load_state_dict(payload["encoder_state_dict"], strict=True)
             gen.encoder = enc.eval()
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise InputError(source, f"damaged generator checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
-    gen.metadata = json.loads(payload.get("metadata") or "{}")
+        first = (str(e).splitlines() or [""])[0][:120]
+        raise InputError(source, f"damaged generator checkpoint ({type(e).__name__}: {first})") from None
+    bad = [k for k, v in gen.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:  # NaN weights would surface much later as a baffling error in the distances
+        raise InputError(source, f"damaged generator checkpoint (non-finite weights in {bad[0]}"
+                                 f"{f' and {len(bad) - 1} more tensors' if len(bad) > 1 else ''})")
+    try:
+        meta = json.loads(payload.get("metadata") or "{}")
+    except (TypeError, ValueError):
+        raise InputError(source, "damaged generator checkpoint (its metadata is not JSON)") from None
+    gen.metadata = meta if isinstance(meta, dict) else {"value": meta}
     return gen.eval()
 
 

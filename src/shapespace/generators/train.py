@@ -14,7 +14,6 @@ is seeded from (seed, step), so a resumed run continues exactly as an uninterrup
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import json
 import logging
@@ -37,6 +36,7 @@ from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.meshes import load_meshes
 from shapespace.shapes import CATEGORIES, generate
 from shapespace.store.atomic import write_bytes, write_npz
+from shapespace.store.schema import dataclass_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -315,10 +315,10 @@ def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None
     return trainer
 
 
-def config_from_json(text: str) -> TrainConfig:
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    d = json.loads(text)
-    bad = [k for k in d if k not in known]
-    if bad:
-        raise InputError("--config", f"unknown training settings: {', '.join(bad)}")
-    return TrainConfig(**d)
+def config_from_json(text: str, source: str = "--config") -> TrainConfig:
+    """A TrainConfig from JSON text; every field checked (InputError naming ``source`` and the field)."""
+    try:
+        d = json.loads(text)
+    except ValueError as e:
+        raise InputError(source, f"not JSON ({e})") from None
+    return dataclass_from_dict(TrainConfig, d, source)

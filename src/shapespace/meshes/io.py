@@ -25,6 +25,7 @@ MESH_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
 # areas). Vertices closer than _MERGE_TOL are one vertex; a face with less area is degenerate.
 _MERGE_TOL = 1e-9
 _AREA_TOL = 1e-12
+_MAX_COORD = 1e100
 
 
 def _one_line(text: object, limit: int = 160) -> str:
@@ -47,7 +48,8 @@ def _read_text_fallback(path: Path) -> tuple[np.ndarray, np.ndarray]:
     faces, and we would rather drop them (in ``_clean``) than refuse the whole mesh.
     Polygons are fan-triangulated. Returns (V, 3) float64 and (F, 3) int64 (maybe out of range).
     """
-    text = path.read_text(encoding="utf-8")
+    # comments and names may be in any 8-bit encoding: the numbers we read are ASCII
+    text = path.read_bytes().decode("utf-8", errors="replace")
     verts: list[list[float]] = []
     tris: list[tuple[int, int, int]] = []
     if path.suffix.lower() == ".obj":
@@ -192,6 +194,12 @@ def _clean(vertices: np.ndarray, faces: np.ndarray, source: object, min_vertices
     if bad.any():
         raise InputError(source, f"{int(bad.sum())} of {len(v)} vertices have NaN or infinite "
                                  f"coordinates (first at index {int(np.argmax(bad))})")
+
+    # |x| up to 1e100 keeps every squared distance and area finite in float64; a file past that
+    # is broken or in units no mesh tool can handle
+    big = float(np.abs(v).max()) if v.size else 0.0
+    if big > _MAX_COORD:
+        raise InputError(source, f"coordinates too large to process (max |x| = {big:.3g}, limit {_MAX_COORD:.0e})")
 
     in_range = np.all((f >= 0) & (f < len(v)), axis=1)
     f = f[in_range]

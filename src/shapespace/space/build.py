@@ -8,9 +8,10 @@
   geodesics   embedding, projection        geodesics, geodesic_chunk     edge polylines (E, K+1, *S)
   switch      geodesics, meshes            switch, remap, flow           switch points, remapped edges
   fem         embedding                    fem                           the FEM triangulation
-  phi         fem, embedding, projection,  phi, fem                      nodal latents of Phi (V, *S)
-              switch
-  cache       phi, fem                     -                             G at every node (V, N, 3)
+  phi         fem, embedding, projection,  phi, fem                      nodal latents of Phi (V, *S),
+              switch                                                     the baseline's, the harmonic's
+  cache       phi, fem                     -                             G at every node (V, N, 3),
+                                                                         energy densities
 
 (paper sections 4-5, supplement A). ``build_space(..., until="geodesics")`` stops after the
 landmark graph; a later build finishes the directory without redoing a finished stage.
@@ -43,9 +44,10 @@ from shapespace.landmarks.geodesics import optimize_geodesics
 from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
 from shapespace.space.config import SpaceConfig, migrate_config
-from shapespace.space.fem import FEMesh, triangulate
-from shapespace.space.phi import barycentric_latents, cloud_energy, fit_phi
+from shapespace.space.fem import FEMesh, harmonic_extension, triangulate
+from shapespace.space.phi import barycentric_latents, boundary_values, cloud_energy, fit_phi
 from shapespace.space.store import VERSION, SpaceStore, input_hash
+from shapespace.store.files import file_sha256
 from shapespace.store.stages import Stage, StageResult, StageRun, StageTable, json_hash, run_stages
 
 log = logging.getLogger(__name__)
@@ -150,8 +152,11 @@ def _phi(run: StageRun) -> StageResult:
                 progress=run.progress)
     hist = np.array([(h[0], h[1]) for h in r.history]).reshape(-1, 2)
     base = barycentric_latents(fem, e["positions"], e["triangles"], latents)
-    return {"latents": r.latents.float().numpy(), "history": hist, "baseline": base.float().numpy()}, \
-        {"method": cfg.method}
+    harm = harmonic_extension(fem, boundary_values(fem, latents, edge_nodes).numpy())
+    # the summary records where and why each level of the optimisation stopped
+    return {"latents": r.latents.float().numpy(), "history": hist, "baseline": base.float().numpy(),
+            "harmonic": harm.astype(np.float32)}, \
+        {"method": cfg.method, "levels": r.convergence, "seconds": round(r.seconds, 2)}
 
 
 def _cache(run: StageRun) -> StageResult:
@@ -161,10 +166,16 @@ def _cache(run: StageRun) -> StageResult:
     with torch.no_grad():
         clouds = decode(G, torch.from_numpy(ph["latents"]), 64).cpu().float().numpy()
         base = decode(G, torch.from_numpy(ph["baseline"]), 64).cpu().float().numpy()
+        harm = decode(G, torch.from_numpy(ph["harmonic"]), 64).cpu().float().numpy() if "harmonic" in ph else None
     density, base_density = cloud_energy(fem, clouds), cloud_energy(fem, base)
     e_phi, e_base = float((density * fem.area).sum()), float((base_density * fem.area).sum())
-    return {"clouds": clouds, "density": density, "baseline_density": base_density}, \
-        {"energy": e_phi, "baseline_energy": e_base, "energy_ratio": e_phi / max(e_base, 1e-30)}
+    arrays = {"clouds": clouds, "density": density, "baseline_density": base_density}
+    summ = {"energy": e_phi, "baseline_energy": e_base, "energy_ratio": e_phi / max(e_base, 1e-30)}
+    if harm is not None:  # the harmonic extension of the same boundary values, for comparison
+        arrays["harmonic_density"] = cloud_energy(fem, harm)
+        e_h = float((arrays["harmonic_density"] * fem.area).sum())
+        summ.update({"harmonic_energy": e_h, "harmonic_ratio": e_h / max(e_base, 1e-30)})
+    return arrays, summ
 
 
 STAGES = StageTable((
@@ -192,6 +203,14 @@ def _check_meshes(meshes: list[Mesh]) -> None:
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError("meshes", f"landmark names must be unique (repeated: {', '.join(dup)})")
+    # the same shape twice gives coincident landmarks and sliver facets: refuse, naming them
+    # (compared in the working frame, so a copy moved or scaled in its file counts as the same)
+    seen: dict[str, str] = {}
+    for m in meshes:
+        key = hashlib.sha256(np.round(m.vertices, 9).tobytes() + np.asarray(m.faces, np.int64).tobytes()).hexdigest()
+        if key in seen:
+            raise InputError(m.source or m.name, f"is the same mesh as {seen[key]}: give each landmark once")
+        seen[key] = m.source or m.name
 
 
 def stage_hashes(man: dict) -> dict[str, str]:
@@ -213,14 +232,28 @@ def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, confi
     store = SpaceStore(out)
     if store.path.exists() and not store.path.is_dir():
         raise InputError(store.path, "exists and is not a directory")
-    man = store.read_manifest() if store.exists() else None
-    if man is not None and man["version"] < store.version:
-        man = upgrade_manifest(man)
-        log.warning("%s: upgraded from manifest version %s to %s (finished stages kept)", store.path,
-                    man["upgraded_from"], store.version)
     store.path.mkdir(parents=True, exist_ok=True)
-    store.clean()
+    with store.lock():  # a second build into the same directory stops with a clear message
+        man = store.read_manifest() if store.exists() else None
+        if man is not None and man["version"] < store.version:
+            man = upgrade_manifest(man)
+            for name, rec in man["stages"].items():  # version 1 recorded no file hashes: from now on
+                if store.file(name).exists():
+                    rec.setdefault("sha256", file_sha256(store.file(name)))
+            log.warning("%s: upgraded from manifest version %s to %s (finished stages kept)", store.path,
+                        man["upgraded_from"], store.version)
+        store.clean()
+        return _build_locked(store, man, meshes, generator, cfg, generator_id, progress, provenance, until)
+
+
+def _build_locked(store: SpaceStore, man: dict | None, meshes: list[Mesh], generator: Generator, cfg: SpaceConfig,
+                  generator_id: str | None, progress: bool, provenance: dict | None, until: str | None) -> dict:
     man = man or {"format": store.fmt, "version": store.version, "stages": {}}
+    before = (man.get("provenance") or {}).get("threads")
+    if man.get("stages") and before not in (None, torch.get_num_threads()):
+        log.warning("%s: earlier stages ran with %s torch threads, this build with %s: stages that rerun may "
+                    "differ in the last digits (pass --threads %s to match)", store.path, before,
+                    torch.get_num_threads(), before)
     man.update({
         "version": store.version,
         "generator": {"id": generator_id or getattr(generator, "kind", "generator"), "hash": generator_hash(generator),
@@ -230,6 +263,9 @@ def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, confi
                        "n_faces": m.n_faces, "normalization": m.normalization.to_dict()} for m in meshes],
         "provenance": {"shapespace": __version__, "python": platform.python_version(), "torch": torch.__version__,
                        "numpy": np.__version__, "platform": platform.platform(), "argv": sys.argv,
+                       # results are bitwise reproducible for the same inputs, config and thread count
+                       # (torch's reductions are split by thread): recorded so a rerun can match it
+                       "threads": torch.get_num_threads(),
                        "updated": datetime.now(timezone.utc).isoformat(timespec="seconds"), **(provenance or {})},
     })
     store.write_manifest(man)

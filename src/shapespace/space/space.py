@@ -24,6 +24,7 @@ from shapespace.errors import InputError
 from shapespace.generators.base import Generator
 from shapespace.meshes import Mesh
 from shapespace.space.build import STAGE_NAMES, build_space, stage_hashes, upgrade_manifest
+from shapespace.space.checks import check_arrays, check_files, check_manifest
 from shapespace.space.config import SpaceConfig
 from shapespace.space.fem import FEMesh
 from shapespace.space.phi import cloud_energy
@@ -94,6 +95,7 @@ class Space:
         man = store.read_manifest()
         if man["version"] < store.version:
             man = upgrade_manifest(man)  # in memory; ``build`` writes the upgrade
+        check_manifest(man, store.manifest_path)
         missing = [s for s in STAGE_NAMES if s not in man.get("stages", {})]
         if missing:
             raise InputError(store.path, f"unfinished space ({', '.join(missing)} missing); "
@@ -107,12 +109,14 @@ class Space:
         if stale:
             raise InputError(store.path, f"stages out of date with the manifest's settings ({', '.join(stale)}); "
                                          "rerun build to update")
-        emb, fem = store.arrays("embedding"), FEMesh.from_arrays(store.arrays("fem"))
-        return cls([m["name"] for m in man["landmarks"]], store.meshes(man["landmarks"]), emb["positions"],
-                   emb["triangles"], emb["edges"], torch.from_numpy(store.arrays("projection")["latents"]),
-                   torch.from_numpy(store.arrays("switch")["nodes"]), fem,
-                   torch.from_numpy(store.arrays("phi")["latents"]), torch.from_numpy(store.arrays("cache")["clouds"]),
-                   config, man, store)
+        check_files(man, store.path, STAGE_NAMES)
+        arrays = {s: store.arrays(s) for s in ("meshes", "projection", "embedding", "switch", "fem", "phi", "cache")}
+        check_arrays(man, store.path, arrays)
+        emb, fem = arrays["embedding"], FEMesh.from_arrays(arrays["fem"])
+        return cls([m["name"] for m in man["landmarks"]], store.meshes(man["landmarks"], arrays["meshes"]), emb["positions"],
+                   emb["triangles"], emb["edges"], torch.from_numpy(arrays["projection"]["latents"]),
+                   torch.from_numpy(arrays["switch"]["nodes"]), fem, torch.from_numpy(arrays["phi"]["latents"]),
+                   torch.from_numpy(arrays["cache"]["clouds"]), config, man, store)
 
     @property
     def path(self) -> Path | None:

@@ -36,9 +36,10 @@ class SpaceStore(StageDir):
     def __init__(self, path: str | Path):
         super().__init__(path, FORMAT, VERSION, ".space directory")
 
-    def meshes(self, landmarks: list[dict]) -> list[Mesh]:
-        """The landmark meshes in the working frame, from their stored file-frame vertices."""
-        ms = self.load("meshes")
+    def meshes(self, landmarks: list[dict], arrays: dict[str, np.ndarray] | None = None) -> list[Mesh]:
+        """The landmark meshes in the working frame, from their stored file-frame vertices
+        (``arrays``: the meshes stage's arrays, if already loaded)."""
+        ms = arrays if arrays is not None else self.load("meshes")
         out = []
         for i, info in enumerate(landmarks):
             norm = Normalization.from_dict(info["normalization"])

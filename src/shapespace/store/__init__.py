@@ -7,8 +7,15 @@ stage machinery every directory of results is built with (``stages``).
 """
 
 from shapespace.store.atomic import atomic_open, write_bytes, write_json, write_npz
-from shapespace.store.files import load_npz, open_manifest, read_json, resumable_chunks
+from shapespace.store.files import (
+                                    load_npz,
+                                    open_manifest,
+                                    prepare_output_dir,
+                                    prepare_output_file,
+                                    read_json,
+                                    resumable_chunks,
+)
 from shapespace.store.stages import Stage, StageDir, StageRun, StageTable, json_hash, run_stages, stale_stages
 
 __all__ = ["Stage", "StageDir", "StageRun", "StageTable", "atomic_open", "json_hash", "load_npz", "open_manifest",
-           "read_json", "resumable_chunks", "run_stages", "stale_stages", "write_bytes", "write_json", "write_npz"]
+           "prepare_output_dir", "prepare_output_file", "read_json", "resumable_chunks", "run_stages", "stale_stages", "write_bytes", "write_json", "write_npz"]

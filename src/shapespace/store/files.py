@@ -6,7 +6,11 @@ Used by the stage runner (``stages``) and the collection cache (``landmarks.sele
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
+import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -24,6 +28,46 @@ def load_npz(path: Path) -> dict[str, np.ndarray]:
             return {k: d[k] for k in d.files}
     except Exception as e:  # damaged or foreign file: say which, suggest the fix
         raise InputError(path, f"unreadable stage file ({type(e).__name__}); delete it to recompute") from None
+
+
+def file_sha256(path: str | os.PathLike, chunk: int = 1 << 22) -> str:
+    """The sha256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(chunk), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _os_reason(e: OSError) -> str:
+    return e.strerror or errno.errorcode.get(e.errno or 0, type(e).__name__)
+
+
+def prepare_output_dir(path: str | os.PathLike) -> Path:
+    """Create the output folder ``path`` (and its parents) and check that files can be written in
+    it, before any long work starts; InputError naming it if not."""
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists() and not q.is_dir():
+            raise InputError(p, "exists and is not a directory" if q == p else f"{q} is a file, not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", suffix=".tmp", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise InputError(p, f"cannot write here ({_os_reason(e)})") from None
+    return p
+
+
+def prepare_output_file(path: str | os.PathLike) -> Path:
+    """Check that the file ``path`` can be written (its folder is made and writable, and it is
+    not a directory); InputError naming it if not."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(p, "is a directory, not a file")
+    prepare_output_dir(p.parent if str(p.parent) else ".")
+    return p
 
 
 def read_json(path: str | Path) -> object:

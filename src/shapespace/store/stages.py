@@ -21,11 +21,14 @@ Directory layout (``StageDir``):
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
+import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -35,7 +38,7 @@ import numpy as np
 
 from shapespace.errors import InputError
 from shapespace.store.atomic import write_json, write_npz
-from shapespace.store.files import load_npz, resumable_chunks
+from shapespace.store.files import file_sha256, load_npz, resumable_chunks
 
 log = logging.getLogger(__name__)
 
@@ -103,13 +106,9 @@ class StageTable:
             })
         return h
 
-    def upstream(self, name: str) -> list[str]:
-        """The stages ``name`` needs, itself included, in table order."""
-        need = {name}
-        for s in reversed(self.stages):
-            if s.name in need:
-                need.update(s.reads)
-        return [s for s in self.names if s in need]
+    def until(self, name: str) -> tuple[str, ...]:
+        """The stages up to and including ``name``, in table order."""
+        return self.names[: self.names.index(name) + 1]
 
 
 class StageDir:
@@ -158,6 +157,21 @@ class StageDir:
     def load(self, stage: str) -> dict[str, np.ndarray]:
         return load_npz(self.file(stage))
 
+    @contextlib.contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold the directory's lock file (``.lock``) while writing it: a second writer gets an
+        InputError at once instead of interleaving its files with the first's."""
+        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise InputError(self.path, f"another process is writing this {self.what} (its .lock is held); "
+                                            "wait for it to finish or use another --out") from None
+            yield
+        finally:
+            os.close(fd)  # closing releases the lock
+
     def clean(self) -> None:
         """Remove temporary files a killed writer left behind (never a finished file)."""
         for p in self.path.glob(".*.tmp"):
@@ -201,9 +215,14 @@ class StageRun:
 def stale_stages(table: StageTable, man: dict, hashes: Mapping[str, str], directory: StageDir) -> list[str]:
     """Stages that are missing, out of date, or whose file is gone, in table order."""
     recs = man.get("stages", {})
-    return [s.name for s in table.stages
-            if not isinstance(recs.get(s.name), dict) or recs[s.name].get("hash") != hashes[s.name]
-            or not directory.file(s.name).exists()]
+
+    def stale(name: str) -> bool:
+        rec, f = recs.get(name), directory.file(name)
+        if not isinstance(rec, dict) or rec.get("hash") != hashes[name] or not f.exists():
+            return True
+        return "sha256" in rec and file_sha256(f) != rec["sha256"]  # changed since it was written
+
+    return [s.name for s in table.stages if stale(s.name)]
 
 
 def run_stages(table: StageTable, directory: StageDir, man: dict, hashes: Mapping[str, str], settings: Any,
@@ -211,7 +230,7 @@ def run_stages(table: StageTable, directory: StageDir, man: dict, hashes: Mappin
                on_stage: Callable[[str], None] | None = None) -> dict:
     """Run the stages of ``table`` that are stale, up to and including ``until`` (default all);
     ``man`` is updated and rewritten after every stage. Returns the manifest."""
-    wanted: Sequence[str] = table.upstream(until) if until else table.names
+    wanted: Sequence[str] = table.until(until) if until else table.names
     recs = man.setdefault("stages", {})
     summary = man.setdefault("summary", {})
     todo = set(stale_stages(table, man, hashes, directory))
@@ -229,7 +248,8 @@ def run_stages(table: StageTable, directory: StageDir, man: dict, hashes: Mappin
         for p in directory.path.glob(f"{stage.name}.partial.*.npz"):
             p.unlink(missing_ok=True)
         recs[stage.name] = {"hash": hashes[stage.name], "seconds": round(time.time() - t0, 2),
-                            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+                            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                            "sha256": file_sha256(directory.file(stage.name))}  # checked when opened
         if summ:
             summary[stage.name] = summ
         else:

@@ -1,0 +1,314 @@
+"""Bad input over every subcommand gets one line (no traceback); damaged or tampered artifacts
+are refused when opened; nothing is lost or half-written (kills, a full disk, two writers)."""
+
+from __future__ import annotations
+
+import errno
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from shapespace.cli import main
+from shapespace.errors import InputError
+from shapespace.generators import load_generator, save_generator
+from shapespace.meshes import load_mesh
+from shapespace.space import Space, SpaceConfig, build_space
+from shapespace.store import atomic
+from test_store import DATA, _v1_inputs
+
+
+@pytest.fixture(scope="module")
+def space_dir(tmp_path_factory):
+    """The version-1 fixture, upgraded in place (no stage reruns; file hashes recorded)."""
+    d = tmp_path_factory.mktemp("rel") / "s.space"
+    shutil.copytree(DATA / "space_v1.space", d)
+    G, meshes = _v1_inputs()
+    man = json.loads((d / "manifest.json").read_text())
+    build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
+    return d
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, space_dir):
+    t = tmp_path_factory.mktemp("bad")
+    (t / "meshes").mkdir()
+    for i, ext in enumerate([(1, 1, 1), (1.6, 0.8, 1), (0.7, 1.5, 1.2), (1.2, 1.2, 0.6)]):
+        trimesh.creation.box(extents=ext).export(t / "meshes" / f"b{i}.obj")
+    (t / "dups").mkdir()
+    for i in range(4):
+        shutil.copy(t / "meshes" / "b0.obj", t / "dups" / f"same{i}.obj")
+    (t / "afile").write_text("x")
+    cfgs = {"str": {"fem": {"elements": "many"}}, "list": [1, 2], "int": 7, "unknown": {"bogus": 1},
+            "nan": {"flow": {"smoothing": float("nan")}}}
+    for k, v in cfgs.items():
+        (t / f"cfg_{k}.json").write_text(json.dumps(v))
+    (t / "notjson.json").write_text("{nope")
+    # damaged spaces, one fault each
+    def damaged(name, edit):
+        d = t / f"{name}.space"
+        shutil.copytree(space_dir, d)
+        edit(d)
+        return d
+
+    def manifest_edit(fn):
+        def e(d):
+            m = json.loads((d / "manifest.json").read_text())
+            fn(m)
+            (d / "manifest.json").write_text(json.dumps(m))
+        return e
+
+    damaged("stages_list", manifest_edit(lambda m: m.__setitem__("stages", [1])))
+    damaged("version_str", manifest_edit(lambda m: m.__setitem__("version", "2")))
+    damaged("no_norm", manifest_edit(lambda m: m["landmarks"][1].pop("normalization")))
+    damaged("bad_latent_shape", manifest_edit(lambda m: m["generator"].__setitem__("latent_shape", "x")))
+
+    def shrink_cache(d):
+        with np.load(d / "cache.npz") as c:
+            arrays = {k: c[k] for k in c.files}
+        arrays["clouds"] = arrays["clouds"][:-3]  # fewer node clouds than FEM nodes
+        atomic.write_npz(d / "cache.npz", **arrays)
+        m = json.loads((d / "manifest.json").read_text())  # even with a matching hash it is refused
+        from shapespace.store.files import file_sha256
+        m["stages"]["cache"]["sha256"] = file_sha256(d / "cache.npz")
+        (d / "manifest.json").write_text(json.dumps(m))
+
+    damaged("short_cache", shrink_cache)
+
+    def tamper(d):
+        with np.load(d / "projection.npz") as c:
+            arrays = {k: c[k] for k in c.files}
+        arrays["latents"] = arrays["latents"] + 0.1
+        atomic.write_npz(d / "projection.npz", **arrays)
+
+    damaged("tampered", tamper)
+    damaged("truncated", lambda d: (d / "meshes.npz").write_bytes((d / "meshes.npz").read_bytes()[:100]))
+    # generator checkpoints
+    G, _ = _v1_inputs()
+    save_generator(G, t / "g.pt")
+    with torch.no_grad():
+        next(iter(G.parameters())).fill_(float("nan"))
+    save_generator(G, t / "nan.pt")
+    payload = torch.load(t / "g.pt", weights_only=True)
+    payload["metadata"] = "{not json"
+    torch.save(payload, t / "badmeta.pt")
+    (t / "garbage.pt").write_bytes(b"\x80\x03garbage")
+    return t
+
+
+def _cases(t: Path, space: Path) -> list[list[str]]:
+    o = str(t / "out")
+    m = str(t / "meshes")
+    return [
+        # output locations checked before any work
+        ["build", m, "--out", str(t / "afile" / "x.space")], ["build", m, "--out", "/proc/nope/x.space"],
+        ["shapes", "chair", "-n", "2", "--out", "/proc/nope"], ["shapes", "chair", "-n", "2", "--out", str(t / "afile")],
+        ["deform", str(space), "--from", "box_0", "--to", "box_1", "--out", str(t / "afile" / "d")],
+        ["eval", str(space), "--out", "/proc/nope"], ["landmarks", m, "--out", str(t / "afile")],
+        ["demo", "--out", str(t / "afile" / "demo")],
+        ["train-generator", "chair", "--out", str(t / "afile" / "g.pt"), "--steps", "1"],
+        # configuration files
+        *[["build", m, "--out", o + k, "--config", str(t / f"cfg_{k}.json")] for k in ("str", "list", "int", "unknown", "nan")],
+        ["build", m, "--out", o, "--config", str(t / "notjson.json")],
+        ["train-generator", "chair", "--out", str(t / "g2.pt"), "--config", str(t / "cfg_unknown.json")],
+        # numbers, names and devices
+        ["deform", str(space), "--from", "box_0", "--to", "box_1", "--filmstrip", "-2", "--out", o],
+        ["deform", str(space), "--from", "²", "--to", "box_1", "--out", o],
+        ["deform", str(space), "--from", "box_0", "--to", "box_1", "--steps", "²", "--out", o],
+        ["deform", str(space), "--from", "box_0", "--to", "9,9", "--out", o],
+        ["deform", str(space), "--from", "box_0", "--to", "nan,0", "--out", o],
+        ["build", m, "--out", o, "--smoothing", "nan"], ["build", m, "--out", o, "--elements", "5"],
+        ["build", m, "--out", o, "--device", "tpu"], ["build", m, "--out", o, "--device", "mps"],
+        ["build", m, "--out", o, "--iterations", "0"], ["shapes", "chair", "-n", "0", "--out", o],
+        ["build", str(t / "dups"), "--out", o + "dups"], ["build", str(t / "nowhere"), "--out", o],
+        # damaged artifacts
+        *[["info", str(t / f"{k}.space")] for k in ("stages_list", "version_str", "no_norm", "bad_latent_shape",
+                                                      "short_cache", "tampered", "truncated")],
+        ["deform", str(t / "short_cache.space"), "--from", "box_0", "--to", "box_1", "--out", o],
+        ["explore", str(t / "tampered.space"), "--port", "0"],
+        ["eval", str(t / "no_norm.space"), "--out", o],
+        *[["generator", "info", str(t / f)] for f in ("nan.pt", "badmeta.pt", "garbage.pt", "none.pt")],
+        ["generator", "import-spgan", str(t / "garbage.pt"), "--out", str(t / "x.pt")],
+        ["select", m, "--start", "nope.obj", "--out", o],
+    ]
+
+
+def test_bad_input_over_every_subcommand_is_one_line(files, space_dir, capsys):
+    if torch.cuda.is_available():
+        pytest.skip("the --device cuda case assumes a machine without CUDA")
+    cases = _cases(files, space_dir) + [["build", str(files / "meshes"), "--out", str(files / "o"), "--device", "cuda"]]
+    commands = {c[0] for c in cases}
+    assert commands >= {"build", "landmarks", "deform", "info", "explore", "eval", "shapes", "generator",
+                        "train-generator", "select", "demo"}
+    for args in cases:
+        rc = main(args)
+        err = capsys.readouterr().err.strip()
+        assert rc == 2, (args, rc, err)
+        assert err.startswith("shapespace: error: ") and "\n" not in err and "Traceback" not in err, (args, err)
+
+
+def test_damaged_artifacts_say_what_is_wrong(files):
+    msgs = {"stages_list": "stages is not an object", "version_str": "version '2' is not an integer",
+            "no_norm": "landmark 1 has no valid normalization", "bad_latent_shape": "latent_shape",
+            "short_cache": "clouds has shape", "tampered": "projection.npz: does not match the manifest",
+            "truncated": "meshes.npz"}
+    for k, msg in msgs.items():
+        with pytest.raises(InputError, match=msg):
+            Space.load(files / f"{k}.space")
+    for f, msg in (("nan.pt", "non-finite weights"), ("badmeta.pt", "metadata is not JSON")):
+        with pytest.raises(InputError, match=msg):
+            load_generator(files / f)
+
+
+def test_a_tampered_stage_reruns_on_build(files, tmp_path):
+    d = tmp_path / "t.space"
+    shutil.copytree(files / "tampered.space", d)
+    G, meshes = _v1_inputs()
+    man = json.loads((d / "manifest.json").read_text())
+    before = {k: v["finished"] + str(v["seconds"]) for k, v in man["stages"].items()}
+    build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
+    after = json.loads((d / "manifest.json").read_text())["stages"]
+    rerun = {k for k in before if after[k]["finished"] + str(after[k]["seconds"]) != before[k]}
+    assert "projection" in rerun and "meshes" not in rerun
+    Space.load(d)  # sound again
+
+
+def test_unexpected_errors_are_one_line_unless_debug(monkeypatch, capsys, tmp_path):
+    import shapespace.cli.commands as commands
+
+    def boom(*a, **k):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(commands, "export_family", boom)
+    assert main(["shapes", "chair", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unexpected ZeroDivisionError: a bug" in err and "--debug" in err
+    with pytest.raises(ZeroDivisionError):
+        main(["--debug", "shapes", "chair", "--out", str(tmp_path)])
+
+
+def test_meshes_read_leniently_and_refuse_clearly(tmp_path):
+    body = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
+    (tmp_path / "latin1.obj").write_bytes(b"# caf\xe9 \xa9 2019\n" + body)
+    assert load_mesh(tmp_path / "latin1.obj").n_faces == 4  # a valid file with an 8-bit comment
+    (tmp_path / "huge.obj").write_bytes(body.replace(b"v 1 0 0", b"v 1e308 0 0"))
+    with _no_warnings():  # no RuntimeWarnings on the way to the refusal
+        with pytest.raises(InputError, match="coordinates too large"):
+            load_mesh(tmp_path / "huge.obj")
+    (tmp_path / "oob.obj").write_bytes(body + b"f 1 2 99\n")
+    assert load_mesh(tmp_path / "oob.obj").n_faces == 4  # the face past the end is dropped
+
+
+class _no_warnings:
+    def __enter__(self):
+        import warnings
+
+        self._c = warnings.catch_warnings()
+        self._c.__enter__()
+        warnings.simplefilter("error")
+
+    def __exit__(self, *exc):
+        return self._c.__exit__(*exc)
+
+
+def test_disk_full_keeps_the_previous_files_and_says_so(space_dir, files, tmp_path, monkeypatch, capsys):
+    d = tmp_path / "full.space"
+    shutil.copytree(space_dir, d)
+    before = {p.name: p.read_bytes() for p in d.glob("*.npz")}
+    real, calls = atomic.os.fsync, []
+
+    def enospc(fd):  # the disk fills up while the second file is being written
+        calls.append(fd)
+        if len(calls) >= 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd)
+
+    G, meshes = _v1_inputs()
+    man = json.loads((d / "manifest.json").read_text())
+    cfg = SpaceConfig.from_dict(man["config"]).with_options(fem={"elements": 50})  # fem, phi, cache rerun
+    monkeypatch.setattr(atomic.os, "fsync", enospc)
+    with pytest.raises(OSError, match="No space left") as e:
+        build_space(meshes, G, d, cfg, generator_id="tiny", progress=False)
+    assert e.value.filename == str(d / "fem.npz")  # the error names the file
+    after = {p.name: p.read_bytes() for p in d.glob("*.npz")}
+    assert after == before and not list(d.glob(".*.tmp"))  # complete files intact, no temporary left
+    with pytest.raises(InputError, match="out of date"):  # the new settings are recorded, not half-applied
+        Space.load(d)
+    calls.clear()
+    # through the CLI: one line naming the file
+    cfg_file = tmp_path / "cfg.json"
+    cfg_file.write_text(json.dumps(man["config"]))
+    rc = main(["build", str(files / "meshes"), "--generator", str(files / "g.pt"), "--config", str(cfg_file),
+               "--out", str(tmp_path / "new.space")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "No space left on device" in err and ".npz" in err
+    monkeypatch.setattr(atomic.os, "fsync", real)
+    build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
+    Space.load(d)  # back to the old settings: nothing to redo, the space is whole
+
+
+def test_two_builds_into_one_space_the_second_stops(space_dir, tmp_path):
+    from shapespace.space import SpaceStore
+
+    d = tmp_path / "locked.space"
+    shutil.copytree(space_dir, d)
+    G, meshes = _v1_inputs()
+    man = json.loads((d / "manifest.json").read_text())
+    with SpaceStore(d).lock():  # as a first build would hold it
+        with pytest.raises(InputError, match="another process is writing"):
+            build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
+    build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
+
+
+KILL_SCRIPT = r"""
+import json, sys
+sys.path.insert(0, sys.argv[2])
+from test_store import _v1_inputs
+from shapespace.space import SpaceConfig, build_space
+G, meshes = _v1_inputs()
+cfg = SpaceConfig.from_dict(json.loads(open(sys.argv[3]).read()))
+build_space(meshes, G, sys.argv[1], cfg, generator_id="tiny", progress=False)
+"""
+
+
+@pytest.mark.slow
+def test_kill_9_at_several_moments_then_resume_gives_the_same_space(tmp_path):
+    """A build killed (SIGKILL) at several moments and resumed ends array by array identical to
+    an uninterrupted build."""
+    cfg = json.loads((DATA / "space_v1.space" / "manifest.json").read_text())["config"]
+    cfg = SpaceConfig.from_dict(cfg).with_options(projection_chunk=1, geodesic_chunk=2).to_dict()
+    (tmp_path / "cfg.json").write_text(json.dumps(cfg))
+    tests = str(Path(__file__).parent)
+
+    def run(out, timeout=None):
+        p = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(out), tests, str(tmp_path / "cfg.json")])
+        try:
+            p.wait(timeout=timeout)
+            return True
+        except subprocess.TimeoutExpired:
+            p.kill()  # SIGKILL: no cleanup handlers run
+            p.wait()
+            return False
+
+    ref = tmp_path / "ref.space"
+    assert run(ref, timeout=300)
+    killed = tmp_path / "killed.space"
+    kills = 0
+    for delay in (2.0, 4.0, 6.0, 8.0):
+        if run(killed, timeout=delay):
+            break
+        kills += 1
+    assert kills >= 1, "the build finished before the first kill: nothing was tested"
+    assert run(killed, timeout=300)
+    assert not list(killed.glob(".*.tmp")) and not list(killed.glob("*.partial.*"))
+    for f in sorted(ref.glob("*.npz")):
+        with np.load(f) as a, np.load(killed / f.name) as b:
+            assert set(a.files) == set(b.files), f.name
+            for k in a.files:
+                np.testing.assert_array_equal(a[k], b[k], err_msg=f"{f.name}:{k}")
