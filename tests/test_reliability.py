@@ -312,3 +312,61 @@ def test_kill_9_at_several_moments_then_resume_gives_the_same_space(tmp_path):
             assert set(a.files) == set(b.files), f.name
             for k in a.files:
                 np.testing.assert_array_equal(a[k], b[k], err_msg=f"{f.name}:{k}")
+
+
+@pytest.mark.slow
+def test_kill_9_of_select_then_resume_gives_the_same_selection(tmp_path):
+    from shapespace.shapes import export_family
+
+    export_family("chair", 5, 11, tmp_path / "col")
+    args = ["select", str(tmp_path / "col"), "--start", "chair_0000.obj", "--n", "3", "--k", "4",
+            "--iterations", "6", "--restarts", "1"]
+
+    def run(out, timeout=None):
+        p = subprocess.Popen([sys.executable, "-m", "shapespace", *args, "--out", str(out)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            return p.wait(timeout=timeout) == 0
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            return False
+
+    assert run(tmp_path / "ref", timeout=300)
+    kills = sum(not run(tmp_path / "k", timeout=d) for d in (3.0, 6.0))
+    assert kills >= 1
+    assert run(tmp_path / "k", timeout=300)
+    a = json.loads((tmp_path / "ref" / "selection.json").read_text())["selected"]
+    b = json.loads((tmp_path / "k" / "selection.json").read_text())["selected"]
+    assert [e["name"] for e in a] == [e["name"] for e in b]
+    with np.load(tmp_path / "ref" / "cache" / "projection.npz") as x, \
+            np.load(tmp_path / "k" / "cache" / "projection.npz") as y:
+        for k in x.files:
+            np.testing.assert_array_equal(x[k], y[k])
+    assert not list((tmp_path / "k").rglob(".*.tmp"))
+
+
+def test_exports_always_end_with_the_last_frame(space_dir, tmp_path):
+    from shapespace.space.export import export_deformation, frame_indices
+
+    assert frame_indices(26, 10) == [0, 10, 20, 25] and frame_indices(21, 10) == [0, 10, 20]
+    ex = export_deformation(Space.load(space_dir), "box_0", "box_1", tmp_path / "d", steps=25, every=10, n_film=2)
+    assert [p.name for p in ex.frames] == ["frame_0000.obj", "frame_0010.obj", "frame_0020.obj", "frame_0025.obj"]
+
+
+def test_a_build_removes_the_temporary_files_a_kill_left(space_dir, tmp_path):
+    d = tmp_path / "tmp.space"
+    shutil.copytree(space_dir, d)
+    (d / ".meshes.npz.abc123.tmp").write_bytes(b"\0" * 1000)  # as a kill mid-write leaves it
+    G, meshes = _v1_inputs()
+    man = json.loads((d / "manifest.json").read_text())
+    build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
+    assert not list(d.glob(".*.tmp"))
+
+
+def test_the_same_mesh_twice_is_refused(tmp_path):
+    G, meshes = _v1_inputs()
+    twin = meshes[0].__class__(meshes[0].vertices.copy(), meshes[0].faces.copy(), "twin", "twin.obj",
+                               meshes[0].normalization)
+    with pytest.raises(InputError, match="twin.obj: is the same mesh as"):
+        build_space([*meshes, twin], G, tmp_path / "d.space", progress=False)
