@@ -28,7 +28,7 @@ import numpy as np
 import torch
 import trimesh
 
-from shapespace.explorer.server import make_server
+from shapespace.explorer.server import TOKEN_HEADER, make_server
 from shapespace.generators import load_generator
 from shapespace.landmarks.projection import quick_config
 from shapespace.meshes import from_arrays
@@ -37,7 +37,7 @@ from shapespace.space import Space, SpaceConfig
 from shapespace.space.fem import FEMConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from browser import launch, map_to_page, metrics, wait_ready  # noqa: E402  (the tests' page driver)
+from browser import launch, map_to_page, metrics, open_explorer  # noqa: E402  (the tests' page driver)
 
 
 def big_chairs(n: int):
@@ -50,8 +50,9 @@ def big_chairs(n: int):
     return out
 
 
-def post(base, path, body):
-    req = urllib.request.Request(base + path, json.dumps(body).encode(), {"Content-Type": "application/json"})
+def post(base, path, body, token):
+    req = urllib.request.Request(base + path, json.dumps(body).encode(),
+                                 {"Content-Type": "application/json", TOKEN_HEADER: token})
     with urllib.request.urlopen(req, timeout=60) as r:
         return r.read()
 
@@ -83,8 +84,7 @@ def main() -> None:
     with sync_playwright() as p:
         b = launch(p)
         pg = b.new_page(viewport={"width": 1240, "height": 760})
-        pg.goto(base + "/")
-        wait_ready(pg, timeout=60000)
+        open_explorer(pg, srv, timeout=60000)
         def screen(q):
             return map_to_page(pg, q)
 
@@ -123,7 +123,7 @@ def main() -> None:
     lo, hi = space.bounds
 
     def client(c):
-        blob = post(base, "/api/session", {"landmark": c % len(pos)})
+        blob = post(base, "/api/session", {"landmark": c % len(pos)}, srv.token)
         n = struct.unpack("<I", blob[:4])[0]
         sid = json.loads(blob[4:4 + n])["session"]
         rng = np.random.default_rng(c)
@@ -133,7 +133,7 @@ def main() -> None:
             q = np.clip(q + rng.normal(0, 0.012, 2) * (hi - lo).max(), lo, hi)
             t = time.perf_counter()
             try:
-                post(base, "/api/move", {"session": sid, "x": float(q[0]), "y": float(q[1])})
+                post(base, "/api/move", {"session": sid, "x": float(q[0]), "y": float(q[1])}, srv.token)
             except Exception:
                 errors += 1
             times.append(time.perf_counter() - t)

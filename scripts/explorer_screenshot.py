@@ -16,7 +16,7 @@ from shapespace.explorer.server import make_server
 from shapespace.space import Space
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from browser import launch, map_to_page, wait_ready  # noqa: E402  (the tests' page driver)
+from browser import launch, map_to_page, open_explorer  # noqa: E402  (the tests' page driver)
 
 
 def main(space_path: str, out: str) -> None:
@@ -28,8 +28,7 @@ def main(space_path: str, out: str) -> None:
     with sync_playwright() as p:
         b = launch(p)
         pg = b.new_page(viewport={"width": 1200, "height": 740})
-        pg.goto(f"http://127.0.0.1:{srv.server_address[1]}/")
-        wait_ready(pg, timeout=60000)
+        open_explorer(pg, srv, timeout=60000)
         def screen(q):
             return map_to_page(pg, q)
 

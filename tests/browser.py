@@ -5,6 +5,9 @@ tests, benchmarks/bench_explorer.py, scripts/explorer_screenshot.py; the latter 
 Playwright's own browser download cannot work offline, so this uses /usr/bin/chromium,
 headless, with software WebGL.
 
+The page's API needs the server's per-launch token, which the page reads from its address:
+open it at ``srv.url`` (``open_explorer``), not at the bare host and port.
+
 The page exposes read-only views for this module as ``window.shapespace``: ``metrics`` (the
 measurements: meshes drawn, fingerprint of the shown vertices, map draws, latencies, playback
 rate, errors), ``state()`` (a copy of the app state: session, landmark, point, trail, source,
@@ -28,6 +31,13 @@ def launch(playwright):
 def wait_ready(page, timeout: float = 30000) -> None:
     """Wait until the explorer page has drawn its first mesh and map."""
     page.wait_for_function(READY, timeout=timeout)
+
+
+def open_explorer(page, srv, timeout: float = 30000) -> None:
+    """Open the explorer of the server ``srv`` (from ``make_server``) at its address with the
+    token, and wait until it is ready."""
+    page.goto(srv.url)
+    wait_ready(page, timeout)
 
 
 def metrics(page, key: str | None = None):

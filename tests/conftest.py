@@ -1,4 +1,8 @@
-"""Shared test settings."""
+"""Shared test settings, and the ``cuda`` marker's hook."""
+
+import os
+
+import pytest
 
 from shapespace.deform.switching import SwitchConfig
 from shapespace.landmarks.geodesics import GeodesicConfig
@@ -14,3 +18,24 @@ def tiny_space_config() -> SpaceConfig:
                        geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=10, iterations=20),
                        switch=SwitchConfig(steps=20, samples=512), fem=FEMConfig(elements=200),
                        phi=PhiConfig(coarse_elements=0, iterations=10))
+
+
+#: set to 1 to run the ``cuda`` tests on the CPU instead of skipping them (they then compare
+#: the CPU with itself: a check of the tests' own code on a machine without a GPU)
+CUDA_TESTS_ON_CPU = "SHAPESPACE_CUDA_TESTS_ON_CPU"
+
+
+def pytest_collection_modifyitems(config, items):
+    """Skip the tests marked ``cuda`` where ``torch.cuda.is_available()`` is False."""
+    marked = [item for item in items if item.get_closest_marker("cuda") is not None]
+    if not marked or os.environ.get(CUDA_TESTS_ON_CPU) == "1":
+        return
+    import torch
+
+    if torch.cuda.is_available():
+        return
+    build = "a CPU-only build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}, no device seen"
+    skip = pytest.mark.skip(reason=f"needs a CUDA GPU: torch.cuda.is_available() is False (torch "
+                                   f"{torch.__version__}, {build}); scripts/device_check.sh runs these on a GPU")
+    for item in marked:
+        item.add_marker(skip)

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from browser import CHROMIUM, launch, map_to_page, metrics, state, wait_ready
+from browser import CHROMIUM, launch, map_to_page, metrics, open_explorer, state
 from conftest import tiny_space_config
-from shapespace.explorer.server import content_disposition, hex_colors, make_server
+from shapespace.explorer.server import TOKEN_HEADER, content_disposition, hex_colors, make_server
 from shapespace.explorer.session import Session
 from shapespace.generators import load_generator
 from shapespace.meshes import from_arrays
@@ -34,19 +34,26 @@ def space(tmp_path_factory):
                        progress=False)
 
 
+#: base URL -> the token of the server there (the API refuses requests without it)
+TOKENS: dict[str, str] = {}
+
+
 @pytest.fixture(scope="module")
 def server(space):
     srv = make_server(space, "127.0.0.1", 0)
     threading.Thread(target=srv.serve_forever, daemon=True).start()
-    yield f"http://127.0.0.1:{srv.server_address[1]}", srv
+    base = f"http://127.0.0.1:{srv.server_address[1]}"
+    TOKENS[base] = srv.token
+    yield base, srv
     srv.shutdown()
     srv.server_close()
 
 
 def call(base, path, body=None, raw=None, headers=False):
-    """(status, body), or (status, body, response headers) with ``headers``."""
+    """(status, body), or (status, body, response headers) with ``headers``; with the token."""
     data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
-    req = urllib.request.Request(base + path, data=data, headers={"Content-Type": "application/json"})
+    req = urllib.request.Request(base + path, data=data,
+                                 headers={"Content-Type": "application/json", TOKEN_HEADER: TOKENS[base]})
     try:
         with urllib.request.urlopen(req, timeout=30) as r:
             out = r.status, r.read(), r.headers
@@ -193,8 +200,7 @@ def page(server, tmp_path):
         pg = b.new_page(viewport={"width": 1240, "height": 760})
         errors = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.goto(server[0] + "/")
-        wait_ready(pg)
+        open_explorer(pg, server[1])
         yield pg
         assert not errors, errors
         b.close()
@@ -222,6 +228,15 @@ def test_page_draws_and_shape_to_shape(page, space, tmp_path):
     assert pg.locator("#label").inner_text() == space.names[0]
     # the measurements are their own object, apart from the app state
     assert "vertexSum" not in state(pg) and "source" not in metrics(pg)
+    # a landmark's thumbnail on hover, and a mesh download: requests the browser makes itself
+    # (an <img>, a navigation) carry the token too
+    pg.mouse.move(*_screen(pg, space.positions[3]))
+    pg.wait_for_function("(() => { const t = document.getElementById('thumb');"
+                         " return t.src.includes('/api/thumb/3.png') && t.complete && t.naturalWidth > 0; })()",
+                         timeout=20000)
+    with pg.expect_download(timeout=20000) as dl:
+        pg.click("#expObj")
+    assert dl.value.suggested_filename.endswith(".obj") and dl.value.failure() is None
     before = metrics(pg, "vertexSum")
     # click landmark 1 (source, blue), then landmark 2 (target, red): the deformation plays
     pg.mouse.click(*_screen(pg, space.positions[1]))
@@ -270,8 +285,16 @@ def test_page_says_when_the_server_is_gone(space, tmp_path):
     with sync_playwright() as p:
         b = launch(p)
         pg = b.new_page()
-        pg.goto(f"http://127.0.0.1:{srv.server_address[1]}/")
-        wait_ready(pg)
+        # without the token in its address the page says what to open (its API is refused)
+        pg.goto(f"http://127.0.0.1:{srv.port}/")
+        pg.wait_for_selector("#banner:not(.hidden)", timeout=10000)
+        assert "?token=" in pg.locator("#banner").inner_text() and not srv.app.sessions
+        pg.goto(f"http://127.0.0.1:{srv.port}/?token=wrong")
+        pg.wait_for_function("shapespace.metrics.errors.some((e) => e.includes('token'))", timeout=10000)
+        assert not srv.app.sessions
+        pg.close()
+        pg = b.new_page()
+        open_explorer(pg, srv)
         srv.shutdown()
         srv.server_close()
         pg.wait_for_selector("#banner:not(.hidden)", timeout=10000)
@@ -281,7 +304,8 @@ def test_page_says_when_the_server_is_gone(space, tmp_path):
 
 
 def test_explore_command_serves_on_loopback(space):
-    """`shapespace explore SPACE --port 0` prints its URL on 127.0.0.1 and serves the page."""
+    """`shapespace explore SPACE --port 0` prints its URL on 127.0.0.1 with the launch's token
+    (like Jupyter), serves the page, and answers the API only with that token."""
     import re
     import subprocess
     import sys
@@ -290,13 +314,17 @@ def test_explore_command_serves_on_loopback(space):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
-        m = re.search(r"(http://127\.0\.0\.1:\d+/)", line)
+        m = re.search(r"(http://127\.0\.0\.1:\d+/)\?token=([A-Za-z0-9_-]{40,})", line)
         assert m, line + proc.stderr.read()
-        with urllib.request.urlopen(m.group(1) + "api/health", timeout=30) as r:
+        with urllib.request.urlopen(m.group(1) + "api/health?token=" + m.group(2), timeout=30) as r:
             assert json.loads(r.read())["ok"] is True
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(m.group(1) + "api/health", timeout=30)
+        assert e.value.code == 403
     finally:
         proc.terminate()
-        proc.wait(timeout=30)
+        _, err = proc.communicate(timeout=30)
+    assert "warning" not in err  # loopback: nothing to warn about
     bad = subprocess.run([sys.executable, "-m", "shapespace", "explore", str(space.path / "nope")],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no manifest" in bad.stderr
@@ -308,8 +336,7 @@ def test_two_tabs_walk_independently(server, space):
         b = launch(p)
         tabs = [b.new_page(viewport={"width": 1240, "height": 760}) for _ in range(2)]
         for pg in tabs:
-            pg.goto(server[0] + "/")
-            wait_ready(pg)
+            open_explorer(pg, server[1])
         for k, pg in zip((1, 2), tabs):  # each tab picks its own source landmark
             pg.mouse.click(*map_to_page(pg, space.positions[k]))
         for k, pg in zip((1, 2), tabs):

@@ -133,7 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="report folder")
     ev.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--quick", action="store_true", help="fewer paths, pairs and edges")
+    ev.add_argument("--quick", action="store_true", help="fewer paths, pairs and walks")
+    ev.add_argument("--control", choices=["warp"],
+                    help="also build the same landmarks under a warped generator G o f (a sibling .space) and "
+                         "report both side by side")
     device_arg(ev)
     ev.set_defaults(func=c.cmd_eval)
 

@@ -184,15 +184,15 @@ def cmd_explore(args: argparse.Namespace) -> int:
 
 
 def eval_config(args: argparse.Namespace) -> EvalConfig:
-    """The evaluation preset (``--quick``: fewer paths, pairs, edges and walks) with the options."""
+    """The evaluation preset (``--quick``: fewer paths, pairs, walks and lambda-sweep runs) with
+    the options."""
     cfg = EvalConfig()
     if args.quick:
-        cfg = replace(cfg, paths=8, pairs=4, switch_edges=4, walks=2)
+        cfg = replace(cfg, paths=8, pairs=8, remap_walks=4, walks=2, sweep_pairs=2, sweep_walks=1)
     return replace(cfg, seed=args.seed)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    prepare_output_dir(args.out)
     space = Space.load(args.space)
     gid = args.generator or str(space.manifest["generator"]["id"])
     if args.generator is None and gid not in available_defaults():
@@ -200,16 +200,25 @@ def cmd_eval(args: argparse.Namespace) -> int:
     G = load_generator(gid, device=device(args.device))
     if generator_hash(G) != space.manifest["generator"]["hash"]:
         raise InputError(gid, f"is not the generator {args.space} was built with (weights differ)")
-    m = evaluate(space, G, args.out, eval_config(args))
-    ls, s2 = m["local_smoothness"], m["shape_to_shape"]
+    m = evaluate(space, G, args.out, eval_config(args), control=args.control)
+    ls, s2, en, rm = m["local_smoothness"], m["shape_to_shape"], m["energy"], m["remapping"]
     print(f"evaluated {args.space} -> {Path(args.out) / 'index.md'}, {Path(args.out) / 'metrics.json'}")
-    print(f"  local smoothness (mean path energy): ours {ls['ours']['mean']:.5f}, Z-opt {ls['z_opt']['mean']:.5f}, "
-          f"Z-linear {ls['z_linear']['mean']:.5f}")
-    print(f"  energy of Phi / barycentric baseline {m['energy']['ratio']:.3f}")
-    print(f"  switch jump (Chamfer): remapped {m['remapping']['with_remapping']['mean']:.6f}, "
-          f"at t=0.5 {m['remapping']['without_remapping']['mean']:.6f}")
-    print(f"  shape to shape EMD: ours {s2['emd']['ours']['mean']:.4f}, linear {s2['emd']['z_linear']['mean']:.4f}, "
-          f"meshed generator {s2['emd']['generator_meshed']['mean']:.4f}")
+    print("  local smoothness (mean path energy): " + ", ".join(
+        f"{k} {ls[k]['mean']:.5f}" for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt")))
+    print(f"  energy over the space: Phi {en['phi']:.5f}, harmonic {en['harmonic']:.5f}, barycentric "
+          f"{en['barycentric']:.5f} (Phi / barycentric {en['ratio']:.3f})")
+    print(f"  switch jump (Chamfer) along walks: with remapping mean {rm['with']['mean']:.6f} max "
+          f"{rm['with']['max']:.6f} ({rm['with']['switches']} switches); without mean {rm['without']['mean']:.6f} "
+          f"max {rm['without']['max']:.6f} ({rm['without']['switches']})")
+    print("  shape to shape (EMD mean / FD / KID): " + ", ".join(
+        f"{k} {s2[k]['emd_mean']:.4f} / {s2[k]['fd']:.2f} / {s2[k]['kid']:.4f}"
+        for k in ("ours", "z_linear", "generator_meshed")))
+    if "control" in m:
+        w = m["control"]["warp"]
+        wl = w["local_smoothness"]
+        print(f"  control warp ({w['space']}): local smoothness " + ", ".join(
+            f"{k} {wl[k]['mean']:.5f}" for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt"))
+            + f"; energy Phi / barycentric {w['energy']['ratio']:.3f}")
     print(f"  seconds per experiment: {m['seconds']} (total {sum(m['seconds'].values()):.0f} s)")
     return 0
 

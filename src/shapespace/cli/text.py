@@ -40,10 +40,28 @@ def summary_lines(summary: dict) -> list[str]:
         g = s["geodesics"]
         lines.append(f"  {g['edges']} edges; geodesic/linear energy mean {g['ratio_mean']:.3f} "
                      f"(min {g['ratio_min']:.3f}, max {g['ratio_max']:.3f})")
+    if "phi" in s and s["phi"].get("levels"):
+        for lv in s["phi"]["levels"]:
+            if "energy_end" not in lv:
+                lines.append(f"  Phi ({s['phi'].get('method')}, {lv.get('level')}): {lv.get('stopped')}")
+                continue
+            rel = lv.get("relative_decrease")
+            lines.append(f"  Phi ({s['phi'].get('method')}, {lv['level']} level, {lv['free_nodes']} free nodes): "
+                         f"{lv['stopped']} after {lv['iterations']} of {lv['max_iterations']} iterations "
+                         f"({lv['seconds']:.0f} s), energy {lv['energy_start']:.5g} -> {lv['energy_end']:.5g}"
+                         + (f", last decrease {rel:.1e} over {lv['patience']} iterations (tol {lv['tol']:g})"
+                            if rel is not None else ""))
     if "cache" in s:
         c = s["cache"]
-        lines.append(f"  Dirichlet energy of Phi {c['energy']:.4g}, barycentric baseline {c['baseline_energy']:.4g} "
-                     f"(ratio {c['energy_ratio']:.3f})")
+        parts = [f"Phi {c['energy']:.5g}"]
+        if "harmonic_energy" in c:
+            parts.append(f"harmonic extension {c['harmonic_energy']:.5g}")
+        parts.append(f"barycentric baseline {c['baseline_energy']:.5g}")
+        ratios = f"Phi / barycentric {c['energy_ratio']:.3f}"
+        if "harmonic_energy" in c:
+            ratios += (f", harmonic / barycentric {c['harmonic_ratio']:.3f}, Phi / harmonic "
+                       f"{c['energy'] / max(c['harmonic_energy'], 1e-30):.3f}")
+        lines.append(f"  Dirichlet energy: {', '.join(parts)} ({ratios})")
     return lines
 
 

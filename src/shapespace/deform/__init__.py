@@ -6,10 +6,10 @@
 - ``switching``  switch points on an edge and the remapping of its polyline
 """
 
-from shapespace.deform.flow import TPS, FlowConfig, advect, scipy_flow, tps_eval, tps_fit, tps_fit_subset
+from shapespace.deform.flow import TPS, FlowConfig, advect, flow_for, scipy_flow, tps_eval, tps_fit, tps_fit_subset
 from shapespace.deform.paths import Deformation, WalkSegment, deform_between, path_clouds, walk_clouds, walk_latent_path
 from shapespace.deform.switching import SwitchConfig, remap_polyline, switch_point, switch_points
 
 __all__ = ["TPS", "Deformation", "FlowConfig", "SwitchConfig", "WalkSegment", "advect", "deform_between",
-           "path_clouds", "remap_polyline", "scipy_flow", "switch_point", "switch_points", "tps_eval", "tps_fit",
+           "flow_for", "path_clouds", "remap_polyline", "scipy_flow", "switch_point", "switch_points", "tps_eval", "tps_fit",
            "tps_fit_subset", "walk_clouds", "walk_latent_path"]

@@ -23,7 +23,7 @@ Shapes: V mesh vertices, N cloud points, T steps, M centers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -44,6 +44,9 @@ class FlowConfig:
     centers: int = 256  # farthest-point subset of the cloud as spline centers (0: all N, exact)
     group: int = 6  # steps sharing one set of centers and one evaluation (1: exact)
     dtype: str = "float32"
+    # where the flow runs (results come back where the vertices came from). Stages given a
+    # generator (switch points, ``deform_between``) run a "cpu" flow on the generator's CUDA
+    # device instead (``flow_for``), so ``--device cuda`` reaches them.
     device: str = "cpu"
 
     @classmethod
@@ -154,10 +157,15 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
     every g steps and linearly interpolated in between. ``center_idx`` (M,): the cloud points
     to center the splines on (default: a farthest-point subset of clouds[0]; callers that
     advect many short paths through corresponding clouds pass one subset for all).
+
+    The flow runs on ``config.device``; the result comes back where the vertices came from:
+    on the device of a ``vertices`` tensor, on the CPU for numpy vertices (so callers that
+    write, render or serve the frames never hold CUDA tensors).
     """
     cfg = config or FlowConfig()
     dtype = getattr(torch, cfg.dtype)
     dev = torch.device(cfg.device)
+    out_dev = vertices.device if torch.is_tensor(vertices) else torch.device("cpu")
     v = torch.as_tensor(vertices).to(dev, dtype).clone()
     S = torch.as_tensor(clouds).to(dev, dtype)
     if v.dim() != 2 or v.shape[1] != 3 or S.dim() != 3 or S.shape[2] != 3 or S.shape[0] < 1:
@@ -186,8 +194,20 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
                 frames.append(v + step * (j / (e - t)))
         v = v + step
     if return_frames:
-        return torch.stack(frames)
-    return v
+        return torch.stack(frames).to(out_dev)
+    return v.to(out_dev)
+
+
+def flow_for(generator, flow: FlowConfig | None = None) -> FlowConfig:
+    """``flow`` (default ``FlowConfig()``) as a stage driven by ``generator`` runs it: on the
+    generator's device when the generator is on CUDA and the flow names the CPU (every stored
+    space config does: the device is no part of a space's identity, and a space built on a GPU
+    opens on a laptop); any other device the flow names is kept."""
+    flow = flow or FlowConfig()
+    dev = getattr(generator, "device", None)
+    if dev is not None and torch.device(dev).type == "cuda" and torch.device(flow.device).type == "cpu":
+        return replace(flow, device=str(dev))
+    return flow
 
 
 def scipy_flow(vertices: np.ndarray, clouds: np.ndarray, smoothing: float = 15.0) -> np.ndarray:

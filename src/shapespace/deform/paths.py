@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from shapespace.deform.flow import FlowConfig, advect
+from shapespace.deform.flow import FlowConfig, advect, flow_for
 from shapespace.generators.base import Generator, decode
 from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics, resample_polyline
 from shapespace.landmarks.projection import ProjectionConfig, project
@@ -67,7 +67,7 @@ def deform_between(mesh_a: Mesh, mesh_b: Mesh, generator: Generator, steps: int 
     geo = optimize_geodesics(generator, z[:1], z[1:], geodesic, progress=progress)
     latent_path = geo.nodes[0].cpu()
     clouds = path_clouds(generator, latent_path, steps)
-    frames = advect(mesh_a.vertices, clouds, flow, progress=progress)
+    frames = advect(mesh_a.vertices, clouds, flow_for(generator, flow), progress=progress)
     return Deformation(frames.float(), mesh_a.faces, clouds, mesh_a, latent_path=latent_path)
 
 
@@ -116,6 +116,7 @@ def walk_latent_path(meshes: list[Mesh], landmark_latents: torch.Tensor, latent_
     nearest = d.argmin(dim=1).numpy()
 
     def lead(k: int, s: int) -> torch.Tensor:
-        return path_clouds(generator, linear_path(landmark_latents[k:k + 1], latent_path[s:s + 1], lead_in + 1)[0], lead_in)
+        a, b = landmark_latents[k:k + 1], latent_path[s:s + 1]
+        return path_clouds(generator, linear_path(a, b.to(a.device, a.dtype), lead_in + 1)[0], lead_in)
 
-    return walk_clouds(meshes, pts, nearest, lead, flow)
+    return walk_clouds(meshes, pts, nearest, lead, flow_for(generator, flow))

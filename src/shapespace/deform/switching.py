@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.deform.flow import FlowConfig, advect
+from shapespace.deform.flow import FlowConfig, advect, flow_for
 from shapespace.deform.paths import path_clouds
 from shapespace.generators.base import Generator
 from shapespace.geometry import chamfer_distance, sample_surface
@@ -63,9 +63,9 @@ def switch_point(mesh_i: Mesh, mesh_j: Mesh, nodes: torch.Tensor, generator: Gen
                  clouds: torch.Tensor | None = None) -> SwitchPoint:
     """The switch point of the edge from mesh_i to mesh_j (``Mesh``, working frame) along the
     latent polyline ``nodes`` (K+1, *latent_shape) from z_i to z_j, both meshes carried by
-    ``flow`` (the flow the space shows)."""
+    ``flow`` (the flow the space shows; run on the generator's device, ``flow_for``)."""
     cfg = config or SwitchConfig()
-    flow = flow or FlowConfig()
+    flow = flow_for(generator, flow)
     if clouds is None:
         clouds = path_clouds(generator, nodes, cfg.steps)
     T = clouds.shape[0] - 1
@@ -75,7 +75,7 @@ def switch_point(mesh_i: Mesh, mesh_j: Mesh, nodes: torch.Tensor, generator: Gen
     bwd = advect(pj, clouds.flip(0), flow).float().flip(0)  # M_j towards i, indexed by t
     k0, k1 = int(np.ceil(cfg.t_min * T)), int(np.floor(cfg.t_max * T))
     ks = np.arange(k0, k1 + 1)
-    d = chamfer_distance(fwd[ks], bwd[ks]).numpy()
+    d = chamfer_distance(fwd[ks], bwd[ks]).cpu().numpy()
     best = int(np.argmin(d))
     half = chamfer_distance(fwd[T // 2], bwd[T // 2]).item() if T % 2 == 0 else float(np.interp(0.5, ks / T, d))
     return SwitchPoint(float(ks[best] / T), float(d[best]), float(half), ks / T, d)
@@ -87,6 +87,7 @@ def switch_points(meshes: list[Mesh], edges: np.ndarray, geodesic_nodes: torch.T
     """Switch points of every edge (E, 2) with geodesics (E, K+1, *S); returns arrays
     t_star, d_star, d_half (E,) and the remapped polylines (E, K+1, *S)."""
     cfg = config or SwitchConfig()
+    flow = flow_for(generator, flow)
     out = {"t_star": [], "d_star": [], "d_half": [], "nodes": []}
     for p in generator.parameters():
         p.requires_grad_(False)
@@ -95,7 +96,7 @@ def switch_points(meshes: list[Mesh], edges: np.ndarray, geodesic_nodes: torch.T
         out["t_star"].append(sp.t_star)
         out["d_star"].append(sp.d_star)
         out["d_half"].append(sp.d_half)
-        out["nodes"].append(remap_polyline(geodesic_nodes[e], sp.t_star))
+        out["nodes"].append(remap_polyline(geodesic_nodes[e], sp.t_star).cpu())
     return {"t_star": np.array(out["t_star"]), "d_star": np.array(out["d_star"]),
             "d_half": np.array(out["d_half"]), "nodes": torch.stack(out["nodes"]).numpy()}
 

@@ -5,6 +5,7 @@
 - ``figures``      the report's pictures (energy maps, filmstrips, teaser, clouds)
 - ``report``       the markdown report, with the paper's numbers as data (``PAPER``)
 - ``classifier``   the PointNet classifier whose features give Frechet distances
+- ``siblings``     the same landmarks built without remapping, or under a warped generator
 - ``run``          ``evaluate``: all of it into one folder
 """
 
@@ -13,13 +14,16 @@ from shapespace.evaluation.classifier import (
                                               PointNetClassifier,
                                               features,
                                               frechet_distance,
+                                              kernel_inception_distance,
                                               load_classifier,
 )
 from shapespace.evaluation.experiments import (
                                               EvalConfig,
                                               energy_totals,
+                                              lambda_sweep,
                                               local_smoothness,
                                               mesh_cloud,
+                                              nodal_maps,
                                               random_paths,
                                               random_walks,
                                               remapping,
@@ -28,8 +32,9 @@ from shapespace.evaluation.experiments import (
 from shapespace.evaluation.figures import energy_maps, teaser, walk_filmstrips
 from shapespace.evaluation.report import PAPER, report_markdown
 from shapespace.evaluation.run import evaluate
+from shapespace.evaluation.siblings import remap_sibling, warp_sibling
 
 __all__ = ["PAPER", "ClassifierTrainConfig", "EvalConfig", "PointNetClassifier", "energy_maps", "energy_totals",
-           "evaluate", "features", "frechet_distance", "load_classifier", "local_smoothness", "mesh_cloud",
-           "random_paths", "random_walks", "remapping", "report_markdown", "shape_to_shape", "teaser",
-           "walk_filmstrips"]
+           "evaluate", "features", "frechet_distance", "kernel_inception_distance", "lambda_sweep", "load_classifier",
+           "local_smoothness", "mesh_cloud", "nodal_maps", "random_paths", "random_walks", "remap_sibling", "remapping",
+           "report_markdown", "shape_to_shape", "teaser", "walk_filmstrips", "warp_sibling"]

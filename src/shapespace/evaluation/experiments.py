@@ -1,32 +1,49 @@
 """The paper's experiments (section 7) on a built space: the numbers of the report.
 
-1. Local smoothness of Phi (table 2): random straight 2D paths, each as long as half the
-   bounding-box diagonal of the Delaunay facet it starts in; the discrete Dirichlet energy
-   (``landmarks.geodesics`` module docstring) of the path through Phi (the cached node clouds,
-   as inference sees them) versus the straight latent path between the same end latents
-   (Z-linear) and an optimized latent geodesic between them (Z-opt).
-2. Energy over the space (figure 7): the Dirichlet energy of Phi and of the barycentric-latent
-   baseline, from their per-element densities.
-3. Boundary remapping (table 3): at random Delaunay edges, the Chamfer distance between the two
-   deforming meshes where the shown mesh switches: at the switch point t* (with remapping)
-   and at t = 0.5 (without).
-4. Shape to shape (table 1): for random landmark pairs, EMD between the deformed source at
-   t = 1 and the target mesh, and Frechet distances (t = 0.5, 1) between classifier features of
-   the deformed shapes and of the landmark collection; for our deformation through the space,
-   the deformation along the straight latent path, and the generator's own clouds meshed by
-   marching cubes (scikit-image) over a splatted density.
+Every 2D method is scored the same way: a path of the 2D space is sampled at ``path_nodes`` + 1
+evenly spaced points, the clouds there are the P1 interpolation of the method's clouds at the
+FEM nodes (``Space.clouds_at``'s rule, the one inference uses), and its energy is the discrete
+Dirichlet energy K sum_k mean_i |c_{k+1,i} - c_{k,i}|^2 (``landmarks.geodesics``). Latent paths
+(Z-linear, Z-opt) are scored on the same number of nodes.
+
+1. Local smoothness (table 2): random straight 2D paths, each as long as half the
+   bounding-box diagonal of the Delaunay facet it starts in, through Phi (ours), the harmonic
+   extension of the same boundary latents and the barycentric-latent baseline; the straight
+   latent path between Phi's end latents (Z-linear) and an optimised latent geodesic between
+   them (Z-opt). Each row also gets its ratio to the chord between its *own* end latents (the
+   straight latent path from method(a) to method(b)), and a diagnosis of ours: the length and
+   speed factors of that ratio, the clouds decoded at the path points instead of interpolated,
+   a 4x finer path, and the same paths in the space built without remapping.
+2. Energy over the space (figure 7): the Dirichlet energy of G(Phi), of G(harmonic extension)
+   and of G(barycentric latents), from their node clouds.
+3. Boundary remapping (table 3): the same landmarks built with and without remapping (the
+   second space is a sibling directory, ``evaluation.siblings``), the same random 2D walks in
+   both, and at every frame where the shown mesh switches the Chamfer distance between the
+   outgoing mesh (carried one more step) and the incoming one, both deformed to that frame.
+4. Shape to shape (table 1): landmark pairs (all ordered pairs when there are at most
+   ``pairs``, else ``pairs`` random ones); EMD between the deformed source at t = 1 and the
+   target mesh; Frechet distance (FD) and kernel inception distance (KID, unbiased) between
+   classifier features of the deformed shapes at t in {0.5, 1} pooled and of the landmark
+   collection; for our deformation through the space, the deformation along the straight latent
+   path, and the generator's own clouds meshed by marching cubes (scikit-image).
 5. Free-form walks (figure 10): random walks from landmarks (pictured as filmstrips).
+6. The flow's smoothing lambda: the paper's values are in SP-GAN's frame (shapes in the unit
+   sphere), ours apply in the working frame (the bounding box's longest side 1): scaling
+   coordinates by s turns a smoothing TPS with lambda into one with lambda / s^2, so lambda in
+   SP-GAN's frame is lambda_ours / r^2 (r: the landmarks' bounding-sphere radius in the working
+   frame, median). A sweep over lambda gives the switch jump along walks, the EMD at t = 1 and
+   how much of the source-target Chamfer distance the deformation removes.
 
 Seeds are fixed (``EvalConfig.seed``); every number is recomputed. The stored results of the
-space are read through its ``Space`` accessors only.
+space are read through its ``Space`` accessors.
 
 Shapes: n landmarks, P surface samples, T+1 frames, V mesh vertices, N generator points,
-S the latent shape.
+S the latent shape, K+1 path nodes, Vf FEM nodes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -35,38 +52,59 @@ from scipy.spatial import Delaunay
 from skimage.measure import marching_cubes
 from tqdm.auto import tqdm
 
-from shapespace.deform import Deformation, WalkSegment, advect, path_clouds, switch_point
+from shapespace.deform import Deformation, WalkSegment, advect, path_clouds
 from shapespace.errors import InputError
-from shapespace.evaluation.classifier import PointNetClassifier, features, frechet_distance
+from shapespace.evaluation.classifier import (
+    PointNetClassifier,
+    features,
+    frechet_distance,
+    kernel_inception_distance,
+)
 from shapespace.generators.base import Generator, decode
-from shapespace.geometry import emd, sample_surface
+from shapespace.geometry import chamfer_distance, emd, sample_surface
 from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics, path_energy
 from shapespace.space import Space, resample_path
+from shapespace.space.fem import harmonic_extension
+from shapespace.space.phi import boundary_values, cloud_energy
 
-__all__ = ["EvalConfig", "PairExample", "Walk", "energy_totals", "local_smoothness", "mesh_cloud", "random_paths",
-           "random_walks", "remapping", "shape_to_shape"]
+__all__ = ["EvalConfig", "NodalMaps", "PairExample", "Walk", "energy_totals", "lambda_sweep", "local_smoothness",
+           "mesh_cloud", "nodal_maps", "random_paths", "random_polylines", "random_walks", "remapping",
+           "shape_to_shape", "switch_jumps"]
 
 
 @dataclass
 class EvalConfig:
     seed: int = 0
     paths: int = 24  # experiment 1
-    path_nodes: int = 16  # segments per path
+    path_nodes: int = 16  # segments per path, for every method
     path_scale: float = 0.5  # path length / the facet's bounding-box diagonal
+    # Z-opt: 9 -> 17 nodes (path_nodes + 1), so it is scored on the same 16 segments
     geodesic: GeodesicConfig = field(default_factory=lambda: GeodesicConfig(iterations=120, subdivide_every=60,
-                                                                            init_nodes=8, max_nodes=16))
-    switch_edges: int = 10  # experiment 3
-    pairs: int = 8  # experiment 4
+                                                                            init_nodes=9, max_nodes=17))
+    remap_walks: int = 8  # experiment 3: walks per space
+    walk_points: int = 4  # polyline points of each of those walks
+    switch_samples: int = 2048  # surface samples per mesh for the switch Chamfer distance
+    pairs: int = 32  # experiment 4: all ordered pairs when n (n - 1) <= pairs, else this many
     samples: int = 1024  # surface samples for EMD and features
     steps: int = 180  # flow steps of deformations and walks
     grid: int = 64  # marching-cubes resolution of the meshed-generator baseline
     walks: int = 3  # experiment 5
+    lambdas: tuple[float, ...] = (5.0, 15.0, 50.0)  # experiment 6, in SP-GAN's frame
+    sweep_pairs: int = 4
+    sweep_walks: int = 2
 
 
 def _segment_energy(clouds: torch.Tensor) -> float:
     """Discrete Dirichlet energy of clouds (K+1, N, 3) along a path: K sum_k mean_i |d|^2."""
     d = (clouds[1:] - clouds[:-1]).double().square().sum(-1).mean(-1)
     return float((len(clouds) - 1) * d.sum())
+
+
+def _segment_length(clouds: torch.Tensor) -> float:
+    """Length sum_k (mean_i |d|^2)^(1/2) of a path of clouds (K+1, N, 3); energy >= length^2,
+    with equality at constant speed."""
+    d = (clouds[1:] - clouds[:-1]).double().square().sum(-1).mean(-1)
+    return float(d.sqrt().sum())
 
 
 def random_paths(space: Space, n: int, scale: float, rng: np.random.Generator) -> np.ndarray:
@@ -93,85 +131,182 @@ def random_paths(space: Space, n: int, scale: float, rng: np.random.Generator) -
     return np.stack(out)
 
 
+def random_polylines(space: Space, n: int, points: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """n polylines (points, 2) through uniformly random points of the space (facets by area)."""
+    pos, tri = space.positions, space.triangles
+    p = pos[tri]
+    area = 0.5 * np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0]))
+    out = []
+    for _ in range(n):
+        f = rng.choice(len(tri), size=points, p=area / area.sum())
+        w = rng.dirichlet(np.ones(3), size=points)
+        out.append(np.einsum("pk,pkd->pd", w, p[f]))
+    return out
+
+
+# -- the methods' maps at the FEM nodes ---------------------------------------------------------
+
+
+@dataclass
+class NodalMaps:
+    """Each 2D method as nodal latents (Vf, *S) and the clouds G decodes there (Vf, N, 3):
+    ``latents`` and ``clouds`` map "ours" (Phi, the space's cache), "harmonic" (the harmonic
+    extension of the same boundary latents) and "barycentric" (the baseline)."""
+
+    latents: dict[str, torch.Tensor]
+    clouds: dict[str, torch.Tensor]
+
+
+def nodal_maps(space: Space, generator: Generator) -> NodalMaps:
+    """The three 2D methods at the FEM nodes of ``space`` (decodes 2 Vf clouds)."""
+    bnd = boundary_values(space.fem, space.latents, space.edge_nodes)
+    harm = torch.from_numpy(harmonic_extension(space.fem, bnd.numpy())).float()
+    bary = space.baseline_latents().float()
+    with torch.no_grad():
+        clouds = {k: decode(generator, z, 64).cpu().float() for k, z in (("harmonic", harm), ("barycentric", bary))}
+    return NodalMaps({"ours": space.phi.float(), "harmonic": harm, "barycentric": bary},
+                     {"ours": space.clouds.float(), **clouds})
+
+
+METHODS_2D = ("ours", "harmonic", "barycentric")
+
+
 # -- 1. local smoothness ------------------------------------------------------------------------
 
 
-def _barycentric_energies(space: Space, generator: Generator, paths: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """The baseline along the same 2D paths (n, 2, 2) at parameters t (K+1, 1): G at the
-    barycentric blend of the Delaunay facet's landmark latents. -> (n,) energies."""
-    tri = Delaunay(space.positions)
-    bary = []
-    for a, b in paths:
-        x = a * (1 - t) + b * t
-        s_ = tri.find_simplex(x)
-        T = tri.transform[s_]
-        lam = np.einsum("pij,pj->pi", T[:, :2], x - T[:, 2])
-        w = torch.from_numpy(np.column_stack([lam, 1 - lam.sum(1)])).float()
-        zb = torch.einsum("pk,pk...->p...", w, space.latents[tri.simplices[s_]].float())
-        with torch.no_grad():
-            bary.append(_segment_energy(decode(generator, zb)))
-    return np.array(bary)
+def _stats(e: np.ndarray, lin: np.ndarray, chord: np.ndarray) -> dict:
+    return {"mean": float(np.mean(e)), "max": float(np.max(e)),
+            "mean_ratio_to_linear": float(np.mean(e / np.maximum(lin, 1e-30))),
+            "mean_ratio_to_own_chord": float(np.mean(e / np.maximum(chord, 1e-30)))}
 
 
 def local_smoothness(space: Space, generator: Generator, cfg: EvalConfig, rng: np.random.Generator,
-                     progress: bool = True) -> dict:
-    """Experiment 1: per method (ours, z_opt, z_linear, barycentric) mean and max path energy
-    and the mean ratio to Z-linear; how often ours is below Z-linear and Z-opt."""
+                     maps: NodalMaps | None = None, unremapped: Space | None = None, progress: bool = True) -> dict:
+    """Experiment 1 (see the module docstring): per method mean and max path energy, the mean
+    ratios to Z-linear and to its own chord; how often ours is below Z-linear and Z-opt; the
+    diagnosis of ours (``unremapped``: the same landmarks' space without remapping)."""
+    maps = maps or nodal_maps(space, generator)
     paths = random_paths(space, cfg.paths, cfg.path_scale, rng)
     K = cfg.path_nodes
     t = np.linspace(0, 1, K + 1)[:, None]
-    ours, ends = [], []
-    for a, b in paths:
+    t_fine = np.linspace(0, 1, 4 * K + 1)[:, None]
+    e = {m: [] for m in METHODS_2D}
+    chord = {m: [] for m in METHODS_2D}
+    length = {m: [] for m in METHODS_2D}
+    chord_len = {m: [] for m in METHODS_2D}
+    diag = {"ours_decoded": [], "ours_fine_path": [], "barycentric_decoded": [], "ours_unremapped": []}
+    tri = Delaunay(space.positions)
+    ends = []
+    for a, b in tqdm(paths, desc="local smoothness", disable=not progress, leave=False):
         x = a * (1 - t) + b * t
-        ours.append(_segment_energy(space.clouds_at(x)))
-        ends.append(space.latents_at(np.stack([a, b])))
-    bary = _barycentric_energies(space, generator, paths, t)
-    z = torch.stack(ends).float()  # (n, 2, *S)
-    with torch.no_grad():
-        lin = path_energy(generator, linear_path(z[:, 0], z[:, 1], K + 1)).cpu().numpy()
+        for m in METHODS_2D:
+            c = space.fem.interpolate(maps.clouds[m], x)
+            e[m].append(_segment_energy(c))
+            length[m].append(_segment_length(c))
+            z_ab = space.fem.interpolate(maps.latents[m], np.stack([a, b]))
+            with torch.no_grad():
+                ch = decode(generator, linear_path(z_ab[:1], z_ab[1:], K + 1)[0])
+            chord[m].append(_segment_energy(ch))
+            chord_len[m].append(_segment_length(ch))
+            if m == "ours":
+                ends.append(z_ab)
+        with torch.no_grad():
+            diag["ours_decoded"].append(_segment_energy(decode(generator, space.fem.interpolate(maps.latents["ours"], x))))
+            s_ = tri.find_simplex(x)
+            T = tri.transform[s_]
+            lam = np.einsum("pij,pj->pi", T[:, :2], x - T[:, 2])
+            w = torch.from_numpy(np.column_stack([lam, 1 - lam.sum(1)])).float()
+            zb = torch.einsum("pk,pk...->p...", w, space.latents[tri.simplices[s_]].float())
+            diag["barycentric_decoded"].append(_segment_energy(decode(generator, zb)))
+        diag["ours_fine_path"].append(_segment_energy(space.fem.interpolate(maps.clouds["ours"], a * (1 - t_fine) + b * t_fine)))
+        if unremapped is not None:
+            diag["ours_unremapped"].append(_segment_energy(unremapped.clouds_at(x)))
+    z = torch.stack(ends).float()  # (P, 2, *S)
+    lin = np.array(chord["ours"])  # Z-linear: the straight latent path between Phi's end latents
     geo = optimize_geodesics(generator, z[:, 0], z[:, 1], cfg.geodesic, progress=progress)
-    ours = np.array(ours)
-    res = {}
-    for name, e in (("ours", ours), ("z_opt", geo.energy), ("z_linear", lin), ("barycentric", bary)):
-        res[name] = {"mean": float(np.mean(e)), "max": float(np.max(e)),
-                     "mean_ratio_to_linear": float(np.mean(e / np.maximum(lin, 1e-30)))}
-    res["paths"] = int(len(paths))
-    res["ours_below_linear"] = float(np.mean(ours < lin))
-    res["ours_below_opt"] = float(np.mean(ours < geo.energy))
+    if geo.nodes.shape[1] != K + 1:
+        raise RuntimeError(f"Z-opt has {geo.nodes.shape[1] - 1} segments, not {K}: set geodesic.max_nodes")
+    opt = geo.energy
+    res: dict = {}
+    for m in METHODS_2D:
+        res[m] = _stats(np.array(e[m]), lin, np.array(chord[m]))
+    res["z_linear"] = _stats(lin, lin, lin)
+    res["z_opt"] = _stats(opt, lin, lin)
+    ours = np.array(e["ours"])
+    res.update({"paths": int(len(paths)), "path_nodes": K + 1, "z_opt_nodes": int(geo.nodes.shape[1]),
+                "ours_below_linear": float(np.mean(ours < lin)), "ours_below_opt": float(np.mean(ours < opt))})
+    # diagnosis of ratio = energy / chord energy = (length / chord length)^2 * (speed factor ratio),
+    # the speed factor being energy / length^2 (1 at constant speed)
+    d: dict = {}
+    for m in METHODS_2D:
+        L, Lc, E, Ec = (np.array(v[m]) for v in (length, chord_len, e, chord))
+        d[m] = {"length_ratio_squared": float(np.mean((L / np.maximum(Lc, 1e-30)) ** 2)),
+                "speed_factor": float(np.mean(E / np.maximum(L ** 2, 1e-30))),
+                "chord_speed_factor": float(np.mean(Ec / np.maximum(Lc ** 2, 1e-30)))}
+    for k, v in diag.items():
+        if v:
+            d[k] = {"mean": float(np.mean(v)), "mean_ratio_to_ours": float(np.mean(np.array(v) / ours))}
+    res["diagnosis"] = d
     return res
 
 
 # -- 2. energy over the space -------------------------------------------------------------------
 
 
-def energy_totals(space: Space) -> dict:
-    """Experiment 2: total Dirichlet energy of Phi and of the barycentric baseline, and their ratio."""
+def energy_totals(space: Space, maps: NodalMaps | None = None) -> dict:
+    """Experiment 2: total Dirichlet energy of G(Phi), of the barycentric baseline and (given
+    the nodal maps) of the harmonic extension, and their ratios."""
     dens = space.energy_density()
     e_phi = float((dens["phi"] * space.fem.area).sum())
     e_base = float((dens["baseline"] * space.fem.area).sum())
-    return {"phi": e_phi, "baseline": e_base, "ratio": e_phi / e_base}
+    out = {"phi": e_phi, "barycentric": e_base, "ratio": e_phi / e_base}
+    if maps is not None:
+        e_h = float((cloud_energy(space.fem, maps.clouds["harmonic"].numpy()) * space.fem.area).sum())
+        out.update({"harmonic": e_h, "phi_over_harmonic": e_phi / e_h, "harmonic_over_barycentric": e_h / e_base})
+    return out
 
 
 # -- 3. boundary remapping ----------------------------------------------------------------------
 
 
-def remapping(space: Space, generator: Generator, cfg: EvalConfig, rng: np.random.Generator,
+def switch_jumps(space: Space, polylines: list[np.ndarray], steps: int, samples: int, flow=None,
+                 progress: bool = False) -> dict:
+    """Walks along ``polylines`` through ``space``: at every frame s where the shown mesh
+    switches from landmark k to l, the Chamfer distance (squared, both directions summed, as
+    the switch points use) between k's mesh carried one more step to frame s and l's mesh as
+    the walk shows it at s. -> mean, max, switches, walks and the per-switch distances."""
+    flow = flow or space.flow
+    d = []
+    for w, pts in enumerate(tqdm(polylines, desc="switch jumps", disable=not progress, leave=False)):
+        x = resample_path(pts, steps)
+        clouds = space.clouds_at(x)
+        segs = space.walk(pts, steps, flow=flow)
+        for prev, nxt in zip(segs[:-1], segs[1:]):
+            s = nxt.start
+            v_out = advect(prev.frames[-1], clouds[s - 1:s + 1], flow, return_frames=False).numpy()
+            a = sample_surface(v_out, space.meshes[prev.landmark].faces, samples, seed=2 * s + w)
+            b = sample_surface(nxt.frames[0].numpy(), space.meshes[nxt.landmark].faces, samples, seed=2 * s + w + 1)
+            d.append(float(chamfer_distance(torch.from_numpy(a)[None].float(), torch.from_numpy(b)[None].float())[0]))
+    arr = np.array(d) if d else np.zeros(0)
+    return {"mean": float(arr.mean()) if len(arr) else float("nan"), "max": float(arr.max()) if len(arr) else float("nan"),
+            "switches": int(len(arr)), "walks": int(len(polylines)), "distances": arr.tolist()}
+
+
+def remapping(with_remap: Space, without_remap: Space, cfg: EvalConfig, rng: np.random.Generator,
               progress: bool = True) -> dict:
-    """Experiment 3: Chamfer distance at the switch, with (t*) and without (t = 0.5) remapping,
-    on random edges, along the edges' geodesics before remapping."""
-    geo = torch.from_numpy(space.geodesics()["nodes"])
-    sc = space.config.switch
-    edges = rng.choice(len(space.edges), size=min(cfg.switch_edges, len(space.edges)), replace=False)
-    with_r, without = [], []
-    for e in tqdm(edges, desc="switch points", disable=not progress, leave=False):
-        i, j = space.edges[e]
-        sp = switch_point(space.meshes[i], space.meshes[j], geo[e], generator, sc, space.flow)
-        with_r.append(sp.d_star)
-        without.append(sp.d_half)
-    w, wo = np.array(with_r), np.array(without)
-    return {"edges": int(len(edges)), "with_remapping": {"mean": float(w.mean()), "max": float(w.max())},
-            "without_remapping": {"mean": float(wo.mean()), "max": float(wo.max())},
-            "edges_improved": float(np.mean(w < wo - 1e-12))}
+    """Experiment 3: ``switch_jumps`` along the same random walks in the two spaces of the same
+    landmarks (same 2D layout and FEM), with and without remapping."""
+    polys = random_polylines(with_remap, cfg.remap_walks, cfg.walk_points, rng)
+    w = switch_jumps(with_remap, polys, cfg.steps, cfg.switch_samples, progress=progress)
+    wo = switch_jumps(without_remap, polys, cfg.steps, cfg.switch_samples, progress=progress)
+    paired = np.array(w["distances"]) < np.array(wo["distances"]) if w["switches"] == wo["switches"] else None
+    return {"with": w, "without": wo,
+            "spaces": {"with": str(with_remap.path), "without": str(without_remap.path)},
+            "switches_lower_with": float(paired.mean()) if paired is not None and len(paired) else None,
+            "t_star": {"mean": float(np.mean(with_remap.switch_points()["t_star"])),
+                       "at_range_end": int(np.sum((np.abs(with_remap.switch_points()["t_star"] - 0.5)
+                                                   >= 0.5 - with_remap.config.switch.t_min - 1e-9))),
+                       "edges": int(len(with_remap.edges))}}
 
 
 # -- 4. shape to shape --------------------------------------------------------------------------
@@ -195,6 +330,7 @@ def mesh_cloud(points: np.ndarray, grid: int = 64, sigma: float = 1.2) -> tuple[
     return v * h + lo, f.astype(np.int64)
 
 
+
 @dataclass
 class PairExample:
     """One landmark pair of experiment 4, for its filmstrip: source i, target j, our deformation,
@@ -208,26 +344,32 @@ class PairExample:
     meshed: tuple[np.ndarray, np.ndarray]
 
 
-def _random_pairs(n: int, k: int, rng: np.random.Generator) -> list[tuple[int, int]]:
-    pairs = []
-    while len(pairs) < min(k, n * (n - 1)):
+def landmark_pairs(n: int, k: int, rng: np.random.Generator) -> list[tuple[int, int]]:
+    """All ordered pairs of n landmarks when there are at most k of them, else k random ones."""
+    if n * (n - 1) <= k:
+        return [(i, j) for i in range(n) for j in range(n) if i != j]
+    pairs: list[tuple[int, int]] = []
+    while len(pairs) < k:
         i, j = rng.choice(n, 2, replace=False)
-        if (i, j) not in pairs:
+        if (int(i), int(j)) not in pairs:
             pairs.append((int(i), int(j)))
     return pairs
 
 
+SHAPE_TO_SHAPE_METHODS = ("ours", "z_linear", "generator_meshed")
+
+
 def shape_to_shape(space: Space, generator: Generator, classifier: PointNetClassifier, cfg: EvalConfig,
                    rng: np.random.Generator, progress: bool = True) -> tuple[dict, list[PairExample]]:
-    """Experiment 4: EMD to the target and Frechet distances to the collection per method
-    (ours, z_linear, generator_meshed); and the first three pairs as ``PairExample``s."""
-    pairs = _random_pairs(len(space.names), cfg.pairs, rng)
+    """Experiment 4: per method (ours, z_linear, generator_meshed) the EMD to the target at
+    t = 1, and FD and KID between the features of its shapes at t = 0.5 and 1 (pooled) and of
+    the landmark collection; and the first three pairs as ``PairExample``s."""
+    pairs = landmark_pairs(len(space.names), cfg.pairs, rng)
     samp = lambda v, f, s: sample_surface(v, f, cfg.samples, seed=s)  # noqa: E731
     target = {j: samp(space.meshes[j].vertices, space.meshes[j].faces, 1) for _, j in pairs}
     collection = np.stack([samp(m.vertices, m.faces, 2) for m in space.meshes])
-    methods = ("ours", "z_linear", "generator_meshed")
-    emds = {m: [] for m in methods}
-    clouds_at = {m: {0.5: [], 1.0: []} for m in methods}
+    emds = {m: [] for m in SHAPE_TO_SHAPE_METHODS}
+    clouds_at = {m: {0.5: [], 1.0: []} for m in SHAPE_TO_SHAPE_METHODS}
     examples = []
     half = cfg.steps // 2
     for i, j in tqdm(pairs, desc="shape to shape", disable=not progress, leave=False):
@@ -241,22 +383,72 @@ def shape_to_shape(space: Space, generator: Generator, classifier: PointNetClass
         for m, frames in (("ours", d.frames), ("z_linear", fl)):
             for t, k in ((0.5, half), (1.0, cfg.steps)):
                 clouds_at[m][t].append(samp(frames[k].numpy(), mi.faces, 3))
+        recon = None
         for t in (0.5, 1.0):
             v, f = mesh_cloud(gen[t], cfg.grid)
             clouds_at["generator_meshed"][t].append(samp(v, f, 3))
             if t == 1.0:
                 recon = (v, f)
-        for m in methods:
+        for m in SHAPE_TO_SHAPE_METHODS:
             emds[m].append(float(emd(clouds_at[m][1.0][-1], target[j])))
         if len(examples) < 3:
             examples.append(PairExample(i, j, d, fl, recon))
     fc = features(classifier, collection)
-    res = {"pairs": [list(p) for p in pairs], "emd": {}, "frechet": {}}
-    for m in methods:
-        res["emd"][m] = {"mean": float(np.mean(emds[m])), "max": float(np.max(emds[m]))}
-        res["frechet"][m] = {str(t): frechet_distance(features(classifier, np.stack(clouds_at[m][t])), fc)
-                             for t in (0.5, 1.0)}
+    res: dict = {"pairs": [list(p) for p in pairs], "all_pairs": len(pairs) == len(space.names) * (len(space.names) - 1),
+                 "shapes_scored": 2 * len(pairs), "collection": len(collection), "feature_dim": int(fc.shape[1])}
+    for m in SHAPE_TO_SHAPE_METHODS:
+        f_all = features(classifier, np.stack(clouds_at[m][0.5] + clouds_at[m][1.0]))
+        k = kernel_inception_distance(f_all, fc)
+        res[m] = {"emd_mean": float(np.mean(emds[m])), "emd_max": float(np.max(emds[m])),
+                  "fd": frechet_distance(f_all, fc), "kid": k["kid"], "kid_std": k["std"],
+                  "fd_by_t": {str(t): frechet_distance(features(classifier, np.stack(clouds_at[m][t])), fc)
+                              for t in (0.5, 1.0)}}
     return res, examples
+
+
+# -- 6. the flow's smoothing lambda -------------------------------------------------------------
+
+
+def spgan_frame_scale(space: Space) -> float:
+    """r^2: the median squared bounding-sphere radius (about the bounding-box center) of the
+    landmark meshes in the working frame; lambda in SP-GAN's frame (unit sphere) is
+    lambda_working / r^2 (see the module docstring)."""
+    r2 = []
+    for m in space.meshes:
+        v = np.asarray(m.vertices, dtype=np.float64)
+        c = 0.5 * (v.min(0) + v.max(0))
+        r2.append(float(((v - c) ** 2).sum(1).max()))
+    return float(np.median(r2))
+
+
+def lambda_sweep(space: Space, cfg: EvalConfig, rng: np.random.Generator, progress: bool = True) -> dict:
+    """Experiment 6: for each lambda of ``cfg.lambdas`` (SP-GAN's frame) and the space's own,
+    the switch jump along random walks (``switch_jumps``), the EMD at t = 1 of random pair
+    deformations and the fraction of the source-target Chamfer distance left at t = 1. The
+    switch points stay those the space was built with (computed with its own lambda)."""
+    r2 = spgan_frame_scale(space)
+    polys = random_polylines(space, cfg.sweep_walks, cfg.walk_points, rng)
+    pairs = landmark_pairs(len(space.names), cfg.sweep_pairs, rng)[: cfg.sweep_pairs]
+    lams = sorted(set([float(lam) * r2 for lam in cfg.lambdas] + [float(space.flow.smoothing)]))
+    rows = []
+    tgt = {j: sample_surface(space.meshes[j].vertices, space.meshes[j].faces, cfg.samples, seed=1) for _, j in pairs}
+    for lam in tqdm(lams, desc="lambda sweep", disable=not progress, leave=False):
+        flow = replace(space.flow, smoothing=lam)
+        jumps = switch_jumps(space, polys, cfg.steps, cfg.switch_samples, flow)
+        em, left = [], []
+        for i, j in pairs:
+            d = space.deform(i, j, steps=cfg.steps, flow=flow)
+            src = sample_surface(d.frames[0].numpy(), d.faces, cfg.samples, seed=3)
+            end = sample_surface(d.frames[-1].numpy(), d.faces, cfg.samples, seed=3)
+            em.append(float(emd(end, tgt[j])))
+            c0 = float(chamfer_distance(torch.from_numpy(src)[None].float(), torch.from_numpy(tgt[j])[None].float())[0])
+            c1 = float(chamfer_distance(torch.from_numpy(end)[None].float(), torch.from_numpy(tgt[j])[None].float())[0])
+            left.append(c1 / max(c0, 1e-30))
+        rows.append({"lambda": lam, "lambda_spgan": lam / r2, "is_space_default": lam == float(space.flow.smoothing),
+                     "switch_mean": jumps["mean"], "switch_max": jumps["max"], "switches": jumps["switches"],
+                     "emd_mean": float(np.mean(em)), "chamfer_left": float(np.mean(left))})
+    return {"r2": r2, "frame": "working (bounding-box longest side 1); lambda_spgan = lambda / r2",
+            "pairs": [list(p) for p in pairs], "walks": len(polys), "rows": rows}
 
 
 # -- 5. free-form walks -------------------------------------------------------------------------

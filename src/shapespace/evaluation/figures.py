@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
-from shapespace.evaluation.experiments import PairExample, Walk, energy_totals
+from shapespace.evaluation.experiments import NodalMaps, PairExample, Walk, energy_totals
 from shapespace.generators.base import Generator
 from shapespace.render import (
     Camera,
@@ -27,26 +27,31 @@ from shapespace.render import (
     template_colors,
 )
 from shapespace.space import Space
+from shapespace.space.phi import cloud_energy
 
 __all__ = ["energy_maps", "point_cloud_grid", "shape_to_shape_filmstrips", "teaser", "walk_filmstrips"]
 
 
-def energy_maps(space: Space, size: int = 480) -> tuple[np.ndarray, dict]:
-    """Side-by-side log-energy density maps (Phi | baseline) on one color scale with a color
-    bar, and the totals (``experiments.energy_totals``)."""
+def energy_maps(space: Space, size: int = 480, maps: NodalMaps | None = None) -> tuple[np.ndarray, dict]:
+    """Side-by-side log-energy density maps (Phi | harmonic extension, given ``maps`` |
+    barycentric baseline) on one color scale with a color bar, and the totals
+    (``experiments.energy_totals``)."""
     dens = space.energy_density()
-    lp, lb = np.log(np.maximum(dens["phi"], 1e-30)), np.log(np.maximum(dens["baseline"], 1e-30))
-    lo, hi = float(min(lp.min(), lb.min())), float(max(lp.max(), lb.max()))
-    maps = [space_map(space, size=size, heat=lp, vmin=lo, vmax=hi, labels=False, title="Phi (ours)"),
-            space_map(space, size=size, heat=lb, vmin=lo, vmax=hi, labels=False, title="barycentric latents")]
-    grid = image_grid(maps, ncols=2)
+    panels = [("Phi (ours)", dens["phi"])]
+    if maps is not None:
+        panels.append(("harmonic extension", cloud_energy(space.fem, maps.clouds["harmonic"].numpy())))
+    panels.append(("barycentric latents", dens["baseline"]))
+    logs = [(t, np.log(np.maximum(d, 1e-30))) for t, d in panels]
+    lo, hi = float(min(v.min() for _, v in logs)), float(max(v.max() for _, v in logs))
+    imgs = [space_map(space, size=size, heat=v, vmin=lo, vmax=hi, labels=False, title=t) for t, v in logs]
+    grid = image_grid(imgs, ncols=len(imgs))
     bar = np.ones((36, grid.shape[1], 3))
     bar[6:20, 16:-16] = colormap(np.linspace(lo, hi, grid.shape[1] - 32))[None]
     pil = Image.fromarray((bar * 255).astype(np.uint8))
     d = ImageDraw.Draw(pil)
     d.text((16, 22), f"log energy density {lo:.2f}", fill=(0, 0, 0))
     d.text((grid.shape[1] - 60, 22), f"{hi:.2f}", fill=(0, 0, 0))
-    return np.concatenate([grid, np.asarray(pil)]), energy_totals(space)
+    return np.concatenate([grid, np.asarray(pil)]), energy_totals(space, maps)
 
 
 def shape_to_shape_filmstrips(space: Space, examples: list[PairExample], steps: int, camera: Camera,

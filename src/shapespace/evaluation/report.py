@@ -1,126 +1,275 @@
 """The evaluation report (``index.md``): the measured numbers next to the paper's.
 
-The paper's results are data (``PAPER``: per experiment, where it is in the paper and its
-numbers); the sentences comparing with them are built from it.
+The paper's results are data (``PAPER``: per experiment, where it is in the paper, the space it
+was measured on and its numbers, exactly as printed); every sentence comparing with them is
+built from that data and from the metrics, so the report claims nothing a number does not show.
 """
 
 from __future__ import annotations
 
+import math
+
 __all__ = ["PAPER", "report_markdown"]
 
-#: The paper's results (section 7) the report compares with, per experiment: ``where`` it is in
-#: the paper, and the numbers or finding.
+#: The paper's results (section 7 and the implementation section) the report compares with.
 PAPER: dict[str, dict] = {
-    "local_smoothness": {"where": "table 2", "title": "Local smoothness of Phi",
-                         "mean_energy": {"ours": 1.071, "z_opt": 1.144, "z_linear": 1.267}},
+    "shape_to_shape": {
+        "where": "table 1", "title": "Shape-to-shape deformation", "space": "chairs",
+        "note": "FD over the shapes at t = 0.5 and 1.0 (one number); EMD between the terminal shape and the target",
+        "rows": {"ours": {"fd": 31.6, "emd": 0.082}, "shapeflow": {"fd": 78.4, "emd": 0.069},
+                 "generator_meshed": {"fd": 79.2, "emd": None}},
+    },
+    "local_smoothness": {
+        "where": "table 2", "title": "Local smoothness of Phi", "space": "chairs-100",
+        "mean_energy": {"ours": 1.071, "z_linear": 1.267, "z_opt": 1.144},
+        "max_energy": {"ours": 3.741, "z_linear": 2.796, "z_opt": 2.415},
+    },
     "energy": {"where": "figure 7", "title": "Energy over the space", "phi_below_baseline": True},
-    "remapping": {"where": "table 3", "title": "Boundary remapping", "units": "its units",
-                  "mean_chamfer": {"with_remapping": 262, "without_remapping": 285}},
-    "shape_to_shape": {"where": "table 1", "title": "Shape-to-shape deformation",
-                       "lowest_emd_and_fd": "ours"},
+    "remapping": {
+        "where": "table 3", "title": "Boundary remapping", "space": "tables-50", "units": "the paper's units",
+        "mean_chamfer": {"with": 262, "without": 285}, "max_chamfer": {"with": 493, "without": 488},
+    },
     "walks": {"where": "figure 10", "title": "Free-form walks"},
+    "smoothing": {"where": "section 6 (deformation module)", "title": "The flow's smoothing lambda",
+                  "lambda": {"airplanes-25": 15, "tables-50": 50, "chairs-100": 15}},
 }
 
 #: Rows of the local-smoothness table: metrics key -> label.
-SMOOTHNESS_METHODS = {"ours": "ours (Phi)", "z_opt": "Z-opt", "z_linear": "Z-linear",
-                      "barycentric": "barycentric latents (same 2D path)"}
-#: The paper's names of the three methods it orders by energy.
+SMOOTHNESS_METHODS = {"ours": "ours (Phi)", "harmonic": "harmonic extension (same boundary)",
+                      "barycentric": "barycentric latents", "z_linear": "Z-linear", "z_opt": "Z-opt"}
 _PAPER_NAMES = {"ours": "ours", "z_opt": "Z-opt", "z_linear": "Z-linear"}
 #: Rows of the shape-to-shape table: metrics key -> label.
 SHAPE_TO_SHAPE_METHODS = {"ours": "ours (through the space)", "z_linear": "straight latent path",
                           "generator_meshed": "generator cloud, marching cubes"}
+_PAPER_S2S = {"ours": "ours", "shapeflow": "ShapeFlow", "generator_meshed": "SP-GAN (meshed)"}
 
 
-def _heading(number: int, key: str) -> str:
+def _heading(number: int | str, key: str) -> str:
     return f"## {number}. {PAPER[key]['title']} (paper {PAPER[key]['where']})"
 
 
-def _smoothness(ls: dict) -> list[str]:
-    L = [_heading(1, "local_smoothness"), "",
-         f"{ls['paths']} random straight paths in the space (half the bounding-box diagonal of the facet they "
-         "start in); Dirichlet energy of the path mapped through Phi, of the straight latent path between the "
-         "same end latents, and of an optimised latent geodesic between them.", "",
-         "| method | mean energy | max energy | mean ratio to Z-linear |", "|---|---|---|---|"]
-    for k, name in SMOOTHNESS_METHODS.items():
-        L.append(f"| {name} | {ls[k]['mean']:.5f} | {ls[k]['max']:.5f} | {ls[k]['mean_ratio_to_linear']:.3f} |")
-    paper = PAPER["local_smoothness"]["mean_energy"]
-    paper_order = sorted(paper, key=paper.get)
-    if all(ls[a]["mean"] < ls[b]["mean"] for a, b in zip(paper_order, paper_order[1:])):
-        verdict = f"Same order here ({' < '.join(_PAPER_NAMES[k] for k in paper_order)})."
-    else:
-        verdict = ("**Our order differs from the paper's**: mean "
-                   + " < ".join(sorted(paper, key=lambda k: ls[k]["mean"])) + ".")
-    L += ["", "The paper: mean " + " < ".join(f"{paper[k]:g} ({_PAPER_NAMES[k]})" for k in paper_order) + ". "
-          + verdict
-          + f" Ours is below Z-linear on {100 * ls['ours_below_linear']:.0f}% of the paths and below Z-opt on "
-          f"{100 * ls['ours_below_opt']:.0f}%. Z-linear and Z-opt join the two end latents directly (the "
-          "chord of the shape manifold); a path in the 2D space follows the surface G(Phi) through the "
-          "landmarks, so when G is close to linear over the space (geodesic/linear energy near 1 on the "
-          "edges) the chord is the shorter; the fair comparison for Phi is the barycentric baseline along "
-          "the same 2D paths (last row).", ""]
+def _order(values: dict[str, float], names: dict[str, str]) -> str:
+    return " < ".join(f"{names[k]} {values[k]:.4g}" for k in sorted(values, key=values.get))
+
+
+def _same_order(a: dict[str, float], b: dict[str, float]) -> bool:
+    return sorted(a, key=a.get) == sorted(b, key=b.get)
+
+
+def _fmt(x: float | None, spec: str = ".5f") -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def _phi(m: dict) -> list[str]:
+    ph = m.get("phi", {})
+    L = ["## Phi: convergence (from the space's manifest)", ""]
+    levels = ph.get("levels") or []
+    if not levels:
+        return L + ["The manifest of this space records no convergence (built before it was recorded).", ""]
+    L += ["| level | free nodes | iterations (budget) | energy start -> end | relative decrease over the last "
+          "iterations | stopped | seconds |", "|---|---|---|---|---|---|---|"]
+    for lv in levels:
+        L.append(f"| {lv.get('level')} | {lv.get('free_nodes', '-')} | {lv.get('iterations')} "
+                 f"({lv.get('max_iterations', '-')}) | {_fmt(lv.get('energy_start'))} -> {_fmt(lv.get('energy_end'))} "
+                 f"| {_fmt(lv.get('relative_decrease'), '.2e')} (tol {lv.get('tol', '-')}, over {lv.get('patience', '-')}) "
+                 f"| {lv.get('stopped')} | {lv.get('seconds', '-')} |")
+    L += ["", "(the energy of the elements that touch a free node, the part Phi can change)", ""]
     return L
 
 
-def _energy(en: dict) -> list[str]:
+def _smoothness(ls: dict, title_number: int | str = 1) -> list[str]:
+    paper = PAPER["local_smoothness"]
+    L = [_heading(title_number, "local_smoothness"), "",
+         f"{ls['paths']} random straight paths in the space (half the bounding-box diagonal of the facet they "
+         f"start in), every method scored on the same {ls['path_nodes']} nodes ({ls['path_nodes'] - 1} segments; "
+         f"Z-opt: {ls['z_opt_nodes']} nodes). Dirichlet energy of the path through each 2D map (clouds interpolated "
+         "from the FEM nodes, as inference does), of the straight latent path between Phi's end latents "
+         "(Z-linear) and of an optimised latent geodesic between them (Z-opt). *Own chord*: the straight latent "
+         "path between the method's own end latents.", "",
+         "| method | mean energy | max energy | mean ratio to Z-linear | mean ratio to own chord | paper mean | "
+         "paper max |", "|---|---|---|---|---|---|---|"]
+    for k, name in SMOOTHNESS_METHODS.items():
+        pm, px = paper["mean_energy"].get(k), paper["max_energy"].get(k)
+        L.append(f"| {name} | {ls[k]['mean']:.5f} | {ls[k]['max']:.5f} | {ls[k]['mean_ratio_to_linear']:.3f} | "
+                 f"{ls[k]['mean_ratio_to_own_chord']:.3f} | {_fmt(pm, 'g')} | {_fmt(px, 'g')} |")
+    here_mean = {k: ls[k]["mean"] for k in _PAPER_NAMES}
+    here_max = {k: ls[k]["max"] for k in _PAPER_NAMES}
+    L += ["", f"The paper ({paper['space']}), mean: {_order(paper['mean_energy'], _PAPER_NAMES)}; max: "
+          f"{_order(paper['max_energy'], _PAPER_NAMES)}. Here, mean: {_order(here_mean, _PAPER_NAMES)}"
+          + (" (**the paper's order**)" if _same_order(here_mean, paper["mean_energy"]) else " (not the paper's order)")
+          + f"; max: {_order(here_max, _PAPER_NAMES)}"
+          + (" (the paper's order)." if _same_order(here_max, paper["max_energy"]) else " (not the paper's order).")
+          + f" Ours is below Z-linear on {100 * ls['ours_below_linear']:.0f}% of the paths and below Z-opt on "
+          f"{100 * ls['ours_below_opt']:.0f}%.", ""]
+    d = ls.get("diagnosis")
+    if d:
+        L += ["Why a straight 2D path costs more than the chord between its end latents: the ratio to the own "
+              "chord is (length ratio)^2 x (speed factor / the chord's speed factor), the speed factor being "
+              "energy / length^2 (1 at constant speed).", "",
+              "| method | (length / chord length)^2 | speed factor | chord's speed factor |", "|---|---|---|---|"]
+        for k in ("ours", "harmonic", "barycentric"):
+            L.append(f"| {SMOOTHNESS_METHODS[k]} | {d[k]['length_ratio_squared']:.3f} | {d[k]['speed_factor']:.3f} | "
+                     f"{d[k]['chord_speed_factor']:.3f} |")
+        L += ["", "Other candidates, as the ratio of the variant's mean energy to ours on the same paths:", "",
+              "| variant | mean energy | mean ratio to ours |", "|---|---|---|"]
+        labels = {"ours_decoded": "ours, G decoded at the path points (no cloud interpolation)",
+                  "ours_fine_path": "ours, 4x more path nodes",
+                  "barycentric_decoded": "barycentric, G decoded at the path points",
+                  "ours_unremapped": "ours in the space built without remapping"}
+        for k, lab in labels.items():
+            if k in d:
+                L.append(f"| {lab} | {d[k]['mean']:.5f} | {d[k]['mean_ratio_to_ours']:.3f} |")
+        L.append("")
+    return L
+
+
+def _energy(en: dict, title_number: int | str = 2) -> list[str]:
     as_paper = (en["ratio"] < 1) == PAPER["energy"]["phi_below_baseline"]
-    return [_heading(2, "energy"), "",
-            f"Total Dirichlet energy: Phi {en['phi']:.5f}, barycentric latents {en['baseline']:.5f} "
-            f"(ratio {en['ratio']:.3f}" + (", lower as in the paper)." if as_paper else
-                                           "; **higher than the baseline, unlike the paper**)."), "",
-            "![energy maps](energy_maps.png)", ""]
+    L = [_heading(title_number, "energy"), "", "| map | Dirichlet energy of G over the space | / barycentric |",
+         "|---|---|---|", f"| Phi (ours) | {en['phi']:.5f} | {en['ratio']:.3f} |"]
+    if "harmonic" in en:
+        L.append(f"| harmonic extension | {en['harmonic']:.5f} | {en['harmonic_over_barycentric']:.3f} |")
+    L += [f"| barycentric latents | {en['barycentric']:.5f} | 1 |", "",
+          f"Phi / barycentric {en['ratio']:.3f}: " + ("lower, as in the paper" if as_paper else
+                                                       "**higher than the baseline, unlike the paper**")
+          + (f"; Phi / harmonic extension {en['phi_over_harmonic']:.3f}." if "harmonic" in en else "."), ""]
+    return L
 
 
 def _remapping(rm: dict) -> list[str]:
-    paper = PAPER["remapping"]
-    pm = paper["mean_chamfer"]
-    return [_heading(3, "remapping"), "",
-            f"Chamfer distance between the two deforming meshes at the switch, on {rm['edges']} random edges.", "",
-            "| | mean | max |", "|---|---|---|",
-            f"| with remapping (switch at t*) | {rm['with_remapping']['mean']:.6f} | "
-            f"{rm['with_remapping']['max']:.6f} |",
-            f"| without (switch at t = 0.5) | {rm['without_remapping']['mean']:.6f} | "
-            f"{rm['without_remapping']['max']:.6f} |", "",
-            f"The paper: mean {pm['with_remapping']:g} with, {pm['without_remapping']:g} without ({paper['units']}). "
-            + ("Same direction here." if rm["with_remapping"]["mean"] <= rm["without_remapping"]["mean"]
-               else "**Remapping does not lower the jump here, unlike the paper.**")
-            + f" Remapping lowers it on {100 * rm['edges_improved']:.0f}% of the edges.", ""]
+    p = PAPER["remapping"]
+    w, wo = rm["with"], rm["without"]
+    L = [_heading(3, "remapping"), "",
+         f"The same landmarks built with and without remapping (`{rm['spaces']['with']}`, "
+         f"`{rm['spaces']['without']}`), the same {w['walks']} random 2D walks in both; at every frame where the "
+         "shown mesh switches, the Chamfer distance (squared, both directions summed) between the outgoing mesh "
+         "and the incoming one, both deformed to that frame.", "",
+         "| | mean | max | switches | paper mean | paper max |", "|---|---|---|---|---|---|",
+         f"| with remapping | {_fmt(w['mean'], '.6f')} | {_fmt(w['max'], '.6f')} | {w['switches']} | "
+         f"{p['mean_chamfer']['with']} | {p['max_chamfer']['with']} |",
+         f"| without | {_fmt(wo['mean'], '.6f')} | {_fmt(wo['max'], '.6f')} | {wo['switches']} | "
+         f"{p['mean_chamfer']['without']} | {p['max_chamfer']['without']} |", ""]
+    if w["switches"] and wo["switches"]:
+        mean_dir = "lower" if w["mean"] < wo["mean"] else "not lower"
+        max_dir = "higher" if w["max"] > wo["max"] else "not higher"
+        L.append(f"The paper ({p['space']}, {p['units']}): remapping lowers the mean (262 vs 285) and raises the "
+                 f"max (493 vs 488). Here the mean with remapping is {mean_dir} "
+                 f"({100 * (w['mean'] / wo['mean'] - 1):+.1f}%) and the max is {max_dir} "
+                 f"({100 * (w['max'] / wo['max'] - 1):+.1f}%)."
+                 + (f" Switch by switch (same frames in both), lower with remapping at "
+                    f"{100 * rm['switches_lower_with']:.0f}% of them." if rm.get("switches_lower_with") is not None
+                    else ""))
+    else:
+        L.append("No walk crossed a Voronoi boundary: nothing to compare.")
+    ts = rm.get("t_star")
+    if ts:
+        L.append(f" The switch points t* sit at an end of the allowed range on {ts['at_range_end']} of "
+                 f"{ts['edges']} edges (mean t* {ts['mean']:.3f}).")
+    return L + [""]
 
 
 def _shape_to_shape(s2: dict) -> list[str]:
-    names = SHAPE_TO_SHAPE_METHODS
+    p = PAPER["shape_to_shape"]
+    n_pairs = len(s2["pairs"])
     L = [_heading(4, "shape_to_shape"), "",
-         f"{len(s2['pairs'])} random landmark pairs. EMD: deformed source at t = 1 vs the target mesh (surface "
-         "samples). FD: Frechet distance between PointNet features of the deformed shapes and of the landmark "
-         "collection (the shipped procedural-shape classifier).", "",
-         "| method | EMD mean | EMD max | FD t=0.5 | FD t=1 |", "|---|---|---|---|---|"]
-    for k, name in names.items():
-        L.append(f"| {name} | {s2['emd'][k]['mean']:.4f} | {s2['emd'][k]['max']:.4f} | "
-                 f"{s2['frechet'][k]['0.5']:.3f} | {s2['frechet'][k]['1.0']:.3f} |")
-    paper_best = PAPER["shape_to_shape"]["lowest_emd_and_fd"]
-    best_emd = min(names, key=lambda k: s2["emd"][k]["mean"])
-    if best_emd == paper_best:
-        verdict = "Here too for EMD."
-    elif s2["emd"][paper_best]["mean"] <= 1.01 * s2["emd"][best_emd]["mean"]:
-        verdict = f"Here ours and the {names[best_emd]} tie on EMD (within 1%)."
-    else:
-        verdict = f"**Here the lowest mean EMD is the {names[best_emd]}'s, not ours.**"
-    L += ["", f"In the paper {paper_best} has the lowest EMD and FD. " + verdict,
+         f"{n_pairs} landmark pairs ({'all ordered pairs' if s2['all_pairs'] else 'random ordered pairs'}). EMD: "
+         "deformed source at t = 1 vs the target mesh (surface samples). FD and KID: features of the shipped "
+         f"PointNet classifier, the {s2['shapes_scored']} shapes at t = 0.5 and 1 pooled against the "
+         f"{s2['collection']} landmarks ({s2['feature_dim']}-d features: with fewer shapes than dimensions the "
+         "FD's covariances are rank-deficient and FD is dominated by noise; KID is unbiased at any sample size).",
+         "", "| method | EMD mean | EMD max | FD | KID (+- std over halves) | paper FD | paper EMD |",
+         "|---|---|---|---|---|---|---|"]
+    for k, name in SHAPE_TO_SHAPE_METHODS.items():
+        r = s2[k]
+        pr = p["rows"].get(k, {})
+        L.append(f"| {name} | {r['emd_mean']:.4f} | {r['emd_max']:.4f} | {r['fd']:.3f} | {r['kid']:.4f} +- "
+                 f"{r['kid_std']:.4f} | {_fmt(pr.get('fd'), 'g')} | {_fmt(pr.get('emd'), 'g')} |")
+    sf = p["rows"]["shapeflow"]
+    L.append(f"| ShapeFlow | not implemented | | | | {sf['fd']:g} | {sf['emd']:g} |")
+    best = lambda key: min(SHAPE_TO_SHAPE_METHODS, key=lambda k: s2[k][key])  # noqa: E731
+    paper_fd = {k: v["fd"] for k, v in p["rows"].items()}
+    paper_emd = {k: v["emd"] for k, v in p["rows"].items() if v["emd"] is not None}
+    L += ["", f"The paper: lowest FD {_PAPER_S2S[min(paper_fd, key=paper_fd.get)]} "
+          f"({_order(paper_fd, _PAPER_S2S)}); lowest EMD {_PAPER_S2S[min(paper_emd, key=paper_emd.get)]} "
+          f"({_order(paper_emd, _PAPER_S2S)}; SP-GAN meshed has no EMD). Here, of the three methods implemented: "
+          f"lowest FD {SHAPE_TO_SHAPE_METHODS[best('fd')]}, lowest KID {SHAPE_TO_SHAPE_METHODS[best('kid')]}, "
+          f"lowest mean EMD {SHAPE_TO_SHAPE_METHODS[best('emd_mean')]}."
+          + (" Ours has the lower FD than the meshed generator, as in the paper."
+             if s2["ours"]["fd"] < s2["generator_meshed"]["fd"] else
+             " **Ours does not have a lower FD than the meshed generator here, unlike the paper.**"),
           "", "![shape to shape](shape_to_shape.png)", ""]
+    return L
+
+
+def _lambda(sw: dict) -> list[str]:
+    p = PAPER["smoothing"]
+    L = [_heading(6, "smoothing"), "",
+         f"The paper's lambda: {', '.join(f'{v:g} ({k})' for k, v in p['lambda'].items())}, applied in SP-GAN's "
+         "frame (assumed: shapes in the unit sphere; the paper does not state the frame). Ours applies in the "
+         f"working frame ({sw['frame']}), where scaling coordinates by s is exactly lambda / s^2; here r^2 = "
+         f"{sw['r2']:.4f} (median over the landmarks), so lambda_spgan = lambda / {sw['r2']:.4f}. Switch jump: "
+         f"along {sw['walks']} random walks (the switch points stay those of the space's own lambda); EMD and the "
+         f"Chamfer distance left at t = 1 (deformed source vs target, over source vs target): {len(sw['pairs'])} "
+         "pairs.", "",
+         "| lambda (working frame) | lambda (SP-GAN frame) | switch jump mean | max | switches | EMD at t = 1 | "
+         "Chamfer left at t = 1 |", "|---|---|---|---|---|---|---|"]
+    for r in sw["rows"]:
+        own = " (the space's)" if r["is_space_default"] else ""
+        L.append(f"| {r['lambda']:.3g}{own} | {r['lambda_spgan']:.3g} | {_fmt(r['switch_mean'], '.6f')} | "
+                 f"{_fmt(r['switch_max'], '.6f')} | {r['switches']} | {r['emd_mean']:.4f} | {r['chamfer_left']:.3f} |")
+    return L + [""]
+
+
+def _control(c: dict, base: dict) -> list[str]:
+    w = c["warp"]
+    ls, lb = w["local_smoothness"], base["local_smoothness"]
+    en, eb = w["energy"], base["energy"]
+    paper = PAPER["local_smoothness"]["mean_energy"]
+    L = ["## Control: the same landmarks under a warped generator G o f", "",
+         f"`{w['space']}`: G o f with f a smooth invertible nonlinear map of the latent space "
+         f"(`generators.warp`, {w['warp']}); the same shapes, curved latent paths. Geodesics and Phi are defined "
+         "by the shapes, so ours should barely change; straight latent paths should get worse.", "",
+         "| | this space | warped | warped / this |", "|---|---|---|---|",
+         f"| geodesic / straight-line energy on the edges (mean) | {base['geodesics']['ratio_mean']:.3f} | "
+         f"{w['geodesics']['ratio_mean']:.3f} | |"]
+    for k, name in SMOOTHNESS_METHODS.items():
+        L.append(f"| local smoothness, {name}, mean | {lb[k]['mean']:.5f} | {ls[k]['mean']:.5f} | "
+                 f"{ls[k]['mean'] / lb[k]['mean']:.3f} |")
+    for k, name in (("phi", "Phi"), ("harmonic", "harmonic extension"), ("barycentric", "barycentric latents")):
+        if k in en and k in eb:
+            L.append(f"| energy over the space, {name} | {eb[k]:.5f} | {en[k]:.5f} | {en[k] / eb[k]:.3f} |")
+    L.append(f"| energy, Phi / barycentric | {eb['ratio']:.3f} | {en['ratio']:.3f} | |")
+    here = {k: ls[k]["mean"] for k in _PAPER_NAMES}
+    L += ["", f"On the warped space, mean: {_order(here, _PAPER_NAMES)}"
+          + (" (**the paper's order**)." if _same_order(here, paper) else
+             (" (ours below Z-linear, not the paper's full order)." if here["ours"] < here["z_linear"]
+              else " (**not the paper's order**).")),
+          f" Ours changes by {100 * (ls['ours']['mean'] / lb['ours']['mean'] - 1):+.1f}% under the warp, Z-linear by "
+          f"{100 * (ls['z_linear']['mean'] / lb['z_linear']['mean'] - 1):+.1f}%; Phi's energy by "
+          f"{100 * (en['phi'] / eb['phi'] - 1):+.1f}%, the barycentric baseline's by "
+          f"{100 * (en['barycentric'] / eb['barycentric'] - 1):+.1f}%.", ""]
     return L
 
 
 def report_markdown(m: dict) -> str:
     """The report of the metrics ``m`` that ``evaluate`` measured (its metrics.json)."""
+    secs = m["seconds"]
     L = [f"# Evaluation of `{m['space']}`", "",
          f"{m['landmarks']} landmarks; seeds fixed (seed {m['config']['seed']}); every number recomputed by "
-         "`shapespace eval`. Time per experiment (s): "
-         + ", ".join(f"{k} {v}" for k, v in m["seconds"].items()) + ".", ""]
+         "`shapespace eval`. Time per experiment (s): " + ", ".join(f"{k} {v}" for k, v in secs.items())
+         + f" (total {sum(secs.values()):.0f} s).", ""]
+    L += _phi(m)
     L += _smoothness(m["local_smoothness"])
     L += _energy(m["energy"])
+    L += ["![energy maps](energy_maps.png)", ""]
     L += _remapping(m["remapping"])
     L += _shape_to_shape(m["shape_to_shape"])
-    L += [_heading(5, "walks"), "", "![walks](walks.png)", "",
-          "## Pictures", "", "The exploration map with landmark thumbnails:", "", "![teaser](teaser.png)", "",
+    L += [_heading(5, "walks"), "", "![walks](walks.png)", ""]
+    if "lambda_sweep" in m:
+        L += _lambda(m["lambda_sweep"])
+    if "control" in m and "warp" in m["control"]:
+        L += _control(m["control"], m)
+    L += ["## Pictures", "", "The exploration map with landmark thumbnails:", "", "![teaser](teaser.png)", "",
           "Generated clouds at landmarks, colored by template index (correspondence):", "",
           "![point clouds](point_clouds.png)", ""]
     return "\n".join(L)

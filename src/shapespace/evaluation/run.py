@@ -1,9 +1,15 @@
-"""``evaluate``: run the five experiments on a space and write the report (``shapespace eval``).
+"""``evaluate``: run the experiments on a space and write the report (``shapespace eval``).
 
 Writes out/index.md (``report.report_markdown``), out/metrics.json (the numbers, the settings
 and the seconds per experiment) and the pictures energy_maps.png, shape_to_shape.png,
 walks.png, teaser.png and point_clouds.png. Each experiment draws from its own seeded random
 generator (``EvalConfig.seed`` + its number), so they do not depend on each other's draws.
+
+Table 3 needs the same landmarks built with and without remapping: the other one is built (or
+resumed) next to the space (``siblings.remap_sibling``: only its switch points, Phi and cache
+are computed). ``control="warp"`` also builds the space of the same landmarks under a warped
+generator G o f (``siblings.warp_sibling``) and reports its local smoothness and energies
+beside this space's (``metrics["control"]["warp"]``).
 """
 
 from __future__ import annotations
@@ -15,8 +21,18 @@ from typing import Callable, TypeVar
 
 import numpy as np
 
+from shapespace.errors import InputError
 from shapespace.evaluation.classifier import PointNetClassifier, load_classifier
-from shapespace.evaluation.experiments import EvalConfig, local_smoothness, random_walks, remapping, shape_to_shape
+from shapespace.evaluation.experiments import (
+    EvalConfig,
+    energy_totals,
+    lambda_sweep,
+    local_smoothness,
+    nodal_maps,
+    random_walks,
+    remapping,
+    shape_to_shape,
+)
 from shapespace.evaluation.figures import (
     energy_maps,
     point_cloud_grid,
@@ -25,21 +41,35 @@ from shapespace.evaluation.figures import (
     walk_filmstrips,
 )
 from shapespace.evaluation.report import report_markdown
+from shapespace.evaluation.siblings import remap_sibling, warp_sibling
 from shapespace.generators.base import Generator
+from shapespace.generators.warp import warp_generator
 from shapespace.render import save_png
 from shapespace.space import Space
 from shapespace.space.export import space_camera
 from shapespace.store.atomic import write_bytes, write_json
 
-__all__ = ["evaluate"]
+__all__ = ["CONTROLS", "WARP", "evaluate"]
 
 R = TypeVar("R")
 
+CONTROLS = ("warp",)
+#: the warp of the control (``generators.warp.warp_generator``'s arguments)
+WARP = {"couplings": 3, "alpha": 1.0, "beta": 3.0, "seed": 0}
+
+
+def _phi_summary(space: Space) -> dict:
+    s = space.manifest.get("summary", {}).get("phi", {})
+    return {"method": s.get("method"), "levels": s.get("levels", []), "seconds": s.get("seconds")}
+
 
 def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalConfig | None = None,
-             classifier: PointNetClassifier | None = None, progress: bool = True) -> dict:
-    """Run the five experiments on ``space`` (built with ``generator``); writes the report into
-    ``out`` and returns its metrics (as written to metrics.json)."""
+             classifier: PointNetClassifier | None = None, progress: bool = True,
+             control: str | None = None) -> dict:
+    """Run the experiments on ``space`` (built with ``generator``); writes the report into
+    ``out`` and returns its metrics (as written to metrics.json). ``control``: None or "warp"."""
+    if control is not None and control not in CONTROLS:
+        raise InputError("--control", f"unknown control {control!r} (have {', '.join(CONTROLS)})")
     cfg = config or EvalConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -48,7 +78,9 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
     if classifier is None:
         classifier = load_classifier()
     cam = space_camera(space)
-    seconds, metrics = {}, {"space": str(space.path), "landmarks": len(space.names), "config": asdict(cfg)}
+    seconds: dict[str, float] = {}
+    metrics: dict = {"space": str(space.path), "landmarks": len(space.names), "config": asdict(cfg),
+                     "phi": _phi_summary(space), "geodesics": space.manifest.get("summary", {}).get("geodesics", {})}
 
     def timed(name: str, fn: Callable[[], R]) -> R:
         t0 = time.time()
@@ -59,17 +91,31 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
     def rng(k: int) -> np.random.Generator:
         return np.random.default_rng(cfg.seed + k)
 
-    metrics["local_smoothness"] = timed("local_smoothness",
-                                        lambda: local_smoothness(space, generator, cfg, rng(0), progress))
-    img, metrics["energy"] = timed("energy", lambda: energy_maps(space))
+    sibling = timed("remap_sibling", lambda: remap_sibling(space, generator, progress))
+    with_r, without = (space, sibling) if space.config.remap else (sibling, space)
+    maps = timed("nodal_maps", lambda: nodal_maps(space, generator))
+    metrics["local_smoothness"] = timed("local_smoothness", lambda: local_smoothness(
+        space, generator, cfg, rng(0), maps, without if space is with_r else None, progress))
+    img, metrics["energy"] = timed("energy", lambda: energy_maps(space, maps=maps))
     save_png(out / "energy_maps.png", img)
-    metrics["remapping"] = timed("remapping", lambda: remapping(space, generator, cfg, rng(1), progress))
+    metrics["remapping"] = timed("remapping", lambda: remapping(with_r, without, cfg, rng(1), progress))
     s2s, examples = timed("shape_to_shape",
                           lambda: shape_to_shape(space, generator, classifier, cfg, rng(2), progress))
     metrics["shape_to_shape"] = s2s
     save_png(out / "shape_to_shape.png", shape_to_shape_filmstrips(space, examples, cfg.steps, cam))
     strips = timed("walks", lambda: walk_filmstrips(space, random_walks(space, cfg, rng(3)), cfg.steps, cam))
     save_png(out / "walks.png", strips)
+    metrics["lambda_sweep"] = timed("lambda_sweep", lambda: lambda_sweep(space, cfg, rng(4), progress))
+    if control == "warp":
+        gw = warp_generator(generator, **WARP)
+        ws = timed("warp_sibling", lambda: warp_sibling(space, gw, progress))
+        wmaps = timed("warp_nodal_maps", lambda: nodal_maps(ws, gw))
+        metrics["control"] = {"warp": {
+            "space": str(ws.path), "warp": dict(WARP), "phi": _phi_summary(ws),
+            "geodesics": ws.manifest.get("summary", {}).get("geodesics", {}),
+            "local_smoothness": timed("warp_local_smoothness",
+                                      lambda: local_smoothness(ws, gw, cfg, rng(0), wmaps, None, progress)),
+            "energy": energy_totals(ws, wmaps)}}
     save_png(out / "teaser.png", timed("teaser", lambda: teaser(space, cam)))
     save_png(out / "point_clouds.png", point_cloud_grid(space, generator, cam))
     metrics["seconds"] = seconds

@@ -1,6 +1,7 @@
 """The interactive explorer: a local web app for walking an exploration space in real time.
 
-``make_server(space, host, port)`` makes its server (``shapespace explore`` runs it); the page
+``make_server(space, host, port)`` makes its server (``shapespace explore`` runs it; its
+``url`` carries the per-launch token the API requires, ``limits`` bound every resource); the page
 (static/: plain ES modules, entry ``main.js``) talks to the API of ``server``, one
 ``session.Session`` per browser tab.
 """

@@ -96,14 +96,33 @@ class Session:
 
     # -- shape to shape ------------------------------------------------------------------------
 
-    def deform(self, source, target) -> dict:
-        """Precompute the source landmark's deformation towards ``target`` (landmark or (2,))."""
+    def deform(self, source, target, frames: int | None = None) -> dict:
+        """Precompute the source landmark's deformation towards ``target`` (landmark or (2,)),
+        in ``frames`` steps (default: the configured count; the server passes fewer when the
+        frames of a large mesh would not fit its memory bound)."""
         s = self.space.landmark(source)
         t, _ = self.space.resolve(target)  # outside the space: InputError
-        d = self.space.deform(s, t, steps=self.cfg.frames, flow=self.flow)
+        steps = self.cfg.frames if frames is None else max(1, min(int(frames), self.cfg.frames))
+        self.deformation = None  # the previous frames are not kept while the next ones are made
+        d = self.space.deform(s, t, steps=steps, flow=self.flow)
         self.deformation = {"source": s, "target": t, "frames": d.frames.float().contiguous()}
         return {"source": s, "name": self.space.names[s], "target": [float(t[0]), float(t[1])],
                 "frames": int(len(d.frames)), "n_vertices": int(d.frames.shape[1])}
+
+    def deformation_bytes(self) -> int:
+        """Bytes of the precomputed frames (0 when none)."""
+        if self.deformation is None:
+            return 0
+        f = self.deformation["frames"]
+        return f.element_size() * f.nelement()
+
+    def nbytes(self) -> int:
+        """Bytes this session holds, about: vertices, frames, trail (~120 bytes a point as a
+        Python list) and spline centers."""
+        n = self.vertices.element_size() * self.vertices.nelement() + self.deformation_bytes()
+        if self.center_idx is not None:
+            n += self.center_idx.element_size() * self.center_idx.nelement()
+        return n + 120 * len(self.trail)
 
     def frame(self, i: int) -> torch.Tensor:
         if self.deformation is None:

@@ -142,8 +142,11 @@ class SphereTemplateGenerator(nn.Module):
     def forward(self, z: torch.Tensor, template_idx: torch.Tensor | None = None) -> torch.Tensor:
         """(B, C) or (B, N, C) latents -> (B, N, 3) points.
 
-        template_idx: optional (n,) indices of a template subset to decode (training on a
-        random subset each step is several times cheaper); the output is then (B, n, 3).
+        template_idx: optional (n,) indices of a template subset; the output is then (B, n, 3),
+        exactly ``forward(z)[:, template_idx]`` (the subset's points as the full template
+        decodes them: a random subset gives an unbiased estimate of any mean over the points,
+        and of its gradient). It saves only the work that depends on the unselected points
+        alone (for StyleSphere, the per-point tail: about a third of a decode).
         """
         if z.dim() == 1 or (z.dim() == 2 and self.latent_mode == "per_point" and z.shape[0] == self.n_points):
             raise ValueError(f"latent must be batched: expected (B, {self.latent_dim}) or "
@@ -151,15 +154,21 @@ class SphereTemplateGenerator(nn.Module):
         if z.shape[-1] != self.latent_dim or (z.dim() == 3 and z.shape[1] != self.n_points) or z.dim() > 3:
             raise ValueError(f"latent must be (B, {self.latent_dim}) or (B, {self.n_points}, "
                              f"{self.latent_dim}), got {tuple(z.shape)}")
-        template = self.template
-        if template_idx is not None:
-            template = template[template_idx]
-            if z.dim() == 3:
-                z = z[:, template_idx]
-        return self._decode(z.to(self.template.dtype), template)
+        z = z.to(self.template.dtype)
+        if template_idx is None:
+            return self._decode(z, self.template)
+        return self._decode_subset(z, torch.as_tensor(template_idx, device=self.template.device))
 
     def _decode(self, z: torch.Tensor, template: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def _decode_subset(self, z: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """Exactly ``_decode(z, template)[:, idx]`` (B, n, 3): the points of a subset as the full
+        template decodes them. Points interact (normalization over the points, a pooled global
+        feature, kNN), so a subset decoded on its own would be another shape; this default
+        decodes everything and selects. Subclasses may skip work that only the unselected
+        points need (``StyleSphereGenerator`` skips their tail)."""
+        return self._decode(z, self.template)[:, idx]
 
     def config_dict(self) -> dict:  # pragma: no cover - abstract
         """JSON-serialisable constructor arguments (everything but the weights)."""
@@ -176,10 +185,15 @@ def check_generator(obj: object) -> None:
 
 def template_subset(generator: Generator, k: int, gen: torch.Generator | None = None) -> torch.Tensor | None:
     """Random (k,) template indices for ``generator(z, template_idx=...)``, or None (decode all
-    points) when k <= 0, k >= N, or the generator is not a :class:`SphereTemplateGenerator`
-    (a user's module need not support subsets)."""
+    points) when k <= 0, k >= N, or the generator neither is a :class:`SphereTemplateGenerator`
+    nor says ``decodes_subsets = True`` (a user's module need not support subsets).
+
+    Subsets are decoded exactly (``G(z, idx) == G(z)[:, idx]``), so a mean over a random subset
+    is an unbiased estimate of the mean over all points; for StyleSphere it costs about 70% of a
+    full decode at 256 of 2048 points (the point statistics need every point)."""
     n = generator.n_points
-    if k <= 0 or k >= n or not isinstance(generator, SphereTemplateGenerator):
+    subsets = isinstance(generator, SphereTemplateGenerator) or getattr(generator, "decodes_subsets", False)
+    if k <= 0 or k >= n or not subsets:
         return None
     return torch.randperm(n, generator=gen)[:k].to(generator.device)
 

@@ -193,8 +193,9 @@ def load_spgan_state_dict(state: dict, template: torch.Tensor | None = None, sou
 
     Accepts a bare state dict, or a checkpoint dict holding one under ``G_model``/``G``/
     ``state_dict``; strips a DataParallel ``module.`` prefix; infers ``nz``, ``k`` and
-    ``use_head`` from tensor shapes. Raises :class:`~shapespace.errors.InputError` naming
-    ``source`` when the keys do not describe an SP-GAN generator.
+    ``use_head`` from tensor shapes. Every tensor of the file must be used and every tensor of
+    the generator (but the template, which their checkpoints do not hold) must be in it; else
+    :class:`~shapespace.errors.InputError` naming ``source``.
     """
     for key in ("G_model", "G", "generator", "state_dict"):
         if isinstance(state.get(key), dict):
@@ -219,6 +220,10 @@ def load_spgan_state_dict(state: dict, template: torch.Tensor | None = None, sou
     missing = [k for k in own if k not in state and k != "template"]
     if missing:
         raise InputError(source, f"SP-GAN state dict lacks {len(missing)} tensors, e.g. {missing[0]}")
+    extra = sorted(k for k in state if k not in own)
+    if extra:  # every tensor of the file must land somewhere: leftovers mean another variant
+        raise InputError(source, f"SP-GAN state dict has {len(extra)} tensors this generator does not use, "
+                                 f"e.g. {extra[0]} (another variant of the architecture?)")
     bad = [k for k in own if k in state and own[k].shape != state[k].shape]
     if bad:
         raise InputError(source, f"tensor {bad[0]} has shape {tuple(state[bad[0]].shape)}, "

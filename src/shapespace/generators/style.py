@@ -1,12 +1,19 @@
 """StyleSphere: a small, fast sphere-template generator sized for laptop CPUs.
 
 It keeps SP-GAN's structure -- a fixed sphere template, a style head on [template point,
-latent], adaptive point normalization (AdaIN over points), a max-pooled global feature and a
-tanh tail -- but replaces the two EdgeConv blocks (a kNN search over all points per layer,
-about 300 ms per shape on 2 CPU cores) with per-point layers on a positional encoding of the
-template. Points still interact through the instance normalization and the global feature.
-About 0.3 M parameters, a few ms per shape in a batch: later stages evaluate G tens of
-thousands of times.
+latent], adaptive point normalization (AdaIN over points), a pooled global feature (SP-GAN
+max-pools; StyleSphere mean-pools) and a tanh tail -- but replaces the two EdgeConv blocks (a
+kNN search over all points per layer, about 300 ms per shape on 2 CPU cores) with per-point
+layers on a positional encoding of the template. Points still interact through the instance
+normalization and the global feature. About 0.3 M parameters, a few ms per shape in a batch:
+later stages evaluate G tens of thousands of times.
+
+Decoding a template subset (``G(z, template_idx=idx)``) returns exactly ``G(z)[:, idx]``, in
+value and in gradient: the point statistics of the second AdaIN and the pooled feature are
+computed over the full template (the first AdaIN's input is the template alone), and only the
+per-point tail runs on the subset alone. So a subset saves only the tail's share of a decode
+(measured in ``benchmarks/subset_decoding.py``). Before, the subset was decoded on its own, its
+statistics taken over the subset: a biased estimate of the shape.
 
 Shapes (B shapes, N template points, W width, S style width, C latent width):
   e      = embed(posenc(template))              (N, W)     shared by all shapes
@@ -97,7 +104,7 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         a = t[:, :, None] * freqs  # (N, 3, L)
         return torch.cat([t, torch.sin(a).flatten(1), torch.cos(a).flatten(1)], dim=1)
 
-    def _decode(self, z: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    def _decode(self, z: torch.Tensor, t: torch.Tensor, idx: torch.Tensor | None = None) -> torch.Tensor:
         slope = self.config.neg_slope
         e = self.embed(self._posenc(t))  # (N, W)
         zs = self.head_z(z)  # (B, S) or (B, N, S)
@@ -106,10 +113,17 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         style = F.leaky_relu(self.head_2(F.leaky_relu(self.head_t(t)[None] + zs, slope)), slope)
         h1 = self.adain1(F.leaky_relu(self.l1(e), slope), style)  # the template part is shared
         h2 = self.adain2(F.leaky_relu(self.l2(h1), slope), style)
-        # mean (not max) pooling: unbiased on a template subset, so training on subsets is sound
-        g = self.global_mlp(h2.mean(dim=1))  # (B, G)
+        g = self.global_mlp(h2.mean(dim=1))  # (B, G): mean-pooled over the whole template
+        if idx is not None:  # a subset: the statistics and g above are the full template's
+            h2 = h2[:, idx]
         out = self.tail(self.tail_h(h2) + self.tail_g(g)[:, None, :])
         return torch.tanh(out)
+
+    def _decode_subset(self, z: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """Exactly ``_decode(z, template)[:, idx]``: the normalization statistics and the pooled
+        feature depend on every template point, so they are computed on the full template (for
+        each latent); only the tail, purely per point, runs on the subset alone."""
+        return self._decode(z, self.template, idx)
 
     def config_dict(self) -> dict:
         return asdict(self.config)

@@ -91,8 +91,12 @@ def path_energy(generator: Generator, nodes: torch.Tensor, chunk: int = 256,
 
 def optimize_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor, config: GeodesicConfig | None = None,
                        progress: bool = True) -> GeodesicResult:
-    """Geodesic polylines between (E, *S) start and end latents."""
+    """Geodesic polylines between (E, *S) start and end latents, optimised on the generator's
+    device (latents elsewhere are moved there; the nodes are returned there)."""
     cfg = config or GeodesicConfig()
+    dev = getattr(generator, "device", None)
+    if dev is not None:
+        z_a, z_b = z_a.to(dev), z_b.to(dev)
     n = cfg.init_nodes
     nodes = linear_path(z_a, z_b, n)
     inner = nodes[:, 1:-1].clone().requires_grad_(True)

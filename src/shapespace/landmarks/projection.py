@@ -118,7 +118,7 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
         best = cd.argmin(dim=1)
         sel = torch.arange(M, device=dev) * R + best
         fit = chamfer_fit(pts[sel], final[sel])
-    return ProjectionResult(z[sel].cpu(), cd[torch.arange(M), best].cpu().numpy(), fit.cpu().numpy(),
+    return ProjectionResult(z[sel].cpu(), cd[torch.arange(M, device=dev), best].cpu().numpy(), fit.cpu().numpy(),
                             cd.cpu().numpy())
 
 

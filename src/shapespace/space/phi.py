@@ -10,13 +10,16 @@ J_f,i the (3, 2) Jacobian on element f of the P1 interpolant of the i-th generat
 mean over the N template points keeps E comparable across generators and with the geodesics'
 energy). Two solvers:
 
-- ``"mlp"``, the paper's: free nodes are MLP_theta(gamma(x)), four layers on a sinusoidal
-  positional encoding (L = 5), Adam at 3e-4 on minibatches of 256 elements;
 - ``"nodal"`` (default): the free nodal latents themselves are the variables (inference only
   ever reads nodal values), started at the harmonic extension of the boundary latents (one
-  sparse solve), optimised with Adam on all elements at once on a random template subset per
-  step (E is a mean over points: the estimate is unbiased), first on a coarse FEM whose
-  solution is interpolated onto the fine one.
+  sparse solve), first on a coarse FEM whose solution is interpolated onto the fine one. On
+  each level, L-BFGS on the exact energy (every template point, every element; deterministic),
+  preconditioned by the free nodes' stiffness matrix, until the energy falls by less than
+  ``tol`` (relative) over ``patience`` iterations or the level's budget is spent; where and why
+  each level stopped is in ``PhiResult.convergence`` (the manifest's phi summary);
+- ``"mlp"``, the paper's: free nodes are MLP_theta(gamma(x)), four layers on a sinusoidal
+  positional encoding (L = 5), Adam at 3e-4 on minibatches of 256 elements and a random
+  template subset per step (decoded exactly, so the minibatch energy is an unbiased estimate).
 
 The baseline of the paper's figure 7 (``barycentric_latents``) interpolates the three landmark
 latents of each Delaunay facet barycentrically.
@@ -33,6 +36,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
+from scipy.sparse.linalg import splu
 from torch import nn
 from tqdm.auto import tqdm
 
@@ -48,13 +52,22 @@ PHI_METHODS = ("nodal", "mlp")
 @dataclass
 class PhiConfig:
     method: str = "nodal"  # nodal | mlp
-    template_points: int = 128  # template subset per step (0: all)
+    # template points the energy is a mean over (0: all N, the exact energy). nodal: one fixed
+    # random subset for the whole run (a deterministic estimate); mlp: a fresh subset per step.
+    # Subsets are decoded exactly (G(z, idx) == G(z)[:, idx]) but save little: the generator's
+    # point statistics need every template point anyway.
+    template_points: int = 0
     seed: int = 0
-    # nodal: a coarse level first (0 elements: fine level only), then the final FEM
+    # nodal: a coarse level first (0 elements: fine level only), then the final FEM; each level
+    # runs L-BFGS until the relative-decrease test stops it or its iteration budget is spent
     coarse_elements: int = 600
-    coarse_iterations: int = 150
-    iterations: int = 40
-    lr: float = 0.01
+    coarse_iterations: int = 200
+    iterations: int = 100
+    lr: float = 1.0  # L-BFGS step tried first (after the first iteration)
+    tol: float = 5e-4  # stop when E fell by less than tol (relative) over the last `patience` iterations
+    patience: int = 5
+    history: int = 10  # L-BFGS curvature pairs
+    first_step: float = 0.05  # rms size (latent units) of the first step, before L-BFGS has a scale
     # mlp: the paper's settings; its 12-24 h of GPU training are not a CPU default
     mlp_iterations: int = 600
     mlp_lr: float = 3e-4
@@ -62,6 +75,7 @@ class PhiConfig:
     mlp_layers: int = 4
     frequencies: int = 5  # L of the positional encoding
     batch_elements: int = 256
+    mlp_template_points: int = 128  # mlp: template subset per step (0: all)
     # "random": the paper's cold start; "harmonic": first regress the MLP onto the harmonic
     # extension of the boundary latents (no generator involved, seconds), then minimise E
     mlp_init: str = "random"
@@ -76,11 +90,15 @@ class PhiConfig:
 
 @dataclass
 class PhiResult:
-    """latents (V, *S) nodal values of Phi; history list of (seconds, estimated energy, level)."""
+    """latents (V, *S) nodal values of Phi; history list of (seconds, energy, level) (nodal: the
+    energy of the active elements after every iteration; mlp: the minibatch estimate every 10
+    steps); convergence: one record per level (iterations, evaluations, energies, where and
+    why it stopped), as the manifest's phi summary stores it."""
 
     latents: torch.Tensor
     history: list = field(default_factory=list)
     seconds: float = 0.0
+    convergence: list = field(default_factory=list)
 
 
 def boundary_values(fem: FEMesh, landmark_latents: torch.Tensor, edge_nodes: torch.Tensor) -> torch.Tensor:
@@ -156,38 +174,174 @@ def _active(fem: FEMesh) -> tuple[np.ndarray, np.ndarray]:
     return el, np.unique(fem.elements[el])
 
 
-def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterations: int, cfg: PhiConfig,
-                    rng: torch.Generator, level: str, t_start: float, history: list, progress: bool) -> torch.Tensor:
-    dev = generator.device
-    free = ~fem.boundary
-    if iterations <= 0 or not free.any():
-        return z0
-    sub, used = _submesh(fem, _active(fem)[0])
-    energy = _Energy(sub)
-    f_idx = torch.from_numpy(np.flatnonzero(free[used])).to(dev)
-    b_idx = torch.from_numpy(np.flatnonzero(~free[used])).to(dev)
-    zu = z0[torch.from_numpy(used)].float().to(dev)
-    zf = zu[f_idx].clone().requires_grad_(True)
-    zb = zu[b_idx]
-    opt = torch.optim.Adam([zf], lr=cfg.lr)
-    bar = tqdm(range(iterations), desc=f"Phi ({level}, {len(f_idx)} free nodes)", disable=not progress, leave=False)
-    for it in bar:
-        idx = template_subset(generator, cfg.template_points, rng)
-        kw = {} if idx is None else {"template_idx": idx}
+class _NodalEnergy:
+    """E(Z_free) on a FEM whose boundary nodes are fixed, with its exact gradient.
+
+    E = (1/N) trace(Y^T K Y), Y (U, 3N) the clouds G(Z) at the U nodes of the elements that touch
+    a free node (the other elements' energy does not change), K their stiffness matrix, so
+    dE/dY = (2/N) K Y. The boundary clouds are decoded once; an evaluation decodes the free
+    nodes without autograd (the value, and dE/dY), and the gradient pulls dE/dY back through
+    G chunk by chunk (a graph for all nodes at once would not fit in memory).
+
+    idx: the (k,) template points E is a mean over (None: all N; a fixed subset is a
+    deterministic estimate, decoded exactly: ``G(z, idx) == G(z)[:, idx]``).
+    """
+
+    def __init__(self, generator: Generator, fem: FEMesh, z0: torch.Tensor, idx: torch.Tensor | None,
+                 chunk: int = 32):
+        self.G, self.chunk = generator, chunk
+        self.kw = {} if idx is None else {"template_idx": idx}
+        free = ~fem.boundary
+        el, used = _active(fem)
+        sub, _ = _submesh(fem, el)
+        self.used = used
+        self.K = sub.stiffness()
+        f_loc = np.flatnonzero(free[used])
+        b_loc = np.flatnonzero(~free[used])
+        self.f_loc, self.b_loc = f_loc, b_loc
+        self.free_nodes = used[f_loc]  # indices in fem
+        self.K_ff = self.K[f_loc][:, f_loc].tocsc()
+        self.precond = splu(self.K_ff)  # the stiffness of the free nodes: L-BFGS's initial inverse Hessian
+        zu = z0[torch.from_numpy(used)]
         with torch.no_grad():
-            Yb = _decode_nodes(generator, zb, kw)
-        Yf = _decode_nodes(generator, zf, kw)
-        Y = torch.empty((len(used),) + tuple(Yf.shape[1:]), device=dev, dtype=Yf.dtype)
-        Y = Y.index_copy(0, b_idx, Yb).index_copy(0, f_idx, Yf)
-        E = energy(Y)
-        opt.zero_grad(set_to_none=True)
-        E.backward()
-        opt.step()
-        if it % 10 == 0 or it == iterations - 1:
-            history.append((time.time() - t_start, E.item(), level))
-            bar.set_postfix(energy=f"{E.item():.4g}")
+            yb = _decode_nodes(generator, zu[torch.from_numpy(b_loc)].float().to(generator.device), self.kw)
+        self.k = yb.shape[1]
+        self.Y = np.zeros((len(used), self.k * 3), dtype=np.float64)
+        self.Y[b_loc] = yb.cpu().double().numpy().reshape(len(b_loc), -1)
+        self.x0 = zu[torch.from_numpy(f_loc)].double()
+        self.evaluations = 0
+        self.gradients = 0
+
+    def _clouds(self, x: torch.Tensor) -> np.ndarray:
+        with torch.no_grad():
+            yf = _decode_nodes(self.G, x.float().to(self.G.device), self.kw)
+        return yf.cpu().double().numpy().reshape(len(x), -1)
+
+    def value(self, x: torch.Tensor) -> tuple[float, np.ndarray]:
+        """E at free latents x (F, *S), and the free clouds (F, 3k) it decoded."""
+        self.evaluations += 1
+        Y = self.Y.copy()
+        Y[self.f_loc] = yf = self._clouds(x)
+        return float((Y * (self.K @ Y)).sum() / self.k), yf
+
+    def gradient(self, x: torch.Tensor, yf: np.ndarray) -> torch.Tensor:
+        """dE/dx (F, *S) at x, whose free clouds ``value`` decoded (yf)."""
+        self.gradients += 1
+        Y = self.Y.copy()
+        Y[self.f_loc] = yf
+        dY = torch.from_numpy((2.0 / self.k) * (self.K @ Y)[self.f_loc]).float().view(len(x), self.k, 3)
+        g = torch.zeros(x.shape, dtype=torch.float32)
+        for s in range(0, len(x), self.chunk):
+            z = x[s:s + self.chunk].float().to(self.G.device).requires_grad_(True)
+            y = self.G(z, **self.kw)
+            (gz,) = torch.autograd.grad(y, z, dY[s:s + self.chunk].to(y.device))
+            g[s:s + self.chunk] = gz.cpu()
+        return g.double()
+
+    def apply_precond(self, g: torch.Tensor) -> torch.Tensor:
+        """K_ff^{-1} g for (F, *S) g (a sparse solve per latent coordinate)."""
+        sol = self.precond.solve(g.reshape(len(g), -1).numpy())
+        return torch.from_numpy(np.ascontiguousarray(sol)).view(g.shape)
+
+
+def _dot(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a * b).sum())
+
+
+def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterations: int, cfg: PhiConfig,
+                    rng: torch.Generator, level: str, t_start: float, history: list, progress: bool,
+                    log_: list) -> torch.Tensor:
+    """Minimise E over the free nodal latents of ``fem`` from z0 (V, *S): L-BFGS (history
+    ``cfg.history``) preconditioned by the free nodes' stiffness matrix (the energy's Hessian is
+    close to K_ff times the generator's latent metric, so K_ff^{-1} removes its dependence on
+    the mesh size), a backtracking Armijo line search, and a relative-decrease stopping test:
+    stop once the energy fell by less than ``cfg.tol`` (relative) over the last ``cfg.patience``
+    iterations, or after ``iterations``. Appends the level's record (where and why it stopped)
+    to ``log_``."""
+    free = ~fem.boundary
+    rec = {"level": level, "free_nodes": int(free.sum()), "iterations": 0, "stopped": "no free nodes"}
+    if iterations <= 0 or not free.any():
+        rec["stopped"] = "no free nodes" if not free.any() else "no iterations"
+        log_.append(rec)
+        return z0
+    t0 = time.time()
+    n_pts = cfg.template_points
+    idx = None
+    if 0 < n_pts < generator.n_points:
+        idx = template_subset(generator, n_pts, rng)
+    en = _NodalEnergy(generator, fem, z0, idx)
+    x = en.x0.clone()
+    f, yf = en.value(x)
+    g = en.gradient(x, yf)
+    energies = [f]
+    S: list[torch.Tensor] = []
+    Yd: list[torch.Tensor] = []
+    rho: list[float] = []
+    history.append((time.time() - t_start, f, level))
+    stopped, rel = "budget", float("nan")
+    bar = tqdm(range(iterations), desc=f"Phi ({level}, {len(x)} free nodes)", disable=not progress, leave=False)
+    for it in bar:
+        # two-loop recursion with H0 = gamma K_ff^{-1}
+        q = g.clone()
+        alphas = []
+        for s_, y_, r_ in zip(reversed(S), reversed(Yd), reversed(rho)):
+            a = r_ * _dot(s_, q)
+            alphas.append(a)
+            q -= a * y_
+        Hq = en.apply_precond(q)
+        if S:
+            Hy = en.apply_precond(Yd[-1])
+            Hq *= _dot(S[-1], Yd[-1]) / max(_dot(Yd[-1], Hy), 1e-300)
+        for s_, y_, r_, a in zip(S, Yd, rho, reversed(alphas)):
+            b = r_ * _dot(y_, Hq)
+            Hq += (a - b) * s_
+        d = -Hq
+        slope = _dot(g, d)
+        if slope >= 0:  # not a descent direction (curvature pairs gone bad): restart
+            S, Yd, rho = [], [], []
+            d = -en.apply_precond(g)
+            slope = _dot(g, d)
+        if S:
+            t = cfg.lr
+        else:  # first step (or a restart): a step of rms size ``first_step`` in latent units
+            t = cfg.first_step / max(float(d.square().mean().sqrt()), 1e-30)
+        for _ in range(30):  # backtracking (Armijo)
+            x_new = x + t * d
+            f_new, yf_new = en.value(x_new)
+            if f_new <= f + 1e-4 * t * slope:
+                break
+            t *= 0.5
+        else:
+            stopped = "line search failed"
+            break
+        g_new = en.gradient(x_new, yf_new)
+        s_, y_ = x_new - x, g_new - g
+        sy = _dot(s_, y_)
+        if sy > 1e-12 * max(_dot(y_, y_), 1e-300):
+            S.append(s_)
+            Yd.append(y_)
+            rho.append(1.0 / sy)
+            if len(S) > cfg.history:
+                S.pop(0), Yd.pop(0), rho.pop(0)
+        x, f, g = x_new, f_new, g_new
+        energies.append(f)
+        history.append((time.time() - t_start, f, level))
+        bar.set_postfix(energy=f"{f:.5g}")
+        if len(energies) > cfg.patience:
+            rel = (energies[-1 - cfg.patience] - f) / max(abs(f), 1e-30)
+            if rel < cfg.tol:
+                stopped = "converged"
+                break
+    rec.update({"iterations": len(energies) - 1, "evaluations": en.evaluations, "gradients": en.gradients,
+                "energy_start": energies[0], "energy_end": energies[-1],
+                "relative_decrease": float(rel) if np.isfinite(rel) else None,
+                "tol": cfg.tol, "patience": cfg.patience, "max_iterations": iterations, "stopped": stopped,
+                "template_points": int(en.k), "seconds": round(time.time() - t0, 2)})
+    log_.append(rec)
+    log.info("Phi %s: %s after %d iterations, energy %.6g -> %.6g", level, stopped, rec["iterations"],
+             energies[0], energies[-1])
     z = z0.clone()
-    z[torch.from_numpy(used[free[used]])] = zf.detach().cpu().to(z.dtype)
+    z[torch.from_numpy(en.free_nodes)] = x.to(z.dtype)
     return z
 
 
@@ -238,7 +392,7 @@ def _fit_mlp(generator: Generator, fem: FEMesh, boundary: torch.Tensor, cfg: Phi
         sub, used = _submesh(fem, el_all[pick])
         fl, bl = np.flatnonzero(free[used]), np.flatnonzero(~free[used])  # local indices
         uf, ub = used[fl], used[bl]
-        idx = template_subset(generator, cfg.template_points, rng)
+        idx = template_subset(generator, cfg.mlp_template_points, rng)
         kw = {} if idx is None else {"template_idx": idx}
         Yf = _decode_nodes(generator, mlp(x_all[torch.from_numpy(uf).to(dev)]), kw)
         with torch.no_grad():
@@ -273,21 +427,24 @@ def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles:
     rng = torch.Generator().manual_seed(cfg.seed)
     t0 = time.time()
     history: list = []
+    conv: list = []
     lat = torch.as_tensor(landmark_latents)
     bnd = boundary_values(fem, lat, edge_nodes)
     if cfg.method == "mlp":
         z = _fit_mlp(generator, fem, bnd, cfg, rng, t0, history, progress)
-        return PhiResult(z, history, time.time() - t0)
+        conv.append({"level": "mlp", "iterations": cfg.mlp_iterations, "stopped": "budget (fixed step count)"})
+        return PhiResult(z, history, time.time() - t0, conv)
     z = torch.from_numpy(harmonic_extension(fem, bnd.numpy()))
     if 0 < cfg.coarse_elements < len(fem.elements) and cfg.coarse_iterations > 0:
         coarse = triangulate(positions, triangles, replace(fem_config or FEMConfig(), elements=cfg.coarse_elements))
         cb = boundary_values(coarse, lat, edge_nodes)
         zc = torch.from_numpy(harmonic_extension(coarse, cb.numpy()))
-        zc = _optimize_nodal(generator, coarse, zc, cfg.coarse_iterations, cfg, rng, "coarse", t0, history, progress)
+        zc = _optimize_nodal(generator, coarse, zc, cfg.coarse_iterations, cfg, rng, "coarse", t0, history, progress,
+                             conv)
         free = ~fem.boundary
         z[free] = coarse.interpolate(zc, fem.nodes[free], clamp=True)
-    z = _optimize_nodal(generator, fem, z, cfg.iterations, cfg, rng, "fine", t0, history, progress)
-    return PhiResult(z, history, time.time() - t0)
+    z = _optimize_nodal(generator, fem, z, cfg.iterations, cfg, rng, "fine", t0, history, progress, conv)
+    return PhiResult(z, history, time.time() - t0, conv)
 
 
 __all__ = ["PHI_METHODS", "PhiConfig", "PhiMLP", "PhiResult", "barycentric_latents", "boundary_values",

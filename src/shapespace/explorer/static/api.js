@@ -2,8 +2,26 @@
 //
 // A failed request is reported to the status listener (main.js shows it in the banner) and
 // rejects; a successful one reports "ok" (the banner goes).
+//
+// Every API request carries the launch's token, read from this page's address (the one
+// `shapespace explore` prints, ending in ?token=...): as a header on fetches, as a query
+// parameter where the browser makes the request itself (thumbnails, downloads).
 
 export const UNREACHABLE = "The shapespace server is not reachable (stopped?). Restart `shapespace explore` and reload.";
+export const NO_TOKEN = "This page needs the address `shapespace explore` printed, with its ?token=... " +
+  "(the server refuses requests without it).";
+
+const TOKEN_KEY = "shapespace-token";
+/** The launch's token: from the address, else from this tab's earlier visit ("" if none). */
+export const token = (() => {
+  const t = new URLSearchParams(location.search).get("token");
+  try {
+    if (t) sessionStorage.setItem(TOKEN_KEY, t);
+    return t || sessionStorage.getItem(TOKEN_KEY) || "";
+  } catch (e) { return t || ""; } // storage disabled
+})();
+const withToken = (path) => `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(token)}`;
+const HEADERS = { "X-Shapespace-Token": token };
 
 let listener = { error: () => {}, ok: () => {} };
 
@@ -13,8 +31,8 @@ export function onStatus(l) { listener = l; }
 async function request(path, body) {
   let r;
   try {
-    r = await fetch(path, body === undefined ? {} : {
-      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
+    r = await fetch(path, body === undefined ? { headers: HEADERS } : {
+      method: "POST", headers: { ...HEADERS, "Content-Type": "application/json" }, body: JSON.stringify(body),
     });
   } catch (e) {
     listener.error(UNREACHABLE);
@@ -70,8 +88,20 @@ export async function frame(session, i) { return (await payload(`/api/frame?sess
 export async function cloud(p) { return (await payload(`/api/cloud?x=${p[0]}&y=${p[1]}`)).vertices; }
 /** A Blob: the zip of the walk's OBJ frames and its walk.json. */
 export async function walkZip(points, steps) { return (await request("/api/export/walk", { points, steps })).blob(); }
-export const meshUrl = (session, format) => `/api/export/mesh?session=${session}&format=${format}`;
-export const thumbUrl = (k) => `/api/thumb/${k}.png`;
+export const meshUrl = (session, format) => withToken(`/api/export/mesh?session=${session}&format=${format}`);
+export const thumbUrl = (k) => withToken(`/api/thumb/${k}.png`);
 
-/** Whether the server answers OK; rejects when it is unreachable (no banner: the caller decides). */
-export async function health() { return (await fetch("/api/health")).ok; }
+/** Whether the server answers OK (and keeps the session alive); rejects when it is unreachable
+ * (no banner: the caller decides). */
+export async function health(session) {
+  const q = session ? `?session=${encodeURIComponent(session)}` : "";
+  return (await fetch(`/api/health${q}`, { headers: HEADERS })).ok;
+}
+
+/** Let the server drop the session now (the tab goes away): survives the page's unloading. */
+export function close(session) {
+  fetch("/api/close", {
+    method: "POST", keepalive: true, headers: { ...HEADERS, "Content-Type": "application/json" },
+    body: JSON.stringify({ session }),
+  }).catch(() => { /* the server is gone too */ });
+}

@@ -213,8 +213,11 @@ async function start() {
   updateWalkJson();
   // the server going away is noticed within seconds, not at the next click
   setInterval(async () => {
-    try { if (await api.health() && metrics.errors.length) clearError(); }
+    try { if (await api.health(state.session) && metrics.errors.length) clearError(); }
     catch (e) { showError(api.UNREACHABLE); }
   }, 3000);
+  // a closed tab frees its session on the server (one kept for the back/forward cache stays)
+  addEventListener("pagehide", (e) => { if (!e.persisted && state.session) api.close(state.session); });
 }
-start().catch((e) => showError(`Could not start: ${e.message}`));
+if (!api.token) showError(api.NO_TOKEN);
+else start().catch((e) => showError(`Could not start: ${e.message}`));
