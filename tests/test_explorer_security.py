@@ -1,0 +1,496 @@
+"""The explorer trusts no page: Host, Origin and token checks, every resource bound, safe
+response headers, and property-based fuzzing of the server's message parsing (Hypothesis).
+
+Runs on the stored 5-landmark box space of tests/data (8 vertices a mesh): seconds, no build.
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import re
+import select
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import replace
+from pathlib import Path
+from urllib.parse import quote
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from shapespace.explorer.server import (
+    TOKEN_HEADER,
+    ApiError,
+    Limits,
+    check_header,
+    content_disposition,
+    make_server,
+    parse_json_body,
+)
+from shapespace.space import Space
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+@pytest.fixture(scope="module")
+def space(tmp_path_factory):
+    dst = tmp_path_factory.mktemp("explorer_security") / "boxes.space"
+    shutil.copytree(DATA / "space_v1.space", dst)
+    return Space.load(dst)
+
+
+@contextmanager
+def serving(space, host="127.0.0.1", **limits):
+    srv = make_server(space, host, 0, limits=Limits(**limits))
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        yield srv
+    finally:
+        srv.shutdown()
+        srv.server_close()
+
+
+@pytest.fixture(scope="module")
+def srv(space):
+    with serving(space) as s:
+        yield s
+
+
+def request(srv, method, path, body=None, headers=None, token=True, source=None, timeout=20):
+    """(status, headers, body) of one request over http.client (``headers`` may set Host)."""
+    conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=timeout,
+                                      source_address=(source, 0) if source else None)
+    h = {"Content-Type": "application/json"}
+    if token:
+        h[TOKEN_HEADER] = srv.token
+    h.update(headers or {})
+    if isinstance(body, (dict, list)):
+        body = json.dumps(body).encode()
+    try:
+        conn.request(method, path, body=body, headers=h)
+        r = conn.getresponse()
+        return r.status, r.headers, r.read()
+    finally:
+        conn.close()
+
+
+def raw(srv, data: bytes, timeout=20, source=None) -> tuple[int, bytes, bytes]:
+    """(status, head, body) of raw request bytes: the whole answer, read to its end."""
+    with socket.create_connection(("127.0.0.1", srv.port), timeout=timeout,
+                                  source_address=(source, 0) if source else None) as s:
+        s.sendall(data)
+        out = b""
+        while chunk := s.recv(1 << 16):
+            out += chunk
+    head, _, body = out.partition(b"\r\n\r\n")
+    return int(head.split()[1]), head, body
+
+
+def host(srv) -> str:
+    return f"127.0.0.1:{srv.port}"
+
+
+def is_error(status, body, code=None) -> bool:
+    """A JSON {"error": ...} with a 4xx status (``code`` if given)."""
+    ok = 400 <= status < 500 if code is None else status == code
+    return ok and isinstance(json.loads(body).get("error"), str)
+
+
+def new_session(srv, source=None, landmark=0) -> str:
+    status, _, blob = request(srv, "POST", "/api/session", {"landmark": landmark}, source=source)
+    assert status == 200, blob
+    n = int.from_bytes(blob[:4], "little")
+    return json.loads(blob[4:4 + n])["session"]
+
+
+def known(srv, sid) -> bool:
+    return json.loads(request(srv, "GET", f"/api/health?session={sid}")[2])["session"]
+
+
+# -- who may talk to it --------------------------------------------------------------------------
+
+
+def test_foreign_host_is_refused(srv):
+    """DNS rebinding: a page of evil.example whose name now points at 127.0.0.1 sends its own
+    name as Host; only the addresses the server listens on are answered."""
+    port = srv.port
+    for h in (f"127.0.0.1:{port}", f"localhost:{port}", f"LocalHost:{port}", f"[::1]:{port}"):
+        assert request(srv, "GET", "/api/space", headers={"Host": h})[0] == 200, h
+    for h in (f"evil.example:{port}", f"127.0.0.1.nip.io:{port}", f"localhost.evil.example:{port}",
+              f"127.0.0.1:{port + 1}", "127.0.0.1", f"10.0.0.1:{port}", f"127.0.0.1:{port}@evil.example",
+              f"[::2]:{port}", "", "localhost:80"):
+        for path in ("/api/space", "/"):
+            status, _, body = request(srv, "GET", path, headers={"Host": h})
+            assert is_error(status, body, 403), (h, path, status)
+    # no Host at all, or two of them
+    assert is_error(*raw(srv, b"GET / HTTP/1.0\r\n\r\n")[::2], 403)
+    two = f"GET /api/space HTTP/1.0\r\nHost: {host(srv)}\r\nHost: evil.example\r\n{TOKEN_HEADER}: {srv.token}\r\n\r\n"
+    assert is_error(*raw(srv, two.encode())[::2], 403)
+
+
+def test_cross_origin_requests_are_refused(srv):
+    """Another site's page may send requests (no CORS needed for a 'simple' POST): refused,
+    and nothing changes."""
+    port = srv.port
+    before = len(srv.app.sessions)
+    for origin in ("http://evil.example", "null", f"http://127.0.0.1:{port + 1}", f"https://127.0.0.1:{port}",
+                   f"http://localhost:{port}", f"http://127.0.0.1:{port}.evil.example"):
+        status, _, body = request(srv, "POST", "/api/session", {}, headers={"Origin": origin})
+        assert is_error(status, body, 403), origin
+        status, _, body = request(srv, "GET", "/api/space", headers={"Origin": origin})
+        assert is_error(status, body, 403), origin
+    for site in ("cross-site", "same-site"):
+        status, _, body = request(srv, "POST", "/api/session", {}, headers={"Sec-Fetch-Site": site})
+        assert is_error(status, body, 403), site
+    for method in ("PUT", "DELETE", "PATCH", "OPTIONS"):
+        status, _, body = request(srv, method, "/api/session", b"{}", headers={"Origin": "http://evil.example"})
+        assert is_error(status, body, 403), method
+        assert is_error(*request(srv, method, "/api/session", b"{}")[::2], 405), method
+    assert len(srv.app.sessions) == before
+    # the page's own origin is fine
+    status, _, _ = request(srv, "POST", "/api/session", {},
+                           headers={"Origin": f"http://127.0.0.1:{port}", "Sec-Fetch-Site": "same-origin"})
+    assert status == 200 and len(srv.app.sessions) == before + 1
+
+
+def test_every_api_route_needs_the_token(srv, space):
+    sid = new_session(srv)
+    assert request(srv, "POST", "/api/deform", {"session": sid, "source": 0, "target": 1})[0] == 200
+    p = space.positions
+    gets = ["/api/space", "/api/faces/0", "/api/thumb/0.png", "/api/cloud?x=0&y=0", "/api/health",
+            f"/api/frame?session={sid}&i=0", f"/api/export/mesh?session={sid}&format=obj", "/api/nope"]
+    posts = [("/api/session", {}), ("/api/reset", {"session": sid, "landmark": 1}),
+             ("/api/move", {"session": sid, "x": float(p[1, 0]), "y": float(p[1, 1])}),
+             ("/api/deform", {"session": sid, "source": 0, "target": 1}),
+             ("/api/export/walk", {"points": p[:2].tolist(), "steps": 4}), ("/api/nope", {}),
+             ("/api/close", {"session": sid})]
+    wrong = [{}, {TOKEN_HEADER: ""}, {TOKEN_HEADER: srv.token + "x"}, {TOKEN_HEADER: srv.token[:-1]},
+             {TOKEN_HEADER: srv.token.upper()}, {"Cookie": f"token={srv.token}"}]
+    sessions = len(srv.app.sessions)
+    for path in gets:
+        for h in wrong:
+            status, _, body = request(srv, "GET", path, headers=h, token=False)
+            assert is_error(status, body, 403), (path, h)
+        sep = "&" if "?" in path else "?"
+        status, _, body = request(srv, "GET", f"{path}{sep}token=nope", token=False)
+        assert is_error(status, body, 403), path
+        status, _, _ = request(srv, "GET", f"{path}{sep}token={quote(srv.token)}", token=False)
+        assert status == (404 if path == "/api/nope" else 200), path
+    for path, body in posts:
+        for h in wrong:
+            status, _, out = request(srv, "POST", path, body, headers=h, token=False)
+            assert is_error(status, out, 403), (path, h)
+    assert len(srv.app.sessions) == sessions and known(srv, sid)  # nothing happened
+    for path, body in posts:
+        assert request(srv, "POST", path, body)[0] == (404 if path == "/api/nope" else 200), path
+    # the page and its modules need no token (they hold no data); the token is per launch
+    for path in ("/", "/main.js", "/api.js", "/vendor/three.module.js"):
+        assert request(srv, "GET", path, token=False)[0] == 200, path
+    assert srv.url == f"http://127.0.0.1:{srv.port}/?token={srv.token}" and len(srv.token) >= 40
+    with serving(space) as other:
+        assert other.token != srv.token
+
+
+def test_non_loopback_binding_warns(space):
+    with serving(space, host="0.0.0.0") as s:
+        assert "no authentication beyond the token" in s.warning
+        assert s.url.startswith(f"http://127.0.0.1:{s.port}/?token=")
+        # reachable by the machine's addresses; still no foreign name
+        assert s.host_ok(f"192.168.1.20:{s.port}") and s.host_ok(f"[fe80::1]:{s.port}")
+        assert not s.host_ok(f"evil.example:{s.port}") and not s.host_ok(f"192.168.1.20:{s.port + 1}")
+        assert request(s, "GET", "/api/space")[0] == 200
+    with serving(space) as s:
+        assert s.warning is None
+
+
+def test_explore_command_prints_the_token_and_warns_off_loopback(space):
+    proc = subprocess.Popen([sys.executable, "-m", "shapespace", "explore", str(space.path), "--host", "0.0.0.0",
+                             "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"http://127\.0\.0\.1:(\d+)/\?token=([A-Za-z0-9_-]{40,})", line)
+        assert m, line + proc.stderr.read()
+        warning = proc.stderr.readline()
+        assert warning.startswith("shapespace: warning: ") and "no authentication beyond the token" in warning
+        conn = http.client.HTTPConnection("127.0.0.1", int(m.group(1)), timeout=30)
+        conn.request("GET", "/api/health", headers={TOKEN_HEADER: m.group(2)})
+        assert conn.getresponse().status == 200
+        conn.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+# -- bounded resources ---------------------------------------------------------------------------
+
+
+def test_request_bodies_are_bounded_before_reading(space):
+    with serving(space, max_body=1000) as s:
+        h = f"Host: {host(s)}\r\n{TOKEN_HEADER}: {s.token}\r\nContent-Type: application/json\r\n"
+        t = time.perf_counter()
+        status, _, body = raw(s, f"POST /api/session HTTP/1.0\r\n{h}Content-Length: 1000000000\r\n\r\n".encode())
+        assert is_error(status, body, 413) and time.perf_counter() - t < 5  # answered without the body
+        # a body that is really sent still gets its answer (the server discards it, no reset)
+        status, _, body = request(s, "POST", "/api/session", b"{" + b" " * 5000 + b"}")
+        assert is_error(status, body, 413)
+        chunked = f"POST /api/session HTTP/1.1\r\n{h}Transfer-Encoding: chunked\r\n\r\n2\r\n{{}}\r\n0\r\n\r\n"
+        assert is_error(*raw(s, chunked.encode())[::2], 411)
+        assert is_error(*raw(s, f"POST /api/session HTTP/1.0\r\n{h}\r\n".encode())[::2], 411)
+        for cl in (b"abc", b"-1", b"+2", b"\xd9\xa5", b"2\r\nContent-Length: 3", b"1e3"):
+            data = f"POST /api/session HTTP/1.0\r\n{h}".encode() + b"Content-Length: " + cl + b"\r\n\r\n{}"
+            assert is_error(*raw(s, data)[::2], 400), cl
+        status, _, body = request(s, "POST", "/api/session", b"{}", headers={"Content-Type": "text/plain"})
+        assert is_error(status, body, 415)
+        assert request(s, "POST", "/api/session", json.dumps({"landmark": 0, "pad": "x" * 900}).encode())[0] == 200
+
+
+def test_deeply_nested_json_is_a_400(srv):
+    for body in (b"[" * 100_000 + b"]" * 100_000, b'{"a":' * 50_000 + b"1" + b"}" * 50_000,
+                 b'{"points": ' + b"[" * 5000 + b"]" * 5000 + b', "steps": 3}'):
+        for path in ("/api/session", "/api/export/walk", "/api/move"):
+            status, _, out = request(srv, "POST", path, body)
+            assert is_error(status, out, 400), (path, out)
+    for body in (b'{"x": NaN, "y": 0}', b'{"x": Infinity, "y": 0}', b'{"x": 1e999, "y": 0}',
+                 b'{"x": ' + b"9" * 400 + b', "y": 0}', b'{"x": ' + b"9" * 5000 + b', "y": 0}', b"\xff\xfe{}"):
+        sid = new_session(srv)
+        status, _, out = request(srv, "POST", "/api/move", body.replace(b"{", b'{"session": "%s", ' % sid.encode(), 1))
+        assert is_error(status, out, 400), body[:30]
+    with pytest.raises(ApiError) as e:
+        parse_json_body(b"[" * 10_000)
+    assert e.value.status == 400
+
+
+def test_idle_and_slow_connections_are_cut_and_connections_capped(space):
+    with serving(space, read_timeout=1.0, request_deadline=2.0, max_connections=4) as s:
+        threads = threading.active_count()
+        idle = [socket.create_connection(("127.0.0.1", s.port), timeout=5) for _ in range(4)]
+        time.sleep(0.15)
+        # every slot is taken: more connections are answered 503 at once, no thread each
+        for _ in range(8):
+            with socket.create_connection(("127.0.0.1", s.port), timeout=5) as c:
+                out = c.recv(4096)
+            assert out.startswith(b"HTTP/1.0 503") and b'"error"' in out
+        assert threading.active_count() <= threads + 4
+        t = time.perf_counter()
+        for c in idle:  # the silent connections are closed by the server
+            assert c.recv(4096) == b""
+            c.close()
+        assert time.perf_counter() - t < 3
+        assert request(s, "GET", "/api/space")[0] == 200
+        # a body that stops half way: 408, not a thread pinned
+        h = f"Host: {host(s)}\r\n{TOKEN_HEADER}: {s.token}\r\nContent-Type: application/json\r\n"
+        with socket.create_connection(("127.0.0.1", s.port), timeout=5) as c:
+            c.sendall(f"POST /api/session HTTP/1.0\r\n{h}Content-Length: 100\r\n\r\n{{\"landm".encode())
+            t = time.perf_counter()
+            out = c.recv(4096)
+            assert out.startswith(b"HTTP/1.0 408") and time.perf_counter() - t < 3
+        # a sender that trickles headers, each byte within the read timeout, is cut at the deadline
+        with socket.create_connection(("127.0.0.1", s.port), timeout=5) as c:
+            t = time.perf_counter()
+            c.sendall(b"GET /api/space HTTP/1.0\r\n")
+            while time.perf_counter() - t < 6 and not select.select([c], [], [], 0.2)[0]:
+                c.sendall(b"X-a: b\r\n")
+            assert 1.5 < time.perf_counter() - t < 4.5
+        assert request(s, "GET", "/api/space")[0] == 200
+
+
+def test_strangers_cannot_evict_a_users_sessions(space):
+    """At most max_sessions, max_sessions_per_client of them one client's: a client at its cap
+    replaces its own oldest; a full table of others' active sessions refuses (503); only a
+    session idle for session_idle seconds may go for another client's."""
+    with serving(space, max_sessions=4, max_sessions_per_client=2) as s:
+        a = [new_session(s), new_session(s)]  # the user (127.0.0.1)
+        b = [new_session(s, "127.0.0.2"), new_session(s, "127.0.0.2")]  # a stranger fills the rest
+        b.append(new_session(s, "127.0.0.2"))  # ... and goes on: its own oldest goes
+        assert all(known(s, sid) for sid in a) and not known(s, b[0]) and known(s, b[2])
+        status, _, body = request(s, "POST", "/api/session", {}, source="127.0.0.3")
+        assert is_error(status, body, 503) and all(known(s, sid) for sid in a)
+        assert len(s.app.sessions) == 4
+        # a session unused for session_idle seconds may be evicted (least recently used first)
+        known(s, a[1]), known(s, b[2]), known(s, b[1])  # a[0] is now the least recently used
+        s.app.limits = replace(s.app.limits, session_idle=0.0)
+        c = new_session(s, "127.0.0.3")
+        assert known(s, c) and not known(s, a[0]) and len(s.app.sessions) == 4
+        # a closed tab frees its session
+        assert json.loads(request(s, "POST", "/api/close", {"session": c})[2])["closed"] is True
+        assert len(s.app.sessions) == 3
+
+
+def test_session_memory_is_bounded(space):
+    with serving(space) as s:
+        one = s.app.session_bytes  # a session's most: vertices, trail, centers
+        v = max(m.n_vertices for m in space.meshes)
+        s.app.limits = replace(s.app.limits, session_memory=3 * one + 20 * v * 12, deform_memory=11 * v * 12)
+        a = [new_session(s) for _ in range(3)]
+        # a deformation keeps as many frames as deform_memory allows (fewer than configured)
+        meta = json.loads(request(s, "POST", "/api/deform", {"session": a[0], "source": 0, "target": 1})[2])
+        assert meta["frames"] == 11 < s.app.config.frames + 1
+        assert s.app.memory() <= s.app.limits.session_memory
+        assert s.app.sessions[a[0]].session.nbytes() <= one + 11 * v * 12
+        # full: a stranger is refused, the user's own oldest session makes room for the next
+        status, _, body = request(s, "POST", "/api/session", {}, source="127.0.0.2")
+        assert is_error(status, body, 503)
+        known(s, a[1]), known(s, a[2])  # a[0] (and its frames) is now the least recently used
+        a.append(new_session(s))
+        assert not known(s, a[0]) and all(known(s, sid) for sid in a[1:])
+        assert s.app.memory() <= s.app.limits.session_memory
+        # frames that do not fit beside the other sessions: the client's own least recently used goes
+        s.app.limits = replace(s.app.limits, session_memory=3 * one + 5 * v * 12)
+        assert request(s, "POST", "/api/deform", {"session": a[3], "source": 0, "target": 1})[0] == 200
+        assert len(s.app.sessions) == 2 and not known(s, a[1]) and known(s, a[3])
+        assert s.app.memory() <= s.app.limits.session_memory
+        s.app.limits = replace(s.app.limits, deform_memory=v * 12)  # not even two frames
+        assert is_error(*request(s, "POST", "/api/deform", {"session": a[3], "source": 0, "target": 1})[::2], 413)
+
+
+def test_walk_exports_and_heavy_work_are_bounded(srv, space):
+    p = space.positions
+    ok = request(srv, "POST", "/api/export/walk", {"points": p[:2].tolist(), "steps": 20})
+    assert ok[0] == 200 and ok[2][:2] == b"PK"
+    for body in ({"points": p[:2].tolist(), "steps": 2001}, {"points": [p[0].tolist()] * 10_001, "steps": 3}):
+        assert is_error(*request(srv, "POST", "/api/export/walk", body)[::2], 400)
+    # a walk standing still far from its landmark has lead-ins of ~diameter/1e-6 flow steps
+    mid = p[space.triangles[0]].mean(0).tolist()
+    t = time.perf_counter()
+    status, _, body = request(srv, "POST", "/api/export/walk", {"points": [mid, mid], "steps": 10})
+    assert is_error(status, body, 413) and "flow steps" in json.loads(body)["error"]
+    assert time.perf_counter() - t < 5
+    # frames x vertices written
+    c = srv.app.walk_cost(np.array(p[:2]), 200)
+    assert c["vertices"] >= 201 * min(m.n_vertices for m in space.meshes)
+    with serving(space, max_walk_vertices=c["vertices"] - 1) as s:
+        status, _, body = request(s, "POST", "/api/export/walk", {"points": p[:2].tolist(), "steps": 200})
+        assert is_error(status, body, 413)
+        assert request(s, "POST", "/api/export/walk", {"points": p[:2].tolist(), "steps": 100})[0] == 200
+    # deformations and exports at once: beyond max_heavy, 503
+    sid = new_session(srv)
+    held = [srv.app.heavy.acquire(blocking=False) for _ in range(srv.app.limits.max_heavy)]
+    try:
+        assert all(held)
+        for method, path, body in (("POST", "/api/deform", {"session": sid, "source": 0, "target": 1}),
+                                   ("POST", "/api/export/walk", {"points": p[:2].tolist(), "steps": 4}),
+                                   ("GET", f"/api/export/mesh?session={sid}", None)):
+            assert is_error(*request(srv, method, path, body)[::2], 503), path
+    finally:
+        for _ in held:
+            srv.app.heavy.release()
+    assert request(srv, "POST", "/api/deform", {"session": sid, "source": 0, "target": 1})[0] == 200
+
+
+# -- safe response headers -----------------------------------------------------------------------
+
+
+def test_landmark_names_cannot_break_headers(space, tmp_path):
+    sp = Space.load(space.path)
+    sp.names = ["evil\r\nSet-Cookie: owned=1\r\n\r\n<html>", "chaise ü “longue”", "\x00\x7f\u2028", "é" * 300,
+                "\ud800x"][:len(sp.names)] + sp.names[5:]
+    with serving(sp) as s:
+        for k in range(len(sp.names)):
+            sid = new_session(s, landmark=k)
+            for fmt in ("obj", "glb"):
+                data = (f"GET /api/export/mesh?session={sid}&format={fmt} HTTP/1.0\r\nHost: {host(s)}\r\n"
+                        f"{TOKEN_HEADER}: {s.token}\r\n\r\n").encode()
+                status, head, body = raw(s, data)
+                assert status == 200, (k, head)
+                lines = head.split(b"\r\n")
+                assert all(re.fullmatch(rb"[\x20-\x7e]*", ln) for ln in lines), lines
+                names = [ln.split(b":", 1)[0].lower() for ln in lines[1:]]
+                assert b"set-cookie" not in names and names.count(b"content-disposition") == 1
+                length = int(next(ln for ln in lines if ln.lower().startswith(b"content-length")).split(b":")[1])
+                assert length == len(body) > 0  # the whole answer, nothing after it
+        assert json.loads(request(s, "GET", "/api/space")[2])["names"][:2] == sp.names[:2]
+    for name in ("a\r\nb", "ü", "\ud800", ""):
+        h = content_disposition(name)
+        check_header("Content-Disposition", h)
+    for bad in ("a\r\nSet-Cookie: x", "ü", "a\nb", "\x00"):
+        with pytest.raises(ValueError):
+            check_header("X-Test", bad)
+    with pytest.raises(ValueError):
+        check_header("X-Bad\r\nName", "v")
+
+
+# -- fuzzing the message parser ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fuzz(space):
+    """A server with small walk bounds (so that a valid random walk stays quick) and a session."""
+    with serving(space, max_walk_steps=40, max_body=1 << 16) as s:
+        yield s, new_session(s)
+
+
+def _answered(status, headers, body):
+    """The only allowed outcomes: a valid answer, or a 4xx JSON error; safe headers either way."""
+    assert status < 500, (status, body[:300])
+    for k, v in headers.items():
+        check_header(k, v)
+    if status >= 400:
+        assert isinstance(json.loads(body)["error"], str)
+    assert int(headers["Content-Length"]) == len(body)
+
+
+POSTS = ["/api/session", "/api/close", "/api/reset", "/api/move", "/api/deform", "/api/export/walk"]
+GETS = ["/api/space", "/api/faces/", "/api/thumb/", "/api/cloud", "/api/frame", "/api/export/mesh", "/api/health",
+        "/api/", "/"]
+#: examples per fuzz test (SHAPESPACE_FUZZ_EXAMPLES=600 for a longer hunt: about 20 s)
+FUZZ = settings(max_examples=int(os.environ.get("SHAPESPACE_FUZZ_EXAMPLES", "60")), deadline=None,
+                suppress_health_check=[HealthCheck.too_slow])
+
+json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False)
+                           | st.text(max_size=20), lambda kids: st.lists(kids, max_size=4)
+                           | st.dictionaries(st.text(max_size=8), kids, max_size=4), max_leaves=20)
+numbers = st.integers(-3, 3) | st.floats(-2, 2) | st.integers() | st.floats() | st.text(max_size=5)
+
+
+@FUZZ
+@given(path=st.sampled_from(POSTS), body=st.binary(max_size=600))
+def test_fuzz_random_bytes_as_bodies(fuzz, path, body):
+    srv, _ = fuzz
+    _answered(*request(srv, "POST", path, body))
+
+
+@FUZZ
+@given(path=st.sampled_from(POSTS), data=st.data())
+def test_fuzz_random_json(fuzz, path, data):
+    srv, sid = fuzz
+    keys = {"session": st.sampled_from([sid, "nope", ""]) | json_values, "landmark": numbers | json_values,
+            "x": numbers, "y": numbers, "source": numbers | json_values,
+            "target": st.lists(numbers, max_size=3) | numbers,
+            "points": st.lists(st.lists(numbers, min_size=0, max_size=3), max_size=6) | json_values,
+            "steps": st.integers(-3, 60) | json_values}
+    body = data.draw(st.fixed_dictionaries({}, optional=keys) | json_values)
+    _answered(*request(srv, "POST", path, json.dumps(body).encode()))
+
+
+@FUZZ
+@given(path=st.sampled_from(GETS), tail=st.text(max_size=12), query=st.text(max_size=80),
+       pairs=st.lists(st.tuples(st.sampled_from(["x", "y", "i", "session", "format", "token"]) | st.text(max_size=5),
+                                numbers.map(str) | st.text(max_size=10)), max_size=6))
+def test_fuzz_random_query_strings(fuzz, path, tail, query, pairs):
+    srv, sid = fuzz
+    pairs = [(k, sid if k == "session" and v == "0" else v) for k, v in pairs]
+    qs = "&".join(f"{quote(k)}={quote(v)}" for k, v in pairs) + "&" + quote(query, safe="=&?/%+")
+    target = path + quote(tail, safe="%/.") + ("?" + qs if qs else "")
+    _answered(*request(srv, "GET", target))
+
+
+@FUZZ
+@given(target=st.binary(min_size=1, max_size=200).filter(lambda b: b"\r" not in b and b"\n" not in b),
+       method=st.sampled_from([b"GET", b"POST", b"HEAD", b"PUT", b"BREW", b"get"]))
+def test_fuzz_raw_request_lines(fuzz, target, method):
+    srv, _ = fuzz
+    data = (method + b" " + target + f" HTTP/1.0\r\nHost: {host(srv)}\r\n{TOKEN_HEADER}: {srv.token}\r\n"
+            "Content-Length: 2\r\nContent-Type: application/json\r\n\r\n{}".encode())
+    status, head, body = raw(srv, data)
+    assert status < 500, (status, head, body[:200])
+    if method != b"HEAD" and body:
+        assert isinstance(json.loads(body).get("error", ""), str) or status == 200
