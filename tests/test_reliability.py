@@ -370,3 +370,43 @@ def test_the_same_mesh_twice_is_refused(tmp_path):
                                meshes[0].normalization)
     with pytest.raises(InputError, match="twin.obj: is the same mesh as"):
         build_space([*meshes, twin], G, tmp_path / "d.space", progress=False)
+
+
+EVAL_SCRIPT = r"""
+import sys
+sys.path.insert(0, sys.argv[3])
+from test_store import _v1_inputs
+from shapespace.cli import main
+raise SystemExit(main(["eval", sys.argv[1], "--generator", sys.argv[2], "--quick", "--out", sys.argv[4]]))
+"""
+
+
+def _without_timings(x):
+    if isinstance(x, dict):
+        return {k: _without_timings(v) for k, v in x.items() if k not in ("seconds", "time")}
+    if isinstance(x, list):
+        return [_without_timings(v) for v in x]
+    return x
+
+
+@pytest.mark.slow
+def test_kill_9_of_eval_then_rerun_gives_the_same_report(space_dir, files, tmp_path):
+    tests = str(Path(__file__).parent)
+
+    def run(out, timeout=None):
+        p = subprocess.Popen([sys.executable, "-c", EVAL_SCRIPT, str(space_dir), str(files / "g.pt"), tests, str(out)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            return p.wait(timeout=timeout) == 0
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            return False
+
+    assert run(tmp_path / "ref", timeout=600)
+    assert not run(tmp_path / "k", timeout=6.0)  # killed part way
+    assert run(tmp_path / "k", timeout=600)
+    a = json.loads((tmp_path / "ref" / "metrics.json").read_text())
+    b = json.loads((tmp_path / "k" / "metrics.json").read_text())
+    assert _without_timings(a) == _without_timings(b)
+    assert (tmp_path / "k" / "index.md").stat().st_size > 500 and not list((tmp_path / "k").rglob(".*.tmp"))
