@@ -13,6 +13,7 @@ import numpy as np
 
 from shapespace.cli import text
 from shapespace.cli.options import device, projection_options, space_config
+from shapespace.deform.flow import FlowConfig
 from shapespace.deform.paths import deform_between
 from shapespace.demo import run_demo
 from shapespace.errors import InputError
@@ -107,7 +108,8 @@ def cmd_deform(args: argparse.Namespace) -> int:
     a = load_mesh(args.source, up=args.up, forward=args.forward)
     b = load_mesh(args.target, up=args.up, forward=args.forward)
     G = load_generator(args.generator, device=device(args.device))
-    d = deform_between(a, b, G, steps=args.steps, projection=projection_options(args, ProjectionConfig()))
+    flow = FlowConfig(preserve_detail=bool(getattr(args, "preserve_detail", False)))
+    d = deform_between(a, b, G, steps=args.steps, flow=flow, projection=projection_options(args, ProjectionConfig()))
     out = Path(args.out)
     frames = write_frames(out / "frames", deformation_frames(d, args.every), args.format)
     write_npz(out / "deformation.npz", frames=d.frames.numpy(), faces=d.faces, latent_path=d.latent_path.numpy(),

@@ -96,6 +96,8 @@ def space_config(args: argparse.Namespace) -> SpaceConfig:
         if args.smoothing < 0:
             raise InputError("--smoothing", "must be >= 0")
         opts["flow"] = {"smoothing": args.smoothing}
+    if getattr(args, "preserve_detail", False):
+        opts["flow"] = {**opts.get("flow", {}), "preserve_detail": True}
     return cfg.with_options(**opts)
 
 
@@ -117,6 +119,9 @@ def space_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-remap", action="store_true", help="keep the geodesics' own parametrization")
     p.add_argument("--smoothing", type=finite_float,
                    help=f"RBF smoothing lambda of the flow (default {c.flow.smoothing:g})")
+    p.add_argument("--preserve-detail", action="store_true",
+                   help="keep the mesh's local shape (thin parts, detail) while it follows the flow: an "
+                        "as-rigid-as-possible solve with the flow's positions as soft targets (slower)")
     projection_args(p)
 
 

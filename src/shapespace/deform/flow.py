@@ -23,6 +23,7 @@ Shapes: V mesh vertices, N cloud points, T steps, M centers.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -30,6 +31,8 @@ import torch
 from scipy.interpolate import RBFInterpolator
 from tqdm.auto import tqdm
 
+from shapespace.deform.detail import cached_system
+from shapespace.deform.detail import solve as detail_solve
 from shapespace.geometry import farthest_point_sampling
 
 
@@ -48,6 +51,11 @@ class FlowConfig:
     # generator (switch points, ``deform_between``) run a "cpu" flow on the generator's CUDA
     # device instead (``flow_for``), so ``--device cuda`` reaches them.
     device: str = "cpu"
+    # detail-preserving flow (deform/detail.py, off by default): every computed step's positions
+    # become soft targets of an as-rigid-as-possible solve on the mesh (needs ``advect(faces=)``)
+    preserve_detail: bool = False
+    detail_scale: float = 0.1  # detail kept below this fraction of the bounding-box diagonal
+    detail_iterations: int = 4  # local/global ARAP iterations per computed step
 
     @classmethod
     def exact(cls, smoothing: float = 15.0) -> "FlowConfig":
@@ -149,7 +157,7 @@ def tps_eval(tps: TPS, x, chunk: int = 8192) -> torch.Tensor:
 
 
 def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bool = True,
-           progress: bool = False, center_idx: torch.Tensor | None = None) -> torch.Tensor:
+           progress: bool = False, center_idx: torch.Tensor | None = None, faces=None, rest=None) -> torch.Tensor:
     """Move mesh vertices (V, 3) along corresponding clouds (T+1, N, 3) by the RBF flow.
 
     Returns (T+1, V, 3) vertex positions per step (frame 0 = the input), or with
@@ -161,6 +169,12 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
     The flow runs on ``config.device``; the result comes back where the vertices came from:
     on the device of a ``vertices`` tensor, on the CPU for numpy vertices (so callers that
     write, render or serve the frames never hold CUDA tensors).
+
+    ``config.preserve_detail``: each computed step's flow positions are the soft targets of the
+    detail solve (``detail.solve``) of the mesh ``faces`` (F, 3) with rest positions ``rest``
+    (V, 3) (default: the input vertices; a walk's segment passes its landmark's own mesh); the
+    flow itself runs on as before, so a frame is a function of the flow's frame. Without
+    ``faces`` it warns and returns the plain flow.
     """
     cfg = config or FlowConfig()
     dtype = getattr(torch, cfg.dtype)
@@ -178,6 +192,8 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
     elif 0 < cfg.centers < N:
         # one subset for the whole path: the points correspond, so it stays well spread
         idx = farthest_point_sampling(S[0].float(), cfg.centers, start=0).to(dev)
+    detail = _detail_system(cfg, vertices if rest is None else rest, faces)
+    shown = v  # the last shown (detail-preserved) computed frame
     frames = [v.clone()] if return_frames else None
     for t in tqdm(range(0, T, g), desc="deforming", disable=not progress, leave=False):
         e = min(t + g, T)
@@ -189,13 +205,37 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
             c = S[t, idx]
             w, a = tps_fit_subset(c, S[t], disp, cfg.smoothing)
         step = tps_eval(TPS(c, w, a), v)
+        if detail is not None:
+            new = _detail_solve(detail, cfg, v + step) if (return_frames or e == T) else v + step
+            step_shown = new - shown
+        else:
+            new, step_shown = v + step, step
         if return_frames:
             for j in range(1, e - t + 1):  # in-between frames: linear along the grouped step
-                frames.append(v + step * (j / (e - t)))
+                frames.append(shown + step_shown * (j / (e - t)))
         v = v + step
+        shown = new
     if return_frames:
         return torch.stack(frames).to(out_dev)
-    return v.to(out_dev)
+    return shown.to(out_dev)
+
+
+def _detail_system(cfg: FlowConfig, rest, faces):
+    """The prefactored detail solve of (rest, faces) when ``cfg.preserve_detail``, else None."""
+    if not cfg.preserve_detail:
+        return None
+    if faces is None:
+        warnings.warn("FlowConfig.preserve_detail needs advect(..., faces=F): running the plain flow",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    r = rest.detach().cpu().numpy() if torch.is_tensor(rest) else np.asarray(rest)
+    f = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
+    return cached_system(r, f, cfg.detail_scale)
+
+
+def _detail_solve(system, cfg: FlowConfig, y: torch.Tensor) -> torch.Tensor:
+    x = detail_solve(system, y.detach().cpu().numpy(), cfg.detail_iterations)
+    return torch.from_numpy(x).to(y.device, y.dtype)
 
 
 def flow_for(generator, flow: FlowConfig | None = None) -> FlowConfig:

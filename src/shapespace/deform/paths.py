@@ -67,7 +67,7 @@ def deform_between(mesh_a: Mesh, mesh_b: Mesh, generator: Generator, steps: int 
     geo = optimize_geodesics(generator, z[:1], z[1:], geodesic, progress=progress)
     latent_path = geo.nodes[0].cpu()
     clouds = path_clouds(generator, latent_path, steps)
-    frames = advect(mesh_a.vertices, clouds, flow_for(generator, flow), progress=progress)
+    frames = advect(mesh_a.vertices, clouds, flow_for(generator, flow), progress=progress, faces=mesh_a.faces)
     return Deformation(frames.float(), mesh_a.faces, clouds, mesh_a, latent_path=latent_path)
 
 
@@ -92,8 +92,9 @@ def walk_clouds(meshes: list[Mesh], clouds: torch.Tensor, nearest: np.ndarray,
         if t == n or nearest[t] != nearest[start]:
             k = int(nearest[start])
             # lead-in first, on its own: the walk's frames then start exactly at its end
-            v0 = advect(meshes[k].vertices, lead_in(k, start), flow, return_frames=False)
-            frames = advect(v0, clouds[start:t], flow)
+            m = meshes[k]  # with FlowConfig.preserve_detail the mesh's own rest shape is kept
+            v0 = advect(m.vertices, lead_in(k, start), flow, return_frames=False, faces=m.faces, rest=m.vertices)
+            frames = advect(v0, clouds[start:t], flow, faces=m.faces, rest=m.vertices)
             segments.append(WalkSegment(k, start, t, frames.float()))
             start = t
     return segments

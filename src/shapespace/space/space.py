@@ -223,7 +223,8 @@ class Space:
         b, _ = self.resolve(target)
         x = resample_path(np.stack([self.positions[s], b]), steps)
         clouds = self.clouds_at(x)
-        frames = advect(self.meshes[s].vertices, clouds, flow or self.flow)
+        m = self.meshes[s]
+        frames = advect(m.vertices, clouds, flow or self.flow, faces=m.faces)
         return Deformation(frames.float(), self.meshes[s].faces, clouds, self.meshes[s], points=x)
 
     def walk(self, points, steps: int = 180, flow: FlowConfig | None = None) -> list[WalkSegment]:

@@ -1,0 +1,175 @@
+"""Detail-preserving flow against the plain RBF flow, shape to shape on real chairs.
+
+Each pair (A, B) of real chairs (../shared/data/real/chairs, several with thin legs and
+spindles) is deformed A -> B with ``deform_between`` (short projection and geodesic); the same
+clouds then drive the flow with ``FlowConfig(preserve_detail=True)``. Measured against A's own
+mesh at t = 1/3, 2/3, 1 (pooled over pairs):
+
+- edge strain: mean and 95th percentile of |edge length ratio - 1|;
+- face stretch: mean and 95th percentile of |F - R| (each face's deformation gradient against
+  the nearest rotation, ``detail.face_stretch``);
+- face flips (normals turned over against the undeformed mesh), at t = 1;
+- fidelity at t = 1: Chamfer (mean NN distance, both ways averaged) of 2048 surface samples of
+  the deformed mesh to the target cloud G(z_B), and EMD of 1024 samples to 1024 of mesh B;
+- speed: steps/s of ``advect`` over 180 steps on the 20 960-vertex mesh of bench_deform.py.
+
+A sweep over the detail scale and iterations is printed first (the trade-off that chose the
+defaults), then the table for the defaults. Self-intersections are not counted.
+
+    python benchmarks/bench_detail.py [--threads 2] [--pairs A:B ...] [--film docs/images/x.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from shapespace.deform import FlowConfig, advect, deform_between, path_clouds
+from shapespace.deform.detail import edge_strain, face_flips, face_stretch
+from shapespace.generators import load_generator
+from shapespace.geometry import chamfer_distance, emd, sample_surface
+from shapespace.landmarks.geodesics import GeodesicConfig
+from shapespace.landmarks.projection import quick_config
+from shapespace.meshes import load_mesh
+
+CHAIRS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "chairs"
+PAIRS = ["ChairArms2:ChairArms8", "ChairNoArms15:ChairNoArms5", "ChairArms4:ChairNoArms10"]
+
+
+def rbf_deformations(G, pairs, steps, cache: Path | None):
+    out = []
+    for pair in pairs:
+        a_name, b_name = pair.split(":")
+        a = load_mesh(CHAIRS / f"{a_name}.obj", forward="+x")
+        b = load_mesh(CHAIRS / f"{b_name}.obj", forward="+x")
+        f = cache / f"{a_name}_{b_name}_{steps}.npz" if cache else None
+        if f is not None and f.exists():
+            clouds = torch.from_numpy(np.load(f)["clouds"])
+        else:
+            d = deform_between(a, b, G, steps=steps, flow=FlowConfig(),
+                               projection=quick_config(iterations=100, restarts=1),
+                               geodesic=GeodesicConfig(init_nodes=6, max_nodes=8, iterations=60), progress=False)
+            clouds = d.clouds
+            if f is not None:
+                f.parent.mkdir(parents=True, exist_ok=True)
+                np.savez(f, clouds=clouds.numpy())
+        out.append((a, b, clouds))
+    return out
+
+
+def measure(runs, flow: FlowConfig) -> dict:
+    strain, stretch, flips, cham, em = [], [], 0, [], []
+    for a, b, clouds in runs:
+        fr = advect(a.vertices, clouds, flow, faces=a.faces).double().numpy()
+        T = len(fr) - 1
+        for t in (T // 3, 2 * T // 3, T):
+            strain.append(edge_strain(a.vertices, a.faces, fr[t]))
+            stretch.append(face_stretch(a.vertices, a.faces, fr[t]))
+        flips += face_flips(a.vertices, a.faces, fr[T])
+        s = sample_surface(fr[T], a.faces, 2048, seed=0)
+        cham.append(float(chamfer_distance(torch.from_numpy(s).float(), clouds[-1].float(), squared=False,
+                                           reduction="mean")))
+        em.append(emd(sample_surface(fr[T], a.faces, 1024, seed=1), sample_surface(b.vertices, b.faces, 1024, seed=2)))
+    es, fs = np.concatenate(strain), np.concatenate(stretch)
+    return {"strain": es.mean(), "strain95": np.percentile(es, 95), "stretch": fs.mean(),
+            "stretch95": np.percentile(fs, 95), "flips": flips, "chamfer": np.mean(cham), "emd": np.mean(em)}
+
+
+def speed(flow: FlowConfig, G) -> float:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_deform import test_mesh
+
+    from shapespace.shapes import generate
+
+    v, f = test_mesh()
+    shapes = [generate("chair", 1_000_003), generate("chair", 1_000_011)]
+    pts = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 2048, seed=0)).float() for s in shapes])
+    with torch.no_grad():
+        z = G.encoder(pts)[0]
+    clouds = path_clouds(G, z, 180)
+    advect(v, clouds[:7], flow, faces=f)  # warm-up (and the detail factorisation, cached)
+    t0 = time.perf_counter()
+    advect(v, clouds, flow, faces=f)
+    return 180 / (time.perf_counter() - t0)
+
+
+def row(name: str, m: dict) -> str:
+    return (f"| {name} | {m['strain']:.4f} | {m['strain95']:.4f} | {m['stretch']:.4f} | {m['stretch95']:.4f} | "
+            f"{m['flips']} | {m['chamfer']:.5f} | {m['emd']:.5f} |")
+
+
+HEAD = ("| flow | edge strain mean | edge strain p95 | stretch mean | stretch p95 | flips | Chamfer to cloud "
+        "| EMD to target |\n|---|---|---|---|---|---|---|---|")
+
+
+def film(runs, flow: FlowConfig, path: str, n: int = 5) -> None:
+    from shapespace.render import default_camera, filmstrip, render_mesh, save_png
+
+    a, b, clouds = runs[0]
+    cam = default_camera("chair")
+    rows = []
+    for name, cfg in (("RBF", FlowConfig()), ("detail", flow)):
+        fr = advect(a.vertices, clouds, cfg, faces=a.faces).numpy()
+        pick = np.linspace(0, len(fr) - 1, n).round().astype(int)
+        tiles = [render_mesh(fr[t], a.faces, camera=cam, size=(220, 220)) for t in pick]
+        tiles.append(render_mesh(b.vertices, b.faces, camera=cam, size=(220, 220)))
+        labels = [f"{name} t={t / (len(fr) - 1):.2f}" for t in pick] + ["target"]
+        rows.append(filmstrip(tiles, labels))
+    save_png(path, np.concatenate(rows, axis=0))
+    print(f"# filmstrip {a.name} -> {b.name}: {path}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=90)
+    ap.add_argument("--pairs", nargs="+", default=PAIRS, help="A:B file stems of real chairs")
+    ap.add_argument("--cache", default=os.environ.get("BENCH_DETAIL_CACHE"), help="folder caching the clouds")
+    ap.add_argument("--no-sweep", action="store_true")
+    ap.add_argument("--film", help="write the RBF vs detail filmstrip of the first pair here")
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    if not CHAIRS.is_dir():
+        sys.exit(f"no real chairs at {CHAIRS}")
+    G = load_generator("chair")
+    t0 = time.perf_counter()
+    runs = rbf_deformations(G, a.pairs, a.steps, Path(a.cache) if a.cache else None)
+    nv = sum(len(r[0].vertices) for r in runs)
+    print(f"# detail-preserving flow: {len(runs)} real-chair pairs ({', '.join(a.pairs)}; {nv} vertices), "
+          f"{a.steps} steps, clouds in {time.perf_counter() - t0:.0f} s; torch {torch.__version__}, {a.threads} threads")
+    base = measure(runs, FlowConfig())
+    default = FlowConfig(preserve_detail=True)
+    if not a.no_sweep:
+        print("\n## sweep (detail scale x iterations)\n")
+        print(HEAD)
+        print(row("RBF", base))
+        for scale in (0.02, 0.05, 0.1, 0.2):
+            for it in (1, 2, 4):
+                m = measure(runs, replace(default, detail_scale=scale, detail_iterations=it))
+                print(row(f"detail scale {scale:g}, {it} it", m), flush=True)
+    det = measure(runs, default)
+    print(f"\n## defaults (detail_scale {default.detail_scale:g}, detail_iterations {default.detail_iterations})\n")
+    print(HEAD.replace("| EMD to target |\n|---|", "| EMD to target | steps/s (20 960 v) |\n|---|---|"))
+    s_rbf, s_det = speed(FlowConfig(), G), speed(default, G)
+    print(row("RBF only", base) + f" {s_rbf:.0f} |")
+    print(row("detail-preserving", det) + f" {s_det:.1f} |")
+    r = {k: (base[k] / det[k] if det[k] else float("inf")) for k in ("strain", "strain95", "stretch", "stretch95")}
+    print(f"| ratio | {r['strain']:.2f}x lower | {r['strain95']:.2f}x lower | {r['stretch']:.2f}x lower | "
+          f"{r['stretch95']:.2f}x lower | {base['flips']} -> {det['flips']} | "
+          f"{100 * (det['chamfer'] / base['chamfer'] - 1):+.1f}% | {100 * (det['emd'] / base['emd'] - 1):+.1f}% | "
+          f"{s_rbf / s_det:.1f}x slower |")
+    goal = min(r.values()) >= 2 and det["chamfer"] <= 1.1 * base["chamfer"] and det["emd"] <= 1.1 * base["emd"]
+    print(f"\ngoal (distortion >= 2x lower on all four, fidelity <= 10% worse): {'met' if goal else 'not met'}")
+    if a.film:
+        film(runs, default, a.film)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+"""The detail-preserving flow (deform/detail.py, FlowConfig.preserve_detail) on a real chair."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from shapespace.deform import FlowConfig, advect
+from shapespace.deform.detail import edge_strain, face_stretch, prepare, solve
+from shapespace.geometry import sample_surface
+
+CHAIRS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "chairs"
+pytestmark = pytest.mark.skipif(not CHAIRS.is_dir(), reason=f"the real chairs are not here ({CHAIRS})")
+
+DETAIL = FlowConfig(preserve_detail=True)
+
+
+@pytest.fixture(scope="module")
+def chair():
+    """ChairNoArms1: 738 vertices, 11 parts (four thin legs)."""
+    from shapespace.meshes import load_mesh
+
+    return load_mesh(CHAIRS / "ChairNoArms1.obj", forward="+x")
+
+
+@pytest.fixture(scope="module")
+def clouds(chair):
+    """(31, 1024, 3) corresponding clouds: the chair's samples under a growing twist and bend (a
+    smooth, non-affine motion that shears and stretches the thin legs)."""
+    s = sample_surface(chair.vertices, chair.faces, 1024, seed=0)
+    out = []
+    for t in np.linspace(0, 1, 31):
+        x, y, z = s.T
+        a = 0.8 * t * y  # twist about the up axis
+        xb, zb = x * np.cos(a) - z * np.sin(a), x * np.sin(a) + z * np.cos(a)
+        yb = y + 0.6 * t * xb ** 2  # bend
+        out.append(np.stack([xb, yb, zb], 1))
+    return torch.tensor(np.stack(out), dtype=torch.float32)
+
+
+def test_lowers_distortion_keeps_mesh(chair, clouds):
+    faces = chair.faces.copy()
+    rbf = advect(chair.vertices, clouds, FlowConfig(), faces=chair.faces).double().numpy()
+    det = advect(chair.vertices, clouds, DETAIL, faces=chair.faces).double().numpy()
+    assert det.shape == rbf.shape == (len(clouds), len(chair.vertices), 3)
+    assert np.array_equal(chair.faces, faces)  # faces untouched
+    s_rbf, s_det = edge_strain(chair.vertices, faces, rbf[-1]), edge_strain(chair.vertices, faces, det[-1])
+    f_rbf, f_det = face_stretch(chair.vertices, faces, rbf[-1]), face_stretch(chair.vertices, faces, det[-1])
+    assert s_det.mean() < 0.6 * s_rbf.mean(), (s_det.mean(), s_rbf.mean())
+    assert f_det.mean() < 0.6 * f_rbf.mean(), (f_det.mean(), f_rbf.mean())
+    # it still follows the flow: the detail mesh stays near the RBF mesh (within 3% of its height)
+    assert np.abs(det[-1] - rbf[-1]).max() < 0.03
+    # the final frame alone is the last of the frames
+    last = advect(chair.vertices, clouds, DETAIL, return_frames=False, faces=chair.faces).double().numpy()
+    np.testing.assert_allclose(last, det[-1], atol=1e-5)
+
+
+def test_identity_when_clouds_rest(chair, clouds):
+    still = clouds[:1].repeat(7, 1, 1)
+    out = advect(chair.vertices, still, replace(DETAIL, dtype="float64"), faces=chair.faces).numpy()
+    np.testing.assert_allclose(out, np.broadcast_to(chair.vertices, out.shape), atol=1e-9)
+
+
+def test_rigid_motion_is_rigid(chair, clouds):
+    R = Rotation.from_euler("xyz", [25, -40, 15], degrees=True).as_matrix()
+    shift = np.array([0.2, -0.1, 0.3])
+    s0 = clouds[0].double().numpy()
+    ts = np.linspace(0, 1, 13)
+    moving = np.stack([s0 @ Rotation.from_rotvec(t * Rotation.from_matrix(R).as_rotvec()).as_matrix().T + t * shift
+                       for t in ts])
+    out = advect(chair.vertices, torch.from_numpy(moving), replace(DETAIL, dtype="float64"), faces=chair.faces).numpy()
+    np.testing.assert_allclose(out[-1], chair.vertices @ R.T + shift, atol=1e-6)
+
+
+def test_solve_identity_and_rigid(chair):
+    system = prepare(chair.vertices, chair.faces)
+    np.testing.assert_allclose(solve(system, chair.vertices), chair.vertices, atol=1e-10)
+    R = Rotation.from_euler("zyx", [60, 10, -30], degrees=True).as_matrix()
+    y = chair.vertices @ R.T + 1.0
+    np.testing.assert_allclose(solve(system, y, iterations=3), y, atol=1e-8)
+
+
+def test_default_is_plain_flow(chair, clouds):
+    assert FlowConfig().preserve_detail is False
+    a = advect(chair.vertices, clouds[:7], FlowConfig())
+    b = advect(chair.vertices, clouds[:7], FlowConfig(), faces=chair.faces)
+    assert torch.equal(a, b)
+    with pytest.warns(RuntimeWarning, match="faces"):
+        c = advect(chair.vertices, clouds[:7], DETAIL)  # no faces: the plain flow, with a warning
+    assert torch.equal(a, c)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        advect(chair.vertices, clouds[:7], DETAIL, faces=chair.faces)
+
+
+def test_cli_flag():
+    from shapespace.cli import build_parser
+    from shapespace.cli.options import space_config
+
+    p = build_parser()
+    on = p.parse_args(["build", "a.obj", "--out", "x.space", "--preserve-detail"])
+    off = p.parse_args(["build", "a.obj", "--out", "x.space"])
+    assert space_config(on).flow.preserve_detail is True
+    assert space_config(off).flow.preserve_detail is False
+    assert p.parse_args(["deform", "a.obj", "b.obj", "--out", "o", "--preserve-detail"]).preserve_detail is True
