@@ -1,4 +1,5 @@
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -7,9 +8,11 @@ import torch
 from conftest import tiny_space_config
 from shapespace.cli import main
 from shapespace.evaluation import EvalConfig, evaluate, mesh_cloud
-from shapespace.evaluation.classifier import features, frechet_distance, load_classifier
+from shapespace.evaluation.classifier import features, frechet_distance, kernel_inception_distance, load_classifier
+from shapespace.evaluation.experiments import landmark_pairs
 from shapespace.generators import load_generator
 from shapespace.geometry import chamfer_distance, sample_surface
+from shapespace.landmarks.geodesics import GeodesicConfig
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate, generate_family
 from shapespace.space import Space
@@ -20,7 +23,9 @@ def built(tmp_path_factory):
     meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 31)]
     G = load_generator("chair")
     out = tmp_path_factory.mktemp("eval") / "chairs.space"
-    return Space.build(meshes, G, out, tiny_space_config(), generator_id="chair", progress=False), G
+    # tinier still than tiny_space_config: the report builds two more spaces from it
+    cfg = tiny_space_config().with_options(fem={"elements": 120}, phi={"iterations": 3})
+    return Space.build(meshes, G, out, cfg, generator_id="chair", progress=False), G
 
 
 def test_classifier_separates_categories_and_frechet_behaves():
@@ -46,24 +51,122 @@ def test_mesh_cloud_reconstructs_a_surface():
     assert len(f) > 500 and d < 0.06  # the splat blurs by about a voxel
 
 
-def test_evaluate_writes_the_report(built, tmp_path):
+SMALL = EvalConfig(paths=3, pairs=2, remap_walks=2, walks=1, steps=30, samples=256, grid=32, sweep_pairs=1,
+                   sweep_walks=1, switch_samples=256,
+                   geodesic=GeodesicConfig(iterations=10, subdivide_every=5, init_nodes=9, max_nodes=17))
+
+
+@pytest.fixture(scope="module")
+def report(built, tmp_path_factory):
+    """The report with the warp control, once for the tests below."""
     space, G = built
-    cfg = EvalConfig(paths=4, pairs=2, switch_edges=2, walks=1, steps=30, samples=256, grid=32)
-    m = evaluate(space, G, tmp_path / "report", cfg, progress=False)
+    out = tmp_path_factory.mktemp("report")
+    return evaluate(space, G, out, SMALL, progress=False, control="warp"), out
+
+
+def test_evaluate_writes_the_report(built, report, tmp_path):
+    space, G = built
+    m, out = report
     for f in ("index.md", "metrics.json", "energy_maps.png", "shape_to_shape.png", "walks.png", "teaser.png",
               "point_clouds.png"):
-        assert (tmp_path / "report" / f).stat().st_size > 200, f
+        assert (out / f).stat().st_size > 200, f
     ls = m["local_smoothness"]
     # an optimised geodesic is never worse than the straight latent path it started from
     assert ls["z_opt"]["mean"] <= ls["z_linear"]["mean"] + 1e-9
-    assert all(np.isfinite(v["mean"]) for k, v in m["shape_to_shape"]["emd"].items())
-    saved = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert all(np.isfinite(m["shape_to_shape"][k]["emd_mean"]) for k in ("ours", "z_linear", "generator_meshed"))
+    saved = json.loads((out / "metrics.json").read_text())
     assert saved["energy"]["ratio"] == pytest.approx(m["energy"]["ratio"])
-    text = (tmp_path / "report" / "index.md").read_text()
+    text = (out / "index.md").read_text()
     assert "table 2" in text and "![energy maps](energy_maps.png)" in text
-    # the same seeds give the same numbers
+    # the same seeds give the same numbers (the siblings are reused, not rebuilt)
+    cfg = replace(SMALL, remap_walks=1, pairs=1, lambdas=(), sweep_pairs=1)
     again = evaluate(space, G, tmp_path / "again", cfg, progress=False)
     assert again["local_smoothness"]["ours"] == ls["ours"]
+
+
+def test_local_smoothness_scores_every_method_on_the_same_nodes(report):
+    m, _ = report
+    ls = m["local_smoothness"]
+    assert ls["path_nodes"] == ls["z_opt_nodes"] == SMALL.path_nodes + 1
+    for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt"):
+        assert set(ls[k]) >= {"mean", "max", "mean_ratio_to_linear", "mean_ratio_to_own_chord"}, k
+        assert 0 < ls[k]["mean"] <= ls[k]["max"] and np.isfinite(ls[k]["mean_ratio_to_own_chord"])
+    assert ls["z_linear"]["mean_ratio_to_own_chord"] == pytest.approx(1.0)
+    d = ls["diagnosis"]
+    for k in ("ours", "harmonic", "barycentric"):
+        # energy >= length^2 along any path, with equality at constant speed
+        assert d[k]["speed_factor"] >= 1 - 1e-9 and d[k]["chord_speed_factor"] >= 1 - 1e-9
+    assert {"ours_decoded", "ours_fine_path", "barycentric_decoded", "ours_unremapped"} <= set(d)
+
+
+def test_energy_reports_phi_harmonic_and_barycentric(built, report):
+    space, _ = built
+    en = report[0]["energy"]
+    assert {"phi", "harmonic", "barycentric", "ratio"} <= set(en)
+    assert en["ratio"] == pytest.approx(en["phi"] / en["barycentric"])
+    # the stored cache says the same (the manifest's summary, what `info` prints)
+    c = space.manifest["summary"]["cache"]
+    assert c["energy"] == pytest.approx(en["phi"]) and c["harmonic_energy"] == pytest.approx(en["harmonic"], rel=1e-5)
+    # Phi starts at the harmonic extension and only lowers its energy
+    assert en["phi"] <= en["harmonic"] * (1 + 1e-6)
+
+
+def test_remapping_compares_two_built_spaces_along_walks(built, report):
+    space, _ = built
+    rm = report[0]["remapping"]
+    for side in ("with", "without"):
+        assert {"mean", "max", "switches"} <= set(rm[side])
+        assert rm[side]["switches"] == len(rm[side]["distances"])
+    assert rm["with"]["switches"] == rm["without"]["switches"]  # same layout, same walks: same switch frames
+    assert rm["spaces"]["with"] == str(space.path)
+    other = Space.load(rm["spaces"]["without"])
+    assert other.config.remap is False and np.array_equal(other.positions, space.positions)
+    assert np.allclose(other.switch_points()["t_star"], 0.5)
+
+
+def test_shape_to_shape_pools_fd_and_kid_over_enough_pairs(built, report):
+    space, _ = built
+    s2 = report[0]["shape_to_shape"]
+    n = len(space.names)
+    assert len(s2["pairs"]) == min(SMALL.pairs, n * (n - 1)) or s2["all_pairs"]
+    for k in ("ours", "z_linear", "generator_meshed"):
+        assert {"emd_mean", "fd", "kid"} <= set(s2[k]) and np.isfinite(s2[k]["kid"])
+    text = (report[1] / "index.md").read_text()
+    assert "ShapeFlow | not implemented" in text and "31.6" in text and "0.069" in text
+
+
+def test_landmark_pairs_are_all_pairs_for_small_spaces():
+    rng = np.random.default_rng(0)
+    assert len(landmark_pairs(5, 32, rng)) == 20 and len(set(landmark_pairs(5, 32, rng))) == 20
+    big = landmark_pairs(22, 32, rng)
+    assert len(big) == len(set(big)) == 32 and all(i != j for i, j in big)
+
+
+def test_kid_is_unbiased_and_separates_sets():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(40, 16)), rng.normal(size=(40, 16))
+    same = kernel_inception_distance(a, b)["kid"]
+    other = kernel_inception_distance(a, b + 1.0)["kid"]
+    assert abs(same) < 0.05 and other > 10 * abs(same)
+
+
+def test_warp_control_reports_the_warped_space(built, report):
+    space, _ = built
+    w = report[0]["control"]["warp"]
+    for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt"):
+        assert {"mean", "max"} <= set(w["local_smoothness"][k])
+    assert {"phi", "harmonic", "barycentric"} <= set(w["energy"])
+    ws = Space.load(w["space"])
+    assert ws.manifest["generator"]["hash"] != space.manifest["generator"]["hash"]
+    assert "warp" in (report[1] / "index.md").read_text()
+
+
+def test_lambda_sweep_converts_the_frame(report):
+    sw = report[0]["lambda_sweep"]
+    assert sw["r2"] > 0 and any(r["is_space_default"] for r in sw["rows"])
+    for r in sw["rows"]:
+        assert r["lambda_spgan"] == pytest.approx(r["lambda"] / sw["r2"])
+        assert np.isfinite(r["emd_mean"]) and r["chamfer_left"] > 0
 
 
 def test_eval_cli_checks_the_generator(built, tmp_path, capsys):
@@ -75,3 +178,15 @@ def test_eval_cli_checks_the_generator(built, tmp_path, capsys):
     save_generator(G2, other)
     assert main(["eval", str(space.path), "--out", str(tmp_path / "r"), "--generator", str(other)]) == 2
     assert "not the generator" in capsys.readouterr().err
+
+
+def test_phi_convergence_is_in_the_manifest_and_info_compares_the_maps(built, capsys):
+    space, _ = built
+    ph = space.manifest["summary"]["phi"]
+    (lv,) = ph["levels"]  # the tiny config has no coarse level
+    assert lv["stopped"] in ("converged", "budget") and lv["iterations"] <= lv["max_iterations"]
+    assert {"relative_decrease", "tol", "patience", "energy_start", "energy_end", "seconds"} <= set(lv)
+    assert main(["info", str(space.path)]) == 0
+    out = capsys.readouterr().out
+    assert "Phi (nodal, fine level" in out and lv["stopped"] in out
+    assert "harmonic extension" in out and "barycentric baseline" in out and "Phi / harmonic" in out

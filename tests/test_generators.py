@@ -281,3 +281,32 @@ def test_shipped_defaults_load_by_name_and_fit_unseen_shapes(category):
     with torch.no_grad():
         fit = chamfer_fit(G(G.encoder(target)[0]), target)
     assert fit.max() < FIT_BOUND[category], fit
+
+
+def test_template_subsets_decode_exactly(gen):
+    z = gen.sample_latent(3, seed=2).requires_grad_(True)
+    idx = torch.randperm(gen.n_points, generator=torch.Generator().manual_seed(1))[: gen.n_points // 4]
+    full = gen(z)
+    sub = gen(z, template_idx=idx)
+    torch.testing.assert_close(sub, full[:, idx], rtol=0, atol=1e-6)
+    w = torch.randn(sub.shape, generator=torch.Generator().manual_seed(3))
+    (g_sub,) = torch.autograd.grad((sub * w).sum(), z)
+    (g_full,) = torch.autograd.grad((full[:, idx] * w).sum(), z)
+    torch.testing.assert_close(g_sub, g_full, rtol=1e-4, atol=1e-6)
+
+
+def test_shipped_chair_decodes_a_subset_as_the_full_template():
+    """G(z, template_idx=idx) == G(z)[:, idx] for the shipped chair generator, in value and in
+    directional derivative (before, a subset was normalized on its own statistics)."""
+    G = load_generator("chair")
+    for p in G.parameters():
+        p.requires_grad_(False)
+    z = G.sample_latent(2, seed=9)
+    idx = torch.randperm(G.n_points, generator=torch.Generator().manual_seed(0))[:128]
+    with torch.no_grad():
+        full, sub = G(z), G(z, template_idx=idx)
+    torch.testing.assert_close(sub, full[:, idx], rtol=0, atol=1e-6)
+    v = torch.randn(z.shape, generator=torch.Generator().manual_seed(1))
+    _, d_full = torch.func.jvp(lambda x: G(x)[:, idx], (z,), (v,))
+    _, d_sub = torch.func.jvp(lambda x: G(x, template_idx=idx), (z,), (v,))
+    torch.testing.assert_close(d_sub, d_full, rtol=1e-4, atol=1e-6)

@@ -56,7 +56,7 @@ def test_nodal_phi_lowers_the_energy_and_keeps_the_boundary(setup):
     G, pos, tri, fem, z, nodes = setup
     bnd = boundary_values(fem, z, nodes)
     harm = torch.from_numpy(harmonic_extension(fem, bnd.numpy()))
-    cfg = PhiConfig(coarse_elements=0, iterations=60, lr=0.02, template_points=256)
+    cfg = PhiConfig(coarse_elements=0, iterations=6)
     r = fit_phi(G, fem, pos, tri, z, nodes, cfg, progress=False)
     on = torch.from_numpy(fem.boundary)
     torch.testing.assert_close(r.latents[on], bnd[on])
@@ -65,15 +65,20 @@ def test_nodal_phi_lowers_the_energy_and_keeps_the_boundary(setup):
     assert energy(G, fem, r.latents) < energy(G, fem, barycentric_latents(fem, pos, tri, z))
 
 
-def test_coarse_to_fine_and_mlp(setup):
+def test_coarse_to_fine(setup):
     G, pos, tri, fem, z, nodes = setup
-    fine = triangulate(pos, tri, FEMConfig(elements=500))
-    r = fit_phi(G, fine, pos, tri, z, nodes, PhiConfig(coarse_elements=160, coarse_iterations=30, iterations=5),
+    fine = triangulate(pos, tri, FEMConfig(elements=300))
+    r = fit_phi(G, fine, pos, tri, z, nodes, PhiConfig(coarse_elements=160, coarse_iterations=4, iterations=1),
                 FEMConfig(), progress=False)
     assert {h[2] for h in r.history} == {"coarse", "fine"}
+    assert [c["level"] for c in r.convergence] == ["coarse", "fine"]
     assert r.latents.shape == (fine.n_nodes, 128) and torch.isfinite(r.latents).all()
     harm = torch.from_numpy(harmonic_extension(fine, boundary_values(fine, z, nodes).numpy()))
     assert energy(G, fine, r.latents) < energy(G, fine, harm)
+
+
+def test_mlp(setup):
+    G, pos, tri, fem, z, nodes = setup
     # the paper's MLP: its energy estimate falls from a random start, the boundary stays pinned
     m = fit_phi(G, fem, pos, tri, z, nodes, PhiConfig(method="mlp", mlp_iterations=60, mlp_lr=1e-3,
                                                       batch_elements=64), progress=False)
@@ -93,3 +98,29 @@ def test_mlp_warm_start_begins_near_the_harmonic_extension(setup):
     cold = fit_phi(G, fem, pos, tri, z, nodes, PhiConfig(method="mlp", mlp_iterations=0), progress=False)
     e_h, e_w, e_c = energy(G, fem, harm), energy(G, fem, warm.latents), energy(G, fem, cold.latents)
     assert e_w < 1.3 * e_h < e_c
+
+
+def test_phi_stops_on_relative_decrease_and_a_doubled_budget_gains_little(setup):
+    """L-BFGS on the exact energy stops by its relative-decrease test (recorded per level), and
+    running twice as many iterations without the test lowers the energy by less than 0.5%."""
+    G, pos, tri, fem, z, nodes = setup
+    small = triangulate(pos, tri, FEMConfig(elements=40))
+    r = fit_phi(G, small, pos, tri, z, nodes, PhiConfig(coarse_elements=0, iterations=200), progress=False)
+    (rec,) = r.convergence
+    assert rec["stopped"] == "converged" and rec["relative_decrease"] < rec["tol"]
+    assert rec["iterations"] < rec["max_iterations"] and rec["energy_end"] < rec["energy_start"]
+    assert len(r.history) == rec["iterations"] + 1
+    longer = fit_phi(G, small, pos, tri, z, nodes, PhiConfig(coarse_elements=0, iterations=2 * rec["iterations"],
+                                                              tol=0.0), progress=False)
+    assert longer.convergence[0]["iterations"] == 2 * rec["iterations"]
+    e, e2 = energy(G, small, r.latents), energy(G, small, longer.latents)
+    assert e2 <= e * (1 + 1e-9) and (e - e2) / e < 0.005
+
+
+def test_phi_with_a_fixed_template_subset_is_deterministic(setup):
+    G, pos, tri, fem, z, nodes = setup
+    small = triangulate(pos, tri, FEMConfig(elements=40))
+    cfg = PhiConfig(coarse_elements=0, iterations=3, template_points=256)
+    a = fit_phi(G, small, pos, tri, z, nodes, cfg, progress=False)
+    b = fit_phi(G, small, pos, tri, z, nodes, cfg, progress=False)
+    assert torch.equal(a.latents, b.latents) and a.convergence[0]["template_points"] == 256

@@ -165,7 +165,7 @@ def test_cli_build_from_files(tmp_path, capsys):
     out = tmp_path / "cli.space"
     assert main(["build", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "5 landmarks" in text and "Dirichlet energy of Phi" in text
+    assert "5 landmarks" in text and "Dirichlet energy: Phi" in text and "barycentric baseline" in text
     assert Space.load(out).manifest["config"] == json.loads(cfg.read_text())
     assert main(["build", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.space")]) == 2
     assert "nowhere" in capsys.readouterr().err

@@ -190,7 +190,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     the options."""
     cfg = EvalConfig()
     if args.quick:
-        cfg = replace(cfg, paths=8, pairs=8, remap_walks=4, walks=2, sweep_pairs=2, sweep_walks=1)
+        cfg = replace(cfg, paths=8, pairs=4, remap_walks=4, walks=2, sweep_pairs=2, sweep_walks=1)
     return replace(cfg, seed=args.seed)
 
 

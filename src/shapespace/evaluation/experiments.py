@@ -24,7 +24,7 @@ Dirichlet energy K sum_k mean_i |c_{k+1,i} - c_{k,i}|^2 (``landmarks.geodesics``
    ``pairs``, else ``pairs`` random ones); EMD between the deformed source at t = 1 and the
    target mesh; Frechet distance (FD) and kernel inception distance (KID, unbiased) between
    classifier features of the deformed shapes at t in {0.5, 1} pooled and of the landmark
-   collection; for our deformation through the space, the deformation along the straight latent
+   collection (KID on features divided by the collection's rms feature); for our deformation through the space, the deformation along the straight latent
    path, and the generator's own clouds meshed by marching cubes (scikit-image).
 5. Free-form walks (figure 10): random walks from landmarks (pictured as filmstrips).
 6. The flow's smoothing lambda: the paper's values are in SP-GAN's frame (shapes in the unit
@@ -62,7 +62,7 @@ from shapespace.evaluation.classifier import (
 )
 from shapespace.generators.base import Generator, decode
 from shapespace.geometry import chamfer_distance, emd, sample_surface
-from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics, path_energy
+from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics
 from shapespace.space import Space, resample_path
 from shapespace.space.fem import harmonic_extension
 from shapespace.space.phi import boundary_values, cloud_energy
@@ -92,6 +92,11 @@ class EvalConfig:
     lambdas: tuple[float, ...] = (5.0, 15.0, 50.0)  # experiment 6, in SP-GAN's frame
     sweep_pairs: int = 4
     sweep_walks: int = 2
+
+    @property
+    def switch_edges(self) -> int:
+        """The former name of ``remap_walks`` (experiment 3 sampled edges before it walked)."""
+        return self.remap_walks
 
 
 def _segment_energy(clouds: torch.Tensor) -> float:
@@ -394,11 +399,15 @@ def shape_to_shape(space: Space, generator: Generator, classifier: PointNetClass
         if len(examples) < 3:
             examples.append(PairExample(i, j, d, fl, recon))
     fc = features(classifier, collection)
+    # KID's kernel (x.y / D + 1)^3 expects features of unit scale: one scale for every method,
+    # the collection's rms feature
+    kscale = float(np.sqrt((fc ** 2).mean()))
     res: dict = {"pairs": [list(p) for p in pairs], "all_pairs": len(pairs) == len(space.names) * (len(space.names) - 1),
-                 "shapes_scored": 2 * len(pairs), "collection": len(collection), "feature_dim": int(fc.shape[1])}
+                 "shapes_scored": 2 * len(pairs), "collection": len(collection), "feature_dim": int(fc.shape[1]),
+                 "kid_feature_scale": kscale}
     for m in SHAPE_TO_SHAPE_METHODS:
         f_all = features(classifier, np.stack(clouds_at[m][0.5] + clouds_at[m][1.0]))
-        k = kernel_inception_distance(f_all, fc)
+        k = kernel_inception_distance(f_all / kscale, fc / kscale)
         res[m] = {"emd_mean": float(np.mean(emds[m])), "emd_max": float(np.max(emds[m])),
                   "fd": frechet_distance(f_all, fc), "kid": k["kid"], "kid_std": k["std"],
                   "fd_by_t": {str(t): frechet_distance(features(classifier, np.stack(clouds_at[m][t])), fc)

@@ -150,7 +150,8 @@ def _phi(run: StageRun) -> StageResult:
     cfg = run.config("phi")
     r = fit_phi(G, fem, e["positions"], e["triangles"], latents, edge_nodes, cfg, run.config("fem"),
                 progress=run.progress)
-    hist = np.array([(h[0], h[1]) for h in r.history]).reshape(-1, 2)
+    # (step, energy): wall-clock seconds stay in the summary, so the same inputs give the same file
+    hist = np.array([(i, h[1]) for i, h in enumerate(r.history)], dtype=np.float64).reshape(-1, 2)
     base = barycentric_latents(fem, e["positions"], e["triangles"], latents)
     harm = harmonic_extension(fem, boundary_values(fem, latents, edge_nodes).numpy())
     # the summary records where and why each level of the optimisation stopped

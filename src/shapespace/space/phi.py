@@ -63,7 +63,8 @@ class PhiConfig:
     coarse_elements: int = 600
     coarse_iterations: int = 200
     iterations: int = 100
-    lr: float = 1.0  # L-BFGS step tried first (after the first iteration)
+    lr: float = 0.01  # the former nodal Adam step: unused since the solver is L-BFGS (kept: stored configs load)
+    step: float = 1.0  # L-BFGS step tried first (after the first iteration)
     tol: float = 5e-4  # stop when E fell by less than tol (relative) over the last `patience` iterations
     patience: int = 5
     history: int = 10  # L-BFGS curvature pairs
@@ -302,7 +303,7 @@ def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterati
             d = -en.apply_precond(g)
             slope = _dot(g, d)
         if S:
-            t = cfg.lr
+            t = cfg.step
         else:  # first step (or a restart): a step of rms size ``first_step`` in latent units
             t = cfg.first_step / max(float(d.square().mean().sqrt()), 1e-30)
         for _ in range(30):  # backtracking (Armijo)
