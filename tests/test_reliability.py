@@ -24,6 +24,17 @@ from shapespace.store import atomic
 from test_store import DATA, _v1_inputs
 
 
+def run_or_kill(cmd: list[str], timeout: float | None = None) -> bool:
+    """Run ``cmd``; True if it exits 0 in ``timeout`` s, else SIGKILL it (no cleanup handlers run)."""
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        return p.wait(timeout=timeout) == 0
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+        return False
+
+
 @pytest.fixture(scope="module")
 def space_dir(tmp_path_factory):
     """The version-1 fixture, upgraded in place (no stage reruns; file hashes recorded)."""
@@ -287,14 +298,7 @@ def test_kill_9_at_several_moments_then_resume_gives_the_same_space(tmp_path):
     tests = str(Path(__file__).parent)
 
     def run(out, timeout=None):
-        p = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(out), tests, str(tmp_path / "cfg.json")])
-        try:
-            p.wait(timeout=timeout)
-            return True
-        except subprocess.TimeoutExpired:
-            p.kill()  # SIGKILL: no cleanup handlers run
-            p.wait()
-            return False
+        return run_or_kill([sys.executable, "-c", KILL_SCRIPT, str(out), tests, str(tmp_path / "cfg.json")], timeout)
 
     ref = tmp_path / "ref.space"
     assert run(ref, timeout=300)
@@ -323,14 +327,7 @@ def test_kill_9_of_select_then_resume_gives_the_same_selection(tmp_path):
             "--iterations", "6", "--restarts", "1"]
 
     def run(out, timeout=None):
-        p = subprocess.Popen([sys.executable, "-m", "shapespace", *args, "--out", str(out)],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            return p.wait(timeout=timeout) == 0
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-            return False
+        return run_or_kill([sys.executable, "-m", "shapespace", *args, "--out", str(out)], timeout)
 
     assert run(tmp_path / "ref", timeout=300)
     kills = sum(not run(tmp_path / "k", timeout=d) for d in (3.0, 6.0))
@@ -394,14 +391,8 @@ def test_kill_9_of_eval_then_rerun_gives_the_same_report(space_dir, files, tmp_p
     tests = str(Path(__file__).parent)
 
     def run(out, timeout=None):
-        p = subprocess.Popen([sys.executable, "-c", EVAL_SCRIPT, str(space_dir), str(files / "g.pt"), tests, str(out)],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            return p.wait(timeout=timeout) == 0
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-            return False
+        return run_or_kill([sys.executable, "-c", EVAL_SCRIPT, str(space_dir), str(files / "g.pt"), tests, str(out)],
+                           timeout)
 
     assert run(tmp_path / "ref", timeout=600)
     assert not run(tmp_path / "k", timeout=6.0)  # killed part way
