@@ -42,6 +42,22 @@ def test_classifier_separates_categories_and_frechet_behaves():
     assert other > 3 * same and frechet_distance(f["table"], f["table"]) < 1e-6
 
 
+def test_frechet_distance_matches_the_matrix_square_root_and_takes_small_sets():
+    from scipy.linalg import sqrtm
+
+    r = np.random.default_rng(0)
+    a, b = r.normal(size=(400, 32)), 1.3 * r.normal(size=(400, 32)) + 0.2
+    sa, sb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
+    ref = ((a.mean(0) - b.mean(0)) ** 2).sum() + np.trace(sa + sb - 2 * sqrtm(sa @ sb).real)
+    assert frechet_distance(a, b) == pytest.approx(ref, rel=1e-9)
+    # fewer samples than feature dimensions (rank-deficient covariances): finite, >= 0, and 0 on itself
+    small = r.normal(size=(6, 256))
+    assert np.isfinite(frechet_distance(small, small[::-1] + 1.0)) and abs(frechet_distance(small, small)) < 1e-6
+    assert np.isnan(frechet_distance(small[:1], small))  # one sample: no covariance, no distance
+    with pytest.raises(ValueError, match="NaN"):
+        frechet_distance(np.full((4, 3), np.nan), a[:, :3])
+
+
 def test_mesh_cloud_reconstructs_a_surface():
     s = generate("table", 2_000_001)
     pts = sample_surface(s.vertices, s.faces, 4096, seed=0)

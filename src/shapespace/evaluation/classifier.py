@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.linalg import sqrtm
 from torch import nn
 from tqdm.auto import tqdm
 
@@ -137,13 +136,28 @@ def features(model: PointNetClassifier, clouds) -> np.ndarray:
 
 def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Frechet distance between Gaussians fitted to feature sets a (n, D), b (m, D):
-    |mu_a - mu_b|^2 + tr(S_a + S_b - 2 (S_a S_b)^(1/2))."""
+    |mu_a - mu_b|^2 + tr(S_a + S_b - 2 (S_a S_b)^(1/2)).
+
+    The trace of (S_a S_b)^(1/2) is the sum of the square roots of the eigenvalues of the
+    symmetric S_a^(1/2) S_b S_a^(1/2) (same spectrum), so two symmetric eigendecompositions give
+    it exactly. A general matrix square root (scipy's ``sqrtm``) is not needed (on the NaN
+    covariance of a one-sample set it never returned). NaN when a set has fewer than 2 samples
+    (no covariance)."""
+    a, b = np.atleast_2d(np.asarray(a, np.float64)), np.atleast_2d(np.asarray(b, np.float64))
+    if len(a) < 2 or len(b) < 2:
+        return float("nan")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("frechet_distance: features contain NaN or inf")
     mu_a, mu_b = a.mean(0), b.mean(0)
-    sa, sb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
-    covmean = sqrtm(sa @ sb)
-    if np.iscomplexobj(covmean):
-        covmean = covmean.real
-    return float(((mu_a - mu_b) ** 2).sum() + np.trace(sa + sb - 2 * covmean))
+    sa, sb = np.atleast_2d(np.cov(a, rowvar=False)), np.atleast_2d(np.cov(b, rowvar=False))
+    w, v = np.linalg.eigh(sa)
+    # eigenvalues below round-off of the largest are zeros of a rank-deficient covariance
+    w = np.where(w > 1e-10 * max(float(w.max()), 0.0), w, 0.0)
+    root_a = (v * np.sqrt(w)) @ v.T
+    inner = np.linalg.eigvalsh(root_a @ sb @ root_a)
+    inner = np.where(inner > 1e-10 * max(float(inner.max()), 0.0), inner, 0.0)
+    tr_covmean = float(np.sqrt(inner).sum())
+    return float(((mu_a - mu_b) ** 2).sum() + np.trace(sa) + np.trace(sb) - 2 * tr_covmean)
 
 
 def kernel_inception_distance(a: np.ndarray, b: np.ndarray, subsets: int = 20, seed: int = 0) -> dict:
