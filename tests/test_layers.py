@@ -23,7 +23,7 @@ LAYERS = [
     ("cli", "__main__"),
 ]
 #: packages a function may import on first use: heavy to import (POT ~2.4 s) or optional extras
-LAZY_OK = {"ot", "sklearn.manifold", "umap"}
+LAZY_OK = {"ot", "sklearn.manifold", "umap", "ray"}
 
 
 def _modules() -> dict[str, Path]:

@@ -324,7 +324,7 @@ def test_kill_9_of_select_then_resume_gives_the_same_selection(tmp_path):
 
     export_family("chair", 5, 11, tmp_path / "col")
     args = ["select", str(tmp_path / "col"), "--start", "chair_0000.obj", "--n", "3", "--k", "4",
-            "--iterations", "6", "--restarts", "1"]
+            "--refine-steps", "6", "--chunk", "1"]
 
     def run(out, timeout=None):
         return run_or_kill([sys.executable, "-m", "shapespace", *args, "--out", str(out)], timeout)

@@ -53,7 +53,7 @@ def test_select_command_projects_once_and_copies_the_choice(tmp_path):
     export_family("table", 8, 5, col)
     out = tmp_path / "sel"
     cmd = [sys.executable, "-m", "shapespace", "select", str(col), "--start", "table_0000.obj,table_0003.obj",
-           "--n", "5", "--k", "4", "--generator", "table", "--out", str(out), "--iterations", "12", "--restarts", "1"]
+           "--n", "5", "--k", "4", "--generator", "table", "--out", str(out), "--refine-steps", "12"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     sel = json.loads((out / "selection.json").read_text())

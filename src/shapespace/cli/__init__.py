@@ -15,7 +15,16 @@ import sys
 
 from shapespace import __version__
 from shapespace.cli import commands as c
-from shapespace.cli.options import device_arg, mesh_input_args, positive_int, projection_args, space_args, threads
+from shapespace.cli.options import (
+    collection_args,
+    device_arg,
+    mesh_input_args,
+    positive_int,
+    projection_args,
+    ray_arg,
+    space_args,
+    threads,
+)
 from shapespace.errors import ShapespaceError
 from shapespace.space.build import STAGE_NAMES
 
@@ -70,10 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=c.cmd_train_generator)
 
     def space_build_args(b: argparse.ArgumentParser) -> None:
-        b.add_argument("meshes", nargs="+", help="mesh files and/or folders (>= 4 meshes)")
+        b.add_argument("meshes", nargs="+", help="mesh files and/or folders, searched recursively (>= 4 meshes)")
         b.add_argument("--generator", default="chair", help="a default name or a checkpoint file")
         b.add_argument("--out", required=True, help="the .space directory (resumed / updated if it exists)")
         space_args(b)
+        ray_arg(b)
         mesh_input_args(b)
 
     bd = sub.add_parser("build", help="build an exploration space (.space) from landmark meshes")
@@ -86,13 +96,14 @@ def build_parser() -> argparse.ArgumentParser:
     lm.set_defaults(func=c.cmd_landmarks)
 
     se = sub.add_parser("select", help="choose landmarks from a large collection (supplement A.8)")
-    se.add_argument("collection", help="a folder of meshes")
-    se.add_argument("--start", required=True, help="comma-separated file names of hand-picked start shapes")
+    se.add_argument("collection", nargs="+",
+                    help="folders (searched recursively, ShapeNet's layout included) or mesh files")
+    se.add_argument("--start", required=True, help="comma-separated start shapes: file names, model ids or paths")
     se.add_argument("--n", type=positive_int, default=50, help="landmarks to select (start shapes included)")
     se.add_argument("--k", type=positive_int, default=200, help="retrieve among the k nearest of an anchor")
     se.add_argument("--temperature", type=float, default=1.0, help="softmax temperature gamma")
     se.add_argument("--seed", type=int, default=0)
-    projection_args(se)
+    collection_args(se)
     se.add_argument("--generator", default="chair")
     se.add_argument("--out", required=True, help="output folder (its cache/ is resumed)")
     mesh_input_args(se)

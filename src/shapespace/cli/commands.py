@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from shapespace.cli import text
-from shapespace.cli.options import device, projection_options, space_config
+from shapespace.cli.options import collection_projection, device, ingest_options, projection_options, space_config
 from shapespace.deform.flow import FlowConfig
 from shapespace.deform.paths import deform_between
 from shapespace.demo import run_demo
@@ -21,7 +21,8 @@ from shapespace.evaluation import EvalConfig, evaluate
 from shapespace.explorer.server import make_server
 from shapespace.generators import available_defaults, import_spgan, load_generator, save_generator
 from shapespace.generators.train import TrainConfig, config_from_json, train_generator
-from shapespace.landmarks.projection import ProjectionConfig
+from shapespace.landmarks.collection import collection_name, find_meshes
+from shapespace.landmarks.projection import ProjectionConfig, has_encoder
 from shapespace.landmarks.selection import project_collection, select_landmarks, write_selection
 from shapespace.meshes import load_mesh, load_meshes
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
@@ -31,6 +32,7 @@ from shapespace.space.export import deformation_frames, export_deformation, expo
 from shapespace.space.space import Space
 from shapespace.space.store import SpaceStore
 from shapespace.store.atomic import write_npz
+from shapespace.store.executors import make_executor
 from shapespace.store.files import prepare_output_dir, prepare_output_file
 
 # -- landmarks and spaces ----------------------------------------------------------------------
@@ -39,9 +41,16 @@ from shapespace.store.files import prepare_output_dir, prepare_output_file
 def cmd_build(args: argparse.Namespace) -> int:
     cfg = space_config(args)
     prepare_output_dir(args.out)  # before any long work
-    meshes = load_meshes(args.meshes, up=args.up, forward=args.forward)
+    meshes = load_meshes(find_meshes(args.meshes), up=args.up, forward=args.forward)
+    for m in meshes:  # ShapeNet's model files are all called model_normalized: name them by model
+        m.name = collection_name(m.source)
     G = load_generator(args.generator, device=device(args.device))
-    man = build_space(meshes, G, args.out, cfg, generator_id=str(args.generator), until=args.until)
+    executor = make_executor(getattr(args, "ray", None))
+    try:
+        man = build_space(meshes, G, args.out, cfg, generator_id=str(args.generator), until=args.until,
+                          executor=executor)
+    finally:
+        executor.close()
     if args.until is not None and args.until != "cache":
         print(text.partial_text(args.out, man))
     else:
@@ -68,26 +77,36 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_select(args: argparse.Namespace) -> int:
     prepare_output_dir(args.out)
-    meshes = load_meshes(args.collection, up=args.up, forward=args.forward)
-    names = [Path(m.source).name for m in meshes]
-    start = []
+    files = find_meshes(args.collection)
+    keys = [{f.name, f.stem, collection_name(f), str(f), f.as_posix()} for f in files]
+    start_files = []
     for s in args.start.split(","):
         s = s.strip()
-        hits = [i for i, (n, m) in enumerate(zip(names, meshes)) if s in (n, m.name, m.source)]
+        hits = [i for i, k in enumerate(keys) if s in k or (s and str(files[i]).endswith("/" + s))]
         if not hits:
-            raise InputError(s, f"start shape not found in {args.collection}")
-        start.append(hits[0])
+            raise InputError(s, f"start shape not found in {', '.join(args.collection)}")
+        start_files.append(str(files[hits[0]]))
     G = load_generator(args.generator, device=device(args.device))
-    col = project_collection(meshes, G, Path(args.out) / "cache", projection_options(args, ProjectionConfig()),
-                             generator_id=str(args.generator))
+    executor = make_executor(args.ray)
+    try:
+        col = project_collection(files, G, Path(args.out) / "cache", collection_projection(args, G),
+                                 chunk=args.chunk, generator_id=str(args.generator), ingest=ingest_options(args),
+                                 executor=executor)
+    finally:
+        executor.close()
+    for sk in col["skipped"]:
+        if sk["source"] in start_files:
+            raise InputError(sk["source"], f"start shape cannot be used: {sk['reason']}")
+    start = [col["sources"].index(f) for f in start_files]
     try:
         chosen = select_landmarks(col["distances"], start, args.n, args.k, args.temperature, args.seed)
     except ValueError as e:
         raise InputError("select", str(e)) from None
-    settings = {"collection": str(args.collection), "start": args.start, "n": args.n, "k": args.k,
-                "temperature": args.temperature, "seed": args.seed, "generator": str(args.generator)}
+    settings = {"collection": [str(c) for c in args.collection], "start": args.start, "n": args.n, "k": args.k,
+                "temperature": args.temperature, "seed": args.seed, "generator": str(args.generator),
+                "projection": args.projection if has_encoder(G) else "full"}
     mdir = write_selection(args.out, col, chosen, settings)
-    print(f"selected {len(chosen)} of {len(meshes)} meshes -> {mdir} (list in {Path(args.out) / 'selection.json'})")
+    print(text.selection_text(len(chosen), len(files), col["skipped"], mdir, Path(args.out)))
     return 0
 
 
@@ -274,9 +293,10 @@ def cmd_train_generator(args: argparse.Namespace) -> int:
     cfg = replace(cfg, **opts, device=device(args.device))
     prepare_output_file(args.out)
     command = "shapespace " + " ".join(sys.argv[1:])
-    train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up, forward=args.forward,
-                    command=command)
-    print(f"wrote generator {args.out} ({cfg.objective}, {cfg.steps} steps)")
+    trainer = train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up, forward=args.forward,
+                              command=command)
+    if trainer.is_main:  # under torchrun, process 0 wrote it
+        print(f"wrote generator {args.out} ({cfg.objective}, {cfg.steps} steps)")
     return 0
 
 

@@ -8,17 +8,21 @@ Help strings read their defaults from the dataclasses.
 from __future__ import annotations
 
 import argparse
+import logging
 from dataclasses import replace
 
 import torch
 
 from shapespace.errors import InputError
-from shapespace.landmarks.projection import ProjectionConfig
+from shapespace.landmarks.collection import IngestConfig
+from shapespace.landmarks.projection import ProjectionConfig, has_encoder
 from shapespace.space.config import SpaceConfig
 from shapespace.space.fem import FEMConfig
 from shapespace.store.files import read_json
 
 DEVICES = "cpu, cuda, cuda:N or auto"
+
+log = logging.getLogger(__name__)
 
 
 def threads(args: argparse.Namespace) -> None:
@@ -106,6 +110,49 @@ def projection_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iterations", type=positive_int,
                    help=f"projection iterations (default {d.iterations}; the preset's schedule is kept)")
     p.add_argument("--restarts", type=positive_int, help=f"projection restarts (default {d.restarts})")
+
+
+def collection_args(p: argparse.ArgumentParser) -> None:
+    """How ``select`` reads and projects a collection."""
+    i, a = IngestConfig(), ProjectionConfig.amortised()
+    p.add_argument("--projection", choices=["amortised", "full"], default="amortised",
+                   help="collection projection: the generator's encoder + a few refinement steps (fast; needs a "
+                        "generator with an encoder, else the full projection is used), or the full projection")
+    p.add_argument("--refine-steps", type=int, default=a.iterations,
+                   help=f"refinement steps after the encoder (default {a.iterations}; 0: the encoder alone)")
+    projection_args(p)  # the full path's
+    p.add_argument("--max-faces", type=positive_int, default=i.max_faces,
+                   help=f"skip meshes with more faces (default {i.max_faces})")
+    p.add_argument("--max-file-mb", type=finite_float, default=i.max_file_mb,
+                   help=f"skip files larger than this, unread (default {i.max_file_mb:g} MB)")
+    p.add_argument("--chunk", type=positive_int, default=32, help="meshes per resumable chunk (default 32)")
+    ray_arg(p)
+
+
+def ray_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run the chunked work (projection, geodesics) as Ray tasks: 'local' (a Ray instance on "
+                        "this machine), 'auto' (the cluster this machine joined) or a head address (host:6379); "
+                        "needs pip install 'shapespace[ray]'")
+
+
+def collection_projection(args: argparse.Namespace, generator) -> ProjectionConfig:
+    """--projection / --refine-steps (or --iterations / --restarts for the full path)."""
+    if args.projection == "amortised" and has_encoder(generator):
+        if args.refine_steps < 0:
+            raise InputError("--refine-steps", "must be >= 0")
+        for opt in ("iterations", "restarts"):
+            if getattr(args, opt, None) is not None:
+                raise InputError(f"--{opt}", "is a setting of the full projection (add --projection full); the "
+                                            "amortised one takes --refine-steps")
+        return ProjectionConfig.amortised(args.refine_steps)
+    if args.projection == "amortised":
+        log.warning("generator %s has no encoder: the collection gets the full projection", args.generator)
+    return projection_options(args, ProjectionConfig())
+
+
+def ingest_options(args: argparse.Namespace) -> IngestConfig:
+    return IngestConfig(max_file_mb=args.max_file_mb, max_faces=args.max_faces, up=args.up, forward=args.forward)
 
 
 def space_args(p: argparse.ArgumentParser) -> None:

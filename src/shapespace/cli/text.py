@@ -110,3 +110,12 @@ def demo_lines(r: dict) -> list[str]:
 
 __all__ = ["deformation_text", "demo_lines", "export_text", "partial_text", "space_text", "summary_lines",
            "walk_text"]
+
+
+def selection_text(n: int, total: int, skipped: list[dict], meshes: Path, out: Path) -> str:
+    """What ``select`` wrote, and what it skipped."""
+    lines = [f"selected {n} of {total - len(skipped)} usable meshes -> {meshes} (list in {out / 'selection.json'})"]
+    if skipped:
+        lines.append(f"skipped {len(skipped)} of {total} (reasons in {out / 'cache' / 'skipped.json'}), e.g. "
+                     f"{skipped[0]['source']}: {skipped[0]['reason']}")
+    return "\n".join(lines)

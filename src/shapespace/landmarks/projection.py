@@ -39,6 +39,13 @@ class ProjectionConfig:
     def paper(cls) -> "ProjectionConfig":
         return cls(iterations=4000, max_points=32768, double_every=800, restarts=4, template_points=0)
 
+    @classmethod
+    def amortised(cls, steps: int = 20, **kw) -> "ProjectionConfig":
+        """The fast path for large collections: the generator's encoder latent, refined by
+        ``steps`` Adam steps (0: the encoder alone) on one target sample, one restart. Needs a
+        generator with an encoder (``has_encoder``); the fit is measured as in the full path."""
+        return replace(cls(iterations=steps, restarts=1, use_encoder=True, double_every=1 << 30), **kw)
+
 
 @dataclass
 class ProjectionResult:
@@ -46,6 +53,11 @@ class ProjectionResult:
     chamfer: np.ndarray  # (M,) final squared Chamfer (sum of both directions) on the finest sample
     fit: np.ndarray  # (M,) mean of the two one-way mean NN distances / bbox diagonal
     restart_chamfer: np.ndarray  # (M, R) final Chamfer of every restart
+
+
+def has_encoder(generator: Generator) -> bool:
+    """Whether ``generator`` ships an encoder (``generator.encoder``: (B, N, 3) -> (mean, logvar))."""
+    return getattr(generator, "encoder", None) is not None
 
 
 def _targets(meshes, n: int, seed: int, device) -> torch.Tensor:

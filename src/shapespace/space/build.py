@@ -47,6 +47,7 @@ from shapespace.space.config import SpaceConfig, migrate_config
 from shapespace.space.fem import FEMesh, harmonic_extension, triangulate
 from shapespace.space.phi import barycentric_latents, boundary_values, cloud_energy, fit_phi
 from shapespace.space.store import VERSION, SpaceStore, input_hash
+from shapespace.store.executors import Executor
 from shapespace.store.files import file_sha256
 from shapespace.store.stages import Stage, StageResult, StageRun, StageTable, json_hash, run_stages
 
@@ -59,6 +60,7 @@ class BuildInputs:
 
     meshes: list[Mesh]
     generator: Generator
+    executor: Executor | None = None  # where chunked stages run (``store.executors``); None: here
 
 
 def generator_hash(generator: Generator) -> str:
@@ -84,9 +86,10 @@ def _meshes(run: StageRun) -> StageResult:
 def _projection(run: StageRun) -> StageResult:
     meshes, G = run.inputs.meshes, run.inputs.generator
     cfg = run.config("projection")
+    progress = run.progress and run.inputs.executor is None  # a closure over ``run`` could not travel to Ray
 
     def chunk(s: int, e: int) -> dict[str, np.ndarray]:
-        r = project(G, [(m.vertices, m.faces) for m in meshes[s:e]], cfg, progress=run.progress)
+        r = project(G, [(m.vertices, m.faces) for m in meshes[s:e]], cfg, progress=progress)
         return {"latents": r.latents.numpy(), "chamfer": r.chamfer, "fit": r.fit}
 
     res = run.chunks(len(meshes), run.config("projection_chunk"), chunk, f"projection ({len(meshes)} meshes)")
@@ -222,10 +225,12 @@ def stage_hashes(man: dict) -> dict[str, str]:
 
 def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, config: SpaceConfig | None = None,
                 generator_id: str | None = None, progress: bool = True, provenance: dict | None = None,
-                until: str | None = None) -> dict:
+                until: str | None = None, executor: Executor | None = None) -> dict:
     """Run the stages of ``out`` that are missing or out of date, up to ``until`` (a stage
     name; default: all); returns the manifest. An existing space in an older format is upgraded
-    in place (its finished stages are kept)."""
+    in place (its finished stages are kept). ``executor``: where the chunks of the projection
+    and geodesics stages run (``store.executors``, e.g. a ``RayExecutor``; default here); the
+    results are the same, only this process writes."""
     cfg = config or SpaceConfig()
     if until is not None and until not in STAGE_NAMES:
         raise InputError("--until", f"unknown stage {until!r} (stages: {', '.join(STAGE_NAMES)})")
@@ -244,11 +249,13 @@ def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, confi
             log.warning("%s: upgraded from manifest version %s to %s (finished stages kept)", store.path,
                         man["upgraded_from"], store.version)
         store.clean()
-        return _build_locked(store, man, meshes, generator, cfg, generator_id, progress, provenance, until)
+        return _build_locked(store, man, BuildInputs(meshes, generator, executor), cfg, generator_id, progress,
+                             provenance, until)
 
 
-def _build_locked(store: SpaceStore, man: dict | None, meshes: list[Mesh], generator: Generator, cfg: SpaceConfig,
+def _build_locked(store: SpaceStore, man: dict | None, inputs: BuildInputs, cfg: SpaceConfig,
                   generator_id: str | None, progress: bool, provenance: dict | None, until: str | None) -> dict:
+    meshes, generator = inputs.meshes, inputs.generator
     man = man or {"format": store.fmt, "version": store.version, "stages": {}}
     before = (man.get("provenance") or {}).get("threads")
     if man.get("stages") and before not in (None, torch.get_num_threads()):
@@ -272,7 +279,7 @@ def _build_locked(store: SpaceStore, man: dict | None, meshes: list[Mesh], gener
     store.write_manifest(man)
     for p in generator.parameters():  # only latents are optimised from here on
         p.requires_grad_(False)
-    return run_stages(STAGES, store, man, stage_hashes(man), cfg, BuildInputs(meshes, generator), until, progress)
+    return run_stages(STAGES, store, man, stage_hashes(man), cfg, inputs, until, progress)
 
 
 def _v1_hashes(man: dict) -> dict[str, str]:

@@ -84,9 +84,11 @@ class Space:
 
     @classmethod
     def build(cls, meshes: list[Mesh], generator: Generator, out: str | Path, config: SpaceConfig | None = None,
-              generator_id: str | None = None, progress: bool = True, provenance: dict | None = None) -> Space:
-        """Build (or resume, or update) the space of ``meshes`` under ``generator`` in ``out``."""
-        build_space(meshes, generator, out, config, generator_id, progress, provenance)
+              generator_id: str | None = None, progress: bool = True, provenance: dict | None = None,
+              executor=None) -> Space:
+        """Build (or resume, or update) the space of ``meshes`` under ``generator`` in ``out``
+        (``executor``: see ``build_space``)."""
+        build_space(meshes, generator, out, config, generator_id, progress, provenance, executor=executor)
         return cls.load(out)
 
     @classmethod

@@ -19,6 +19,7 @@ from tqdm.auto import tqdm
 
 from shapespace.errors import InputError
 from shapespace.store.atomic import write_npz
+from shapespace.store.executors import LocalExecutor
 
 
 def load_npz(path: Path) -> dict[str, np.ndarray]:
@@ -100,14 +101,31 @@ def open_manifest(path: Path, fmt: str, version: int, ident: dict, what: str) ->
 
 
 def resumable_chunks(part: Path, n: int, chunk: int, compute: Callable[[int, int], dict[str, np.ndarray]],
-                     desc: str, progress: bool = True) -> dict[str, np.ndarray]:
+                     desc: str, progress: bool = True, executor=None, unit: str = "item") -> dict[str, np.ndarray]:
     """Run ``compute(start, stop)`` over items 0..n-1 in chunks, each returning arrays whose
-    first axis is the chunk's items; after every chunk the results so far are written to
-    ``part`` atomically, and an existing ``part`` is continued. Returns the concatenation."""
+    first axis is the chunk's items; the results so far are written to ``part`` atomically
+    whenever the finished chunks grow the finished prefix, and an existing ``part`` is continued.
+    ``executor`` (``store.executors``; default: this process) runs the chunks, maybe out of order
+    and elsewhere; only this process writes. Returns the concatenation. The progress bar counts
+    items (rate and time left in ``unit``s)."""
     done = load_npz(part) if part.exists() else {}
     first = next(iter(done.values())).shape[0] if done else 0
-    for s in tqdm(range(first, n, chunk), desc=desc, disable=not progress, leave=False):
-        new = compute(s, min(s + chunk, n))
-        done = new if not done else {k: np.concatenate([done[k], new[k]]) for k in new}
-        write_npz(part, **done)
+    ranges = [(s, min(s + chunk, n)) for s in range(first, n, chunk)]
+    if not ranges:
+        return done
+    executor = executor or LocalExecutor()
+    waiting: dict[int, dict[str, np.ndarray]] = {}
+    nxt = 0
+    with tqdm(total=n, initial=first, desc=desc, unit=unit, disable=not progress, leave=False, smoothing=0.1) as bar:
+        for i, new in executor.map(compute, ranges):
+            waiting[i] = new
+            bar.update(ranges[i][1] - ranges[i][0])
+            grew = False
+            while nxt in waiting:  # append in order: the partial file is always a prefix
+                new = waiting.pop(nxt)
+                done = new if not done else {k: np.concatenate([done[k], new[k]]) for k in new}
+                nxt += 1
+                grew = True
+            if grew:
+                write_npz(part, **done)
     return done

@@ -1,0 +1,113 @@
+"""Where the chunks of a resumable loop run: in this process, or as tasks on a Ray cluster.
+
+``resumable_chunks`` hands an executor the chunks still to do; the executor yields each chunk's
+result as it finishes, and only the driver (this process) writes files. The chunk function must
+be self-contained (a closure over arrays, configs and the generator: Ray ships it to the
+workers with cloudpickle once, as an object reference; nothing of it touches our file formats).
+
+``RayExecutor`` connects to a cluster (``address``: ``"auto"`` for the one this machine belongs
+to, ``"ray://host:10001"`` / ``"host:6379"`` for another) or starts a local one
+(``"local"``). A task whose worker process dies is retried by Ray (``max_retries``), so a killed
+worker costs one chunk. Ray is imported only when a ``RayExecutor`` is made.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Callable, Iterator, Sequence
+
+import torch
+
+from shapespace.errors import InputError
+
+log = logging.getLogger(__name__)
+
+Chunk = Callable[[int, int], dict]
+
+__all__ = ["Executor", "LocalExecutor", "RayExecutor", "make_executor"]
+
+
+class Executor:
+    """Runs ``compute(start, stop)`` over ``ranges``; yields (index into ranges, result)."""
+
+    name = "local"
+
+    def map(self, compute: Chunk, ranges: Sequence[tuple[int, int]]) -> Iterator[tuple[int, dict]]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class LocalExecutor(Executor):
+    """In this process, in order."""
+
+    def map(self, compute: Chunk, ranges: Sequence[tuple[int, int]]) -> Iterator[tuple[int, dict]]:
+        for i, (s, e) in enumerate(ranges):
+            yield i, compute(s, e)
+
+
+def _run_chunk(compute: Chunk, start: int, stop: int, threads: int) -> dict:
+    """A Ray task's body: the chunk with a fixed torch thread count (the results of a chunk
+    depend on it in the last digits; the driver's count makes them equal to a local run's)."""
+    torch.set_num_threads(max(1, threads))
+    return compute(start, stop)
+
+
+class RayExecutor(Executor):
+    """Chunks as Ray tasks (one CPU each unless ``cpus_per_task``), results in completion order.
+
+    ``address``: "local" starts a Ray instance on this machine (``num_cpus`` workers, default
+    all cores) bound to 127.0.0.1; anything else is passed to ``ray.init(address=...)``.
+    ``threads``: torch threads inside a task (default ``cpus_per_task``)."""
+
+    name = "ray"
+
+    def __init__(self, address: str = "local", num_cpus: int | None = None, cpus_per_task: int = 1,
+                 max_retries: int = 3, threads: int | None = None):
+        try:
+            import ray
+        except ImportError:
+            raise InputError("--ray", "Ray is not installed (pip install 'shapespace[ray]')") from None
+        self._ray = ray
+        self.cpus_per_task, self.max_retries = int(cpus_per_task), int(max_retries)
+        self.threads = int(threads or cpus_per_task)
+        self._started = False
+        if not ray.is_initialized():
+            kw = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+            if address == "local":
+                ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **kw)
+            else:
+                ray.init(address=address, **kw)
+            self._started = True
+        res = ray.cluster_resources()
+        log.info("Ray: %s CPUs in the cluster", res.get("CPU", 0))
+
+    def map(self, compute: Chunk, ranges: Sequence[tuple[int, int]]) -> Iterator[tuple[int, dict]]:
+        ray = self._ray
+        task = ray.remote(num_cpus=self.cpus_per_task, max_retries=self.max_retries)(_run_chunk)
+        ref = ray.put(compute)  # shipped once, not once per task
+        pending = {task.remote(ref, s, e, self.threads): i for i, (s, e) in enumerate(ranges)}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for d in done:
+                    yield pending.pop(d), ray.get(d)
+        finally:
+            for r in pending:  # the driver stopped early (an error, a kill): stop the rest
+                ray.cancel(r, force=True)
+
+    def close(self) -> None:
+        if self._started:
+            self._ray.shutdown()
+            self._started = False
+
+
+def make_executor(ray: str | None) -> Executor:
+    """``None``: this process; "local", "auto" or an address: a :class:`RayExecutor`. The
+    environment variable SHAPESPACE_RAY_CPUS caps a local instance's CPUs."""
+    if not ray:
+        return LocalExecutor()
+    cpus = os.environ.get("SHAPESPACE_RAY_CPUS")
+    return RayExecutor(ray, num_cpus=int(cpus) if cpus else None)
