@@ -10,6 +10,12 @@ Two objectives share the data pipeline, the checkpointing and the resume logic:
 Training state (weights, optimisers, step, loss log) is checkpointed atomically every
 ``checkpoint_every`` steps beside the output file (``OUT.train.pt``); every step's randomness
 is seeded from (seed, step), so a resumed run continues exactly as an uninterrupted one.
+
+Under ``torchrun`` the same loop runs data-parallel (``distributed``): each process trains on
+its share of every global batch, the gradients are summed into the full-batch gradient, and
+process 0 alone writes the data cache, the checkpoints and the generator. The result is the
+single-process result up to floating-point rounding, for any number of processes, and a
+training state resumes under any number of processes.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +33,7 @@ import torch
 from tqdm.auto import tqdm
 
 from shapespace.errors import InputError
+from shapespace.generators import distributed
 from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator
 from shapespace.generators.encoder import PointEncoder
@@ -128,7 +135,13 @@ class Trainer:
             raise InputError("--architecture", f"must be one of {', '.join(ARCHITECTURES)}")
         self.cfg, self.out, self.meta, self.names = cfg, Path(out), meta, names
         self.device = torch.device(cfg.device)
-        torch.manual_seed(cfg.seed)  # initial weights
+        # this process's rows of every global batch (all of them without torchrun)
+        world = distributed.world_size()
+        if cfg.batch_size < world:
+            raise InputError("--batch-size", f"must be at least the number of processes ({world})")
+        self.rows = distributed.shard(cfg.batch_size)
+        self.is_main = distributed.is_main()
+        torch.manual_seed(cfg.seed)  # initial weights: the same on every process
         self.G = make_generator(cfg).to(self.device)
         self.pool = torch.from_numpy(pool).to(self.device)
         if cfg.objective == "vae":
@@ -140,6 +153,10 @@ class Trainer:
             self.opt = torch.optim.Adam(self.G.parameters(), lr=cfg.lr_g, betas=(0.5, 0.99))
             self.opt_d = torch.optim.Adam(self.D.parameters(), lr=cfg.lr_d, betas=(0.5, 0.99))
             self.E = None
+        if world > 1:  # batch statistics of the global batch, not of this process's share
+            for m in (self.G, self.D):
+                if m is not None:
+                    distributed.sync_batchnorm(m)
         self.step = 0
         self.history: list[list[float]] = []  # [step, loss, chamfer-or-d_loss, kl-or-g_loss]
 
@@ -167,13 +184,14 @@ class Trainer:
         torch.save(state, buf)
         write_bytes(self.state_path, buf.getvalue())
 
-    def load_state(self) -> bool:
-        """Resume from ``state_path`` if present; InputError if it belongs to another config."""
+    def load_state(self, data: bytes | None = None) -> bool:
+        """Resume from ``state_path`` if present (or from ``data``, its bytes as read by process
+        0); InputError if it belongs to another config."""
         p = self.state_path
-        if not p.is_file():
+        if data is None and not p.is_file():
             return False
         try:
-            st = torch.load(p, map_location=self.device, weights_only=True)
+            st = torch.load(p if data is None else io.BytesIO(data), map_location=self.device, weights_only=True)
         except Exception as e:
             raise InputError(p, f"unreadable training state ({type(e).__name__}); delete it to restart") from None
         if not isinstance(st, dict) or st.get("format") != TRAIN_STATE_FORMAT:
@@ -199,9 +217,11 @@ class Trainer:
     def _batch(self, gen: torch.Generator) -> torch.Tensor:
         cfg = self.cfg
         S, P, _ = self.pool.shape
-        idx = torch.randint(0, S, (cfg.batch_size,), generator=gen).to(self.device)
-        pts = torch.randint(0, P, (cfg.batch_size, cfg.points), generator=gen).to(self.device)
-        return self.pool[idx[:, None], pts]  # (B, points, 3)
+        # the whole batch is drawn on every process, so the generator's stream (and the rest of
+        # the step's randomness) is the single process's; each keeps its rows
+        idx = torch.randint(0, S, (cfg.batch_size,), generator=gen)[self.rows].to(self.device)
+        pts = torch.randint(0, P, (cfg.batch_size, cfg.points), generator=gen)[self.rows].to(self.device)
+        return self.pool[idx[:, None], pts]  # (B_r, points, 3): B_r = B without torchrun
 
     def _lr_scale(self) -> float:
         cfg = self.cfg
@@ -213,48 +233,55 @@ class Trainer:
 
     def train_step(self) -> list[float]:
         cfg = self.cfg
+        B = cfg.batch_size  # the global batch; this process computes rows self.rows of it
         gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + self.step)
         real = self._batch(gen)
         self.G.train()
         if cfg.objective == "vae":
             for g in self.opt.param_groups:
                 g["lr"] = cfg.lr * self._lr_scale()
-            mu, logvar = self.E(real)
-            eps = torch.randn(mu.shape, generator=gen).to(self.device)
+            mu, logvar = self.E(real)  # (B_r, C) each
+            eps = torch.randn((B, mu.shape[1]), generator=gen)[self.rows].to(self.device)
             z = mu + eps * torch.exp(0.5 * logvar)
             fake = self.G(z, template_subset(self.G, self.cfg.template_points, gen))
-            cd = chamfer_distance(fake, real).mean()
-            kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).mean()
+            # batch_mean: this process's part of the full-batch mean (the mean itself without torchrun)
+            cd = distributed.batch_mean(chamfer_distance(fake, real), B)
+            kl = 0.5 * distributed.batch_mean(mu.pow(2) + logvar.exp() - 1.0 - logvar, B)
             loss = cd + cfg.kl_weight * kl
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
+            distributed.sum_gradients(self.opt)  # -> the full-batch gradient on every process
             self.opt.step()
-            return [loss.item(), cd.item(), kl.item()]
+            return distributed.sum_values([loss, cd, kl])
         # least-squares GAN (SP-GAN's default "ls")
-        z = torch.randn((cfg.batch_size, self.G.latent_dim), generator=gen).to(self.device) * self.G.latent_std
+        z = torch.randn((B, self.G.latent_dim), generator=gen)[self.rows].to(self.device) * self.G.latent_std
         sub = template_subset(self.G, self.cfg.template_points, gen)
         fake = self.G(z, sub)
         if sub is not None:  # the same point count on both sides, so density gives nothing away
             real = real[:, :sub.shape[0]]
         self.D.train()
-        d_loss = 0.5 * ((self.D(real) - 1).pow(2).mean() + self.D(fake.detach()).pow(2).mean())
+        d_loss = 0.5 * (distributed.batch_mean((self.D(real) - 1).pow(2), B)
+                        + distributed.batch_mean(self.D(fake.detach()).pow(2), B))
         self.opt_d.zero_grad(set_to_none=True)
         d_loss.backward()
+        distributed.sum_gradients(self.opt_d)
         self.opt_d.step()
         for p in self.D.parameters():
             p.requires_grad_(False)
-        g_loss = 0.5 * (self.D(fake) - 1).pow(2).mean()
+        g_loss = 0.5 * distributed.batch_mean((self.D(fake) - 1).pow(2), B)
         self.opt.zero_grad(set_to_none=True)
         g_loss.backward()
+        distributed.sum_gradients(self.opt)
         self.opt.step()
         for p in self.D.parameters():
             p.requires_grad_(True)
-        return [(d_loss + g_loss).item(), d_loss.item(), g_loss.item()]
+        return distributed.sum_values([d_loss + g_loss, d_loss, g_loss])
 
     def run(self, progress: bool = True, until: int | None = None) -> None:
         """Train to ``cfg.steps`` (or stop early after step ``until``, as a kill would)."""
         cfg = self.cfg
-        bar = tqdm(total=cfg.steps, initial=self.step, desc=f"train {cfg.objective}", disable=not progress)
+        bar = tqdm(total=cfg.steps, initial=self.step, desc=f"train {cfg.objective}",
+                   disable=not (progress and self.is_main))
         t0 = time.time()
         stop = cfg.steps if until is None else min(until, cfg.steps)
         while self.step < stop:
@@ -264,11 +291,12 @@ class Trainer:
             bar.update(1)
             if self.step % 10 == 0:
                 bar.set_postfix(loss=f"{vals[0]:.4g}", b=f"{vals[1]:.4g}", c=f"{vals[2]:.4g}")
-            if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
-                self.save_state()
+            if (self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps) and self.is_main:
+                self.save_state()  # process 0 only: every process holds the same state
         bar.close()
-        log.info("trained to step %d in %.0f s", self.step, time.time() - t0)
-        if self.step >= cfg.steps:
+        if self.is_main:
+            log.info("trained to step %d in %.0f s", self.step, time.time() - t0)
+        if self.step >= cfg.steps and self.is_main:
             self.save_final()
 
     def save_final(self) -> None:
@@ -293,25 +321,40 @@ def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None
 
     With ``resume`` an existing ``OUT.train.pt`` continues where it stopped; without it an
     existing training state is an error (never silently overwritten).
+
+    Started by ``torchrun`` (``WORLD_SIZE`` > 1), it joins the process group (gloo, or nccl on
+    CUDA) and trains data-parallel; process 0 reads and writes the files, the others receive
+    the data and the state from it.
     """
     cfg = cfg or TrainConfig()
     out = Path(out)
     data_path = out.with_name(out.name + ".data.npz")
     state_path = out.with_name(out.name + ".train.pt")
-    if state_path.exists() and not resume:
-        raise InputError(state_path, "a training state exists; pass --resume to continue it or delete it")
-    if resume and data_path.is_file():
-        with np.load(data_path, allow_pickle=False) as d:
-            pool, names = d["pool"], [str(n) for n in d["names"]]
-    else:
-        pool, names = build_point_pool(source, cfg.n_shapes, cfg.pool_points, cfg.data_seed, up=up,
-                                        forward=forward)
-        write_npz(data_path, pool=pool, names=np.array(names))
-    meta = {"source": str(source), "command": command}
-    trainer = Trainer(cfg, pool, names, out, meta)
-    if resume:
-        trainer.load_state()
-    trainer.run(progress=progress)
+
+    def read_inputs() -> tuple[np.ndarray, list[str], bytes | None]:  # on process 0 only
+        if state_path.exists() and not resume:
+            raise InputError(state_path, "a training state exists; pass --resume to continue it or delete it")
+        if resume and data_path.is_file():
+            with np.load(data_path, allow_pickle=False) as d:
+                pool, names = d["pool"], [str(n) for n in d["names"]]
+        else:
+            pool, names = build_point_pool(source, cfg.n_shapes, cfg.pool_points, cfg.data_seed, up=up,
+                                            forward=forward)
+            write_npz(data_path, pool=pool, names=np.array(names))
+        return pool, names, (state_path.read_bytes() if resume and state_path.is_file() else None)
+
+    device, created = distributed.init(cfg.device)
+    try:
+        if device != cfg.device:
+            cfg = replace(cfg, device=device)  # cuda:LOCAL_RANK under torchrun
+        pool, names, state = distributed.from_main(read_inputs)
+        meta = {"source": str(source), "command": command}
+        trainer = Trainer(cfg, pool, names, out, meta)
+        if state is not None:
+            trainer.load_state(state)  # every process from the same bytes
+        trainer.run(progress=progress)
+    finally:
+        distributed.cleanup(created)
     return trainer
 
 
