@@ -137,3 +137,23 @@ def test_a_killed_select_resumes_without_redoing_a_finished_mesh(tmp_path):
     assert res["skipped"] == [] and len(res["sources"]) == len(files)
     for k in ("latents", "fit", "distances"):
         np.testing.assert_array_equal(res[k], ref[k])
+
+
+def test_the_amortised_path_needs_an_encoder_else_select_projects_fully(caplog):
+    import argparse
+
+    from shapespace.cli.options import collection_projection
+    from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
+
+    args = argparse.Namespace(projection="amortised", refine_steps=7, iterations=None, restarts=None,
+                              generator="tiny")
+    assert collection_projection(args, load_generator("chair")) == ProjectionConfig.amortised(7)
+    bare = StyleSphereGenerator(StyleSphereConfig(n_points=96, latent_dim=8, width=16, style_dim=8, global_dim=16))
+    assert not has_encoder(bare)
+    with caplog.at_level("WARNING"):
+        assert collection_projection(args, bare) == ProjectionConfig()
+    assert "has no encoder" in caplog.text
+    args.projection = "full"
+    args.iterations = 40
+    full = collection_projection(args, load_generator("chair"))
+    assert full.iterations == 40 and full.restarts == ProjectionConfig().restarts

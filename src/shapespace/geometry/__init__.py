@@ -8,6 +8,7 @@
 from shapespace.geometry.emd import emd, emd_approx, emd_assignment
 from shapespace.geometry.points import (
                                         chamfer_distance,
+                                        chamfer_terms,
                                         correspondence_distance,
                                         farthest_point_sampling,
                                         nearest_neighbors,
@@ -16,6 +17,6 @@ from shapespace.geometry.points import (
                                         sample_surface_torch,
 )
 
-__all__ = ["chamfer_distance", "correspondence_distance", "emd", "emd_approx", "emd_assignment",
+__all__ = ["chamfer_distance", "chamfer_terms", "correspondence_distance", "emd", "emd_approx", "emd_assignment",
            "farthest_point_sampling", "nearest_neighbors", "pairwise_correspondence_distance", "sample_surface",
            "sample_surface_torch"]

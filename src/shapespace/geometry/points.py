@@ -226,6 +226,17 @@ def nearest_neighbors(x, y, chunk_size: int = 4096) -> tuple[Tensor, Tensor]:
     return (d2[0], idx[0]) if unbatched else (d2, idx)
 
 
+def chamfer_terms(x, y, chunk_size: int = 4096) -> tuple[Tensor, Tensor]:
+    """Squared nearest-neighbour distances both ways, without grad: x (B, N, 3), y (B, M, 3) ->
+    ((B, N) from each x to y, (B, M) from each y to x). One neighbour search serves every
+    Chamfer variant (squared or not, sum or mean) of the same clouds."""
+    xb, yb, _ = _pair(x, y)
+    with torch.no_grad():
+        xb, yb = xb.detach(), yb.detach()
+        idx_xy, idx_yx = _nn_both(xb, yb, _check_chunk(chunk_size))
+        return (xb - _gather(yb, idx_xy)).square().sum(-1), (yb - _gather(xb, idx_yx)).square().sum(-1)
+
+
 def chamfer_distance(x, y, *, squared: bool = True, reduction: str = "sum",
                      chunk_size: int = 4096) -> Tensor:
     """Symmetric Chamfer distance, differentiable w.r.t. x and y.

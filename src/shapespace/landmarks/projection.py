@@ -16,7 +16,7 @@ import torch
 from tqdm.auto import tqdm
 
 from shapespace.generators.base import Generator, template_subset
-from shapespace.geometry import chamfer_distance, sample_surface
+from shapespace.geometry import chamfer_distance, chamfer_terms, sample_surface
 
 
 @dataclass
@@ -33,6 +33,8 @@ class ProjectionConfig:
     # generator points decoded per iteration (a fresh random template subset each time; 0: all);
     # the final fit is always measured with every point
     template_points: int = 1024
+    # surface points of the final fit measurement (0: max_points)
+    fit_points: int = 0
     seed: int = 0
 
     @classmethod
@@ -44,7 +46,8 @@ class ProjectionConfig:
         """The fast path for large collections: the generator's encoder latent, refined by
         ``steps`` Adam steps (0: the encoder alone) on one target sample, one restart. Needs a
         generator with an encoder (``has_encoder``); the fit is measured as in the full path."""
-        return replace(cls(iterations=steps, restarts=1, use_encoder=True, double_every=1 << 30), **kw)
+        return replace(cls(iterations=steps, restarts=1, use_encoder=True, double_every=1 << 30,
+                           fit_points=cls.start_points), **kw)
 
 
 @dataclass
@@ -124,12 +127,15 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
     bar.close()
     with torch.no_grad():
         z = z.detach()
-        final = _targets(meshes, cfg.max_points, cfg.seed + 10_000, dev).repeat_interleave(R, dim=0)
+        final = _targets(meshes, cfg.fit_points or cfg.max_points, cfg.seed + 10_000, dev)
         pts = generator(z)
-        cd = chamfer_distance(pts, final).view(M, R)
+        # one neighbour search gives both the Chamfer that picks the restart and the fit
+        d_pt, d_tp = chamfer_terms(pts, final.repeat_interleave(R, dim=0))  # (M R, N), (M R, P)
+        cd = (d_pt.mean(-1) + d_tp.mean(-1)).view(M, R)
         best = cd.argmin(dim=1)
         sel = torch.arange(M, device=dev) * R + best
-        fit = chamfer_fit(pts[sel], final[sel])
+        diag = (final.max(dim=1).values - final.min(dim=1).values).norm(dim=-1)
+        fit = (d_pt[sel].sqrt().mean(-1) + d_tp[sel].sqrt().mean(-1)) / 2 / diag
     return ProjectionResult(z[sel].cpu(), cd[torch.arange(M, device=dev), best].cpu().numpy(), fit.cpu().numpy(),
                             cd.cpu().numpy())
 
