@@ -42,7 +42,7 @@ class ProjectionConfig:
         return cls(iterations=4000, max_points=32768, double_every=800, restarts=4, template_points=0)
 
     @classmethod
-    def amortised(cls, steps: int = 20, **kw) -> "ProjectionConfig":
+    def amortised(cls, steps: int = 10, **kw) -> "ProjectionConfig":
         """The fast path for large collections: the generator's encoder latent, refined by
         ``steps`` Adam steps (0: the encoder alone) on one target sample, one restart. Needs a
         generator with an encoder (``has_encoder``); the fit is measured as in the full path."""
