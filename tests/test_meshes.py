@@ -350,7 +350,9 @@ def _bad_folder(d: Path) -> Path:
     "make, problem",
     [
         (_bad_missing, "file not found"),
-        (_bad_garbage, "cannot parse STL file"),
+        # trimesh either raises on random bytes or returns no geometry (it varies with its optional
+        # dependencies): both are the same answer to the user
+        (_bad_garbage, ("cannot parse STL file", "no geometry found (empty or unparsable STL file)")),
         (_bad_truncated, "cannot parse PLY file"),
         (_bad_suffix, "unsupported format '.xyz'"),
         (_bad_point_cloud, "no faces (3 points"),
@@ -370,7 +372,7 @@ def test_bad_input_is_one_clear_line(tmp_path, make, problem):
     msg = str(info.value)
     assert "\n" not in msg
     assert msg.startswith(str(path) + ": ")
-    assert path.name in msg and problem in msg
+    assert path.name in msg and any(p in msg for p in ((problem,) if isinstance(problem, str) else problem))
     assert info.value.source == str(path)
 
 
