@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from shapespace.errors import InputError
@@ -79,5 +79,6 @@ _line = st.one_of(
 
 @SETTINGS
 @given(st.lists(_line, max_size=30))
+@example(lines=["v 0.0 0.0 ", "f 0"])  # trimesh keeps the two columns: once a ValueError traceback
 def test_random_obj_text_loads_or_fails_with_one_line(lines):
     _outcome(".obj", "\n".join(lines).encode("utf-8", errors="replace"))

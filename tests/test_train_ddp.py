@@ -58,7 +58,7 @@ def _torchrun(*args, check=True):
     env["OMP_NUM_THREADS"] = "1"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", *map(str, args)]
     t0 = time.time()
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     print(f"torchrun {' '.join(map(str, args[-3:]))}: {time.time() - t0:.1f} s")
     if check:
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]

@@ -110,8 +110,16 @@ def _geometry_arrays(loaded: object, path: Path) -> tuple[np.ndarray, np.ndarray
         if not isinstance(geom, trimesh.Trimesh):
             n_points += len(getattr(geom, "vertices", ()))  # points, lines: no surface
             continue
-        v = np.asarray(geom.vertices, dtype=np.float64).reshape(-1, 3)
-        f = np.asarray(geom.faces, dtype=np.int64).reshape(-1, 3)
+        v = np.asarray(geom.vertices, dtype=np.float64)
+        if v.size and (v.ndim != 2 or v.shape[1] != 3):  # e.g. OBJ "v 0 0": trimesh keeps 2 columns
+            raise InputError(path, f"vertices have {v.shape[-1] if v.ndim == 2 else v.shape} coordinates, "
+                                   "expected 3 (x y z)")
+        v = v.reshape(-1, 3)
+        f = np.asarray(geom.faces, dtype=np.int64)
+        if f.size % 3:
+            raise InputError(path, f"faces of {f.shape[-1] if f.ndim == 2 else f.size} vertices after "
+                                   "triangulation, expected 3")
+        f = f.reshape(-1, 3)
         if not np.allclose(transform, np.eye(4)):
             v = v @ transform[:3, :3].T + transform[:3, 3]
         vs.append(v)
