@@ -76,10 +76,14 @@ class RayExecutor(Executor):
         self._started = False
         if not ray.is_initialized():
             kw = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
-            if address == "local":
-                ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **kw)
-            else:
-                ray.init(address=address, **kw)
+            try:
+                if address == "local":
+                    ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **kw)
+                else:
+                    ray.init(address=address, **kw)
+            except Exception as e:  # no cluster there, a refused port, a bad address: one line
+                msg = " ".join(str(e).split())[:160]
+                raise InputError("--ray", f"cannot start or reach Ray at {address!r} ({type(e).__name__}: {msg})") from None
             self._started = True
         res = ray.cluster_resources()
         log.info("Ray: %s CPUs in the cluster", res.get("CPU", 0))
