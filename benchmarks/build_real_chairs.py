@@ -32,8 +32,9 @@ from shapespace.generators.base import decode
 from shapespace.meshes import load_meshes
 from shapespace.render import save_png, space_map
 from shapespace.space import Space, SpaceConfig
+from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import harmonic_extension
-from shapespace.space.phi import PhiConfig, boundary_values, cloud_energy, fit_phi
+from shapespace.space.phi import PhiConfig, boundary_values, fit_phi
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
 

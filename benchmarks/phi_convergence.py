@@ -19,8 +19,9 @@ import torch
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.space import Space
+from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import harmonic_extension
-from shapespace.space.phi import boundary_values, cloud_energy, fit_phi
+from shapespace.space.phi import boundary_values, fit_phi
 
 
 def energy(G, space: Space, z: torch.Tensor) -> float:

@@ -212,7 +212,7 @@ def tiny_fem(chair):
 
 
 def _energy(G, fem, z):
-    from shapespace.space.phi import cloud_energy
+    from shapespace.space.dirichlet import cloud_energy
 
     with torch.no_grad():
         return float((cloud_energy(fem, decode(G, z.float()).numpy()) * fem.area).sum())

@@ -9,7 +9,7 @@ from conftest import tiny_space_config
 from shapespace.cli import main
 from shapespace.evaluation import EvalConfig, evaluate, mesh_cloud
 from shapespace.evaluation.classifier import features, frechet_distance, kernel_inception_distance, load_classifier
-from shapespace.evaluation.experiments import landmark_pairs
+from shapespace.evaluation.shape_to_shape import landmark_pairs
 from shapespace.generators import load_generator
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.geodesics import GeodesicConfig

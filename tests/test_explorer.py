@@ -18,6 +18,7 @@ from PIL import Image
 from browser import CHROMIUM, launch, map_to_page, metrics, open_explorer, state
 from conftest import tiny_space_config
 from shapespace.explorer.server import TOKEN_HEADER, content_disposition, hex_colors, make_server
+from shapespace.deform.detail import edge_strain
 from shapespace.explorer.session import Session
 from shapespace.generators import load_generator
 from shapespace.meshes import from_arrays
@@ -84,6 +85,30 @@ def test_session_follows_moves_and_switches_landmark(space):
     assert np.isfinite(st["point"]).all()
 
 
+def test_keep_detail_toggle_recomputes_the_mesh_with_less_strain(space):
+    """The explorer's detail toggle: the shown mesh at the same point is recomputed with the
+    detail-preserving flow (less edge strain against the undeformed landmark mesh), and
+    switched off it is the plain flow's again."""
+    s = Session(space)
+    mid = space.positions[space.triangles[0]].mean(axis=0)
+    k = s.move(space.positions[0] * 0.6 + mid * 0.4)["landmark"]
+    m = space.meshes[k]
+    assert s.state()["preserve_detail"] is False
+    s.set_detail(False)  # the plain flow, from the landmark by one lead-in
+    plain = s.vertices.clone()
+    st = s.set_detail(True)
+    assert st["preserve_detail"] is True and st["landmark"] == k
+    kept = s.vertices.clone()
+    assert (kept - plain).abs().max() > 1e-4
+    strain = lambda v: edge_strain(m.vertices, m.faces, v.numpy()).mean()  # noqa: E731
+    assert strain(kept) < 0.7 * strain(plain)
+    s.set_detail(False)  # off again: the plain flow's mesh at the same point
+    np.testing.assert_allclose(s.vertices.numpy(), plain.numpy(), atol=1e-6)
+    s.set_detail(True)
+    s.move(space.positions[0] * 0.62 + mid * 0.38)  # moves keep the setting
+    assert s.state()["preserve_detail"] is True and strain(s.vertices) < 0.7 * strain(plain)
+
+
 def test_api_validates_everything(server, space):
     base, _ = server
     status, blob = call(base, "/api/session", {})
@@ -99,6 +124,12 @@ def test_api_validates_everything(server, space):
         status, blob = call(base, "/api/move", raw=raw)
         assert status == code, (body, blob)
         assert "error" in json.loads(blob)
+    for body, code in [({"session": sid}, 400), ({"session": sid, "on": "yes"}, 400), ({"session": sid, "on": 1}, 400),
+                       ({"session": "nope", "on": True}, 404)]:
+        status, blob = call(base, "/api/detail", body)
+        assert status == code, (body, blob)
+    status, blob = call(base, "/api/detail", {"session": sid, "on": False})
+    assert status == 200 and payload(blob)[0]["preserve_detail"] is False
     assert call(base, "/api/reset", {"session": sid, "landmark": "nope"})[0] == 400
     assert call(base, "/api/deform", {"session": sid, "source": 0, "target": [0, 1, 2]})[0] == 400
     assert call(base, "/api/frame?session=" + sid + "&i=0")[0] == 400  # no deformation yet
@@ -237,6 +268,21 @@ def test_page_draws_and_shape_to_shape(page, space, tmp_path):
     with pg.expect_download(timeout=20000) as dl:
         pg.click("#expObj")
     assert dl.value.suggested_filename.endswith(".obj") and dl.value.failure() is None
+    # keep detail: away from the landmark the mesh is recomputed with the detail-preserving flow
+    pg.mouse.move(*_screen(pg, space.positions[0]))
+    pg.mouse.down()
+    mid = space.positions[space.triangles[0]].mean(axis=0)
+    for t in np.linspace(0, 0.6, 8)[1:]:
+        pg.mouse.move(*_screen(pg, space.positions[0] * (1 - t) + mid * t))
+        pg.wait_for_timeout(30)
+    pg.mouse.up()
+    pg.wait_for_function("!shapespace.state().inflight", timeout=30000)
+    plain = metrics(pg, "vertexSum")
+    pg.click("#detail")
+    pg.wait_for_function("shapespace.state().detail === true && !document.getElementById('detail').disabled",
+                         timeout=30000)
+    assert metrics(pg, "vertexSum") != plain and not metrics(pg, "errors")
+    assert pg.locator("#label").inner_text() == space.names[state(pg, "landmark")]
     before = metrics(pg, "vertexSum")
     # click landmark 1 (source, blue), then landmark 2 (target, red): the deformation plays
     pg.mouse.click(*_screen(pg, space.positions[1]))

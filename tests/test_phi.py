@@ -6,8 +6,9 @@ from scipy.spatial import Delaunay
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics
+from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMConfig, harmonic_extension, triangulate
-from shapespace.space.phi import PhiConfig, barycentric_latents, boundary_values, cloud_energy, fit_phi
+from shapespace.space.phi import PhiConfig, barycentric_latents, boundary_values, fit_phi
 
 
 @pytest.fixture(scope="module")

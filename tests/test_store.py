@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from shapespace.errors import InputError
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.meshes import from_arrays
 from shapespace.space import Space, SpaceConfig, build_space, generator_hash
+from shapespace.store.executors import check_reachable
 from shapespace.store.stages import Stage, StageDir, StageTable, run_stages
 
 DATA = Path(__file__).parent / "data"
@@ -160,3 +162,18 @@ def test_config_files_are_checked_field_by_field():
                      ({"phi": {"method": "magic"}}, "Phi method")]:
         with pytest.raises(InputError, match=msg):
             SpaceConfig.from_dict(bad, "cfg.json")
+
+
+def test_a_ray_address_nothing_listens_at_is_refused_at_once():
+    """`--ray HOST:PORT` with no head there: one line naming --ray, not Ray's minutes of retries."""
+    with socket.socket() as s:  # a port that is bound but not listening: refused
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}"):
+            with pytest.raises(InputError, match=r"--ray: nothing answers at .*127\.0\.0\.1"):
+                check_reachable(address, timeout=2.0)
+    with socket.socket() as s:  # a head that listens passes
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        check_reachable(f"127.0.0.1:{s.getsockname()[1]}", timeout=2.0)
+    check_reachable("auto")  # left to Ray

@@ -1,7 +1,9 @@
 """The paper's evaluations (section 7) on any space, as one report (``shapespace eval``).
 
-- ``experiments``  the five experiments' numbers (``EvalConfig``; section 7's tables 1-3,
-                   figures 7 and 10), with the space's stored results read through ``Space``
+- ``config``       ``EvalConfig``: counts, seeds and sizes of every experiment
+- ``experiments``  the experiments' numbers (section 7's tables 2 and 3, figures 7 and 10, the
+                   lambda sweep), with the space's stored results read through ``Space``
+- ``shape_to_shape`` experiment 4 (table 1): EMD, FD and KID of landmark-to-landmark deformations
 - ``figures``      the report's pictures (energy maps, filmstrips, teaser, clouds)
 - ``report``       the markdown report, with the paper's numbers as data (``PAPER``)
 - ``classifier``   the PointNet classifier whose features give Frechet distances
@@ -17,21 +19,20 @@ from shapespace.evaluation.classifier import (
                                               kernel_inception_distance,
                                               load_classifier,
 )
+from shapespace.evaluation.config import EvalConfig
 from shapespace.evaluation.experiments import (
-                                              EvalConfig,
                                               energy_totals,
                                               lambda_sweep,
                                               local_smoothness,
-                                              mesh_cloud,
                                               nodal_maps,
                                               random_paths,
                                               random_walks,
                                               remapping,
-                                              shape_to_shape,
 )
 from shapespace.evaluation.figures import energy_maps, teaser, walk_filmstrips
 from shapespace.evaluation.report import PAPER, report_markdown
 from shapespace.evaluation.run import evaluate
+from shapespace.evaluation.shape_to_shape import mesh_cloud, shape_to_shape
 from shapespace.evaluation.siblings import remap_sibling, warp_sibling
 
 __all__ = ["PAPER", "ClassifierTrainConfig", "EvalConfig", "PointNetClassifier", "energy_maps", "energy_totals",

@@ -20,12 +20,7 @@ Dirichlet energy K sum_k mean_i |c_{k+1,i} - c_{k,i}|^2 (``landmarks.geodesics``
    second space is a sibling directory, ``evaluation.siblings``), the same random 2D walks in
    both, and at every frame where the shown mesh switches the Chamfer distance between the
    outgoing mesh (carried one more step) and the incoming one, both deformed to that frame.
-4. Shape to shape (table 1): landmark pairs (all ordered pairs when there are at most
-   ``pairs``, else ``pairs`` random ones); EMD between the deformed source at t = 1 and the
-   target mesh; Frechet distance (FD) and kernel inception distance (KID, unbiased) between
-   classifier features of the deformed shapes at t in {0.5, 1} pooled and of the landmark
-   collection (KID on features divided by the collection's rms feature); for our deformation through the space, the deformation along the straight latent
-   path, and the generator's own clouds meshed by marching cubes (scikit-image).
+4. Shape to shape (table 1): in ``shape_to_shape``.
 5. Free-form walks (figure 10): random walks from landmarks (pictured as filmstrips).
 6. The flow's smoothing lambda: the paper's values are in SP-GAN's frame (shapes in the unit
    sphere), ours apply in the working frame (the bounding box's longest side 1): scaling
@@ -43,60 +38,27 @@ S the latent shape, K+1 path nodes, Vf FEM nodes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
-from scipy.ndimage import gaussian_filter
 from scipy.spatial import Delaunay
-from skimage.measure import marching_cubes
 from tqdm.auto import tqdm
 
-from shapespace.deform import Deformation, WalkSegment, advect, path_clouds
+from shapespace.deform import WalkSegment, advect
 from shapespace.errors import InputError
-from shapespace.evaluation.classifier import (
-    PointNetClassifier,
-    features,
-    frechet_distance,
-    kernel_inception_distance,
-)
+from shapespace.evaluation.config import EvalConfig
+from shapespace.evaluation.shape_to_shape import landmark_pairs
 from shapespace.generators.base import Generator, decode
 from shapespace.geometry import chamfer_distance, emd, sample_surface
-from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics
+from shapespace.landmarks.geodesics import linear_path, optimize_geodesics
 from shapespace.space import Space, resample_path
+from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import harmonic_extension
-from shapespace.space.phi import boundary_values, cloud_energy
+from shapespace.space.phi import boundary_values
 
-__all__ = ["EvalConfig", "NodalMaps", "PairExample", "Walk", "energy_totals", "lambda_sweep", "local_smoothness",
-           "mesh_cloud", "nodal_maps", "random_paths", "random_polylines", "random_walks", "remapping",
-           "shape_to_shape", "switch_jumps"]
-
-
-@dataclass
-class EvalConfig:
-    seed: int = 0
-    paths: int = 24  # experiment 1
-    path_nodes: int = 16  # segments per path, for every method
-    path_scale: float = 0.5  # path length / the facet's bounding-box diagonal
-    # Z-opt: 9 -> 17 nodes (path_nodes + 1), so it is scored on the same 16 segments
-    geodesic: GeodesicConfig = field(default_factory=lambda: GeodesicConfig(iterations=120, subdivide_every=60,
-                                                                            init_nodes=9, max_nodes=17))
-    remap_walks: int = 8  # experiment 3: walks per space
-    walk_points: int = 4  # polyline points of each of those walks
-    switch_samples: int = 2048  # surface samples per mesh for the switch Chamfer distance
-    pairs: int = 32  # experiment 4: all ordered pairs when n (n - 1) <= pairs, else this many
-    samples: int = 1024  # surface samples for EMD and features
-    steps: int = 180  # flow steps of deformations and walks
-    grid: int = 64  # marching-cubes resolution of the meshed-generator baseline
-    walks: int = 3  # experiment 5
-    lambdas: tuple[float, ...] = (5.0, 15.0, 50.0)  # experiment 6, in SP-GAN's frame
-    sweep_pairs: int = 4
-    sweep_walks: int = 2
-
-    @property
-    def switch_edges(self) -> int:
-        """The former name of ``remap_walks`` (experiment 3 sampled edges before it walked)."""
-        return self.remap_walks
+__all__ = ["NodalMaps", "Walk", "energy_totals", "lambda_sweep", "local_smoothness", "nodal_maps", "random_paths",
+           "random_polylines", "random_walks", "remapping", "switch_jumps"]
 
 
 def _segment_energy(clouds: torch.Tensor) -> float:
@@ -312,107 +274,6 @@ def remapping(with_remap: Space, without_remap: Space, cfg: EvalConfig, rng: np.
                        "at_range_end": int(np.sum((np.abs(with_remap.switch_points()["t_star"] - 0.5)
                                                    >= 0.5 - with_remap.config.switch.t_min - 1e-9))),
                        "edges": int(len(with_remap.edges))}}
-
-
-# -- 4. shape to shape --------------------------------------------------------------------------
-
-
-def mesh_cloud(points: np.ndarray, grid: int = 64, sigma: float = 1.2) -> tuple[np.ndarray, np.ndarray]:
-    """A surface through a point cloud (N, 3): marching cubes of its Gaussian-splatted density
-    at the level that keeps the density's mode shape (scikit-image). Returns (V, 3), (F, 3)."""
-    p = np.asarray(points, dtype=np.float64)
-    lo, hi = p.min(0), p.max(0)
-    pad = 0.08 * (hi - lo).max()
-    lo, hi = lo - pad, hi + pad
-    h = (hi - lo).max() / (grid - 1)
-    dims = np.ceil((hi - lo) / h).astype(int) + 1
-    vol = np.zeros(dims)
-    idx = np.clip(((p - lo) / h).round().astype(int), 0, dims - 1)
-    np.add.at(vol, tuple(idx.T), 1.0)
-    vol = gaussian_filter(vol, sigma)
-    level = 0.3 * np.percentile(vol[tuple(idx.T)], 50)
-    v, f, _, _ = marching_cubes(vol, level=level)
-    return v * h + lo, f.astype(np.int64)
-
-
-
-@dataclass
-class PairExample:
-    """One landmark pair of experiment 4, for its filmstrip: source i, target j, our deformation,
-    the frames (T+1, V, 3) along the straight latent path, the meshed generator cloud at t = 1
-    (vertices (V', 3), faces (F', 3))."""
-
-    i: int
-    j: int
-    ours: Deformation
-    linear_frames: torch.Tensor
-    meshed: tuple[np.ndarray, np.ndarray]
-
-
-def landmark_pairs(n: int, k: int, rng: np.random.Generator) -> list[tuple[int, int]]:
-    """All ordered pairs of n landmarks when there are at most k of them, else k random ones."""
-    if n * (n - 1) <= k:
-        return [(i, j) for i in range(n) for j in range(n) if i != j]
-    pairs: list[tuple[int, int]] = []
-    while len(pairs) < k:
-        i, j = rng.choice(n, 2, replace=False)
-        if (int(i), int(j)) not in pairs:
-            pairs.append((int(i), int(j)))
-    return pairs
-
-
-SHAPE_TO_SHAPE_METHODS = ("ours", "z_linear", "generator_meshed")
-
-
-def shape_to_shape(space: Space, generator: Generator, classifier: PointNetClassifier, cfg: EvalConfig,
-                   rng: np.random.Generator, progress: bool = True) -> tuple[dict, list[PairExample]]:
-    """Experiment 4: per method (ours, z_linear, generator_meshed) the EMD to the target at
-    t = 1, and FD and KID between the features of its shapes at t = 0.5 and 1 (pooled) and of
-    the landmark collection; and the first three pairs as ``PairExample``s."""
-    pairs = landmark_pairs(len(space.names), cfg.pairs, rng)
-    samp = lambda v, f, s: sample_surface(v, f, cfg.samples, seed=s)  # noqa: E731
-    target = {j: samp(space.meshes[j].vertices, space.meshes[j].faces, 1) for _, j in pairs}
-    collection = np.stack([samp(m.vertices, m.faces, 2) for m in space.meshes])
-    emds = {m: [] for m in SHAPE_TO_SHAPE_METHODS}
-    clouds_at = {m: {0.5: [], 1.0: []} for m in SHAPE_TO_SHAPE_METHODS}
-    examples = []
-    half = cfg.steps // 2
-    for i, j in tqdm(pairs, desc="shape to shape", disable=not progress, leave=False):
-        mi = space.meshes[i]
-        d = space.deform(i, j, steps=cfg.steps)
-        lin = path_clouds(generator, linear_path(space.latents[i:i + 1], space.latents[j:j + 1], 2)[0], cfg.steps)
-        fl = advect(mi.vertices, lin, space.flow)
-        zm = space.latents_at(0.5 * (space.positions[i] + space.positions[j]))[0]
-        with torch.no_grad():
-            gen = {0.5: decode(generator, zm[None])[0].numpy(), 1.0: decode(generator, space.latents[j:j + 1])[0].numpy()}
-        for m, frames in (("ours", d.frames), ("z_linear", fl)):
-            for t, k in ((0.5, half), (1.0, cfg.steps)):
-                clouds_at[m][t].append(samp(frames[k].numpy(), mi.faces, 3))
-        recon = None
-        for t in (0.5, 1.0):
-            v, f = mesh_cloud(gen[t], cfg.grid)
-            clouds_at["generator_meshed"][t].append(samp(v, f, 3))
-            if t == 1.0:
-                recon = (v, f)
-        for m in SHAPE_TO_SHAPE_METHODS:
-            emds[m].append(float(emd(clouds_at[m][1.0][-1], target[j])))
-        if len(examples) < 3:
-            examples.append(PairExample(i, j, d, fl, recon))
-    fc = features(classifier, collection)
-    # KID's kernel (x.y / D + 1)^3 expects features of unit scale: one scale for every method,
-    # the collection's rms feature
-    kscale = float(np.sqrt((fc ** 2).mean()))
-    res: dict = {"pairs": [list(p) for p in pairs], "all_pairs": len(pairs) == len(space.names) * (len(space.names) - 1),
-                 "shapes_scored": 2 * len(pairs), "collection": len(collection), "feature_dim": int(fc.shape[1]),
-                 "kid_feature_scale": kscale}
-    for m in SHAPE_TO_SHAPE_METHODS:
-        f_all = features(classifier, np.stack(clouds_at[m][0.5] + clouds_at[m][1.0]))
-        k = kernel_inception_distance(f_all / kscale, fc / kscale)
-        res[m] = {"emd_mean": float(np.mean(emds[m])), "emd_max": float(np.max(emds[m])),
-                  "fd": frechet_distance(f_all, fc), "kid": k["kid"], "kid_std": k["std"],
-                  "fd_by_t": {str(t): frechet_distance(features(classifier, np.stack(clouds_at[m][t])), fc)
-                              for t in (0.5, 1.0)}}
-    return res, examples
 
 
 # -- 6. the flow's smoothing lambda -------------------------------------------------------------

@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
-from shapespace.evaluation.experiments import NodalMaps, PairExample, Walk, energy_totals
+from shapespace.evaluation.experiments import NodalMaps, Walk, energy_totals
+from shapespace.evaluation.shape_to_shape import PairExample
 from shapespace.generators.base import Generator
 from shapespace.render import (
     Camera,
@@ -27,7 +28,7 @@ from shapespace.render import (
     template_colors,
 )
 from shapespace.space import Space
-from shapespace.space.phi import cloud_energy
+from shapespace.space.dirichlet import cloud_energy
 
 __all__ = ["energy_maps", "point_cloud_grid", "shape_to_shape_filmstrips", "teaser", "walk_filmstrips"]
 

@@ -23,15 +23,14 @@ import numpy as np
 
 from shapespace.errors import InputError
 from shapespace.evaluation.classifier import PointNetClassifier, load_classifier
+from shapespace.evaluation.config import EvalConfig
 from shapespace.evaluation.experiments import (
-    EvalConfig,
     energy_totals,
     lambda_sweep,
     local_smoothness,
     nodal_maps,
     random_walks,
     remapping,
-    shape_to_shape,
 )
 from shapespace.evaluation.figures import (
     energy_maps,
@@ -41,6 +40,7 @@ from shapespace.evaluation.figures import (
     walk_filmstrips,
 )
 from shapespace.evaluation.report import report_markdown
+from shapespace.evaluation.shape_to_shape import shape_to_shape
 from shapespace.evaluation.siblings import remap_sibling, warp_sibling
 from shapespace.generators.base import Generator
 from shapespace.generators.warp import warp_generator

@@ -9,6 +9,11 @@ over, brought from its landmark to x' by a short lead-in along such a segment (a
 
 Shape-to-shape deformations are precomputed (``frames`` frames) and played back by index.
 
+``set_detail`` switches the session's flow between the plain RBF flow and the
+detail-preserving one (``FlowConfig.preserve_detail``: an as-rigid-as-possible solve on the
+shown mesh after each move, relative to its landmark's undeformed mesh); the shown mesh is
+recomputed at once, from its landmark to the current point, so the change is visible.
+
 Shapes: V vertices of the shown mesh, N generator points.
 """
 
@@ -76,23 +81,40 @@ class Session:
         k = int(self.space.nearest_landmark(x[None])[0])
         step = self.cfg.step * self.diameter
         if k != self.landmark:
-            lead = self.space.segment_clouds(self.space.positions[k], x, step, self.cfg.lead_steps)
-            v = advect(self.space.meshes[k].vertices, lead, self.flow, return_frames=False, center_idx=self.center_idx)
+            v = self._from_landmark(k, x)
             self.landmark = k
         elif np.allclose(x, self.point):
             v = self.vertices
         else:
+            m = self.space.meshes[k]
             v = advect(self.vertices, self.space.segment_clouds(self.point, x, step, self.cfg.max_steps),
-                       self.flow, return_frames=False, center_idx=self.center_idx)
+                       self.flow, return_frames=False, center_idx=self.center_idx, faces=m.faces, rest=m.vertices)
         self.vertices = v.float()
         self.point = x
         if len(self.trail) < self.cfg.max_trail:
             self.trail.append(x.tolist())
         return self.state()
 
+    def _from_landmark(self, k: int, x: np.ndarray) -> torch.Tensor:
+        """Landmark k's mesh (V, 3) brought to x by a lead-in of at most ``lead_steps`` steps."""
+        m = self.space.meshes[k]
+        lead = self.space.segment_clouds(self.space.positions[k], x, self.cfg.step * self.diameter,
+                                         self.cfg.lead_steps)
+        return advect(m.vertices, lead, self.flow, return_frames=False, center_idx=self.center_idx,
+                      faces=m.faces, rest=m.vertices)
+
+    def set_detail(self, on: bool) -> dict:
+        """Use the detail-preserving flow (``on``) or the plain one from now on, and show the
+        current point's mesh under it (recomputed from the landmark); returns ``state()``."""
+        self.flow = replace(self.flow, preserve_detail=bool(on))
+        if not np.allclose(self.point, self.space.positions[self.landmark]):
+            self.vertices = self._from_landmark(self.landmark, self.point).float()
+        return self.state()
+
     def state(self) -> dict:
         return {"landmark": int(self.landmark), "name": self.space.names[self.landmark],
-                "point": [float(self.point[0]), float(self.point[1])], "n_vertices": int(len(self.vertices))}
+                "point": [float(self.point[0]), float(self.point[1])], "n_vertices": int(len(self.vertices)),
+                "preserve_detail": bool(self.flow.preserve_detail)}
 
     # -- shape to shape ------------------------------------------------------------------------
 

@@ -44,8 +44,9 @@ from shapespace.landmarks.geodesics import optimize_geodesics
 from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
 from shapespace.space.config import SpaceConfig, migrate_config
+from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMesh, harmonic_extension, triangulate
-from shapespace.space.phi import barycentric_latents, boundary_values, cloud_energy, fit_phi
+from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
 from shapespace.space.store import VERSION, SpaceStore, input_hash
 from shapespace.store.executors import Executor
 from shapespace.store.files import file_sha256

@@ -24,6 +24,8 @@ energy). Two solvers:
 The baseline of the paper's figure 7 (``barycentric_latents``) interpolates the three landmark
 latents of each Delaunay facet barycentrically.
 
+The energy itself (values, gradients, element subsets) is in ``dirichlet``.
+
 Shapes: V nodes, F elements, S latent shape, N template points, k template subset.
 """
 
@@ -36,13 +38,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
-from scipy.sparse.linalg import splu
 from torch import nn
 from tqdm.auto import tqdm
 
-from shapespace.generators.base import Generator, decode, template_subset
+from shapespace.generators.base import Generator, template_subset
 from shapespace.landmarks.geodesics import polyline_at
-from shapespace.space.fem import FEMConfig, FEMesh, element_energy, harmonic_extension, triangulate
+from shapespace.space.dirichlet import ElementEnergy, NodalEnergy, active_elements, decode_nodes, submesh
+from shapespace.space.fem import FEMConfig, FEMesh, harmonic_extension, triangulate
 
 log = logging.getLogger(__name__)
 
@@ -129,122 +131,6 @@ def barycentric_latents(fem: FEMesh, positions: np.ndarray, triangles: np.ndarra
     return z
 
 
-def cloud_energy(fem: FEMesh, clouds) -> np.ndarray:
-    """Per-element energy density mean_i ||J_f,i||_F^2 (F,) of nodal clouds (V, N, 3); the
-    energy is ``(density * fem.area).sum()``."""
-    c = np.asarray(clouds, dtype=np.float64)
-    return element_energy(fem, c.reshape(len(c), -1)) / c.shape[1]
-
-
-def _decode_nodes(generator: Generator, z: torch.Tensor, kw: dict) -> torch.Tensor:
-    if z.shape[0] == 0:
-        k = len(kw["template_idx"]) if kw else generator.n_points
-        return torch.zeros((0, k, 3), device=generator.device)
-    return decode(generator, z, 256, **kw)
-
-
-class _Energy:
-    """The Dirichlet energy of G over (a subset of) the FEM elements, as torch ops."""
-
-    def __init__(self, fem: FEMesh, elements: np.ndarray | None = None):
-        el = np.arange(len(fem.elements)) if elements is None else np.asarray(elements)
-        self.el = torch.from_numpy(fem.elements[el])
-        self.area = torch.from_numpy(fem.area[el]).float()
-        self.grad = torch.from_numpy(fem.grad[el]).float()
-
-    def __call__(self, Y: torch.Tensor) -> torch.Tensor:  # Y (V, k, 3) nodal clouds
-        J = torch.einsum("fakc,fad->fkcd", Y[self.el.to(Y.device)], self.grad.to(Y.device))
-        return (J.square().sum((-1, -2)).mean(-1) * self.area.to(Y.device)).sum()
-
-
-def _submesh(fem: FEMesh, el: np.ndarray) -> tuple[FEMesh, np.ndarray]:
-    """The FEM restricted to elements ``el``, its nodes renumbered; and those nodes' (U,) indices
-    in ``fem``."""
-    used = np.unique(fem.elements[el])
-    loc = -np.ones(fem.n_nodes, dtype=np.int64)
-    loc[used] = np.arange(len(used))
-    sub = FEMesh(fem.nodes[used], loc[fem.elements[el]], fem.facet[el], fem.landmark[used], fem.edge[used],
-                 fem.edge_t[used], fem.edges, fem.area[el], fem.grad[el])
-    return sub, used
-
-
-def _active(fem: FEMesh) -> tuple[np.ndarray, np.ndarray]:
-    """Elements touching a free node (the others' energy is fixed) and the nodes they use."""
-    free = ~fem.boundary
-    el = np.flatnonzero(free[fem.elements].any(axis=1))
-    return el, np.unique(fem.elements[el])
-
-
-class _NodalEnergy:
-    """E(Z_free) on a FEM whose boundary nodes are fixed, with its exact gradient.
-
-    E = (1/N) trace(Y^T K Y), Y (U, 3N) the clouds G(Z) at the U nodes of the elements that touch
-    a free node (the other elements' energy does not change), K their stiffness matrix, so
-    dE/dY = (2/N) K Y. The boundary clouds are decoded once; an evaluation decodes the free
-    nodes without autograd (the value, and dE/dY), and the gradient pulls dE/dY back through
-    G chunk by chunk (a graph for all nodes at once would not fit in memory).
-
-    idx: the (k,) template points E is a mean over (None: all N; a fixed subset is a
-    deterministic estimate, decoded exactly: ``G(z, idx) == G(z)[:, idx]``).
-    """
-
-    def __init__(self, generator: Generator, fem: FEMesh, z0: torch.Tensor, idx: torch.Tensor | None,
-                 chunk: int = 32):
-        self.G, self.chunk = generator, chunk
-        self.kw = {} if idx is None else {"template_idx": idx}
-        free = ~fem.boundary
-        el, used = _active(fem)
-        sub, _ = _submesh(fem, el)
-        self.used = used
-        self.K = sub.stiffness()
-        f_loc = np.flatnonzero(free[used])
-        b_loc = np.flatnonzero(~free[used])
-        self.f_loc, self.b_loc = f_loc, b_loc
-        self.free_nodes = used[f_loc]  # indices in fem
-        self.K_ff = self.K[f_loc][:, f_loc].tocsc()
-        self.precond = splu(self.K_ff)  # the stiffness of the free nodes: L-BFGS's initial inverse Hessian
-        zu = z0[torch.from_numpy(used)]
-        with torch.no_grad():
-            yb = _decode_nodes(generator, zu[torch.from_numpy(b_loc)].float().to(generator.device), self.kw)
-        self.k = yb.shape[1]
-        self.Y = np.zeros((len(used), self.k * 3), dtype=np.float64)
-        self.Y[b_loc] = yb.cpu().double().numpy().reshape(len(b_loc), -1)
-        self.x0 = zu[torch.from_numpy(f_loc)].double()
-        self.evaluations = 0
-        self.gradients = 0
-
-    def _clouds(self, x: torch.Tensor) -> np.ndarray:
-        with torch.no_grad():
-            yf = _decode_nodes(self.G, x.float().to(self.G.device), self.kw)
-        return yf.cpu().double().numpy().reshape(len(x), -1)
-
-    def value(self, x: torch.Tensor) -> tuple[float, np.ndarray]:
-        """E at free latents x (F, *S), and the free clouds (F, 3k) it decoded."""
-        self.evaluations += 1
-        Y = self.Y.copy()
-        Y[self.f_loc] = yf = self._clouds(x)
-        return float((Y * (self.K @ Y)).sum() / self.k), yf
-
-    def gradient(self, x: torch.Tensor, yf: np.ndarray) -> torch.Tensor:
-        """dE/dx (F, *S) at x, whose free clouds ``value`` decoded (yf)."""
-        self.gradients += 1
-        Y = self.Y.copy()
-        Y[self.f_loc] = yf
-        dY = torch.from_numpy((2.0 / self.k) * (self.K @ Y)[self.f_loc]).float().view(len(x), self.k, 3)
-        g = torch.zeros(x.shape, dtype=torch.float32)
-        for s in range(0, len(x), self.chunk):
-            z = x[s:s + self.chunk].float().to(self.G.device).requires_grad_(True)
-            y = self.G(z, **self.kw)
-            (gz,) = torch.autograd.grad(y, z, dY[s:s + self.chunk].to(y.device))
-            g[s:s + self.chunk] = gz.cpu()
-        return g.double()
-
-    def apply_precond(self, g: torch.Tensor) -> torch.Tensor:
-        """K_ff^{-1} g for (F, *S) g (a sparse solve per latent coordinate)."""
-        sol = self.precond.solve(g.reshape(len(g), -1).numpy())
-        return torch.from_numpy(np.ascontiguousarray(sol)).view(g.shape)
-
-
 def _dot(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a * b).sum())
 
@@ -270,7 +156,7 @@ def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterati
     idx = None
     if 0 < n_pts < generator.n_points:
         idx = template_subset(generator, n_pts, rng)
-    en = _NodalEnergy(generator, fem, z0, idx)
+    en = NodalEnergy(generator, fem, z0, idx)
     x = en.x0.clone()
     f, yf = en.value(x)
     g = en.gradient(x, yf)
@@ -373,7 +259,7 @@ def _fit_mlp(generator: Generator, fem: FEMesh, boundary: torch.Tensor, cfg: Phi
     torch.manual_seed(cfg.seed)
     mlp = PhiMLP(tuple(boundary.shape[1:]), cfg.mlp_width, cfg.mlp_layers, cfg.frequencies).to(dev)
     opt = torch.optim.Adam(mlp.parameters(), lr=cfg.mlp_lr)
-    el_all, _ = _active(fem)
+    el_all, _ = active_elements(fem)
     x_all = torch.from_numpy(fem.nodes).float().to(dev)
     bnd = boundary.float().to(dev)
     if cfg.mlp_init == "harmonic":
@@ -390,17 +276,17 @@ def _fit_mlp(generator: Generator, fem: FEMesh, boundary: torch.Tensor, cfg: Phi
                leave=False)
     for it in bar:
         pick = torch.randperm(len(el_all), generator=rng)[: cfg.batch_elements].numpy()
-        sub, used = _submesh(fem, el_all[pick])
+        sub, used = submesh(fem, el_all[pick])
         fl, bl = np.flatnonzero(free[used]), np.flatnonzero(~free[used])  # local indices
         uf, ub = used[fl], used[bl]
         idx = template_subset(generator, cfg.mlp_template_points, rng)
         kw = {} if idx is None else {"template_idx": idx}
-        Yf = _decode_nodes(generator, mlp(x_all[torch.from_numpy(uf).to(dev)]), kw)
+        Yf = decode_nodes(generator, mlp(x_all[torch.from_numpy(uf).to(dev)]), kw)
         with torch.no_grad():
-            Yb = _decode_nodes(generator, bnd[torch.from_numpy(ub).to(dev)], kw)
+            Yb = decode_nodes(generator, bnd[torch.from_numpy(ub).to(dev)], kw)
         Y = torch.empty((len(used),) + tuple(Yf.shape[1:]), device=dev, dtype=Yf.dtype)
         Y = Y.index_copy(0, torch.from_numpy(bl).to(dev), Yb).index_copy(0, torch.from_numpy(fl).to(dev), Yf)
-        E = _Energy(sub)(Y) * scale  # unbiased estimate of the active elements' energy
+        E = ElementEnergy(sub)(Y) * scale  # unbiased estimate of the active elements' energy
         opt.zero_grad(set_to_none=True)
         E.backward()
         opt.step()
@@ -449,4 +335,4 @@ def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles:
 
 
 __all__ = ["PHI_METHODS", "PhiConfig", "PhiMLP", "PhiResult", "barycentric_latents", "boundary_values",
-           "cloud_energy", "fit_phi"]
+           "fit_phi"]

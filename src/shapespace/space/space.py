@@ -26,8 +26,8 @@ from shapespace.meshes import Mesh
 from shapespace.space.build import STAGE_NAMES, build_space, stage_hashes, upgrade_manifest
 from shapespace.space.checks import check_arrays, check_files, check_manifest
 from shapespace.space.config import SpaceConfig
+from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMesh
-from shapespace.space.phi import cloud_energy
 from shapespace.space.store import SpaceStore
 
 log = logging.getLogger(__name__)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from typing import Callable, Iterator, Sequence
 
 import torch
@@ -25,7 +26,7 @@ log = logging.getLogger(__name__)
 
 Chunk = Callable[[int, int], dict]
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "make_executor"]
+__all__ = ["Executor", "LocalExecutor", "RayExecutor", "check_reachable", "make_executor"]
 
 
 class Executor:
@@ -46,6 +47,23 @@ class LocalExecutor(Executor):
     def map(self, compute: Chunk, ranges: Sequence[tuple[int, int]]) -> Iterator[tuple[int, dict]]:
         for i, (s, e) in enumerate(ranges):
             yield i, compute(s, e)
+
+
+def check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Raise a one-line InputError within ``timeout`` seconds when nothing listens at a head
+    address ("host:port", "ray://host:port"): Ray itself retries such an address for minutes
+    before it gives up. "local", "auto" and addresses without a port are left to Ray."""
+    if address in ("local", "auto"):
+        return
+    host, sep, port = address.split("://", 1)[-1].rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as e:
+        why = e.strerror or type(e).__name__
+        raise InputError("--ray", f"nothing answers at {address!r} ({why}); start the head there "
+                                  "(`ray start --head`) or check the address") from None
 
 
 def _run_chunk(compute: Chunk, start: int, stop: int, threads: int) -> dict:
@@ -75,6 +93,7 @@ class RayExecutor(Executor):
         self.threads = int(threads or cpus_per_task)
         self._started = False
         if not ray.is_initialized():
+            check_reachable(address)
             kw = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
             try:
                 if address == "local":

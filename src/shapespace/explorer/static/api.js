@@ -1,4 +1,4 @@
-// The server's API (see server.py): requests, errors, and the binary vertex payloads.
+// The server's API (see api.py): requests, errors, and the binary vertex payloads.
 //
 // A failed request is reported to the status listener (main.js shows it in the banner) and
 // rejects; a successful one reports "ok" (the banner goes).
@@ -80,6 +80,8 @@ export function newSession(landmark) { return payload("/api/session", { landmark
 export function reset(session, landmark) { return payload("/api/reset", { session, landmark }); }
 /** Move the session's point to p = [x, y]: meta has landmark, point, server_ms. */
 export function move(session, p) { return payload("/api/move", { session, x: p[0], y: p[1] }); }
+/** Switch the session's detail-preserving flow on or off: the current mesh, recomputed. */
+export function detail(session, on) { return payload("/api/detail", { session, on }); }
 /** Precompute the deformation of landmark source towards target (a landmark or [x, y]). */
 export async function deform(session, source, target) {
   return (await request("/api/deform", { session, source, target })).json();

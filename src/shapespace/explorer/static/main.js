@@ -15,6 +15,7 @@ const state = {
   source: null, target: null, // shape to shape: a landmark, and a landmark's or any point
   frames: [], normals: [], playing: false, // the precomputed deformation
   inflight: false, pending: null, // one move in flight; the latest pointer position waits
+  detail: false, // the session's flow preserves the mesh's detail
 };
 
 // read-only views for tests, benchmarks and the screenshot script
@@ -22,7 +23,8 @@ window.shapespace = {
   metrics,
   state: () => ({ session: state.session, landmark: state.landmark, point: [...state.point],
                   trail: state.trail.map((p) => [...p]), source: state.source, target: state.target,
-                  frames: state.frames.length, playing: state.playing, inflight: state.inflight }),
+                  frames: state.frames.length, playing: state.playing, inflight: state.inflight,
+                  detail: state.detail }),
   /** Viewport (client) coordinates of the space point p on the map. */
   mapToClient: (p) => {
     const [x, y] = map.toScreen(p), r = map.canvas.getBoundingClientRect();
@@ -173,6 +175,16 @@ function wireControls() {
     view.cloudVisible = $("cloud").checked;
     updateCloud().catch(() => {});
   });
+  $("detail").addEventListener("change", async () => {
+    stopPlay();
+    const box = $("detail");
+    box.disabled = true;
+    try {
+      const meta = await apply(await api.detail(state.session, box.checked));
+      state.detail = meta.preserve_detail;
+    } catch (e) { box.checked = state.detail; /* shown in the banner */ }
+    box.disabled = false;
+  });
   $("expObj").addEventListener("click", () => { location.href = api.meshUrl(state.session, "obj"); });
   $("expGlb").addEventListener("click", () => { location.href = api.meshUrl(state.session, "glb"); });
   $("copyWalk").addEventListener("click", async () => {
@@ -200,6 +212,8 @@ async function start() {
   if (!sp.heat.phi) $("heat").disabled = true;
   const first = await api.newSession(0);
   state.session = first.meta.session;
+  state.detail = Boolean(first.meta.preserve_detail);
+  $("detail").checked = state.detail; // not a reload's remembered box: the session's own flow
   map = new SpaceMap($("map"), $("thumb"), sp, {
     marks: () => state,
     onWalk: (p, t0) => { stopPlay(); moveTo(p, t0); },

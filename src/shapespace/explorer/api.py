@@ -1,0 +1,249 @@
+"""The explorer's routes: the page, its static files, and a small JSON/binary API.
+
+:class:`ApiHandler` answers on the server of ``shapespace.explorer.transport`` (which checks
+every request first), with the state of ``shapespace.explorer.app``. Vertex positions travel
+as binary: a response with vertices is
+
+    uint32 n (little endian) | n bytes of UTF-8 JSON (the state) | padding to 4 | float32 (V, 3)
+
+API (every error is a JSON {"error": "..."} with a 4xx status, never a crash; every /api/
+request carries the launch's token, as the header ``X-Shapespace-Token`` or the query
+parameter ``token``):
+
+  GET  /api/space                 landmarks, their colors, positions, edges, hull, FEM + log-energy heat
+  GET  /api/faces/K               uint32 (F, 3) faces of landmark K's mesh
+  GET  /api/thumb/K.png           a small rendering of landmark K
+  GET  /api/cloud?x=&y=           binary: the generated cloud (N, 3) at a point
+  GET  /api/health?session=       {"ok", "sessions", "session"}; keeps the session alive
+  POST /api/session               {"landmark"?} -> a new session, binary state + vertices
+  POST /api/close   {"session"}                      -> the session is dropped
+  POST /api/reset   {"session", "landmark"}          -> binary
+  POST /api/move    {"session", "x", "y"}            -> binary (the mesh follows)
+  POST /api/detail  {"session", "on": bool}          -> binary (detail-preserving flow on/off)
+  POST /api/deform  {"session", "source", "target"}  -> JSON (frames precomputed)
+  GET  /api/frame?session=&i=     binary: frame i of the session's deformation
+  GET  /api/export/mesh?session=&format=obj|glb      the current mesh (its file's frame)
+  POST /api/export/walk {"points", "steps"}          a zip of OBJ frames of the walk
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+import tempfile
+import time
+import zipfile
+
+import numpy as np
+import torch
+
+from shapespace.errors import InputError
+from shapespace.explorer.app import _TYPES
+from shapespace.explorer.handler import ApiError, GuardedHandler, _split_path, content_disposition
+from shapespace.meshes import mesh_bytes
+from shapespace.space import Space
+from shapespace.space.export import frame_files, walk_frames, walk_record
+
+_DIGITS = re.compile(r"^-?[0-9]{1,9}$")
+
+
+def vertices_payload(state: dict, vertices: torch.Tensor | np.ndarray) -> bytes:
+    head = json.dumps(state).encode()
+    pad = (-(4 + len(head))) % 4
+    v = np.ascontiguousarray(np.asarray(vertices, dtype=np.float32).reshape(-1, 3))
+    return struct.pack("<I", len(head)) + head + b" " * pad + v.tobytes()
+
+
+def _number(d: dict, key: str) -> float:
+    v = d.get(key)
+    try:
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    except OverflowError:  # an integer beyond float
+        ok = False
+    if not ok:
+        raise ApiError(400, f"{key!r} must be a finite number")
+    return float(v)
+
+
+def _landmark(space: Space, v) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, str)):
+        raise ApiError(400, "landmark must be a name or an index")
+    try:
+        return space.landmark(v)
+    except InputError as e:
+        raise ApiError(400, str(e)[:300]) from None
+    except ValueError:  # e.g. a digit string beyond int's limit
+        raise ApiError(400, "no such landmark") from None
+
+
+def _reach(space: Space, x: np.ndarray) -> np.ndarray:
+    """A 2D point within a span of the space's box (clamped inside later), or 400."""
+    lo, hi = space.bounds
+    span = float((hi - lo).max())
+    if np.any(x < lo - span) or np.any(x > hi + span):
+        raise ApiError(400, "point far outside the space")
+    return x
+
+
+def _int(v) -> int:
+    if not isinstance(v, str) or not _DIGITS.match(v):
+        raise ApiError(400, f"expected an integer, got {str(v)[:40]!r}")
+    return int(v)
+
+
+def _floats(q: dict) -> dict:
+    out = {}
+    for k in ("x", "y"):
+        try:
+            out[k] = float(q[k][:64])
+        except (KeyError, ValueError):
+            raise ApiError(400, f"query parameter {k!r} must be a number") from None
+    return out
+
+
+class ApiHandler(GuardedHandler):
+    """The API's routes (the module's table), on the trust of :class:`GuardedHandler`; the
+    shared :class:`~shapespace.explorer.app.Explorer` is ``self.server.app``."""
+
+    def _get(self):
+        app = self.server.app
+        p, query = _split_path(self.path)
+        if p in app.files:
+            f = app.files[p]
+            return self._send(200, f.read_bytes(), _TYPES.get(f.suffix, "application/octet-stream"))
+        if not p.startswith("/api/"):
+            raise ApiError(404, "no such resource")
+        q = self._query(query)
+        self._check_token(q)
+        if p == "/api/space":
+            return self._send(200, app._space_json, "application/json")
+        if p.startswith("/api/faces/"):
+            k = _landmark(app.space, _int(p.rsplit("/", 1)[1]))
+            return self._binary(app.faces[k])
+        if p.startswith("/api/thumb/") and p.endswith(".png"):
+            k = _landmark(app.space, _int(p[len("/api/thumb/"):-4]))
+            return self._send(200, app.thumbnail(k), "image/png", {"Cache-Control": "private, max-age=3600"})
+        if p == "/api/cloud":
+            x = _reach(app.space, np.array([_number(_floats(q), "x"), _number(_floats(q), "y")]))
+            c = app.space.clouds_at(x[None], clamp=True)[0]
+            return self._binary(vertices_payload({"n": int(len(c))}, c))
+        if p == "/api/frame":
+            s = app.session(q.get("session"))
+            i = _int(q.get("i", ""))
+            with s.lock:
+                f = s.frame(i)
+            return self._binary(vertices_payload({"i": i}, f))
+        if p == "/api/export/mesh":
+            return self._export_mesh(q)
+        if p == "/api/health":
+            known = False
+            if q.get("session"):
+                try:
+                    app.entry(q["session"])
+                    known = True
+                except ApiError:
+                    pass
+            return self._json({"ok": True, "sessions": len(app.sessions), "session": known})
+        raise ApiError(404, "no such resource")
+
+    def _post(self):
+        app = self.server.app
+        p, query = _split_path(self.path)
+        if not p.startswith("/api/"):
+            raise ApiError(404, "no such resource")
+        self._check_token(self._query(query))
+        d = self._body()
+        if p == "/api/session":
+            k = _landmark(app.space, d.get("landmark", 0))
+            sid, s = app.new_session(self._client())
+            with s.lock:
+                st = s.reset(k)
+                return self._binary(vertices_payload({**st, "session": sid}, s.vertices))
+        if p == "/api/close":
+            return self._json({"closed": app.close_session(d.get("session"))})
+        if p == "/api/reset":
+            s = app.session(d.get("session"))
+            with s.lock:
+                st = s.reset(_landmark(app.space, d.get("landmark")))
+                return self._binary(vertices_payload(st, s.vertices))
+        if p == "/api/detail":
+            s = app.session(d.get("session"))
+            on = d.get("on")
+            if not isinstance(on, bool):
+                raise ApiError(400, "'on' must be true or false")
+            with app.heavy_slot(), s.lock:  # the first solve on a mesh factorises it
+                st = s.set_detail(on)
+                return self._binary(vertices_payload(st, s.vertices))
+        if p == "/api/move":
+            s = app.session(d.get("session"))
+            x = _reach(app.space, np.array([_number(d, "x"), _number(d, "y")]))
+            t0 = time.perf_counter()
+            with s.lock:
+                st = s.move(x)
+                st["server_ms"] = round(1000 * (time.perf_counter() - t0), 2)
+                return self._binary(vertices_payload(st, s.vertices))
+        if p == "/api/deform":
+            sid = d.get("session")
+            app.session(sid)
+            src = _landmark(app.space, d.get("source"))
+            tgt = d.get("target")
+            if isinstance(tgt, list):
+                if len(tgt) != 2:
+                    raise ApiError(400, "target must be a landmark or [x, y]")
+                tgt = np.array([_number({"x": tgt[0]}, "x"), _number({"y": tgt[1]}, "y")])
+            else:
+                tgt = _landmark(app.space, tgt)
+            with app.heavy_slot():
+                return self._json(app.deform(sid, src, tgt))
+        if p == "/api/export/walk":
+            return self._export_walk(d)
+        raise ApiError(404, "no such resource")
+
+    def _export_mesh(self, q: dict):
+        app = self.server.app
+        s = app.session(q.get("session"))
+        fmt = q.get("format", "obj")
+        if fmt not in ("obj", "glb"):
+            raise ApiError(400, "format must be obj or glb")
+        with app.heavy_slot():
+            with s.lock:
+                m = app.space.meshes[s.landmark]
+                v = m.normalization.invert(s.vertices.numpy())
+                name = f"{app.space.names[s.landmark]}_at_{s.point[0]:.3f}_{s.point[1]:.3f}.{fmt}"
+            blob = mesh_bytes(v, m.faces, fmt, source="export")
+        self._send(200, blob, "model/obj" if fmt == "obj" else "model/gltf-binary",
+                   {"Content-Disposition": content_disposition(name)})
+
+    def _export_walk(self, d: dict):
+        app, L = self.server.app, self.server.limits
+        pts = d.get("points")
+        if not isinstance(pts, list) or not 2 <= len(pts) <= L.max_walk_points:
+            raise ApiError(400, f"points must be a list of 2 to {L.max_walk_points} [x, y] pairs")
+        try:
+            arr = np.array([[float(a), float(b)] for a, b in pts])
+        except (TypeError, ValueError, OverflowError):
+            raise ApiError(400, "points must be [x, y] number pairs") from None
+        if not np.isfinite(arr).all():
+            raise ApiError(400, "points must be finite")
+        steps = d.get("steps", 180)
+        if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= L.max_walk_steps:
+            raise ApiError(400, f"steps must be an integer in 1..{L.max_walk_steps}")
+        app.space.fem.locate(arr)  # inside, or a clear error
+        c = app.walk_cost(arr, steps)
+        if (c["vertices"] > L.max_walk_vertices or c["flow_steps"] > L.max_walk_flow_steps
+                or c["work"] > L.max_walk_work):
+            raise ApiError(413, f"walk too large to export here ({c['vertices']} frame vertices, "
+                                f"{c['flow_steps']} flow steps, {c['work']} steps x vertices; at most "
+                                f"{L.max_walk_vertices}, {L.max_walk_flow_steps} and {L.max_walk_work}): "
+                                "use fewer steps, or `shapespace deform SPACE --path walk.json`")
+        with app.heavy_slot(), tempfile.SpooledTemporaryFile(16 << 20) as buf:
+            segs = app.space.walk(arr, steps)
+            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+                for name, blob in frame_files(walk_frames(app.space, segs, every=1), "obj"):
+                    z.writestr(name, blob)
+                z.writestr("walk.json", json.dumps(walk_record(arr, steps)))
+            del segs
+            size = buf.tell()
+            self._send_file(buf, size, "application/zip", {"Content-Disposition": content_disposition("walk.zip")})

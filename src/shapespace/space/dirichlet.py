@@ -1,0 +1,142 @@
+"""The Dirichlet energy of generated point clouds on a finite-element mesh (paper 4.2, A.6).
+
+For nodal latents Z (V, *S) on a P1 FEM, with Y_v = G(Z_v) the (N, 3) cloud at node v,
+
+    E = sum_f area(f) mean_i ||J_f,i||_F^2 = (1/N) trace(Y^T K Y),
+
+J_f,i the (3, 2) Jacobian on element f of the interpolant of the i-th generated point, K the
+stiffness matrix. ``cloud_energy`` evaluates it for given clouds; ``ElementEnergy`` is the
+torch version over (a subset of) the elements (the MLP solver's minibatches);
+``NodalEnergy`` is E over the free nodes with the boundary fixed, and its exact gradient (the
+nodal solver's objective). Both solvers of ``phi`` share these.
+
+Shapes: V nodes, F elements, S latent shape, N template points, k template subset, U nodes used.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.sparse.linalg import splu
+
+from shapespace.generators.base import Generator, decode
+from shapespace.space.fem import FEMesh, element_energy
+
+
+def cloud_energy(fem: FEMesh, clouds) -> np.ndarray:
+    """Per-element energy density mean_i ||J_f,i||_F^2 (F,) of nodal clouds (V, N, 3); the
+    energy is ``(density * fem.area).sum()``."""
+    c = np.asarray(clouds, dtype=np.float64)
+    return element_energy(fem, c.reshape(len(c), -1)) / c.shape[1]
+
+
+def decode_nodes(generator: Generator, z: torch.Tensor, kw: dict) -> torch.Tensor:
+    if z.shape[0] == 0:
+        k = len(kw["template_idx"]) if kw else generator.n_points
+        return torch.zeros((0, k, 3), device=generator.device)
+    return decode(generator, z, 256, **kw)
+
+
+class ElementEnergy:
+    """The Dirichlet energy of G over (a subset of) the FEM elements, as torch ops."""
+
+    def __init__(self, fem: FEMesh, elements: np.ndarray | None = None):
+        el = np.arange(len(fem.elements)) if elements is None else np.asarray(elements)
+        self.el = torch.from_numpy(fem.elements[el])
+        self.area = torch.from_numpy(fem.area[el]).float()
+        self.grad = torch.from_numpy(fem.grad[el]).float()
+
+    def __call__(self, Y: torch.Tensor) -> torch.Tensor:  # Y (V, k, 3) nodal clouds
+        J = torch.einsum("fakc,fad->fkcd", Y[self.el.to(Y.device)], self.grad.to(Y.device))
+        return (J.square().sum((-1, -2)).mean(-1) * self.area.to(Y.device)).sum()
+
+
+def submesh(fem: FEMesh, el: np.ndarray) -> tuple[FEMesh, np.ndarray]:
+    """The FEM restricted to elements ``el``, its nodes renumbered; and those nodes' (U,) indices
+    in ``fem``."""
+    used = np.unique(fem.elements[el])
+    loc = -np.ones(fem.n_nodes, dtype=np.int64)
+    loc[used] = np.arange(len(used))
+    sub = FEMesh(fem.nodes[used], loc[fem.elements[el]], fem.facet[el], fem.landmark[used], fem.edge[used],
+                 fem.edge_t[used], fem.edges, fem.area[el], fem.grad[el])
+    return sub, used
+
+
+def active_elements(fem: FEMesh) -> tuple[np.ndarray, np.ndarray]:
+    """Elements touching a free node (the others' energy is fixed) and the nodes they use."""
+    free = ~fem.boundary
+    el = np.flatnonzero(free[fem.elements].any(axis=1))
+    return el, np.unique(fem.elements[el])
+
+
+class NodalEnergy:
+    """E(Z_free) on a FEM whose boundary nodes are fixed, with its exact gradient.
+
+    E = (1/N) trace(Y^T K Y), Y (U, 3N) the clouds G(Z) at the U nodes of the elements that touch
+    a free node (the other elements' energy does not change), K their stiffness matrix, so
+    dE/dY = (2/N) K Y. The boundary clouds are decoded once; an evaluation decodes the free
+    nodes without autograd (the value, and dE/dY), and the gradient pulls dE/dY back through
+    G chunk by chunk (a graph for all nodes at once would not fit in memory).
+
+    idx: the (k,) template points E is a mean over (None: all N; a fixed subset is a
+    deterministic estimate, decoded exactly: ``G(z, idx) == G(z)[:, idx]``).
+    """
+
+    def __init__(self, generator: Generator, fem: FEMesh, z0: torch.Tensor, idx: torch.Tensor | None,
+                 chunk: int = 32):
+        self.G, self.chunk = generator, chunk
+        self.kw = {} if idx is None else {"template_idx": idx}
+        free = ~fem.boundary
+        el, used = active_elements(fem)
+        sub, _ = submesh(fem, el)
+        self.used = used
+        self.K = sub.stiffness()
+        f_loc = np.flatnonzero(free[used])
+        b_loc = np.flatnonzero(~free[used])
+        self.f_loc, self.b_loc = f_loc, b_loc
+        self.free_nodes = used[f_loc]  # indices in fem
+        self.K_ff = self.K[f_loc][:, f_loc].tocsc()
+        self.precond = splu(self.K_ff)  # the stiffness of the free nodes: L-BFGS's initial inverse Hessian
+        zu = z0[torch.from_numpy(used)]
+        with torch.no_grad():
+            yb = decode_nodes(generator, zu[torch.from_numpy(b_loc)].float().to(generator.device), self.kw)
+        self.k = yb.shape[1]
+        self.Y = np.zeros((len(used), self.k * 3), dtype=np.float64)
+        self.Y[b_loc] = yb.cpu().double().numpy().reshape(len(b_loc), -1)
+        self.x0 = zu[torch.from_numpy(f_loc)].double()
+        self.evaluations = 0
+        self.gradients = 0
+
+    def _clouds(self, x: torch.Tensor) -> np.ndarray:
+        with torch.no_grad():
+            yf = decode_nodes(self.G, x.float().to(self.G.device), self.kw)
+        return yf.cpu().double().numpy().reshape(len(x), -1)
+
+    def value(self, x: torch.Tensor) -> tuple[float, np.ndarray]:
+        """E at free latents x (F, *S), and the free clouds (F, 3k) it decoded."""
+        self.evaluations += 1
+        Y = self.Y.copy()
+        Y[self.f_loc] = yf = self._clouds(x)
+        return float((Y * (self.K @ Y)).sum() / self.k), yf
+
+    def gradient(self, x: torch.Tensor, yf: np.ndarray) -> torch.Tensor:
+        """dE/dx (F, *S) at x, whose free clouds ``value`` decoded (yf)."""
+        self.gradients += 1
+        Y = self.Y.copy()
+        Y[self.f_loc] = yf
+        dY = torch.from_numpy((2.0 / self.k) * (self.K @ Y)[self.f_loc]).float().view(len(x), self.k, 3)
+        g = torch.zeros(x.shape, dtype=torch.float32)
+        for s in range(0, len(x), self.chunk):
+            z = x[s:s + self.chunk].float().to(self.G.device).requires_grad_(True)
+            y = self.G(z, **self.kw)
+            (gz,) = torch.autograd.grad(y, z, dY[s:s + self.chunk].to(y.device))
+            g[s:s + self.chunk] = gz.cpu()
+        return g.double()
+
+    def apply_precond(self, g: torch.Tensor) -> torch.Tensor:
+        """K_ff^{-1} g for (F, *S) g (a sparse solve per latent coordinate)."""
+        sol = self.precond.solve(g.reshape(len(g), -1).numpy())
+        return torch.from_numpy(np.ascontiguousarray(sol)).view(g.shape)
+
+
+__all__ = ["ElementEnergy", "NodalEnergy", "active_elements", "cloud_energy", "decode_nodes", "submesh"]
