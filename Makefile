@@ -24,8 +24,9 @@ venv: $(BIN)/shapespace
 demo: venv
 	$(BIN)/shapespace demo --out $(OUT) --explore
 
+# one worker per core; a file's tests stay together (its module fixtures are built once)
 test: venv
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest tests -n auto --dist loadfile
 
 clean:
 	rm -rf $(VENV) out

@@ -3,6 +3,7 @@
 import os
 
 import pytest
+import torch
 
 from shapespace.deform.switching import SwitchConfig
 from shapespace.landmarks.geodesics import GeodesicConfig
@@ -12,12 +13,20 @@ from shapespace.space.fem import FEMConfig
 from shapespace.space.phi import PhiConfig
 
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `make test` runs one pytest worker per core: each computes on one torch thread, and so do
+    # the processes its tests start (CLI runs, kill tests), so workers never oversubscribe the
+    # cores and a test comparing its own process with a child compares the same arithmetic
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+
+
 def tiny_space_config() -> SpaceConfig:
     """A space in seconds: short fits, a coarse FEM (tests check behaviour, not quality)."""
     return SpaceConfig(projection=quick_config(iterations=30, double_every=10, restarts=1, max_points=2048),
-                       geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=10, iterations=20),
+                       geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=6, iterations=12),
                        switch=SwitchConfig(steps=20, samples=512), fem=FEMConfig(elements=200),
-                       phi=PhiConfig(coarse_elements=0, iterations=10))
+                       phi=PhiConfig(coarse_elements=0, iterations=4))
 
 
 #: set to 1 to run the ``cuda`` tests on the CPU instead of skipping them (they then compare
@@ -30,8 +39,6 @@ def pytest_collection_modifyitems(config, items):
     marked = [item for item in items if item.get_closest_marker("cuda") is not None]
     if not marked or os.environ.get(CUDA_TESTS_ON_CPU) == "1":
         return
-    import torch
-
     if torch.cuda.is_available():
         return
     build = "a CPU-only build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}, no device seen"

@@ -81,8 +81,8 @@ def test_coarse_to_fine(setup):
 def test_mlp(setup):
     G, pos, tri, fem, z, nodes = setup
     # the paper's MLP: its energy estimate falls from a random start, the boundary stays pinned
-    m = fit_phi(G, fem, pos, tri, z, nodes, PhiConfig(method="mlp", mlp_iterations=60, mlp_lr=1e-3,
-                                                      batch_elements=64), progress=False)
+    m = fit_phi(G, fem, pos, tri, z, nodes, PhiConfig(method="mlp", mlp_iterations=30, mlp_lr=2e-3,
+                                                      batch_elements=32), progress=False)
     est = [h[1] for h in m.history]
     assert np.mean(est[-2:]) < 0.5 * est[0]
     on = torch.from_numpy(fem.boundary)

@@ -93,7 +93,7 @@ def _projection(run: StageRun) -> StageResult:
         r = project(G, [(m.vertices, m.faces) for m in meshes[s:e]], cfg, progress=progress)
         return {"latents": r.latents.numpy(), "chamfer": r.chamfer, "fit": r.fit}
 
-    res = run.chunks(len(meshes), run.config("projection_chunk"), chunk, f"projection ({len(meshes)} meshes)")
+    res = run.chunks(len(meshes), run.config("projection_chunk"), chunk, "projection", unit="mesh")
     return res, {"fit_mean": float(res["fit"].mean()), "fit_max": float(res["fit"].max()),
                  "fit": {m.name: float(f) for m, f in zip(meshes, res["fit"])}}
 
@@ -121,7 +121,7 @@ def _geodesics(run: StageRun) -> StageResult:
         r = optimize_geodesics(G, z[ed[:, 0]], z[ed[:, 1]], cfg, progress=False)
         return {"nodes": r.nodes.cpu().numpy(), "energy": r.energy, "linear_energy": r.linear_energy}
 
-    g = run.chunks(len(edges), run.config("geodesic_chunk"), chunk, f"geodesics ({len(edges)} edges)")
+    g = run.chunks(len(edges), run.config("geodesic_chunk"), chunk, "geodesics", unit="edge")
     ratio = g["energy"] / np.maximum(g["linear_energy"], 1e-30)
     return {"edges": edges, **g}, {"edges": int(len(edges)), "ratio_mean": float(ratio.mean()),
                                    "ratio_min": float(ratio.min()), "ratio_max": float(ratio.max())}

@@ -205,12 +205,12 @@ class StageRun:
         return getattr(self.settings, key)
 
     def chunks(self, n: int, size: int, compute: Callable[[int, int], dict[str, np.ndarray]],
-               desc: str) -> dict[str, np.ndarray]:
+               desc: str, unit: str = "item") -> dict[str, np.ndarray]:
         """``compute(start, stop)`` over items 0..n-1, ``size`` at a time, resumable across kills
         (finished chunks are kept in this stage's partial file), run by ``inputs.executor`` when
-        the inputs carry one; returns the concatenation."""
+        the inputs carry one; returns the concatenation. The progress bar counts ``unit``s."""
         return resumable_chunks(self.directory.partial(self.stage.name, self.hash), n, max(1, int(size)), compute,
-                                desc, self.progress, executor=getattr(self.inputs, "executor", None))
+                                desc, self.progress, executor=getattr(self.inputs, "executor", None), unit=unit)
 
 
 def stale_stages(table: StageTable, man: dict, hashes: Mapping[str, str], directory: StageDir) -> list[str]:
