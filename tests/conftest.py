@@ -34,8 +34,19 @@ def tiny_space_config() -> SpaceConfig:
 CUDA_TESTS_ON_CPU = "SHAPESPACE_CUDA_TESTS_ON_CPU"
 
 
+#: the files that take longest, collected first: pytest-xdist (``--dist loadfile``) hands out
+#: whole files in collection order, so the long ones start at once and the short ones fill the
+#: gaps, and the workers finish together (alphabetically, test_space came last and ran alone)
+LONGEST_FIRST = ("test_space.py", "test_phi.py", "test_landmarks.py", "test_evaluation.py", "test_ray.py",
+                 "test_explorer.py", "test_reliability.py", "test_demo.py", "test_deform.py", "test_device_check.py",
+                 "test_collection.py", "test_projection.py", "test_train_ddp.py")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Skip the tests marked ``cuda`` where ``torch.cuda.is_available()`` is False."""
+    """Collect the longest files first (the order inside a file is kept); skip the tests marked
+    ``cuda`` where ``torch.cuda.is_available()`` is False."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable
     marked = [item for item in items if item.get_closest_marker("cuda") is not None]
     if not marked or os.environ.get(CUDA_TESTS_ON_CPU) == "1":
         return
