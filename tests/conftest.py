@@ -8,10 +8,12 @@ import torch
 from shapespace.deform.switching import SwitchConfig
 from shapespace.landmarks.geodesics import GeodesicConfig
 from shapespace.landmarks.projection import quick_config
+from shapespace.runtime import keep_freed_memory
 from shapespace.space import SpaceConfig
 from shapespace.space.fem import FEMConfig
 from shapespace.space.phi import PhiConfig
 
+keep_freed_memory()  # as the CLI does: the in-process builds reuse torch's buffers
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
     # `make test` runs one pytest worker per core: each computes on one torch thread, and so do

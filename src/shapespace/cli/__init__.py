@@ -26,6 +26,7 @@ from shapespace.cli.options import (
     threads,
 )
 from shapespace.errors import ShapespaceError
+from shapespace.runtime import keep_freed_memory
 from shapespace.space.build import STAGE_NAMES
 
 
@@ -168,6 +169,7 @@ _POINT = re.compile(r"^-[\d.]")
 
 
 def main(argv: list[str] | None = None) -> int:
+    keep_freed_memory()  # torch's large buffers are reused, not mapped and zeroed again every step
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     # "x,y" points with a negative x ("-0.3,0.1") would read as options; a leading space keeps

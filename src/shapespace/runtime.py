@@ -1,0 +1,46 @@
+"""Process-wide settings that make the CPU paths faster: glibc's allocator keeps freed memory.
+
+Torch frees its large activation buffers after every step (a decode of a few dozen latents on
+the full template is hundreds of MB). glibc serves any allocation over its dynamic mmap
+threshold (at most 32 MB) by a fresh ``mmap`` and returns it with ``munmap`` when freed, so
+every step the kernel maps and zeroes those pages again. Measured on a geodesic optimisation
+(8 edges, 8 nodes, 20 steps, 2 threads): 24.6 s wall, of which 22.6 s of system time, against
+10.4 s and 0.7 s with the settings below. ``keep_freed_memory`` raises the mmap threshold to
+1 GB and the trim threshold to 2 GB (``mallopt``), so freed buffers stay in the heap and the
+next step reuses them; the price is that a process's resident size stays near its peak.
+
+The CLI calls it first thing; library users call it once (a no-op where the C library is not
+glibc).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+
+log = logging.getLogger(__name__)
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+_done = False
+
+
+def keep_freed_memory(mmap_threshold: int = 1 << 30, trim_threshold: int = 1 << 31) -> bool:
+    """Keep freed memory below ``trim_threshold`` bytes in the heap and serve allocations below
+    ``mmap_threshold`` from it. Returns whether glibc took the settings (False elsewhere)."""
+    global _done
+    if _done:
+        return True
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        ok = bool(libc.mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold))) and bool(
+            libc.mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)))
+    except (OSError, AttributeError):  # not glibc: nothing to tune
+        return False
+    _done = ok
+    log.debug("glibc mallopt: mmap threshold %d, trim threshold %d: %s", mmap_threshold, trim_threshold, ok)
+    return ok
+
+
+__all__ = ["keep_freed_memory"]
