@@ -1,4 +1,5 @@
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -87,18 +88,19 @@ def test_deform_and_walk(built):
     assert (steps <= L / 40 + 1e-12).all() and (np.isclose(steps, L / 40).sum() >= 39)
 
 
-def test_rebuild_reuses_and_reruns_only_what_changed(built):
+def test_rebuild_reuses_and_reruns_only_what_changed(built, tmp_path):
     space, meshes, G, out = built
-    before = finished(out)
-    Space.build(meshes, G, out, tiny_config(), generator_id="chair", progress=False)
-    assert finished(out) == before  # nothing reran
+    copy = tmp_path / "copy.space"  # the module's space stays as it is, for the other tests
+    shutil.copytree(out, copy)
+    before = finished(copy)
+    Space.build(meshes, G, copy, tiny_config(), generator_id="chair", progress=False)
+    assert finished(copy) == before  # nothing reran
     cfg = tiny_config()
     cfg.fem.elements = 260
-    Space.build(meshes, G, out, cfg, generator_id="chair", progress=False)
-    after = finished(out)
+    Space.build(meshes, G, copy, cfg, generator_id="chair", progress=False)
+    after = finished(copy)
     changed = {k for k in STAGES if after[k] != before[k]}
     assert changed == {"fem", "phi", "cache"}
-    Space.build(meshes, G, out, tiny_config(), generator_id="chair", progress=False)  # back, for the other tests
 
 
 def test_damaged_and_foreign_files(built, tmp_path):
@@ -113,8 +115,6 @@ def test_damaged_and_foreign_files(built, tmp_path):
     (bad / "manifest.json").write_text("{not json")
     with pytest.raises(InputError, match="unreadable manifest"):
         Space.load(bad)
-    import shutil
-
     copy = tmp_path / "copy.space"
     shutil.copytree(out, copy)
     (copy / "fem.npz").write_bytes(b"garbage")
@@ -200,9 +200,12 @@ def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
         return real(generator, ms, *a, **k)
 
     monkeypatch.setattr(space_mod, "project", counts)
-    space = Space.build(meshes, G, tmp_path / "k.space", cfg, progress=False)
+    # the stages after the projection are not what this test is about: stop there
+    man = space_mod.build_space(meshes, G, tmp_path / "k.space", cfg, progress=False, until="projection")
     assert calls == [2, 1]  # only the chunks not finished before the kill
-    assert len(space.latents) == 5 and not list((tmp_path / "k.space").glob("*.partial.*"))
+    assert "projection" in man["stages"] and not list((tmp_path / "k.space").glob("*.partial.*"))
+    with np.load(tmp_path / "k.space" / "projection.npz", allow_pickle=False) as d:
+        assert len(d["latents"]) == 5
 
 
 class PlainGenerator(torch.nn.Module):

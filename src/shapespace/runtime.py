@@ -3,9 +3,9 @@
 Torch frees its large activation buffers after every step (a decode of a few dozen latents on
 the full template is hundreds of MB). glibc serves any allocation over its dynamic mmap
 threshold (at most 32 MB) by a fresh ``mmap`` and returns it with ``munmap`` when freed, so
-every step the kernel maps and zeroes those pages again. Measured on a geodesic optimisation
-(8 edges, 8 nodes, 20 steps, 2 threads): 24.6 s wall, of which 22.6 s of system time, against
-10.4 s and 0.7 s with the settings below. ``keep_freed_memory`` raises the mmap threshold to
+every step the kernel maps and zeroes those pages again. ``benchmarks/bench_allocator.py`` (a
+geodesic optimisation: 8 edges, 8 nodes, 20 steps, 2 threads) printed 21.5 s wall, 20.7 s of it
+system time, against 12.2 s and 0.6 s with the settings below (1.76x). ``keep_freed_memory`` raises the mmap threshold to
 1 GB and the trim threshold to 2 GB (``mallopt``), so freed buffers stay in the heap and the
 next step reuses them; the price is that a process's resident size stays near its peak.
 
