@@ -17,6 +17,10 @@ $(BIN)/shapespace: pyproject.toml web/package-lock.json
 	mkdir -p $(VENDOR)
 	cp web/node_modules/three/build/three.module.min.js $(VENDOR)/three.module.js
 	cp web/node_modules/three/examples/jsm/controls/OrbitControls.js $(VENDOR)/OrbitControls.js
+	# three.js's glTF reader, to check exported walks play in a viewer that is not ours
+	mkdir -p $(VENDOR)/loaders $(VENDOR)/utils
+	cp web/node_modules/three/examples/jsm/loaders/GLTFLoader.js $(VENDOR)/loaders/GLTFLoader.js
+	cp web/node_modules/three/examples/jsm/utils/BufferGeometryUtils.js $(VENDOR)/utils/BufferGeometryUtils.js
 	touch $@
 
 venv: $(BIN)/shapespace

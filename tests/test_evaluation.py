@@ -68,7 +68,7 @@ def test_mesh_cloud_reconstructs_a_surface():
 
 
 SMALL = EvalConfig(paths=3, pairs=2, remap_walks=2, walks=1, steps=30, samples=256, grid=32, sweep_pairs=1,
-                   sweep_walks=1, switch_samples=256,
+                   sweep_walks=1, switch_samples=256, blend_walks=1, blend_frames=8,
                    geodesic=GeodesicConfig(iterations=10, subdivide_every=5, init_nodes=9, max_nodes=17))
 
 
@@ -138,6 +138,17 @@ def test_remapping_compares_two_built_spaces_along_walks(built, report):
     other = Space.load(rm["spaces"]["without"])
     assert other.config.remap is False and np.array_equal(other.positions, space.positions)
     assert np.allclose(other.switch_points()["t_star"], 0.5)
+
+
+def test_switch_blend_lowers_the_visible_jump(report):
+    sb = report[0]["switch_blend"]
+    assert sb["with"]["switches"] == sb["without"]["switches"] > 0  # the same walks switch at the same frames
+    assert sb["with"]["blend_frames"] == 8 and sb["without"]["blend_frames"] == 0
+    for k in ("image", "chamfer"):
+        assert len(sb["with"][k]["jumps"]) == sb["with"]["switches"]
+        # spread over the window, the jump a viewer sees between two frames is smaller
+        assert sb["with"][k]["mean"] < 0.7 * sb["without"][k]["mean"], k
+    assert "Switches with a cross-fade" in (report[1] / "index.md").read_text()
 
 
 def test_shape_to_shape_pools_fd_and_kid_over_enough_pairs(built, report):

@@ -10,6 +10,7 @@ import urllib.error
 import urllib.request
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,19 +18,28 @@ from PIL import Image
 
 from browser import CHROMIUM, launch, map_to_page, metrics, open_explorer, state
 from conftest import tiny_space_config
-from shapespace.explorer.server import TOKEN_HEADER, content_disposition, hex_colors, make_server
 from shapespace.deform.detail import edge_strain
+from shapespace.errors import InputError
+from shapespace.explorer.server import TOKEN_HEADER, content_disposition, hex_colors, make_server
 from shapespace.explorer.session import Session
 from shapespace.generators import load_generator
-from shapespace.meshes import from_arrays
+from shapespace.meshes import from_arrays, load_mesh
 from shapespace.render import landmark_palette
 from shapespace.shapes import generate_family
 from shapespace.space import Space
 
+CHAIRS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "chairs"
+#: small real chairs (300-1000 vertices, thin legs, several parts): what a user explores
+REAL = ("ChairNoArms1", "ChairNoArms2", "ChairNoArms4", "ChairNoArms9", "ChairNoArms13")
+
 
 @pytest.fixture(scope="module")
 def space(tmp_path_factory):
-    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 21)]
+    """A tiny space of five real chairs (procedural chairs where the real ones are not here)."""
+    if CHAIRS.is_dir():
+        meshes = [load_mesh(CHAIRS / f"{n}.obj", forward="+x") for n in REAL]
+    else:
+        meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 21)]
     out = tmp_path_factory.mktemp("explorer") / "chairs.space"
     return Space.build(meshes, load_generator("chair"), out, tiny_space_config(), generator_id="chair",
                        progress=False)
@@ -91,7 +101,8 @@ def test_keep_detail_toggle_recomputes_the_mesh_with_less_strain(space):
     switched off it is the plain flow's again."""
     s = Session(space)
     mid = space.positions[space.triangles[0]].mean(axis=0)
-    k = s.move(space.positions[0] * 0.6 + mid * 0.4)["landmark"]
+    x1 = space.positions[0] * 0.6 + mid * 0.4
+    k = s.move(x1)["landmark"]
     m = space.meshes[k]
     assert s.state()["preserve_detail"] is False
     s.set_detail(False)  # the plain flow, from the landmark by one lead-in
@@ -105,8 +116,52 @@ def test_keep_detail_toggle_recomputes_the_mesh_with_less_strain(space):
     s.set_detail(False)  # off again: the plain flow's mesh at the same point
     np.testing.assert_allclose(s.vertices.numpy(), plain.numpy(), atol=1e-6)
     s.set_detail(True)
-    s.move(space.positions[0] * 0.62 + mid * 0.38)  # moves keep the setting
+    s.move(x1 * 0.97 + space.positions[k] * 0.03)  # moves keep the setting (same cell: convex)
     assert s.state()["preserve_detail"] is True and strain(s.vertices) < 0.7 * strain(plain)
+
+
+def _across(space):
+    """(the neighbour l of landmark 0's nearest cell boundary, a point of 0's cell just short of
+    that boundary on the segment to l)."""
+    a = space.positions[0]
+    _, l, d = Session(space).boundary(a)
+    u = space.positions[l] - a
+    x = a + u / np.linalg.norm(u) * 0.98 * d
+    assert space.nearest_landmark(x[None])[0] == 0
+    return l, x
+
+
+def test_blend_band_cross_fades_the_switch(space):
+    """With a blend band the neighbouring cell's mesh is shown as a ghost near the boundary,
+    up to opacity 1/2 on it; crossing, the two trade places, so the shown mesh does not jump."""
+    s = Session(space)
+    assert s.state()["ghost"] is None and s.state()["blend"] == 0
+    a = space.positions[0]
+    _, l, _ = s.boundary(a)
+    b = space.positions[l]
+    path = [a + (b - a) * t for t in np.linspace(0, 1, 81)[1:]]
+    ghost, shown = [], []
+    s.set_blend(0.05)
+    for x in path:
+        st = s.move(x)
+        g = st["ghost"]
+        ghost.append(None if g is None else (g["landmark"], g["opacity"]))
+        shown.append((st["landmark"], s.vertices.clone(), None if s.ghost is None else s.ghost["vertices"].clone()))
+        if g is not None:
+            assert len(s.shown_vertices()) == st["n_vertices"] + g["n_vertices"]
+            assert 0 < g["opacity"] <= 0.5
+    assert ghost[0] is None and ghost[-1] is None  # far from the boundary at both ends
+    cross = next(i for i, (k, _, _) in enumerate(shown) if k == l)
+    assert ghost[cross - 1][0] == l and ghost[cross][0] == 0  # the two meshes trade places
+    assert ghost[cross - 1][1] > 0.35 and ghost[cross][1] > 0.35  # both near 1/2 at the boundary
+    # the incoming mesh was already shown (as the ghost) and only moved on by one step
+    before_ghost, after = shown[cross - 1][2], shown[cross][1]
+    step = (shown[cross - 1][1] - shown[cross - 2][1]).norm(dim=1).mean()
+    assert (after - before_ghost).norm(dim=1).mean() < 3 * step + 1e-6
+    s.set_blend(0.0)
+    assert s.state()["ghost"] is None and len(s.shown_vertices()) == len(s.vertices)
+    with pytest.raises(InputError):
+        s.set_blend(0.9)
 
 
 def test_api_validates_everything(server, space):
@@ -130,6 +185,18 @@ def test_api_validates_everything(server, space):
         assert status == code, (body, blob)
     status, blob = call(base, "/api/detail", {"session": sid, "on": False})
     assert status == 200 and payload(blob)[0]["preserve_detail"] is False
+    for body, code in [({"session": sid}, 400), ({"session": sid, "width": "wide"}, 400),
+                       ({"session": sid, "width": -0.1}, 400), ({"session": sid, "width": 0.9}, 400),
+                       ({"session": sid, "width": True}, 400), ({"session": "nope", "width": 0.1}, 404)]:
+        assert call(base, "/api/blend", body)[0] == code, body
+    _, near = _across(space)
+    status, blob = call(base, "/api/blend", {"session": sid, "width": 0.1})
+    assert status == 200 and payload(blob)[0]["blend"] == 0.1
+    meta, v = payload(call(base, "/api/move", {"session": sid, "x": float(near[0]), "y": float(near[1])})[1])
+    assert meta["ghost"] is not None and 0.4 < meta["ghost"]["opacity"] <= 0.5 and meta["landmark"] == 0
+    assert len(v) == meta["n_vertices"] + meta["ghost"]["n_vertices"]  # the shown mesh, then the ghost
+    assert call(base, "/api/blend", {"session": sid, "width": 0})[0] == 200
+    call(base, "/api/reset", {"session": sid, "landmark": 0})
     assert call(base, "/api/reset", {"session": sid, "landmark": "nope"})[0] == 400
     assert call(base, "/api/deform", {"session": sid, "source": 0, "target": [0, 1, 2]})[0] == 400
     assert call(base, "/api/frame?session=" + sid + "&i=0")[0] == 400  # no deformation yet
@@ -177,6 +244,13 @@ def test_api_validates_everything(server, space):
     assert walk["format"] == "shapespace-walk" and walk["steps"] == 6
     np.testing.assert_allclose(walk["points"], space.positions[:2])
     assert last.count(b"\nf ") + last.startswith(b"f ") == space.meshes[1].n_faces  # the walk ends in cell 1
+    assert zf_glb(z)[:4] == b"glTF"  # and the walk as an animation
+    assert call(base, "/api/export/walk", {"points": [[0, 0], [0, 0]], "steps": 6, "blend": 3})[0] == 400
+
+
+def zf_glb(z: bytes) -> bytes:
+    with zipfile.ZipFile(io.BytesIO(z)) as zf:
+        return zf.read("walk.glb")
 
 
 def test_download_names_are_safe_headers():
@@ -238,6 +312,7 @@ def page(server, tmp_path):
 
 
 def _screen(pg, p):
+    pg.evaluate("window.scrollTo(0, 0)")  # clicking a control below may have scrolled the map away
     return map_to_page(pg, p)
 
 
@@ -391,3 +466,43 @@ def test_two_tabs_walk_independently(server, space):
         assert sessions[0] != sessions[1]
         assert [state(pg, "landmark") for pg in tabs] == [1, 2]
         b.close()
+
+
+def test_switch_blend_in_the_page_and_the_walk_animation_plays_in_three(page, server, space):
+    """The page's switch blend draws the neighbouring cell's mesh as a ghost near a boundary, and
+    an exported walk.glb (with the blend) loads in three.js's own GLTFLoader as an animation."""
+    pg = page
+    l, near = _across(space)
+    pg.select_option("#blend", "0.05")
+    pg.wait_for_function("shapespace.state().blend === 0.05 && !document.getElementById('blend').disabled",
+                         timeout=30000)
+    a = space.positions[0]
+    pg.mouse.move(*_screen(pg, a))
+    pg.mouse.down()
+    for t in np.linspace(0, 1, 12)[1:]:
+        pg.mouse.move(*_screen(pg, a * (1 - t) + near * t))
+        pg.wait_for_timeout(30)
+    pg.mouse.up()
+    pg.wait_for_function("!shapespace.state().inflight && shapespace.state().ghost !== null", timeout=30000)
+    g = state(pg, "ghost")
+    assert g["landmark"] == l and 0 < g["opacity"] <= 0.5
+    assert metrics(pg, "ghostLandmark") == l and metrics(pg, "ghostOpacity") == pytest.approx(g["opacity"])
+    assert space.names[l] in pg.locator("#label").inner_text()
+    view = np.asarray(Image.open(io.BytesIO(pg.locator("#view").screenshot())).convert("RGB")).astype(int)
+    assert (view.sum(-1) < 700).sum() > 500  # the meshes are drawn
+    # the walk across the boundary as an animated GLB, the blend as two meshes with opacities
+    base, _ = server
+    status, z = call(base, "/api/export/walk", {"points": [a.tolist(), space.positions[l].tolist()],
+                                                 "steps": 30, "blend": 0.05})
+    assert status == 200
+    glb = zf_glb(z)
+    import base64
+    got = pg.evaluate("async (b64) => { const s = atob(b64), u = new Uint8Array(s.length);"
+                      " for (let i = 0; i < s.length; i++) u[i] = s.charCodeAt(i);"
+                      " return await shapespace.checkGltf(u.buffer); }", base64.b64encode(glb).decode())
+    from shapespace.meshes.animation import read_glb_json
+    doc = read_glb_json(glb)
+    assert got["meshes"] == len(doc["nodes"]) > 31  # 31 frames, some with two meshes
+    assert len(got["clips"]) == 1 and got["clips"][0]["tracks"] == len(doc["nodes"])
+    assert got["clips"][0]["duration"] == pytest.approx(31 / 30, abs=1e-3)
+    assert got["transparent"] > 0 and min(got["opacities"]) < 0.5 and max(got["opacities"]) == 1

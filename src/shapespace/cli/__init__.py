@@ -128,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     df.add_argument("--format", choices=["obj", "ply", "off", "stl", "glb"], default="obj")
     df.add_argument("--filmstrip", type=positive_int, default=6, help="frames in the filmstrip")
     df.add_argument("--category", choices=["chair", "table", "airplane"], help="camera preset")
+    df.add_argument("--blend", type=int, default=0, metavar="FRAMES",
+                    help=".space walks: cross-fade the two meshes over this many frames at each switch (in walk.glb, "
+                         "the filmstrip and walk.npz; default 0: the mesh switches at once)")
     df.add_argument("--preserve-detail", action="store_true",
                     help="mesh to mesh: keep the mesh's local shape while it follows the flow (slower)")
     projection_args(df)

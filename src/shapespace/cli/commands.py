@@ -159,7 +159,7 @@ def _deform_space(args: argparse.Namespace) -> int:
             ex = export_deformation(space, w["source"], w["points"][-1], args.out, steps=steps, **kw)
             print(text.deformation_text(ex, _point_name(w["points"][-1]), args.format))
         else:
-            ex = export_walk(space, w["points"], args.out, steps=steps, **kw)
+            ex = export_walk(space, w["points"], args.out, steps=steps, blend=args.blend, **kw)
             print(text.walk_text(ex, len(w["points"]), args.format))
     elif args.path:
         if args.from_ or args.to:
@@ -167,7 +167,7 @@ def _deform_space(args: argparse.Namespace) -> int:
         pts = [space.point(p) for p in args.path]
         if len(pts) < 2:
             raise InputError("--path", "needs at least two points (x,y or landmark names)")
-        ex = export_walk(space, np.stack(pts), args.out, steps=args.steps, **kw)
+        ex = export_walk(space, np.stack(pts), args.out, steps=args.steps, blend=args.blend, **kw)
         print(text.walk_text(ex, len(pts), args.format))
     else:
         if not (args.from_ and args.to):
@@ -209,7 +209,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     the options."""
     cfg = EvalConfig()
     if args.quick:
-        cfg = replace(cfg, paths=8, pairs=4, remap_walks=4, walks=2, sweep_pairs=2, sweep_walks=1)
+        cfg = replace(cfg, paths=8, pairs=4, remap_walks=4, walks=2, sweep_pairs=2, sweep_walks=1, blend_walks=2)
     return replace(cfg, seed=args.seed)
 
 

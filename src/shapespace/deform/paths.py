@@ -73,31 +73,90 @@ def deform_between(mesh_a: Mesh, mesh_b: Mesh, generator: Generator, steps: int 
 
 @dataclass
 class WalkSegment:
-    """Frames start..stop-1 of a walk show landmark ``landmark``'s mesh: frames (n, V, 3)."""
+    """Frames start..stop-1 of a walk show landmark ``landmark``'s mesh: frames (n, V, 3).
+
+    With a blend window (``walk_clouds(blend=...)``) the same mesh is also shown, fading, just
+    outside its own frames: ``fade_in`` (a, V, 3) at frames start-a..start-1 and ``fade_out``
+    (b, V, 3) at frames stop..stop+b-1 (None: no window on that side)."""
 
     landmark: int
     start: int
     stop: int
     frames: torch.Tensor
+    fade_in: torch.Tensor | None = None
+    fade_out: torch.Tensor | None = None
+
+
+def _windows(runs: list[tuple[int, int, int]], blend: int) -> list[tuple[int, int]]:
+    """(frames before, frames after) each switch of ``runs`` [(landmark, start, stop)] that the
+    window of ``blend`` frames spans: half on each side, at most half of either run (so no frame
+    ever shows more than two meshes)."""
+    out = []
+    for (_, a0, s), (_, _, b1) in zip(runs[:-1], runs[1:]):
+        out.append((min(blend // 2, (s - a0) // 2), min(blend - blend // 2, (b1 - s) // 2)))
+    return out
 
 
 def walk_clouds(meshes: list[Mesh], clouds: torch.Tensor, nearest: np.ndarray,
-                lead_in: Callable[[int, int], torch.Tensor], flow: FlowConfig | None = None) -> list[WalkSegment]:
+                lead_in: Callable[[int, int], torch.Tensor], flow: FlowConfig | None = None,
+                blend: int = 0) -> list[WalkSegment]:
     """The topology-aware walk through corresponding clouds (T+1, N, 3), frame t showing the mesh
     of landmark ``nearest[t]`` (T+1,). When the shown landmark changes at frame s to k, k's own
     mesh takes over, deformed to that point by integrating the flow along ``lead_in(k, s)``
-    (L+1, N, 3), clouds from landmark k's own shape to clouds[s], and then along the walk."""
-    segments, start, n = [], 0, len(clouds)
+    (L+1, N, 3), clouds from landmark k's own shape to clouds[s], and then along the walk.
+
+    ``blend`` > 0: a cross-fade of about that many frames around every switch (``blend_layers``
+    gives each frame's meshes and opacities): the incoming mesh is led in to the window's first
+    frame and follows the walk from there, the outgoing one follows it to the window's end.
+    """
+    n = len(clouds)
+    runs, start = [], 0
     for t in range(1, n + 1):
         if t == n or nearest[t] != nearest[start]:
-            k = int(nearest[start])
-            # lead-in first, on its own: the walk's frames then start exactly at its end
-            m = meshes[k]  # with FlowConfig.preserve_detail the mesh's own rest shape is kept
-            v0 = advect(m.vertices, lead_in(k, start), flow, return_frames=False, faces=m.faces, rest=m.vertices)
-            frames = advect(v0, clouds[start:t], flow, faces=m.faces, rest=m.vertices)
-            segments.append(WalkSegment(k, start, t, frames.float()))
+            runs.append((int(nearest[start]), start, t))
             start = t
+    win = _windows(runs, max(0, int(blend)))
+    segments = []
+    for r, (k, start, stop) in enumerate(runs):
+        pre = win[r - 1][0] if r > 0 else 0
+        post = win[r][1] if r < len(win) else 0
+        lo = start - pre
+        # lead-in first, on its own: the walk's frames then start exactly at its end
+        m = meshes[k]  # with FlowConfig.preserve_detail the mesh's own rest shape is kept
+        v0 = advect(m.vertices, lead_in(k, lo), flow, return_frames=False, faces=m.faces, rest=m.vertices)
+        # one advection over the whole span: the fading frames continue the same flow
+        frames = advect(v0, clouds[lo:stop + post], flow, faces=m.faces, rest=m.vertices).float()
+        body = stop - start
+        segments.append(WalkSegment(k, start, stop, frames[pre:pre + body],
+                                    fade_in=frames[:pre] if pre else None,
+                                    fade_out=frames[pre + body:] if post else None))
     return segments
+
+
+#: one mesh shown at a frame: (index of its segment, vertices (V, 3), opacity in (0, 1])
+Layer = tuple[int, torch.Tensor, float]
+
+
+def blend_layers(segments: list[WalkSegment]) -> list[list[Layer]]:
+    """The meshes each frame of a walk shows, with their opacities (summing to 1): one layer
+    outside blend windows; in a window of a frames before and b after a switch at s, the
+    incoming mesh's opacity rises linearly, (t - (s - a) + 1) / (a + b + 1) at frame t, and the
+    outgoing one's falls to match. Layers are ordered outgoing first."""
+    n = segments[-1].stop if segments else 0
+    layers: list[list[Layer]] = [[] for _ in range(n)]
+    for i, s in enumerate(segments):
+        for t in range(s.start, s.stop):
+            layers[t].append((i, s.frames[t - s.start], 1.0))
+    for i, (out, inc) in enumerate(zip(segments[:-1], segments[1:])):
+        a = 0 if inc.fade_in is None else len(inc.fade_in)
+        b = 0 if out.fade_out is None else len(out.fade_out)
+        s = inc.start
+        for t in range(s - a, s + b):
+            alpha = (t - (s - a) + 1) / (a + b + 1)
+            v_out = out.frames[t - out.start] if t < s else out.fade_out[t - s]
+            v_in = inc.fade_in[t - (s - a)] if t < s else inc.frames[t - s]
+            layers[t] = [(i, v_out, 1.0 - alpha), (i + 1, v_in, alpha)]
+    return layers
 
 
 def walk_latent_path(meshes: list[Mesh], landmark_latents: torch.Tensor, latent_path: torch.Tensor,
@@ -121,3 +180,7 @@ def walk_latent_path(meshes: list[Mesh], landmark_latents: torch.Tensor, latent_
         return path_clouds(generator, linear_path(a, b.to(a.device, a.dtype), lead_in + 1)[0], lead_in)
 
     return walk_clouds(meshes, pts, nearest, lead, flow_for(generator, flow))
+
+
+__all__ = ["Deformation", "Layer", "WalkSegment", "blend_layers", "deform_between", "path_clouds", "walk_clouds",
+           "walk_latent_path"]

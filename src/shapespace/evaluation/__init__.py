@@ -4,6 +4,8 @@
 - ``experiments``  the experiments' numbers (section 7's tables 2 and 3, figures 7 and 10, the
                    lambda sweep), with the space's stored results read through ``Space``
 - ``shape_to_shape`` experiment 4 (table 1): EMD, FD and KID of landmark-to-landmark deformations
+- ``switch_blend`` experiment 3b (beyond the paper): the jump at switches with and without the
+                   cross-fade, in images and in Chamfer distance
 - ``figures``      the report's pictures (energy maps, filmstrips, teaser, clouds)
 - ``report``       the markdown report, with the paper's numbers as data (``PAPER``)
 - ``classifier``   the PointNet classifier whose features give Frechet distances

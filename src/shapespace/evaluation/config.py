@@ -19,6 +19,8 @@ class EvalConfig:
     remap_walks: int = 8  # experiment 3: walks per space
     walk_points: int = 4  # polyline points of each of those walks
     switch_samples: int = 2048  # surface samples per mesh for the switch Chamfer distance
+    blend_frames: int = 12  # experiment 3b: the cross-fade window at switches
+    blend_walks: int = 4
     pairs: int = 32  # experiment 4: all ordered pairs when n (n - 1) <= pairs, else this many
     samples: int = 1024  # surface samples for EMD and features
     steps: int = 180  # flow steps of deformations and walks

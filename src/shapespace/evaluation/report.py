@@ -168,6 +168,28 @@ def _remapping(rm: dict) -> list[str]:
     return L + [""]
 
 
+def _switch_blend(sb: dict) -> list[str]:
+    """Beside table 3: how visible a switch is, with and without the cross-fade."""
+    w, wo = sb["with"], sb["without"]
+    L = ["## 3b. Switches with a cross-fade (beyond the paper)", "",
+         f"The same {sb['walks']} random walks ({sb['steps']} steps) without and with a cross-fade of "
+         f"{w['blend_frames']} frames at every switch (`shapespace deform --blend`, the explorer's switch blend). "
+         "A switch's jump: the largest difference between consecutive frames around it; image: mean absolute "
+         f"pixel difference of {sb['size'][0]} x {sb['size'][1]} renderings (0..1; a blended frame dissolves its two "
+         "meshes' renderings by opacity); Chamfer: opacity-weighted, squared, both directions summed. Motion: the "
+         "median consecutive-frame difference away from switches (what any frame changes).", "",
+         "| | switches | image jump mean | max | image motion | Chamfer jump mean | max | Chamfer motion |",
+         "|---|---|---|---|---|---|---|---|"]
+    for label, r in (("without blend", wo), (f"with a {w['blend_frames']}-frame blend", w)):
+        L.append(f"| {label} | {r['switches']} | {_fmt(r['image']['mean'])} | {_fmt(r['image']['max'])} | "
+                 f"{_fmt(r['image']['motion'])} | {_fmt(r['chamfer']['mean'], '.6f')} | "
+                 f"{_fmt(r['chamfer']['max'], '.6f')} | {_fmt(r['chamfer']['motion'], '.6f')} |")
+    if wo["switches"]:
+        L += ["", f"With the blend the mean jump is {sb['ratio']['image']:.2f}x the unblended one in the image and "
+              f"{sb['ratio']['chamfer']:.2f}x in Chamfer distance."]
+    return L + [""]
+
+
 def _shape_to_shape(s2: dict) -> list[str]:
     p = PAPER["shape_to_shape"]
     n_pairs = len(s2["pairs"])
@@ -263,6 +285,8 @@ def report_markdown(m: dict) -> str:
     L += _energy(m["energy"])
     L += ["![energy maps](energy_maps.png)", ""]
     L += _remapping(m["remapping"])
+    if "switch_blend" in m:
+        L += _switch_blend(m["switch_blend"])
     L += _shape_to_shape(m["shape_to_shape"])
     L += [_heading(5, "walks"), "", "![walks](walks.png)", ""]
     if "lambda_sweep" in m:

@@ -29,6 +29,7 @@ from shapespace.evaluation.experiments import (
     lambda_sweep,
     local_smoothness,
     nodal_maps,
+    random_polylines,
     random_walks,
     remapping,
 )
@@ -42,6 +43,7 @@ from shapespace.evaluation.figures import (
 from shapespace.evaluation.report import report_markdown
 from shapespace.evaluation.shape_to_shape import shape_to_shape
 from shapespace.evaluation.siblings import remap_sibling, warp_sibling
+from shapespace.evaluation.switch_blend import switch_blend
 from shapespace.generators.base import Generator
 from shapespace.generators.warp import warp_generator
 from shapespace.render import save_png
@@ -99,6 +101,9 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
     img, metrics["energy"] = timed("energy", lambda: energy_maps(space, maps=maps))
     save_png(out / "energy_maps.png", img)
     metrics["remapping"] = timed("remapping", lambda: remapping(with_r, without, cfg, rng(1), progress))
+    metrics["switch_blend"] = timed("switch_blend", lambda: switch_blend(
+        space, random_polylines(space, cfg.blend_walks, cfg.walk_points, rng(5)), cfg.steps, cfg.blend_frames,
+        samples=cfg.samples, seed=cfg.seed, progress=progress))
     s2s, examples = timed("shape_to_shape",
                           lambda: shape_to_shape(space, generator, classifier, cfg, rng(2), progress))
     metrics["shape_to_shape"] = s2s

@@ -20,10 +20,14 @@ parameter ``token``):
   POST /api/reset   {"session", "landmark"}          -> binary
   POST /api/move    {"session", "x", "y"}            -> binary (the mesh follows)
   POST /api/detail  {"session", "on": bool}          -> binary (detail-preserving flow on/off)
+  POST /api/blend   {"session", "width"}             -> binary (cross-fade band at switches, 0: off)
   POST /api/deform  {"session", "source", "target"}  -> JSON (frames precomputed)
   GET  /api/frame?session=&i=     binary: frame i of the session's deformation
   GET  /api/export/mesh?session=&format=obj|glb      the current mesh (its file's frame)
-  POST /api/export/walk {"points", "steps"}          a zip of OBJ frames of the walk
+  POST /api/export/walk {"points", "steps", "blend"?} a zip: OBJ frames, walk.json, walk.glb (animated)
+
+A binary state's vertices are the shown mesh's (``n_vertices`` rows), then, when the state has
+a ``ghost`` (the neighbouring cell's mesh in the blend band), the ghost's.
 """
 
 from __future__ import annotations
@@ -44,7 +48,7 @@ from shapespace.explorer.app import _TYPES
 from shapespace.explorer.handler import ApiError, GuardedHandler, _split_path, content_disposition
 from shapespace.meshes import mesh_bytes
 from shapespace.space import Space
-from shapespace.space.export import frame_files, walk_frames, walk_record
+from shapespace.space.export import blend_frames, frame_files, walk_animation, walk_frames, walk_record
 
 _DIGITS = re.compile(r"^-?[0-9]{1,9}$")
 
@@ -160,14 +164,14 @@ class ApiHandler(GuardedHandler):
             sid, s = app.new_session(self._client())
             with s.lock:
                 st = s.reset(k)
-                return self._binary(vertices_payload({**st, "session": sid}, s.vertices))
+                return self._binary(vertices_payload({**st, "session": sid}, s.shown_vertices()))
         if p == "/api/close":
             return self._json({"closed": app.close_session(d.get("session"))})
         if p == "/api/reset":
             s = app.session(d.get("session"))
             with s.lock:
                 st = s.reset(_landmark(app.space, d.get("landmark")))
-                return self._binary(vertices_payload(st, s.vertices))
+                return self._binary(vertices_payload(st, s.shown_vertices()))
         if p == "/api/detail":
             s = app.session(d.get("session"))
             on = d.get("on")
@@ -175,7 +179,15 @@ class ApiHandler(GuardedHandler):
                 raise ApiError(400, "'on' must be true or false")
             with app.heavy_slot(), s.lock:  # the first solve on a mesh factorises it
                 st = s.set_detail(on)
-                return self._binary(vertices_payload(st, s.vertices))
+                return self._binary(vertices_payload(st, s.shown_vertices()))
+        if p == "/api/blend":
+            s = app.session(d.get("session"))
+            width = _number(d, "width")
+            if not 0 <= width <= s.cfg.max_blend:
+                raise ApiError(400, f"'width' must be in 0..{s.cfg.max_blend} (of the space's diameter)")
+            with s.lock:
+                st = s.set_blend(width)
+                return self._binary(vertices_payload(st, s.shown_vertices()))
         if p == "/api/move":
             s = app.session(d.get("session"))
             x = _reach(app.space, np.array([_number(d, "x"), _number(d, "y")]))
@@ -183,7 +195,7 @@ class ApiHandler(GuardedHandler):
             with s.lock:
                 st = s.move(x)
                 st["server_ms"] = round(1000 * (time.perf_counter() - t0), 2)
-                return self._binary(vertices_payload(st, s.vertices))
+                return self._binary(vertices_payload(st, s.shown_vertices()))
         if p == "/api/deform":
             sid = d.get("session")
             app.session(sid)
@@ -230,6 +242,9 @@ class ApiHandler(GuardedHandler):
         steps = d.get("steps", 180)
         if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= L.max_walk_steps:
             raise ApiError(400, f"steps must be an integer in 1..{L.max_walk_steps}")
+        blend = d.get("blend", 0)
+        if isinstance(blend, bool) or not isinstance(blend, (int, float)) or not 0 <= blend <= 0.25:
+            raise ApiError(400, "blend must be a number in 0..0.25 (of the space's diameter)")
         app.space.fem.locate(arr)  # inside, or a clear error
         c = app.walk_cost(arr, steps)
         if (c["vertices"] > L.max_walk_vertices or c["flow_steps"] > L.max_walk_flow_steps
@@ -239,11 +254,12 @@ class ApiHandler(GuardedHandler):
                                 f"{L.max_walk_vertices}, {L.max_walk_flow_steps} and {L.max_walk_work}): "
                                 "use fewer steps, or `shapespace deform SPACE --path walk.json`")
         with app.heavy_slot(), tempfile.SpooledTemporaryFile(16 << 20) as buf:
-            segs = app.space.walk(arr, steps)
+            segs = app.space.walk(arr, steps, blend=blend_frames(app.space, arr, steps, float(blend)))
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
                 for name, blob in frame_files(walk_frames(app.space, segs, every=1), "obj"):
                     z.writestr(name, blob)
                 z.writestr("walk.json", json.dumps(walk_record(arr, steps)))
+                z.writestr("walk.glb", walk_animation(app.space, segs, every=1))
             del segs
             size = buf.tell()
             self._send_file(buf, size, "application/zip", {"Content-Disposition": content_disposition("walk.zip")})

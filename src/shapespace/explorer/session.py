@@ -7,6 +7,12 @@ the move spans. When x' lies in another landmark's Voronoi cell, that landmark's
 over, brought from its landmark to x' by a short lead-in along such a segment (at most
 ``lead_steps`` flow steps: a switch must stay interactive).
 
+``set_blend`` sets the width of a band around every Voronoi boundary (in units of the
+space's diameter; 0: off) in which the neighbouring cell's mesh is shown too, as a *ghost*
+whose opacity rises to 1/2 at the boundary (``ghost_opacity``). The ghost follows the pointer
+like the shown mesh, so when the pointer crosses the boundary the two simply trade places:
+the switch is a cross-fade, not a pop.
+
 Shape-to-shape deformations are precomputed (``frames`` frames) and played back by index.
 
 ``set_detail`` switches the session's flow between the plain RBF flow and the
@@ -42,6 +48,17 @@ class SessionConfig:
     centers: int = 128
     frames: int = 60  # frames of a precomputed shape-to-shape deformation
     max_trail: int = 10_000  # points of the walk kept for export
+    blend: float = 0.0  # half-width of the cross-fade band at Voronoi boundaries (of the diameter)
+    max_blend: float = 0.25
+
+
+def ghost_opacity(distance: float, width: float) -> float:
+    """Opacity of the neighbouring cell's mesh at ``distance`` from the boundary, in a band of
+    half-width ``width`` (same units): 1/2 on the boundary, falling linearly to 0 at the band's
+    edge (the shown mesh has 1 minus that: the two match on the boundary)."""
+    if width <= 0 or distance >= width:
+        return 0.0
+    return 0.5 * (1.0 - max(distance, 0.0) / width)
 
 
 class Session:
@@ -54,6 +71,8 @@ class Session:
         self.lock = threading.Lock()
         self.diameter = float(np.ptp(space.positions, axis=0).max()) or 1.0
         self.deformation: dict | None = None
+        self.blend = float(self.cfg.blend)
+        self.ghost: dict | None = None  # {"landmark", "vertices" (V', 3), "opacity"}
         # the clouds correspond point to point everywhere in the space: one set of spline
         # centers serves every move (saves a farthest-point sampling per request)
         self.center_idx = None
@@ -69,7 +88,22 @@ class Session:
         self.point = self.space.positions[k].copy()
         self.vertices = torch.as_tensor(self.space.meshes[k].vertices, dtype=torch.float32).clone()
         self.trail = [self.point.tolist()]
+        self.ghost = None
+        self._update_ghost(self.point, None)
         return self.state()
+
+    def boundary(self, x: np.ndarray) -> tuple[int, int, float]:
+        """(the landmark whose cell holds x, the neighbour whose cell boundary is nearest, the
+        distance to that boundary) for a 2D point x (2,)."""
+        p = self.space.positions
+        k = int(self.space.nearest_landmark(x[None])[0])
+        d2 = ((p - x) ** 2).sum(1)
+        sep = np.linalg.norm(p - p[k], axis=1)
+        sep[k] = np.inf
+        delta = (d2 - d2[k]) / (2 * np.maximum(sep, 1e-12))  # distance to each bisector with k
+        delta[k] = np.inf
+        l = int(np.argmin(delta))
+        return k, l, float(delta[l])
 
     def move(self, x) -> dict:
         """Move to the 2D point ``x`` (clamped into the space); returns ``state()``."""
@@ -79,21 +113,59 @@ class Session:
         el, bc = self.space.fem.locate(x[None], clamp=True)
         x = (bc[0][:, None] * self.space.fem.nodes[self.space.fem.elements[el[0]]]).sum(0)  # inside
         k = int(self.space.nearest_landmark(x[None])[0])
-        step = self.cfg.step * self.diameter
-        if k != self.landmark:
-            v = self._from_landmark(k, x)
-            self.landmark = k
-        elif np.allclose(x, self.point):
-            v = self.vertices
-        else:
-            m = self.space.meshes[k]
-            v = advect(self.vertices, self.space.segment_clouds(self.point, x, step, self.cfg.max_steps),
-                       self.flow, return_frames=False, center_idx=self.center_idx, faces=m.faces, rest=m.vertices)
-        self.vertices = v.float()
+        seg = None if np.allclose(x, self.point) else self.space.segment_clouds(
+            self.point, x, self.cfg.step * self.diameter, self.cfg.max_steps)
+        was = self._shown()
+        self.vertices = self._carry(k, x, was, seg)
+        self.landmark = k
+        self._update_ghost(x, seg, was)
         self.point = x
         if len(self.trail) < self.cfg.max_trail:
             self.trail.append(x.tolist())
         return self.state()
+
+    def _carry(self, k: int, x: np.ndarray, was: dict, seg: torch.Tensor | None) -> torch.Tensor:
+        """Landmark k's mesh at x: carried along ``seg`` (the move's clouds) from where it was
+        shown (``was``: landmark -> vertices at the previous point), else led in from k."""
+        if k not in was:
+            return self._from_landmark(k, x).float()
+        if seg is None:
+            return was[k]
+        m = self.space.meshes[k]
+        return advect(was[k], seg, self.flow, return_frames=False, center_idx=self.center_idx,
+                      faces=m.faces, rest=m.vertices).float()
+
+    def _update_ghost(self, x: np.ndarray, seg: torch.Tensor | None, was: dict | None = None) -> None:
+        """The ghost at x: the neighbouring cell's mesh while x is in the blend band, else none."""
+        k, l, dist = self.boundary(x)
+        a = ghost_opacity(dist, self.blend * self.diameter)
+        if a <= 0:
+            self.ghost = None
+            return
+        self.ghost = {"landmark": l, "vertices": self._carry(l, x, was or {}, seg), "opacity": a}
+
+    def set_blend(self, width: float) -> dict:
+        """Cross-fade in a band of half-width ``width`` (of the diameter; 0 turns it off) at the
+        Voronoi boundaries from now on; the current point's ghost, if any, is made at once."""
+        width = float(width)
+        if not 0 <= width <= self.cfg.max_blend:
+            raise InputError("blend", f"width must be in 0..{self.cfg.max_blend} of the space's diameter")
+        self.blend = width
+        self._update_ghost(self.point, None, self._shown())
+        return self.state()
+
+    def _shown(self) -> dict:
+        """landmark -> vertices of the meshes shown now (the shown one, the ghost)."""
+        was = {self.landmark: self.vertices}
+        if self.ghost is not None:
+            was[self.ghost["landmark"]] = self.ghost["vertices"]
+        return was
+
+    def shown_vertices(self) -> torch.Tensor:
+        """(V + V', 3): the shown mesh's vertices, then the ghost's (``state()["ghost"]``)."""
+        if self.ghost is None:
+            return self.vertices
+        return torch.cat([self.vertices, self.ghost["vertices"]])
 
     def _from_landmark(self, k: int, x: np.ndarray) -> torch.Tensor:
         """Landmark k's mesh (V, 3) brought to x by a lead-in of at most ``lead_steps`` steps."""
@@ -109,12 +181,17 @@ class Session:
         self.flow = replace(self.flow, preserve_detail=bool(on))
         if not np.allclose(self.point, self.space.positions[self.landmark]):
             self.vertices = self._from_landmark(self.landmark, self.point).float()
+        self.ghost = None
+        self._update_ghost(self.point, None, {self.landmark: self.vertices})
         return self.state()
 
     def state(self) -> dict:
+        g = self.ghost
+        ghost = None if g is None else {"landmark": int(g["landmark"]), "name": self.space.names[g["landmark"]],
+                                        "opacity": round(float(g["opacity"]), 4), "n_vertices": int(len(g["vertices"]))}
         return {"landmark": int(self.landmark), "name": self.space.names[self.landmark],
                 "point": [float(self.point[0]), float(self.point[1])], "n_vertices": int(len(self.vertices)),
-                "preserve_detail": bool(self.flow.preserve_detail)}
+                "preserve_detail": bool(self.flow.preserve_detail), "blend": self.blend, "ghost": ghost}
 
     # -- shape to shape ------------------------------------------------------------------------
 
@@ -142,6 +219,8 @@ class Session:
         """Bytes this session holds, about: vertices, frames, trail (~120 bytes a point as a
         Python list) and spline centers."""
         n = self.vertices.element_size() * self.vertices.nelement() + self.deformation_bytes()
+        if self.ghost is not None:
+            n += self.ghost["vertices"].element_size() * self.ghost["vertices"].nelement()
         if self.center_idx is not None:
             n += self.center_idx.element_size() * self.center_idx.nelement()
         return n + 120 * len(self.trail)

@@ -15,8 +15,9 @@ from shapespace.geometry.points import (
                                         pairwise_correspondence_distance,
                                         sample_surface,
                                         sample_surface_torch,
+                                        surface_barycentrics,
 )
 
 __all__ = ["chamfer_distance", "chamfer_terms", "correspondence_distance", "emd", "emd_approx", "emd_assignment",
            "farthest_point_sampling", "nearest_neighbors", "pairwise_correspondence_distance", "sample_surface",
-           "sample_surface_torch"]
+           "sample_surface_torch", "surface_barycentrics"]

@@ -88,6 +88,17 @@ def sample_surface(vertices, faces, n: int, seed: int | None = 0, return_faces: 
         raise ValueError(f"need (V, 3) vertices and (F>0, 3) faces, got {v.shape}, {f.shape}")
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
+    face, bary = surface_barycentrics(v, f, n, seed)
+    pts = np.einsum("nk,nkd->nd", bary, v[f[face]])
+    return (pts, face.astype(np.int64)) if return_faces else pts
+
+
+def surface_barycentrics(vertices, faces, n: int, seed: int | None = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The draws of ``sample_surface``: (n,) face indices and (n, 3) barycentric coordinates,
+    so the same surface points can be followed on a deformed copy of the mesh (same faces):
+    ``np.einsum("nk,nkd->nd", bary, deformed[faces[face]])``."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
     cum = np.cumsum(_face_areas_np(v, f))
     total = cum[-1]
     if not np.isfinite(total) or total <= 0:
@@ -95,14 +106,10 @@ def sample_surface(vertices, faces, n: int, seed: int | None = 0, return_faces: 
     rng = np.random.default_rng(seed)
     # side="right": a zero-area face shares its cumulative value with its predecessor, so it is
     # never the first entry above a draw.
-    face = np.searchsorted(cum, rng.random(n) * total, side="right")
-    face = np.minimum(face, len(f) - 1)
+    face = np.minimum(np.searchsorted(cum, rng.random(n) * total, side="right"), len(f) - 1)
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)  # sqrt: uniform over the triangle, not clustered at a corner
-    tri = v[f[face]]  # (n, 3, 3)
-    pts = ((1.0 - s)[:, None] * tri[:, 0] + (s * (1.0 - r2))[:, None] * tri[:, 1]
-           + (s * r2)[:, None] * tri[:, 2])
-    return (pts, face.astype(np.int64)) if return_faces else pts
+    return face.astype(np.int64), np.stack([1.0 - s, s * (1.0 - r2), s * r2], axis=1)
 
 
 def sample_surface_torch(vertices: Tensor, faces: Tensor, n: int,

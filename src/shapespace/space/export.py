@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from shapespace.deform.paths import Deformation, WalkSegment
+from shapespace.deform.paths import Deformation, Layer, WalkSegment, blend_layers
 from shapespace.errors import InputError
-from shapespace.meshes import mesh_bytes
+from shapespace.meshes import Mesh, mesh_bytes
+from shapespace.meshes.animation import flipbook_glb
 from shapespace.render import Camera, default_camera, filmstrip, fit_camera, render_mesh, save_png, space_map
 from shapespace.space.space import Space, resample_path
 from shapespace.store.atomic import write_bytes, write_json, write_npz
@@ -73,6 +74,42 @@ def walk_frames(space: Space, segments: list[WalkSegment], every: int = 1) -> It
         for t in range(s.start, s.stop):
             if t in keep:
                 yield t, m.normalization.invert(s.frames[t - s.start].numpy()), m.faces
+
+
+def walk_animation(space: Space, segments: list[WalkSegment], every: int = 1, fps: float = 30.0) -> bytes:
+    """The walk as an animated GLB (``meshes.animation.flipbook_glb``): the chosen frames, each
+    landmark mesh in its file's frame, both meshes of a blend window with their opacities;
+    played at ``fps`` / ``every`` frames per second (the walk's duration at ``fps``)."""
+    layers = blend_layers(segments)
+    picks = frame_indices(len(layers), every)
+    frames = [[(space.meshes[segments[i].landmark].normalization.invert(v.numpy()), segments[i].landmark, a)
+               for i, v, a in layers[t]] for t in picks]
+    used = sorted({s.landmark for s in segments})
+    return flipbook_glb(frames, {k: space.meshes[k].faces for k in used}, fps=fps / every,
+                        names={k: space.names[k] for k in used})
+
+
+def blend_frames(space: Space, points: np.ndarray, steps: int, width: float) -> int:
+    """The frames of a walk through ``points`` (P, 2) in ``steps`` steps that cross a band of
+    half-width ``width`` (of the space's diameter) around a boundary: the explorer's blend
+    band as a walk's cross-fade window (0 for width 0)."""
+    if width <= 0:
+        return 0
+    length = float(np.linalg.norm(np.diff(np.asarray(points, dtype=np.float64), axis=0), axis=1).sum())
+    diameter = float(np.ptp(space.positions, axis=0).max()) or 1.0
+    return int(round(2 * width * diameter / max(length / steps, 1e-12)))
+
+
+def render_layers(meshes: list[Mesh], segments: list[WalkSegment], layers: list[Layer], camera: Camera,
+                  size: tuple[int, int] = (240, 240)) -> np.ndarray:
+    """One frame of a walk rendered (H, W, 3) uint8: a dissolve of its layers' renderings, each
+    weighted by its opacity (one layer: the plain rendering). ``meshes``: the landmark meshes
+    (the faces of segment i are those of ``meshes[segments[i].landmark]``)."""
+    img = None
+    for i, v, a in layers:
+        r = render_mesh(v.numpy(), meshes[segments[i].landmark].faces, camera=camera, size=size).astype(np.float64)
+        img = a * r if img is None else img + a * r
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
 def frame_files(frames: Iterable[Frame], fmt: str) -> Iterator[tuple[str, bytes]]:
@@ -176,12 +213,17 @@ def export_deformation(space: Space, source, target, out: str | Path, steps: int
 
 
 def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 180, every: int = 10,
-                fmt: str = "obj", n_film: int = 6) -> Export:
+                fmt: str = "obj", n_film: int = 6, blend: int = 0) -> Export:
     """A free-form walk through ``points`` (P, 2), frames showing the nearest landmark's mesh:
-    frames, ``walk.npz``, ``walk.json``, ``filmstrip.png``, ``map.png``."""
+    frames, ``walk.npz``, ``walk.json``, ``walk.glb`` (animated), ``filmstrip.png``,
+    ``map.png``. ``blend``: frames of the cross-fade at each switch, carried by ``walk.glb``,
+    the filmstrip and the npz (``fade_in_i`` / ``fade_out_i``); a frame file shows the mesh of the
+    Voronoi cell the frame is in."""
     out = Path(out)
     points = np.asarray(points, dtype=np.float64)
-    segs = space.walk(points, steps)
+    if blend < 0:
+        raise InputError("--blend", "must be 0 (no cross-fade) or a number of frames")
+    segs = space.walk(points, steps, blend=blend)
     x = resample_path(points, steps)
     ex = Export(steps=steps, landmarks=[space.names[s.landmark] for s in segs])
     ex.frames = write_frames(out / "frames", walk_frames(space, segs, every), fmt)
@@ -191,17 +233,20 @@ def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 
     for i, s in enumerate(segs):
         arrays[f"frames_{i}"] = s.frames.numpy()
         arrays[f"faces_{i}"] = space.meshes[s.landmark].faces
+        for side in ("fade_in", "fade_out"):
+            if getattr(s, side) is not None:
+                arrays[f"{side}_{i}"] = getattr(s, side).numpy()
     ex.files["npz"] = out / "walk.npz"
     write_npz(ex.files["npz"], **arrays)
     ex.files["walk"] = write_walk(out / "walk.json", points, steps, str(space.path))
-    seg_of = {t: s for s in segs for t in range(s.start, s.stop)}
+    ex.files["glb"] = out / "walk.glb"
+    write_bytes(ex.files["glb"], walk_animation(space, segs, every))
+    layers = blend_layers(segs)
     cam = space_camera(space)
     tiles, labels = [], []
     for t in _film_picks(steps + 1, n_film):
-        s = seg_of[int(t)]
-        tiles.append(render_mesh(s.frames[t - s.start].numpy(), space.meshes[s.landmark].faces, camera=cam,
-                                 size=(240, 240)))
-        labels.append(f"t={t / steps:.2f} {space.names[s.landmark]}")
+        tiles.append(render_layers(space.meshes, segs, layers[int(t)], cam))
+        labels.append(f"t={t / steps:.2f} " + "+".join(space.names[segs[i].landmark] for i, _, _ in layers[int(t)]))
     ex.files["filmstrip"] = out / "filmstrip.png"
     save_png(ex.files["filmstrip"], filmstrip(tiles, labels))
     ex.files["map"] = out / "map.png"
@@ -210,5 +255,5 @@ def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 
 
 
 __all__ = ["WALK_FORMAT", "Export", "Frame", "deformation_frames", "export_deformation", "export_walk",
-           "frame_files", "frame_indices", "read_walk", "space_camera", "walk_frames", "walk_record", "write_frames",
-           "write_walk"]
+           "blend_frames", "frame_files", "frame_indices", "read_walk", "render_layers", "space_camera", "walk_animation", "walk_frames",
+           "walk_record", "write_frames", "write_walk"]

@@ -229,10 +229,11 @@ class Space:
         frames = advect(m.vertices, clouds, flow or self.flow, faces=m.faces)
         return Deformation(frames.float(), self.meshes[s].faces, clouds, self.meshes[s], points=x)
 
-    def walk(self, points, steps: int = 180, flow: FlowConfig | None = None) -> list[WalkSegment]:
+    def walk(self, points, steps: int = 180, flow: FlowConfig | None = None, blend: int = 0) -> list[WalkSegment]:
         """A free-form walk along the 2D polyline ``points`` (P, 2), resampled to ``steps`` + 1
         points by arc length; the mesh shown switches at Voronoi boundaries, each landmark's
-        mesh being brought to the walk by a lead-in from its landmark (``segment_clouds``)."""
+        mesh being brought to the walk by a lead-in from its landmark (``segment_clouds``).
+        ``blend``: frames of the cross-fade around each switch (``deform.blend_layers``)."""
         x = resample_path(np.asarray(points, dtype=np.float64), steps)
         clouds = self.clouds_at(x)  # InputError if any point is outside the space
         step = max(np.linalg.norm(np.diff(x, axis=0), axis=1).mean(), 1e-6)
@@ -240,7 +241,7 @@ class Space:
         def lead(k: int, s: int) -> torch.Tensor:
             return self.segment_clouds(self.positions[k], x[s], step)
 
-        return walk_clouds(self.meshes, clouds, self.nearest_landmark(x), lead, flow or self.flow)
+        return walk_clouds(self.meshes, clouds, self.nearest_landmark(x), lead, flow or self.flow, blend=blend)
 
     def info(self) -> dict:
         m = self.manifest

@@ -53,7 +53,11 @@ export function parsePayload(buf) {
   const n = new DataView(buf).getUint32(0, true);
   const meta = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
   const off = 4 + n + ((4 - ((4 + n) % 4)) % 4);
-  return { meta, vertices: new Float32Array(buf, off) };
+  const all = new Float32Array(buf, off);
+  if (!meta.ghost) return { meta, vertices: all };
+  // the shown mesh's vertices, then the ghost's
+  const k = 3 * (meta.n_vertices ?? all.length / 3);
+  return { meta, vertices: all.subarray(0, k), ghost: all.subarray(k) };
 }
 
 async function payload(path, body) {
@@ -82,6 +86,8 @@ export function reset(session, landmark) { return payload("/api/reset", { sessio
 export function move(session, p) { return payload("/api/move", { session, x: p[0], y: p[1] }); }
 /** Switch the session's detail-preserving flow on or off: the current mesh, recomputed. */
 export function detail(session, on) { return payload("/api/detail", { session, on }); }
+/** Set the half-width of the session's cross-fade band at Voronoi boundaries (0: off). */
+export function blend(session, width) { return payload("/api/blend", { session, width }); }
 /** Precompute the deformation of landmark source towards target (a landmark or [x, y]). */
 export async function deform(session, source, target) {
   return (await request("/api/deform", { session, source, target })).json();
@@ -89,7 +95,9 @@ export async function deform(session, source, target) {
 export async function frame(session, i) { return (await payload(`/api/frame?session=${session}&i=${i}`)).vertices; }
 export async function cloud(p) { return (await payload(`/api/cloud?x=${p[0]}&y=${p[1]}`)).vertices; }
 /** A Blob: the zip of the walk's OBJ frames and its walk.json. */
-export async function walkZip(points, steps) { return (await request("/api/export/walk", { points, steps })).blob(); }
+export async function walkZip(points, steps, blend = 0) {
+  return (await request("/api/export/walk", { points, steps, blend })).blob();
+}
 export const meshUrl = (session, format) => withToken(`/api/export/mesh?session=${session}&format=${format}`);
 export const thumbUrl = (k) => withToken(`/api/thumb/${k}.png`);
 

@@ -3,7 +3,7 @@
 // the controls. Measurements for tests and benchmarks live apart, in metrics.js.
 import * as api from "./api.js";
 import { SpaceMap } from "./map.js";
-import { metrics } from "./metrics.js";
+import { checkGltf, metrics } from "./metrics.js";
 import { View3D } from "./view3d.js";
 
 const $ = (id) => document.getElementById(id);
@@ -16,15 +16,17 @@ const state = {
   frames: [], normals: [], playing: false, // the precomputed deformation
   inflight: false, pending: null, // one move in flight; the latest pointer position waits
   detail: false, // the session's flow preserves the mesh's detail
+  blend: 0, // half-width of the cross-fade band at Voronoi boundaries (of the space's diameter)
+  ghost: null, // {landmark, name, opacity} of the neighbouring cell's mesh shown, or null
 };
 
 // read-only views for tests, benchmarks and the screenshot script
 window.shapespace = {
-  metrics,
+  metrics, checkGltf,
   state: () => ({ session: state.session, landmark: state.landmark, point: [...state.point],
                   trail: state.trail.map((p) => [...p]), source: state.source, target: state.target,
                   frames: state.frames.length, playing: state.playing, inflight: state.inflight,
-                  detail: state.detail }),
+                  detail: state.detail, blend: state.blend, ghost: state.ghost && { ...state.ghost } }),
   /** Viewport (client) coordinates of the space point p on the map. */
   mapToClient: (p) => {
     const [x, y] = map.toScreen(p), r = map.canvas.getBoundingClientRect();
@@ -47,10 +49,11 @@ api.onStatus({ error: showError, ok: clearError });
 const view = new View3D($("view"));
 let map = null; // made once the space is known
 
-async function show(vertices, landmark) {
+async function show(vertices, landmark, ghost = null) {
   const faces = await api.faces(landmark);
-  $("label").textContent = state.space.names[landmark];
-  view.show(vertices, landmark, faces);
+  const g = ghost && { ...ghost, faces: await api.faces(ghost.landmark) };
+  $("label").textContent = state.space.names[landmark] + (g ? ` · ${state.space.names[g.landmark]}` : "");
+  view.show(vertices, landmark, faces, g);
 }
 
 async function updateCloud() {
@@ -63,10 +66,11 @@ function setStatus(meta) {
 }
 
 // -- free-form walk --------------------------------------------------------------------------
-async function apply({ meta, vertices }, t0) {
+async function apply({ meta, vertices, ghost }, t0) {
   state.landmark = meta.landmark;
   state.point = meta.point;
-  await show(vertices, meta.landmark);
+  state.ghost = meta.ghost || null;
+  await show(vertices, meta.landmark, meta.ghost ? { ...meta.ghost, vertices: ghost } : null);
   if (t0 !== undefined) {
     metrics.latencies.push(performance.now() - t0);
     if (meta.server_ms !== undefined) metrics.serverMs.push(meta.server_ms);
@@ -185,6 +189,16 @@ function wireControls() {
     } catch (e) { box.checked = state.detail; /* shown in the banner */ }
     box.disabled = false;
   });
+  $("blend").addEventListener("change", async () => {
+    stopPlay();
+    const box = $("blend");
+    box.disabled = true;
+    try {
+      const meta = await apply(await api.blend(state.session, Number(box.value)));
+      state.blend = meta.blend;
+    } catch (e) { box.value = state.blend; /* shown in the banner */ }
+    box.disabled = false;
+  });
   $("expObj").addEventListener("click", () => { location.href = api.meshUrl(state.session, "obj"); });
   $("expGlb").addEventListener("click", () => { location.href = api.meshUrl(state.session, "glb"); });
   $("copyWalk").addEventListener("click", async () => {
@@ -195,7 +209,7 @@ function wireControls() {
   $("expWalk").addEventListener("click", async () => {
     if (state.trail.length < 2) { showError("Walk first: drag the black point."); return; }
     let zip;
-    try { zip = await api.walkZip(state.trail, WALK_STEPS); } catch (e) { return; } // shown in the banner
+    try { zip = await api.walkZip(state.trail, WALK_STEPS, state.blend); } catch (e) { return; } // shown in the banner
     const a = document.createElement("a");
     a.href = URL.createObjectURL(zip); a.download = "walk.zip"; a.click();
   });
@@ -214,6 +228,8 @@ async function start() {
   state.session = first.meta.session;
   state.detail = Boolean(first.meta.preserve_detail);
   $("detail").checked = state.detail; // not a reload's remembered box: the session's own flow
+  state.blend = first.meta.blend || 0;
+  $("blend").value = state.blend;
   map = new SpaceMap($("map"), $("thumb"), sp, {
     marks: () => state,
     onWalk: (p, t0) => { stopPlay(); moveTo(p, t0); },

@@ -13,6 +13,9 @@ export const metrics = {
   playFrames: 0, // frames it showed
   cloudPoints: 0, // generator points shown last in the 3D view
   errors: [], // messages shown in the banner
+  ghostOpacity: 0, // opacity of the neighbouring cell's mesh shown (0: none)
+  ghostLandmark: null,
+  gltf: null, // what three.js's GLTFLoader made of the last walk.glb checked (checkGltf)
 };
 
 export function fingerprint(vertices, landmark) {
@@ -21,4 +24,21 @@ export function fingerprint(vertices, landmark) {
   metrics.vertexSum = sum;
   metrics.shownLandmark = landmark;
   metrics.version += 1;
+}
+
+/** What three.js's GLTFLoader makes of a GLB (ArrayBuffer): meshes, animation clips and their
+ * durations, the opacities of the materials. Loaded on demand: the page itself never needs it. */
+export async function checkGltf(buffer) {
+  const { GLTFLoader } = await import("./vendor/loaders/GLTFLoader.js");
+  const gltf = await new GLTFLoader().parseAsync(buffer, "");
+  const meshes = [];
+  gltf.scene.traverse((o) => { if (o.isMesh) meshes.push(o); });
+  metrics.gltf = {
+    meshes: meshes.length,
+    vertices: meshes.reduce((n, m) => n + m.geometry.attributes.position.count, 0),
+    clips: gltf.animations.map((c) => ({ name: c.name, duration: c.duration, tracks: c.tracks.length })),
+    opacities: [...new Set(meshes.map((m) => Math.round(m.material.opacity * 1000) / 1000))].sort(),
+    transparent: meshes.filter((m) => m.material.transparent).length,
+  };
+  return metrics.gltf;
 }

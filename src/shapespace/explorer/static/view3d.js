@@ -26,6 +26,13 @@ export class View3D {
     const material = new THREE.MeshLambertMaterial({ color: 0xbfc7d9, side: THREE.DoubleSide });
     this.mesh = new THREE.Mesh(new THREE.BufferGeometry(), material);
     this.scene.add(this.mesh);
+    // the neighbouring cell's mesh near a Voronoi boundary (the cross-fade), drawn after the
+    // shown one and without writing depth, so both stay visible where they overlap
+    this.ghost = new THREE.Mesh(new THREE.BufferGeometry(), new THREE.MeshLambertMaterial({
+      color: 0xbfc7d9, side: THREE.DoubleSide, transparent: true, depthWrite: false }));
+    this.ghost.visible = false;
+    this.ghost.renderOrder = 1;
+    this.scene.add(this.ghost);
     this.cloud = new THREE.Points(new THREE.BufferGeometry(),
                                   new THREE.PointsMaterial({ color: 0xd0402a, size: 0.012 }));
     this.cloud.visible = false;
@@ -34,26 +41,43 @@ export class View3D {
 
   render() { this.renderer.render(this.scene, this.camera); }
 
-  /** Show vertices (Float32Array, V * 3) of landmark's mesh with faces (Uint32Array, F * 3). */
-  show(vertices, landmark, faces) {
-    const g = this.mesh.geometry;
+  /** Show vertices (Float32Array, V * 3) of landmark's mesh with faces (Uint32Array, F * 3),
+   * and, when ghost is {vertices, landmark, faces, opacity}, the neighbouring cell's mesh at
+   * that opacity (the shown one at 1 minus it); ghost null hides it. */
+  show(vertices, landmark, faces, ghost = null) {
+    const t0 = performance.now();
+    View3D.#put(this.mesh, vertices, landmark, faces);
+    const a = ghost ? ghost.opacity : 0;
+    this.mesh.material.transparent = a > 0;
+    this.mesh.material.opacity = 1 - a;
+    this.mesh.material.needsUpdate = true;
+    this.ghost.visible = Boolean(ghost);
+    if (ghost) {
+      View3D.#put(this.ghost, ghost.vertices, ghost.landmark, ghost.faces);
+      this.ghost.material.opacity = a;
+    }
+    metrics.ghostOpacity = a;
+    metrics.ghostLandmark = ghost ? ghost.landmark : null;
+    fingerprint(vertices, landmark);
+    this.render();
+    metrics.drawMs.push(performance.now() - t0);
+  }
+
+  static #put(mesh, vertices, landmark, faces) {
+    const g = mesh.geometry;
     if (g.userData.landmark !== landmark || g.attributes.position?.count * 3 !== vertices.length) {
       const ng = new THREE.BufferGeometry();
       ng.setIndex(new THREE.BufferAttribute(faces, 1));
       ng.setAttribute("position", new THREE.BufferAttribute(new Float32Array(vertices), 3));
       ng.userData.landmark = landmark;
       g.dispose();
-      this.mesh.geometry = ng;
+      mesh.geometry = ng;
     } else {
       g.attributes.position.array.set(vertices);
       g.attributes.position.needsUpdate = true;
     }
-    const t0 = performance.now();
-    this.mesh.geometry.computeVertexNormals();
-    this.mesh.geometry.computeBoundingSphere();
-    fingerprint(vertices, landmark);
-    this.render();
-    metrics.drawMs.push(performance.now() - t0);
+    mesh.geometry.computeVertexNormals();
+    mesh.geometry.computeBoundingSphere();
   }
 
   /** Show a frame with precomputed normals, if the view already shows landmark's mesh at this
@@ -63,6 +87,9 @@ export class View3D {
     if (g.userData.landmark !== landmark || !g.attributes.normal || g.attributes.position.count * 3 !== vertices.length) {
       return false;
     }
+    this.ghost.visible = false; // playback shows one mesh
+    this.mesh.material.transparent = false;
+    this.mesh.material.opacity = 1;
     g.attributes.position.array.set(vertices);
     g.attributes.normal.array.set(normals);
     g.attributes.position.needsUpdate = true;
