@@ -149,7 +149,20 @@ def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
     assert set(first.files) == set(again.files)
     for k in first.files:
         np.testing.assert_array_equal(first[k], again[k])
+    # with a cross-fade: the fading frames in the npz, both meshes in the animated walk.glb
+    assert main(["deform", str(out), "--path", *p, "--steps", "24", "--blend", "6", "--out", str(tmp_path / "b")]) == 0
+    blended = np.load(tmp_path / "b" / "walk.npz", allow_pickle=False)
+    n_seg = len(blended["landmark"])
+    if n_seg > 1:
+        assert any(k.startswith("fade_in_") for k in blended.files) and any(k.startswith("fade_out_") for k in blended.files)
+    from shapespace.meshes.animation import read_glb_json
+    plain_glb = read_glb_json((tmp_path / "w" / "walk.glb").read_bytes())
+    blend_glb = read_glb_json((tmp_path / "b" / "walk.glb").read_bytes())
+    assert len(plain_glb["nodes"]) == 4  # every 10th of 25 frames, and the last
+    assert len(blend_glb["nodes"]) >= len(plain_glb["nodes"]) and "animations" in blend_glb
     capsys.readouterr()
+    assert main(["deform", str(out), "--path", *p, "--blend", "-1", "--out", str(tmp_path / "x")]) == 2
+    assert "--blend" in capsys.readouterr().err
     assert main(["deform", str(out), "--path", "9,9", "0,0", "--out", str(tmp_path / "x")]) == 2
     assert "outside the exploration space" in capsys.readouterr().err
     assert main(["deform", str(out), "--from", "nope", "--to", b, "--out", str(tmp_path / "x")]) == 2
