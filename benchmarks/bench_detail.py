@@ -16,7 +16,13 @@ mesh at t = 1/3, 2/3, 1 (pooled over pairs):
 A sweep over the detail scale and iterations is printed first (the trade-off that chose the
 defaults), then the table for the defaults. Self-intersections are not counted.
 
+With ``--space SPACE`` (a built space of real chairs) the runs are instead random Delaunay
+edges of the space, each landmark's mesh deformed to its neighbour along the straight 2D path
+(the space's own clouds, as ``Space.deform`` and the explorer use), and then random free-form
+walks through it (each shown mesh measured against its own undeformed landmark mesh).
+
     python benchmarks/bench_detail.py [--threads 2] [--pairs A:B ...] [--film docs/images/x.png]
+    python benchmarks/bench_detail.py --space runs/chairs22.space [--edges 12] [--walks 3] --no-sweep
 """
 
 from __future__ import annotations
@@ -62,6 +68,45 @@ def rbf_deformations(G, pairs, steps, cache: Path | None):
                 np.savez(f, clouds=clouds.numpy())
         out.append((a, b, clouds))
     return out
+
+
+def space_runs(space_path: Path, n_edges: int, steps: int, seed: int = 0):
+    """(mesh i, mesh j, clouds) of ``n_edges`` random Delaunay edges of a built space: the
+    clouds along the straight 2D path i -> j (what ``Space.deform`` and the explorer use)."""
+    from shapespace.space import Space, resample_path
+
+    space = Space.load(space_path)
+    rng = np.random.default_rng(seed)
+    edges = space.edges[rng.permutation(len(space.edges))[:n_edges]]
+    out = []
+    for i, j in edges:
+        x = resample_path(np.stack([space.positions[i], space.positions[j]]), steps)
+        out.append((space.meshes[i], space.meshes[j], space.clouds_at(x)))
+    return space, out
+
+
+def measure_walks(space, polylines, steps: int, flow: FlowConfig) -> dict:
+    """Free-form walks through the space: each shown mesh against its own undeformed landmark
+    mesh at the middle and the end of its segment (strain, stretch), its flips at the end, and
+    the Chamfer distance of its last frame to the cloud there."""
+    from shapespace.space import resample_path
+
+    strain, stretch, flips, cham = [], [], 0, []
+    for pts in polylines:
+        clouds = space.clouds_at(resample_path(pts, steps))
+        for seg in space.walk(pts, steps, flow=flow):
+            m = space.meshes[seg.landmark]
+            fr = seg.frames.double().numpy()
+            for t in {len(fr) // 2, len(fr) - 1}:
+                strain.append(edge_strain(m.vertices, m.faces, fr[t]))
+                stretch.append(face_stretch(m.vertices, m.faces, fr[t]))
+            flips += face_flips(m.vertices, m.faces, fr[-1])
+            smp = sample_surface(fr[-1], m.faces, 2048, seed=0)
+            cham.append(float(chamfer_distance(torch.from_numpy(smp).float(), clouds[seg.stop - 1].float(),
+                                               squared=False, reduction="mean")))
+    es, fs = np.concatenate(strain), np.concatenate(stretch)
+    return {"strain": es.mean(), "strain95": np.percentile(es, 95), "stretch": fs.mean(),
+            "stretch95": np.percentile(fs, 95), "flips": flips, "chamfer": np.mean(cham), "emd": float("nan")}
 
 
 def measure(runs, flow: FlowConfig) -> dict:
@@ -134,18 +179,40 @@ def main() -> None:
     ap.add_argument("--cache", default=os.environ.get("BENCH_DETAIL_CACHE"), help="folder caching the clouds")
     ap.add_argument("--no-sweep", action="store_true")
     ap.add_argument("--film", help="write the RBF vs detail filmstrip of the first pair here")
+    ap.add_argument("--space", type=Path, help="a built space of real chairs: its Delaunay edges and walks "
+                                               "instead of --pairs")
+    ap.add_argument("--edges", type=int, default=12, help="--space: random Delaunay edges deformed end to end")
+    ap.add_argument("--walks", type=int, default=3, help="--space: random free-form walks")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     if not CHAIRS.is_dir():
         sys.exit(f"no real chairs at {CHAIRS}")
     G = load_generator("chair")
     t0 = time.perf_counter()
-    runs = rbf_deformations(G, a.pairs, a.steps, Path(a.cache) if a.cache else None)
-    nv = sum(len(r[0].vertices) for r in runs)
-    print(f"# detail-preserving flow: {len(runs)} real-chair pairs ({', '.join(a.pairs)}; {nv} vertices), "
-          f"{a.steps} steps, clouds in {time.perf_counter() - t0:.0f} s; torch {torch.__version__}, {a.threads} threads")
+    if a.space:
+        space, runs = space_runs(a.space, a.edges, a.steps)
+        print(f"# detail-preserving flow on {a.space}: {len(runs)} random Delaunay edges of {len(space.edges)}, "
+              f"{a.steps} steps; torch {torch.__version__}, {a.threads} threads")
+    else:
+        runs = rbf_deformations(G, a.pairs, a.steps, Path(a.cache) if a.cache else None)
+        nv = sum(len(r[0].vertices) for r in runs)
+        print(f"# detail-preserving flow: {len(runs)} real-chair pairs ({', '.join(a.pairs)}; {nv} vertices), "
+              f"{a.steps} steps, clouds in {time.perf_counter() - t0:.0f} s; torch {torch.__version__}, "
+              f"{a.threads} threads")
     base = measure(runs, FlowConfig())
     default = FlowConfig(preserve_detail=True)
+    if a.space:
+        from shapespace.evaluation.experiments import random_polylines
+
+        polys = random_polylines(space, a.walks, 4, np.random.default_rng(1))
+        flow = space.flow
+        w_rbf, w_det = (measure_walks(space, polys, 2 * a.steps, replace(flow, preserve_detail=on))
+                        for on in (False, True))
+        print(f"\n## {a.walks} free-form walks ({2 * a.steps} steps; each shown mesh against its own landmark mesh, "
+              "EMD not applicable)\n")
+        print(HEAD)
+        print(row("RBF only", w_rbf))
+        print(row("detail-preserving", w_det))
     if not a.no_sweep:
         print("\n## sweep (detail scale x iterations)\n")
         print(HEAD)
@@ -155,7 +222,7 @@ def main() -> None:
                 m = measure(runs, replace(default, detail_scale=scale, detail_iterations=it))
                 print(row(f"detail scale {scale:g}, {it} it", m), flush=True)
     det = measure(runs, default)
-    print(f"\n## defaults (detail_scale {default.detail_scale:g}, detail_iterations {default.detail_iterations})\n")
+    print(f"\n## defaults{' over the space edges' if a.space else ''} (detail_scale {default.detail_scale:g}, detail_iterations {default.detail_iterations})\n")
     print(HEAD.replace("| EMD to target |\n|---|", "| EMD to target | steps/s (20 960 v) |\n|---|---|"))
     s_rbf, s_det = speed(FlowConfig(), G), speed(default, G)
     print(row("RBF only", base) + f" {s_rbf:.0f} |")

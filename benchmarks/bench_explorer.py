@@ -65,6 +65,8 @@ def main() -> None:
     ap.add_argument("--client-moves", type=int, default=30)
     ap.add_argument("--screenshot", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--modes", default="plain,detail,blend",
+                    help="drags to time, in this order: plain, detail (keep detail on), blend (switch blend 0.05)")
     a = ap.parse_args()
     torch.set_num_threads(2)
     meshes = big_chairs(6)
@@ -93,21 +95,47 @@ def main() -> None:
         tour = [pos[0]] + [pos[k] * 0.7 + pos.mean(0) * 0.3 for k in range(1, len(pos))] + [pos[0]]
         pts = np.concatenate([np.linspace(tour[i], tour[i + 1], a.moves // (len(tour) - 1) + 1)[:-1]
                               for i in range(len(tour) - 1)])
-        pg.mouse.move(*screen(pos[0]))
-        pg.mouse.down()
-        t0 = time.perf_counter()
-        for q in pts:
-            pg.mouse.move(*screen(q))
-            pg.wait_for_function("!shapespace.state().inflight", timeout=30000)  # a user-paced drag
-        pg.mouse.up()
-        drag_s = time.perf_counter() - t0
-        m = metrics(pg)
-        lat = np.array(m["latencies"])[1:]  # the first move warms up
-        srv_ms = np.array(m["serverMs"])[1:]
-        draw_ms = np.array(m["drawMs"])[1:]
-        res["drag"] = {"moves": int(len(lat)), "median_ms": float(np.median(lat)), "p90_ms": float(np.percentile(lat, 90)),
-                       "max_ms": float(lat.max()), "seconds": drag_s,
-                       "server_median_ms": float(np.median(srv_ms)), "draw_median_ms": float(np.median(draw_ms))}
+
+        def drag(label: str) -> dict:
+            """The tour, dragged at a user's pace, from landmark 0; its latencies."""
+            pg.select_option("#resetSel", "0")
+            pg.click("#resetBtn")
+            pg.wait_for_function("shapespace.state().landmark === 0 && !shapespace.state().inflight", timeout=60000)
+            first = len(metrics(pg, "latencies"))
+            pg.mouse.move(*screen(pos[0]))
+            pg.mouse.down()
+            t0 = time.perf_counter()
+            for q in pts:
+                pg.mouse.move(*screen(q))
+                pg.wait_for_function("!shapespace.state().inflight", timeout=30000)  # a user-paced drag
+            pg.mouse.up()
+            drag_s = time.perf_counter() - t0
+            m = metrics(pg)
+            lat = np.array(m["latencies"][first:])[1:]  # the first move warms up
+            srv_ms = np.array(m["serverMs"][first:])[1:]
+            draw_ms = np.array(m["drawMs"][first:])[1:]
+            return {"mode": label, "moves": int(len(lat)), "median_ms": float(np.median(lat)),
+                    "p90_ms": float(np.percentile(lat, 90)), "max_ms": float(lat.max()), "seconds": drag_s,
+                    "server_median_ms": float(np.median(srv_ms)), "draw_median_ms": float(np.median(draw_ms))}
+
+        res["drags"] = []
+        for mode in a.modes.split(","):
+            if mode == "detail":
+                pg.check("#detail")
+                pg.wait_for_function("shapespace.state().detail === true", timeout=60000)
+            elif mode == "blend":
+                pg.select_option("#blend", "0.05")
+                pg.wait_for_function("shapespace.state().blend === 0.05", timeout=60000)
+            elif mode != "plain":
+                raise SystemExit(f"unknown mode {mode!r} (plain, detail, blend)")
+            res["drags"].append(drag(mode))
+            if mode == "detail":
+                pg.uncheck("#detail")
+                pg.wait_for_function("shapespace.state().detail === false", timeout=60000)
+            elif mode == "blend":
+                pg.select_option("#blend", "0")
+                pg.wait_for_function("shapespace.state().blend === 0", timeout=60000)
+        res["drag"] = res["drags"][0]
         # playback of a precomputed shape-to-shape deformation
         pg.mouse.click(*screen(pos[1]))
         pg.wait_for_function("shapespace.state().source === 1 && shapespace.metrics.shownLandmark === 1",
@@ -149,11 +177,12 @@ def main() -> None:
                    "max_ms": float(times.max()), "moves_per_s": float(len(times) / wall)}
     srv.shutdown()
 
-    d, L = res["drag"], res["load"]
-    print(f"browser drag ({d['moves']} pointer moves, ~{max(nv)}-vertex meshes, several Voronoi switches): "
-          f"median {d['median_ms']:.1f} ms, p90 {d['p90_ms']:.1f} ms, max {d['max_ms']:.1f} ms "
-          f"(target median <= 50 ms); of which server (flow) median {d['server_median_ms']:.1f} ms, "
-          f"page normals + draw median {d['draw_median_ms']:.1f} ms")
+    L, base_ms = res["load"], res["drags"][0]["median_ms"]
+    for d in res["drags"]:
+        print(f"browser drag, {d['mode']} ({d['moves']} pointer moves, ~{max(nv)}-vertex meshes, several Voronoi "
+              f"switches): median {d['median_ms']:.1f} ms ({d['median_ms'] / base_ms:.2f}x {res['drags'][0]['mode']}), "
+              f"p90 {d['p90_ms']:.1f} ms, max {d['max_ms']:.1f} ms (target median <= 50 ms); of which server (flow) "
+              f"median {d['server_median_ms']:.1f} ms, page normals + draw median {d['draw_median_ms']:.1f} ms")
     print(f"playback of precomputed frames: {res['playback_fps']:.1f} frames/s (target 30)")
     print(f"load: {L['clients']} clients x {L['moves_each']} moves: {L['errors']} errors, median {L['median_ms']:.1f} ms, "
           f"p90 {L['p90_ms']:.1f} ms, max {L['max_ms']:.1f} ms, {L['moves_per_s']:.1f} moves/s overall")
