@@ -246,7 +246,8 @@ class ApiHandler(GuardedHandler):
         if isinstance(blend, bool) or not isinstance(blend, (int, float)) or not 0 <= blend <= 0.25:
             raise ApiError(400, "blend must be a number in 0..0.25 (of the space's diameter)")
         app.space.fem.locate(arr)  # inside, or a clear error
-        c = app.walk_cost(arr, steps)
+        fade = blend_frames(app.space, arr, steps, float(blend))
+        c = app.walk_cost(arr, steps, fade)
         if (c["vertices"] > L.max_walk_vertices or c["flow_steps"] > L.max_walk_flow_steps
                 or c["work"] > L.max_walk_work):
             raise ApiError(413, f"walk too large to export here ({c['vertices']} frame vertices, "
@@ -254,7 +255,7 @@ class ApiHandler(GuardedHandler):
                                 f"{L.max_walk_vertices}, {L.max_walk_flow_steps} and {L.max_walk_work}): "
                                 "use fewer steps, or `shapespace deform SPACE --path walk.json`")
         with app.heavy_slot(), tempfile.SpooledTemporaryFile(16 << 20) as buf:
-            segs = app.space.walk(arr, steps, blend=blend_frames(app.space, arr, steps, float(blend)))
+            segs = app.space.walk(arr, steps, blend=fade)
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
                 for name, blob in frame_files(walk_frames(app.space, segs, every=1), "obj"):
                     z.writestr(name, blob)

@@ -248,11 +248,13 @@ class Explorer:
                 self.thumbs[k] = buf.getvalue()
             return self.thumbs[k]
 
-    def walk_cost(self, points: np.ndarray, steps: int) -> dict:
-        """What exporting ``Space.walk(points, steps)`` costs, from its 2D path alone: frames x
-        vertices written, and flow steps (and steps x vertices) integrated: the frames, plus the
-        lead-in of each landmark switch, from the landmark to the walk in steps of the walk's
-        mean step (a short, wiggly walk far from a landmark has long lead-ins)."""
+    def walk_cost(self, points: np.ndarray, steps: int, blend: int = 0) -> dict:
+        """What exporting ``Space.walk(points, steps, blend=blend)`` costs, from its 2D path alone:
+        frames x vertices written, and flow steps (and steps x vertices) integrated: the frames,
+        plus the lead-in of each landmark switch, from the landmark to the walk in steps of the
+        walk's mean step (a short, wiggly walk far from a landmark has long lead-ins), plus at
+        most ``blend`` fading frames of both meshes at each switch. (The zip's walk.glb holds the
+        written frames once more, at about 0.6x the bytes of their OBJ text.)"""
         s = self.space
         x = resample_path(points, steps)
         near = s.nearest_landmark(x)
@@ -261,7 +263,9 @@ class Explorer:
         starts = np.flatnonzero(np.r_[True, near[1:] != near[:-1]])
         lead = np.maximum(1, np.ceil(np.linalg.norm(x[starts] - s.positions[near[starts]], axis=1) / step))
         written = int(nv[near].sum())
-        return {"vertices": written, "flow_steps": int(len(x) + lead.sum()),
+        fading = int(blend) * int(nv[near[starts]].sum() + nv[near[starts[1:] - 1]].sum()) if blend > 0 else 0
+        written += fading
+        return {"vertices": written, "flow_steps": int(len(x) + lead.sum() + 2 * max(int(blend), 0) * len(starts)),
                 "work": written + int((lead * nv[near[starts]]).sum())}
 
 
