@@ -12,7 +12,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from shapespace.deform import FlowConfig, advect
-from shapespace.deform.detail import edge_strain, face_stretch, prepare, solve
+from shapespace.deform.detail import edge_strain, face_flips, face_stretch, prepare, solve
 from shapespace.geometry import sample_surface
 
 CHAIRS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "chairs"
@@ -109,3 +109,13 @@ def test_cli_flag():
     assert space_config(on).flow.preserve_detail is True
     assert space_config(off).flow.preserve_detail is False
     assert p.parse_args(["deform", "a.obj", "b.obj", "--out", "o", "--preserve-detail"]).preserve_detail is True
+
+
+def test_double_sided_mesh_solves_like_its_single_side(chair, clouds):
+    """Real meshes often store every triangle twice, once per winding: the detail solve treats
+    the copies as one surface (their normals would cancel otherwise, and the solve fold faces)."""
+    two = np.concatenate([chair.faces, chair.faces[:, ::-1]])
+    one = advect(chair.vertices, clouds, DETAIL, return_frames=False, faces=chair.faces).double().numpy()
+    both = advect(chair.vertices, clouds, DETAIL, return_frames=False, faces=two).double().numpy()
+    np.testing.assert_allclose(both, one, atol=1e-6)
+    assert face_flips(chair.vertices, two, both) == 2 * face_flips(chair.vertices, chair.faces, one)

@@ -100,16 +100,26 @@ def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.bincount(f.ravel(), np.repeat(area / 3.0, 3), minlength=len(v))
 
 
-def prepare(vertices: np.ndarray, faces: np.ndarray, scale: float = 0.1) -> DetailSystem:
+def unique_faces(faces: np.ndarray) -> np.ndarray:
+    """(F', 3) the faces with repeats of the same vertex triple dropped (the first kept, in
+    order). Double-sided meshes store every triangle twice, once per winding: both copies would
+    double the cotangent weights and, worse, cancel in the vertex normals of the local step."""
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    return f[np.sort(first)]
+
+
+def prepare(vertices: np.ndarray, faces: np.ndarray, scale: float = 0.1, max_weight: float = 1e3) -> DetailSystem:
     """Factorise the detail solve of the rest mesh (V, 3), (F, 3) once.
 
     ``scale``: l as a fraction of the rest bounding-box diagonal (smaller: closer to the flow,
     larger: stiffer). Vertices in no face (or of zero area) get a small target weight so the
-    system stays nonsingular: they follow the flow."""
+    system stays nonsingular: they follow the flow. Repeated faces count once
+    (``unique_faces``); ``max_weight`` clamps the cotangent weights (``cotan_weights``)."""
     p = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    f = unique_faces(faces)
     n = len(p)
-    edges, w = cotan_weights(p, f)
+    edges, w = cotan_weights(p, f, max_weight)
     diag = float(np.linalg.norm(p.max(0) - p.min(0))) if n else 1.0
     ell2 = (max(scale, 1e-9) * max(diag, 1e-12)) ** 2
     area = vertex_areas(p, f)
