@@ -88,6 +88,7 @@ def main() -> None:
         pg = b.new_page(viewport={"width": 1240, "height": 760})
         open_explorer(pg, srv, timeout=60000)
         def screen(q):
+            pg.evaluate("window.scrollTo(0, 0)")  # a click on a control below may have scrolled the map
             return map_to_page(pg, q)
 
         # a tour: landmark 0 -> the others in turn, through the space (crosses Voronoi cells)
