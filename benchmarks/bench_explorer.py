@@ -119,23 +119,22 @@ def main() -> None:
                     "p90_ms": float(np.percentile(lat, 90)), "max_ms": float(lat.max()), "seconds": drag_s,
                     "server_median_ms": float(np.median(srv_ms)), "draw_median_ms": float(np.median(draw_ms))}
 
-        res["drags"] = []
-        for mode in a.modes.split(","):
+        def set_mode(mode: str, on: bool) -> None:
+            """Turn the page's keep detail or switch blend (0.05) on or off, and wait for it."""
             if mode == "detail":
-                pg.check("#detail")
-                pg.wait_for_function("shapespace.state().detail === true", timeout=60000)
+                (pg.check if on else pg.uncheck)("#detail")
+                pg.wait_for_function(f"shapespace.state().detail === {'true' if on else 'false'}", timeout=60000)
             elif mode == "blend":
-                pg.select_option("#blend", "0.05")
-                pg.wait_for_function("shapespace.state().blend === 0.05", timeout=60000)
+                pg.select_option("#blend", "0.05" if on else "0")
+                pg.wait_for_function(f"shapespace.state().blend === {0.05 if on else 0}", timeout=60000)
             elif mode != "plain":
                 raise SystemExit(f"unknown mode {mode!r} (plain, detail, blend)")
+
+        res["drags"] = []
+        for mode in a.modes.split(","):
+            set_mode(mode, True)
             res["drags"].append(drag(mode))
-            if mode == "detail":
-                pg.uncheck("#detail")
-                pg.wait_for_function("shapespace.state().detail === false", timeout=60000)
-            elif mode == "blend":
-                pg.select_option("#blend", "0")
-                pg.wait_for_function("shapespace.state().blend === 0", timeout=60000)
+            set_mode(mode, False)
         res["drag"] = res["drags"][0]
         # playback of a precomputed shape-to-shape deformation
         pg.mouse.click(*screen(pos[1]))
