@@ -46,6 +46,11 @@ class SessionConfig:
     # cost against the default 256, for an error below the grouped flow's own (measured:
     # 1.5e-4 vs 2.4e-4 of the box diagonal after 180 steps)
     centers: int = 128
+    # local/global iterations of the keep-detail solve while exploring: 1 (the Laplacian-coordinate
+    # variant) against the library's 4 costs a quarter of the solve for nearly the same distortion
+    # (bench_detail's sweep at scale 0.1: edge strain 0.0093 vs 0.0080); bench_explorer's drag on
+    # 20k vertices: 54.9 ms median with 1, 140.5 ms with 4 (plain flow about 33 ms)
+    detail_iterations: int = 1
     frames: int = 60  # frames of a precomputed shape-to-shape deformation
     max_trail: int = 10_000  # points of the walk kept for export
     blend: float = 0.0  # half-width of the cross-fade band at Voronoi boundaries (of the diameter)
@@ -67,7 +72,7 @@ class Session:
     def __init__(self, space: Space, config: SessionConfig | None = None, flow: FlowConfig | None = None):
         self.space = space
         self.cfg = config or SessionConfig()
-        self.flow = flow or replace(space.flow, centers=self.cfg.centers)
+        self.flow = flow or replace(space.flow, centers=self.cfg.centers, detail_iterations=self.cfg.detail_iterations)
         self.lock = threading.Lock()
         self.diameter = float(np.ptp(space.positions, axis=0).max()) or 1.0
         self.deformation: dict | None = None
