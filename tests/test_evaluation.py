@@ -148,6 +148,8 @@ def test_switch_blend_lowers_the_visible_jump(report):
         assert len(sb["with"][k]["jumps"]) == sb["with"]["switches"]
         # spread over the window, the jump a viewer sees between two frames is smaller
         assert sb["with"][k]["mean"] < 0.7 * sb["without"][k]["mean"], k
+        # ... and not far above what the dissolve alone gives (the fading meshes change little)
+        assert sb["with"][k]["mean"] < 3 * sb["with"][k]["predicted"] + sb["with"][k]["motion"], k
     assert "Switches with a cross-fade" in (report[1] / "index.md").read_text()
 
 

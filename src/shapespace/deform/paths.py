@@ -137,6 +137,13 @@ def walk_clouds(meshes: list[Mesh], clouds: torch.Tensor, nearest: np.ndarray,
 Layer = tuple[int, torch.Tensor, float]
 
 
+def switch_window(outgoing: WalkSegment, incoming: WalkSegment) -> tuple[int, int]:
+    """(frames before, frames after) the switch from ``outgoing`` to ``incoming`` (the next
+    segment) that its blend window spans: (0, 0) without a blend."""
+    return (0 if incoming.fade_in is None else len(incoming.fade_in),
+            0 if outgoing.fade_out is None else len(outgoing.fade_out))
+
+
 def blend_layers(segments: list[WalkSegment]) -> list[list[Layer]]:
     """The meshes each frame of a walk shows, with their opacities (summing to 1): one layer
     outside blend windows; in a window of a frames before and b after a switch at s, the
@@ -148,8 +155,7 @@ def blend_layers(segments: list[WalkSegment]) -> list[list[Layer]]:
         for t in range(s.start, s.stop):
             layers[t].append((i, s.frames[t - s.start], 1.0))
     for i, (out, inc) in enumerate(zip(segments[:-1], segments[1:])):
-        a = 0 if inc.fade_in is None else len(inc.fade_in)
-        b = 0 if out.fade_out is None else len(out.fade_out)
+        a, b = switch_window(out, inc)
         s = inc.start
         for t in range(s - a, s + b):
             alpha = (t - (s - a) + 1) / (a + b + 1)
@@ -182,5 +188,5 @@ def walk_latent_path(meshes: list[Mesh], landmark_latents: torch.Tensor, latent_
     return walk_clouds(meshes, pts, nearest, lead, flow_for(generator, flow))
 
 
-__all__ = ["Deformation", "Layer", "WalkSegment", "blend_layers", "deform_between", "path_clouds", "walk_clouds",
-           "walk_latent_path"]
+__all__ = ["Deformation", "Layer", "WalkSegment", "blend_layers", "deform_between", "path_clouds", "switch_window",
+           "walk_clouds", "walk_latent_path"]

@@ -187,6 +187,15 @@ def _switch_blend(sb: dict) -> list[str]:
     if wo["switches"]:
         L += ["", f"With the blend the mean jump is {sb['ratio']['image']:.2f}x the unblended one in the image and "
               f"{sb['ratio']['chamfer']:.2f}x in Chamfer distance."]
+        if "predicted" in w["image"]:
+            r = {k: w[k]["mean"] / w[k]["predicted"] if w[k]["predicted"] > 0 else float("nan")
+                 for k in ("image", "chamfer")}
+            L.append(f" A linear dissolve alone spreads each switch's unblended jump over its window (jump / "
+                     f"(window + 1)): {_fmt(w['image']['predicted'])} in the image and "
+                     f"{_fmt(w['chamfer']['predicted'], '.6f')} in Chamfer distance, by construction. Measured / that: "
+                     f"{r['image']:.2f} in the image (above 1: the fading meshes' own change and motion show), "
+                     f"{r['chamfer']:.2f} in Chamfer distance (a nearest-neighbour measure is not linear in the "
+                     "opacity weights).")
     return L + [""]
 
 

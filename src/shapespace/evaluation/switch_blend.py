@@ -16,6 +16,12 @@ A switch's jump is the largest consecutive-frame difference from one frame befor
 one after (without blend: across the switch frame). The median consecutive difference at frames
 away from every switch is the walk's own motion, the scale a jump is read against.
 
+A linear dissolve over a window of w frames spreads a jump J over w + 1 steps, so J / (w + 1)
+per switch is what the blend gives by construction (``predicted``, from the unblended jump of
+the same switch and the blended window). What the measurement adds is the difference: the
+fading meshes keep moving, the incoming one is led in to an earlier frame, windows are clipped
+by short runs; a blended jump well above its prediction says one of those shows.
+
 Shapes: P samples per mesh, H x W images.
 """
 
@@ -25,7 +31,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.deform.paths import Layer, WalkSegment, blend_layers
+from shapespace.deform.paths import Layer, WalkSegment, blend_layers, switch_window
 from shapespace.geometry import chamfer_terms, surface_barycentrics
 from shapespace.render import Camera
 from shapespace.space import Space
@@ -84,11 +90,10 @@ def _walk_jumps(space: Space, segments: list[WalkSegment], camera: Camera, size,
                 motion: list[int]) -> dict:
     layers = blend_layers(segments)
     n, cache = len(layers), {}
-    out = {"image": [], "chamfer": []}
+    out = {"image": [], "chamfer": [], "window": []}
     for i, s in enumerate(_switch_frames(segments)):
-        inc, prev = segments[i + 1], segments[i]
-        a = 0 if inc.fade_in is None else len(inc.fade_in)
-        b = 0 if prev.fade_out is None else len(prev.fade_out)
+        a, b = switch_window(segments[i], segments[i + 1])
+        out["window"].append(a + b)
         ts = [t for t in range(s - a - 1, s + b) if 0 <= t < n - 1]
         img, cd = _consecutive(space, segments, layers, ts, camera, size, samples, cache)
         out["image"].append(max(img.values()))
@@ -109,7 +114,7 @@ def switch_blend(space: Space, polylines: list[np.ndarray], steps: int, blend: i
     draws = _Samples(space, samples, seed)
     res, motion = {}, {}
     for label, b in (("without", 0), ("with", int(blend))):
-        rows = {"image": [], "chamfer": [], "motion_image": [], "motion_chamfer": []}
+        rows = {"image": [], "chamfer": [], "window": [], "motion_image": [], "motion_chamfer": []}
         for w, pts in enumerate(tqdm(polylines, desc=f"switch blend ({label})", disable=not progress, leave=False)):
             segs = space.walk(pts, steps, blend=b)
             if w not in motion:  # frames clear of every window, the same for both walks
@@ -126,6 +131,13 @@ def switch_blend(space: Space, polylines: list[np.ndarray], steps: int, blend: i
             r[k] = {"mean": float(v.mean()) if len(v) else float("nan"), "max": float(v.max()) if len(v) else float("nan"),
                     "jumps": v.tolist(), "motion": float(np.median(rows[f"motion_{k}"])) if rows[f"motion_{k}"] else float("nan")}
         res[label] = r
+        res[label]["_windows"] = rows["window"]
+    win = np.array(res["with"].pop("_windows"), dtype=np.float64)
+    res["without"].pop("_windows")
+    for k in ("image", "chamfer"):
+        if res["with"]["switches"] == res["without"]["switches"]:  # the same switches, in order
+            pred = np.array(res["without"][k]["jumps"]) / (win + 1)
+            res["with"][k]["predicted"] = float(pred.mean()) if len(pred) else float("nan")
     res["ratio"] = {k: res["with"][k]["mean"] / res["without"][k]["mean"] if res["without"][k]["mean"] > 0 else float("nan")
                     for k in ("image", "chamfer")}
     res["walks"], res["steps"], res["size"] = len(polylines), steps, list(size)

@@ -46,6 +46,7 @@ import torch
 from shapespace.errors import InputError
 from shapespace.explorer.app import _TYPES
 from shapespace.explorer.handler import ApiError, GuardedHandler, _split_path, content_disposition
+from shapespace.explorer.session import SessionConfig
 from shapespace.meshes import mesh_bytes
 from shapespace.space import Space
 from shapespace.space.export import blend_frames, frame_files, walk_animation, walk_frames, walk_record
@@ -183,10 +184,8 @@ class ApiHandler(GuardedHandler):
         if p == "/api/blend":
             s = app.session(d.get("session"))
             width = _number(d, "width")
-            if not 0 <= width <= s.cfg.max_blend:
-                raise ApiError(400, f"'width' must be in 0..{s.cfg.max_blend} (of the space's diameter)")
             with s.lock:
-                st = s.set_blend(width)
+                st = s.set_blend(width)  # out of range: InputError, a 400
                 return self._binary(vertices_payload(st, s.shown_vertices()))
         if p == "/api/move":
             s = app.session(d.get("session"))
@@ -243,8 +242,8 @@ class ApiHandler(GuardedHandler):
         if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= L.max_walk_steps:
             raise ApiError(400, f"steps must be an integer in 1..{L.max_walk_steps}")
         blend = d.get("blend", 0)
-        if isinstance(blend, bool) or not isinstance(blend, (int, float)) or not 0 <= blend <= 0.25:
-            raise ApiError(400, "blend must be a number in 0..0.25 (of the space's diameter)")
+        if isinstance(blend, bool) or not isinstance(blend, (int, float)) or not 0 <= blend <= SessionConfig.max_blend:
+            raise ApiError(400, f"blend must be a number in 0..{SessionConfig.max_blend} (of the space's diameter)")
         app.space.fem.locate(arr)  # inside, or a clear error
         fade = blend_frames(app.space, arr, steps, float(blend))
         c = app.walk_cost(arr, steps, fade)

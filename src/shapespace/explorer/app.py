@@ -252,8 +252,8 @@ class Explorer:
         """What exporting ``Space.walk(points, steps, blend=blend)`` costs, from its 2D path alone:
         frames x vertices written, and flow steps (and steps x vertices) integrated: the frames,
         plus the lead-in of each landmark switch, from the landmark to the walk in steps of the
-        walk's mean step (a short, wiggly walk far from a landmark has long lead-ins), plus at
-        most ``blend`` fading frames of both meshes at each switch. (The zip's walk.glb holds the
+        walk's mean step (a short, wiggly walk far from a landmark has long lead-ins), plus the
+        fading frames of a ``blend``-frame window at each switch. (The zip's walk.glb holds the
         written frames once more, at about 0.6x the bytes of their OBJ text.)"""
         s = self.space
         x = resample_path(points, steps)
@@ -263,9 +263,10 @@ class Explorer:
         starts = np.flatnonzero(np.r_[True, near[1:] != near[:-1]])
         lead = np.maximum(1, np.ceil(np.linalg.norm(x[starts] - s.positions[near[starts]], axis=1) / step))
         written = int(nv[near].sum())
-        fading = int(blend) * int(nv[near[starts]].sum() + nv[near[starts[1:] - 1]].sum()) if blend > 0 else 0
-        written += fading
-        return {"vertices": written, "flow_steps": int(len(x) + lead.sum() + 2 * max(int(blend), 0) * len(starts)),
+        # a window holds at most blend // 2 frames of the incoming mesh and the rest of the outgoing one
+        b_in, b_out = max(int(blend), 0) // 2, max(int(blend), 0) - max(int(blend), 0) // 2
+        written += b_in * int(nv[near[starts[1:]]].sum()) + b_out * int(nv[near[starts[1:] - 1]].sum())
+        return {"vertices": written, "flow_steps": int(len(x) + lead.sum() + max(int(blend), 0) * (len(starts) - 1)),
                 "work": written + int((lead * nv[near[starts]]).sum())}
 
 

@@ -74,7 +74,7 @@ class Session:
         self.cfg = config or SessionConfig()
         self.flow = flow or replace(space.flow, centers=self.cfg.centers, detail_iterations=self.cfg.detail_iterations)
         self.lock = threading.Lock()
-        self.diameter = float(np.ptp(space.positions, axis=0).max()) or 1.0
+        self.diameter = space.diameter
         self.deformation: dict | None = None
         self.blend = float(self.cfg.blend)
         self.ghost: dict | None = None  # {"landmark", "vertices" (V', 3), "opacity"}
@@ -117,13 +117,13 @@ class Session:
             raise InputError("move", "coordinates must be finite numbers")
         el, bc = self.space.fem.locate(x[None], clamp=True)
         x = (bc[0][:, None] * self.space.fem.nodes[self.space.fem.elements[el[0]]]).sum(0)  # inside
-        k = int(self.space.nearest_landmark(x[None])[0])
+        k, l, dist = self.boundary(x)
         seg = None if np.allclose(x, self.point) else self.space.segment_clouds(
             self.point, x, self.cfg.step * self.diameter, self.cfg.max_steps)
         was = self._shown()
         self.vertices = self._carry(k, x, was, seg)
         self.landmark = k
-        self._update_ghost(x, seg, was)
+        self._update_ghost(x, seg, was, (l, dist))
         self.point = x
         if len(self.trail) < self.cfg.max_trail:
             self.trail.append(x.tolist())
@@ -140,9 +140,11 @@ class Session:
         return advect(was[k], seg, self.flow, return_frames=False, center_idx=self.center_idx,
                       faces=m.faces, rest=m.vertices).float()
 
-    def _update_ghost(self, x: np.ndarray, seg: torch.Tensor | None, was: dict | None = None) -> None:
-        """The ghost at x: the neighbouring cell's mesh while x is in the blend band, else none."""
-        k, l, dist = self.boundary(x)
+    def _update_ghost(self, x: np.ndarray, seg: torch.Tensor | None, was: dict | None = None,
+                      near: tuple[int, float] | None = None) -> None:
+        """The ghost at x: the neighbouring cell's mesh while x is in the blend band, else none.
+        ``near``: (neighbour, distance to its boundary) when the caller has ``boundary(x)``."""
+        l, dist = near if near is not None else self.boundary(x)[1:]
         a = ghost_opacity(dist, self.blend * self.diameter)
         if a <= 0:
             self.ghost = None

@@ -91,13 +91,12 @@ def walk_animation(space: Space, segments: list[WalkSegment], every: int = 1, fp
 
 def blend_frames(space: Space, points: np.ndarray, steps: int, width: float) -> int:
     """The frames of a walk through ``points`` (P, 2) in ``steps`` steps that cross a band of
-    half-width ``width`` (of the space's diameter) around a boundary: the explorer's blend
-    band as a walk's cross-fade window (0 for width 0)."""
+    half-width ``width`` (of ``Space.diameter``) around a boundary: the explorer's blend band as
+    a walk's cross-fade window (0 for width 0; at most ``steps``)."""
     if width <= 0:
         return 0
     length = float(np.linalg.norm(np.diff(np.asarray(points, dtype=np.float64), axis=0), axis=1).sum())
-    diameter = float(np.ptp(space.positions, axis=0).max()) or 1.0
-    return int(round(2 * width * diameter / max(length / steps, 1e-12)))
+    return min(int(steps), int(round(2 * width * space.diameter / max(length / steps, 1e-12))))
 
 
 def render_layers(meshes: list[Mesh], segments: list[WalkSegment], layers: list[Layer], camera: Camera,

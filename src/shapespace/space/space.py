@@ -207,6 +207,12 @@ class Space:
             n = min(n, max(1, int(max_steps)))
         return self.clouds_at(resample_path(np.stack([a, b]), n), clamp=True)
 
+    @property
+    def diameter(self) -> float:
+        """The longest side of the landmarks' 2D bounding box (1 for a degenerate layout): the
+        unit of the explorer's steps and blend band."""
+        return float(np.ptp(self.positions, axis=0).max()) or 1.0
+
     def nearest_landmark(self, x) -> np.ndarray:
         """(P, 2) -> (P,) the landmark whose Voronoi cell contains each point."""
         x = np.atleast_2d(x)
