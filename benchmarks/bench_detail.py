@@ -9,6 +9,11 @@ mesh at t = 1/3, 2/3, 1 (pooled over pairs):
 - face stretch: mean and 95th percentile of |F - R| (each face's deformation gradient against
   the nearest rotation, ``detail.face_stretch``);
 - face flips (normals turned over against the undeformed mesh), at t = 1;
+- stretch and flips are taken over well-shaped faces: real meshes carry needles (height under
+  a thousandth of the longest edge, ``detail.face_quality`` < 1e-3; 4 of ChairNoArms1's 1383
+  faces, 157 of ChairNoArms10's 11 156) whose deformation gradient and normal are rounding: four
+  needles made ChairNoArms1's mean stretch 0.57 where its other faces average 0.04. Needle
+  flips are counted in a column of their own, the mean stretch over all faces beside it;
 - fidelity at t = 1: Chamfer (mean NN distance, both ways averaged) of 2048 surface samples of
   the deformed mesh to the target cloud G(z_B), and EMD of 1024 samples to 1024 of mesh B;
 - speed: steps/s of ``advect`` over 180 steps on the 20 960-vertex mesh of bench_deform.py.
@@ -38,7 +43,8 @@ import numpy as np
 import torch
 
 from shapespace.deform import FlowConfig, advect, deform_between, path_clouds
-from shapespace.deform.detail import edge_strain, face_flips, face_stretch
+from shapespace.deform.detail import edge_strain, face_flips, face_quality, face_stretch
+from shapespace.explorer.session import SessionConfig
 from shapespace.generators import load_generator
 from shapespace.geometry import chamfer_distance, emd, sample_surface
 from shapespace.landmarks.geodesics import GeodesicConfig
@@ -46,7 +52,42 @@ from shapespace.landmarks.projection import quick_config
 from shapespace.meshes import load_mesh
 
 CHAIRS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "chairs"
-PAIRS = ["ChairArms2:ChairArms8", "ChairNoArms15:ChairNoArms5", "ChairArms4:ChairNoArms10"]
+PAIRS = ["ChairArms2:ChairArms8", "ChairNoArms15:ChairNoArms5", "ChairArms4:ChairNoArms10", "ChairNoArms10:ChairArms4",
+         "ChairNoArms1:ChairNoArms2"]
+NEEDLE = 1e-3  # face_quality below this: a needle, left out of stretch and flips
+
+
+class Tally:
+    """Distortion of deformed frames of one rest mesh after another, pooled."""
+
+    def __init__(self):
+        self.strain, self.stretch, self.stretch_all, self.cham, self.emd = [], [], [], [], []
+        self.flips = self.needle_flips = 0
+
+    def shape(self, mesh, x) -> None:
+        """Edge strain and face stretch of positions x (V, 3) of ``mesh``."""
+        self.strain.append(edge_strain(mesh.vertices, mesh.faces, x))
+        self.stretch.append(face_stretch(mesh.vertices, mesh.faces, x, min_quality=NEEDLE))
+        self.stretch_all.append(face_stretch(mesh.vertices, mesh.faces, x))
+
+    def flipped(self, mesh, x) -> None:
+        good = face_flips(mesh.vertices, mesh.faces, x, min_quality=NEEDLE)
+        self.flips += good
+        self.needle_flips += face_flips(mesh.vertices, mesh.faces, x) - good
+
+    def result(self) -> dict:
+        es, fs, fa = (np.concatenate(v) for v in (self.strain, self.stretch, self.stretch_all))
+        return {"strain": es.mean(), "strain95": np.percentile(es, 95), "stretch": fs.mean(),
+                "stretch95": np.percentile(fs, 95), "flips": self.flips, "needle_flips": self.needle_flips,
+                "stretch_all": fa.mean(), "chamfer": np.mean(self.cham),
+                "emd": np.mean(self.emd) if self.emd else float("nan")}
+
+
+def needles(meshes) -> str:
+    """'k of F faces are needles' over the distinct meshes."""
+    seen = {id(m): m for m in meshes}.values()
+    n = sum(int((face_quality(m.vertices, m.faces) < NEEDLE).sum()) for m in seen)
+    return f"{n} of {sum(len(m.faces) for m in seen)} faces are needles (quality < {NEEDLE:g})"
 
 
 def rbf_deformations(G, pairs, steps, cache: Path | None):
@@ -91,40 +132,35 @@ def measure_walks(space, polylines, steps: int, flow: FlowConfig) -> dict:
     the Chamfer distance of its last frame to the cloud there."""
     from shapespace.space import resample_path
 
-    strain, stretch, flips, cham = [], [], 0, []
+    tally = Tally()
     for pts in polylines:
         clouds = space.clouds_at(resample_path(pts, steps))
         for seg in space.walk(pts, steps, flow=flow):
             m = space.meshes[seg.landmark]
             fr = seg.frames.double().numpy()
             for t in {len(fr) // 2, len(fr) - 1}:
-                strain.append(edge_strain(m.vertices, m.faces, fr[t]))
-                stretch.append(face_stretch(m.vertices, m.faces, fr[t]))
-            flips += face_flips(m.vertices, m.faces, fr[-1])
+                tally.shape(m, fr[t])
+            tally.flipped(m, fr[-1])
             smp = sample_surface(fr[-1], m.faces, 2048, seed=0)
-            cham.append(float(chamfer_distance(torch.from_numpy(smp).float(), clouds[seg.stop - 1].float(),
-                                               squared=False, reduction="mean")))
-    es, fs = np.concatenate(strain), np.concatenate(stretch)
-    return {"strain": es.mean(), "strain95": np.percentile(es, 95), "stretch": fs.mean(),
-            "stretch95": np.percentile(fs, 95), "flips": flips, "chamfer": np.mean(cham), "emd": float("nan")}
+            tally.cham.append(float(chamfer_distance(torch.from_numpy(smp).float(), clouds[seg.stop - 1].float(),
+                                                     squared=False, reduction="mean")))
+    return tally.result()
 
 
 def measure(runs, flow: FlowConfig) -> dict:
-    strain, stretch, flips, cham, em = [], [], 0, [], []
+    tally = Tally()
     for a, b, clouds in runs:
         fr = advect(a.vertices, clouds, flow, faces=a.faces).double().numpy()
         T = len(fr) - 1
         for t in (T // 3, 2 * T // 3, T):
-            strain.append(edge_strain(a.vertices, a.faces, fr[t]))
-            stretch.append(face_stretch(a.vertices, a.faces, fr[t]))
-        flips += face_flips(a.vertices, a.faces, fr[T])
+            tally.shape(a, fr[t])
+        tally.flipped(a, fr[T])
         s = sample_surface(fr[T], a.faces, 2048, seed=0)
-        cham.append(float(chamfer_distance(torch.from_numpy(s).float(), clouds[-1].float(), squared=False,
-                                           reduction="mean")))
-        em.append(emd(sample_surface(fr[T], a.faces, 1024, seed=1), sample_surface(b.vertices, b.faces, 1024, seed=2)))
-    es, fs = np.concatenate(strain), np.concatenate(stretch)
-    return {"strain": es.mean(), "strain95": np.percentile(es, 95), "stretch": fs.mean(),
-            "stretch95": np.percentile(fs, 95), "flips": flips, "chamfer": np.mean(cham), "emd": np.mean(em)}
+        tally.cham.append(float(chamfer_distance(torch.from_numpy(s).float(), clouds[-1].float(), squared=False,
+                                                 reduction="mean")))
+        tally.emd.append(emd(sample_surface(fr[T], a.faces, 1024, seed=1),
+                             sample_surface(b.vertices, b.faces, 1024, seed=2)))
+    return tally.result()
 
 
 def speed(flow: FlowConfig, G) -> float:
@@ -147,11 +183,11 @@ def speed(flow: FlowConfig, G) -> float:
 
 def row(name: str, m: dict) -> str:
     return (f"| {name} | {m['strain']:.4f} | {m['strain95']:.4f} | {m['stretch']:.4f} | {m['stretch95']:.4f} | "
-            f"{m['flips']} | {m['chamfer']:.5f} | {m['emd']:.5f} |")
+            f"{m['flips']} | {m['needle_flips']} | {m['stretch_all']:.4f} | {m['chamfer']:.5f} | {m['emd']:.5f} |")
 
 
-HEAD = ("| flow | edge strain mean | edge strain p95 | stretch mean | stretch p95 | flips | Chamfer to cloud "
-        "| EMD to target |\n|---|---|---|---|---|---|---|---|")
+HEAD = ("| flow | edge strain mean | edge strain p95 | stretch mean | stretch p95 | flips | needle flips "
+        "| stretch mean, all faces | Chamfer to cloud | EMD to target |\n|---|---|---|---|---|---|---|---|---|---|")
 
 
 def film(runs, flow: FlowConfig, path: str, n: int = 5) -> None:
@@ -199,20 +235,23 @@ def main() -> None:
         print(f"# detail-preserving flow: {len(runs)} real-chair pairs ({', '.join(a.pairs)}; {nv} vertices), "
               f"{a.steps} steps, clouds in {time.perf_counter() - t0:.0f} s; torch {torch.__version__}, "
               f"{a.threads} threads")
+    meshes = [r[0] for r in runs]
     base = measure(runs, FlowConfig())
     default = FlowConfig(preserve_detail=True)
+    # the library's iterations, and the explorer's (SessionConfig.detail_iterations)
+    iters = (default.detail_iterations, SessionConfig().detail_iterations)
     if a.space:
         from shapespace.evaluation.experiments import random_polylines
 
         polys = random_polylines(space, a.walks, 4, np.random.default_rng(1))
         flow = space.flow
-        w_rbf, w_det = (measure_walks(space, polys, 2 * a.steps, replace(flow, preserve_detail=on))
-                        for on in (False, True))
         print(f"\n## {a.walks} free-form walks ({2 * a.steps} steps; each shown mesh against its own landmark mesh, "
-              "EMD not applicable)\n")
+              f"EMD not applicable; {needles(space.meshes)})\n")
         print(HEAD)
-        print(row("RBF only", w_rbf))
-        print(row("detail-preserving", w_det))
+        print(row("RBF only", measure_walks(space, polys, 2 * a.steps, replace(flow, preserve_detail=False))))
+        for it in iters:
+            cfg = replace(flow, preserve_detail=True, detail_iterations=it, detail_scale=default.detail_scale)
+            print(row(f"detail-preserving, {it} it", measure_walks(space, polys, 2 * a.steps, cfg)), flush=True)
     if not a.no_sweep:
         print("\n## sweep (detail scale x iterations)\n")
         print(HEAD)
@@ -221,19 +260,24 @@ def main() -> None:
             for it in (1, 2, 4):
                 m = measure(runs, replace(default, detail_scale=scale, detail_iterations=it))
                 print(row(f"detail scale {scale:g}, {it} it", m), flush=True)
-    det = measure(runs, default)
-    print(f"\n## defaults{' over the space edges' if a.space else ''} (detail_scale {default.detail_scale:g}, detail_iterations {default.detail_iterations})\n")
+    dets = {it: measure(runs, replace(default, detail_iterations=it)) for it in iters}
+    det = dets[default.detail_iterations]
+    print(f"\n## defaults{' over the space edges' if a.space else ''} (detail_scale {default.detail_scale:g}, "
+          f"detail_iterations {default.detail_iterations}; {needles(meshes)})\n")
     print(HEAD.replace("| EMD to target |\n|---|", "| EMD to target | steps/s (20 960 v) |\n|---|---|"))
     s_rbf, s_det = speed(FlowConfig(), G), speed(default, G)
     print(row("RBF only", base) + f" {s_rbf:.0f} |")
-    print(row("detail-preserving", det) + f" {s_det:.1f} |")
+    for it, m in dets.items():
+        print(row(f"detail-preserving, {it} it", m) + (f" {s_det:.1f} |" if m is det else " |"))
     r = {k: (base[k] / det[k] if det[k] else float("inf")) for k in ("strain", "strain95", "stretch", "stretch95")}
-    print(f"| ratio | {r['strain']:.2f}x lower | {r['strain95']:.2f}x lower | {r['stretch']:.2f}x lower | "
-          f"{r['stretch95']:.2f}x lower | {base['flips']} -> {det['flips']} | "
+    print(f"| ratio ({default.detail_iterations} it) | {r['strain']:.2f}x lower | {r['strain95']:.2f}x lower | "
+          f"{r['stretch']:.2f}x lower | {r['stretch95']:.2f}x lower | {base['flips']} -> {det['flips']} | "
+          f"{base['needle_flips']} -> {det['needle_flips']} | {base['stretch_all']:.3f} -> {det['stretch_all']:.3f} | "
           f"{100 * (det['chamfer'] / base['chamfer'] - 1):+.1f}% | {100 * (det['emd'] / base['emd'] - 1):+.1f}% | "
           f"{s_rbf / s_det:.1f}x slower |")
     goal = min(r.values()) >= 2 and det["chamfer"] <= 1.1 * base["chamfer"] and det["emd"] <= 1.1 * base["emd"]
-    print(f"\ngoal (distortion >= 2x lower on all four, fidelity <= 10% worse): {'met' if goal else 'not met'}")
+    print(f"\ngoal (distortion >= 2x lower on all four, fidelity <= 10% worse): {'met' if goal else 'not met'}; "
+          f"flips on well-shaped faces {'no more' if det['flips'] <= base['flips'] else 'more'} than the RBF flow's")
     if a.film:
         film(runs, default, a.film)
 

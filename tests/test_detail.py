@@ -119,3 +119,24 @@ def test_double_sided_mesh_solves_like_its_single_side(chair, clouds):
     both = advect(chair.vertices, clouds, DETAIL, return_frames=False, faces=two).double().numpy()
     np.testing.assert_allclose(both, one, atol=1e-6)
     assert face_flips(chair.vertices, two, both) == 2 * face_flips(chair.vertices, chair.faces, one)
+
+
+def test_polar_rotations_match_the_svd_and_fix_reflections():
+    """The fast polar step equals the SVD's nearest rotation on well-conditioned matrices,
+    and still gives a proper rotation for reflections and rank-deficient ones."""
+    from shapespace.deform.detail import polar_rotations
+
+    rng = np.random.default_rng(0)
+    R0 = Rotation.random(200, random_state=1).as_matrix()
+    S = rng.uniform(0.3, 3.0, (200, 3))
+    A = R0 @ (S[:, :, None] * Rotation.random(200, random_state=2).as_matrix())  # R0 * SPD-ish stretch
+    A[:20, :, 0] *= -1  # reflections
+    A[20:30, :, 2] = 0  # rank 2
+    R = polar_rotations(A)
+    U, _, Vt = np.linalg.svd(A)
+    D = np.ones((200, 3))
+    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+    best = U @ (D[:, :, None] * Vt)
+    assert np.allclose(np.einsum("nji,njk->nik", R, R), np.eye(3), atol=1e-8)
+    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-8)
+    assert np.allclose(R, best, atol=1e-6)

@@ -1,5 +1,6 @@
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -310,3 +311,46 @@ def test_shipped_chair_decodes_a_subset_as_the_full_template():
     _, d_full = torch.func.jvp(lambda x: G(x)[:, idx], (z,), (v,))
     _, d_sub = torch.func.jvp(lambda x: G(x, template_idx=idx), (z,), (v,))
     torch.testing.assert_close(d_sub, d_full, rtol=1e-4, atol=1e-6)
+
+
+def test_stabilised_gan_trains_resumes_and_saves_its_average(tmp_path):
+    """Hinge loss + R1 + spectral-norm D + EMA: a run killed after its checkpoint and resumed
+    ends exactly where an uninterrupted one does, and the saved generator is the EMA copy."""
+    pool = _toy_pool()
+    cfg = replace(_tiny_cfg("gan", 10), gan_loss="hinge", discriminator="sn", r1_gamma=1.0, ema_decay=0.9)
+    full = Trainer(cfg, pool, ["a"] * 6, tmp_path / "full.pt", {})
+    full.run(progress=False)
+    part = Trainer(cfg, pool, ["a"] * 6, tmp_path / "part.pt", {})
+    part.run(progress=False, until=5)
+    resumed = Trainer(cfg, pool, ["a"] * 6, tmp_path / "part.pt", {})
+    assert resumed.load_state() and resumed.step == 5
+    resumed.run(progress=False)
+    for a, b in zip(full.G_ema.state_dict().values(), resumed.G_ema.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6)
+    saved = load_generator(tmp_path / "full.pt")
+    z = saved.sample_latent(2, seed=0)
+    with torch.no_grad():
+        assert torch.allclose(saved(z), full.G_ema(z), atol=1e-6)
+        assert not torch.allclose(saved(z), full.G(z), atol=1e-4)  # the average, not the last G
+    assert all(np.isfinite(h[1:]).all() for h in full.history)
+
+
+def test_gan_options_are_checked(tmp_path):
+    pool = _toy_pool()
+    with pytest.raises(InputError, match="r1_gamma"):
+        Trainer(replace(_tiny_cfg("gan", 2), r1_gamma=1.0), pool, ["a"] * 6, tmp_path / "g.pt", {})
+    with pytest.raises(InputError, match="gan_loss"):
+        Trainer(replace(_tiny_cfg("gan", 2), gan_loss="wgan"), pool, ["a"] * 6, tmp_path / "g.pt", {})
+
+
+def test_gan_warm_start_begins_at_the_source_generator(tmp_path):
+    pool = _toy_pool()
+    src = Trainer(_tiny_cfg("vae", 3), pool, ["a"] * 6, tmp_path / "vae.pt", {})
+    src.run(progress=False)
+    vae = load_generator(tmp_path / "vae.pt")
+    cfg = replace(_tiny_cfg("gan", 1), generator={}, init_from=str(tmp_path / "vae.pt"))
+    tr = Trainer(cfg, pool, ["a"] * 6, tmp_path / "gan.pt", {})
+    z = vae.sample_latent(3, seed=1)
+    with torch.no_grad():
+        assert torch.allclose(tr.G.eval()(z), vae(z))
+    assert torch.allclose(tr.G.latent_loc, vae.latent_loc)  # samples like the VAE's training shapes

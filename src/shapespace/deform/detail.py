@@ -179,22 +179,41 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def polar_rotations(A: np.ndarray, iterations: int = 8, tol: float = 1e-6) -> np.ndarray:
     """(V, 3, 3) rotations R_i maximising tr(R^T A_i) (the rotation of the polar decomposition)
-    for (V, 3, 3) matrices A: Higham's scaled Newton iteration X <- (g X + X^-T / g) / 2,
-    vectorised (a 3x3 inverse is a cofactor matrix), about twice as fast here as a batched 3x3
-    SVD. Matrices where it does not give a proper rotation (det A <= 0, rank < 3) take the SVD
-    with the reflection fixed."""
-    X = np.array(A, dtype=np.float64)
-    ok = np.ones(len(X), bool)
+    for (V, 3, 3) matrices A: Higham's scaled Newton iteration X <- (g X + X^-T / g) / 2
+    (a 3x3 inverse is a cofactor matrix), stopping once every matrix has converged. The nine
+    entries are held as separate contiguous (V,) arrays: elementwise numpy on those is several
+    times faster than on strided (V, 3, 3) slices, and this is most of a keep-detail step.
+    Matrices where it does not give a proper rotation (det A <= 0, rank < 3) take the SVD with
+    the reflection fixed."""
+    A = np.asarray(A, dtype=np.float64)
+    x = [np.ascontiguousarray(A[:, r, c]) for r in range(3) for c in range(3)]
+    ok = np.ones(len(A), bool)
     with np.errstate(all="ignore"):
         for _ in range(iterations):
-            r0, r1, r2 = X[:, 0], X[:, 1], X[:, 2]
-            cof = np.stack([_cross(r1, r2), _cross(r2, r0), _cross(r0, r1)], 1)
-            det = np.einsum("ni,ni->n", r0, cof[:, 0])
+            x0, x1, x2, x3, x4, x5, x6, x7, x8 = x
+            # cofactors: rows r1 x r2, r2 x r0, r0 x r1 (X^-T = cof / det)
+            c = [x4 * x8 - x5 * x7, x5 * x6 - x3 * x8, x3 * x7 - x4 * x6,
+                 x7 * x2 - x8 * x1, x8 * x0 - x6 * x2, x6 * x1 - x7 * x0,
+                 x1 * x5 - x2 * x4, x2 * x3 - x0 * x5, x0 * x4 - x1 * x3]
+            det = x0 * c[0] + x1 * c[1] + x2 * c[2]
             ok &= det > 0
-            invT = cof / np.where(det == 0, 1.0, det)[:, None, None]
-            g = np.sqrt(np.sqrt((invT ** 2).sum((1, 2)) / np.maximum((X ** 2).sum((1, 2)), 1e-300)))
-            X = 0.5 * (g[:, None, None] * X + invT / g[:, None, None])
-        err = np.abs(np.einsum("nji,njk->nik", X, X) - np.eye(3)).max((1, 2))
+            det = np.where(det == 0, 1.0, det)
+            nx = sum(e * e for e in x)
+            nc = sum(e * e for e in c) / (det * det)
+            g = np.sqrt(np.sqrt(nc / np.maximum(nx, 1e-300)))
+            h, k = 0.5 * g, 0.5 / (g * det)
+            new = [h * e + k * ce for e, ce in zip(x, c)]
+            step = max(float(np.nanmax(np.abs(n - e))) for n, e in zip(new, x))
+            x = new
+            if step < 1e-12:
+                break
+        cols = (x[0::3], x[1::3], x[2::3])  # X^T X - I from the columns' dot products
+        err = np.zeros(len(A))
+        for i in range(3):
+            for k in range(i, 3):
+                d = cols[i][0] * cols[k][0] + cols[i][1] * cols[k][1] + cols[i][2] * cols[k][2]
+                err = np.maximum(err, np.abs(d - 1.0) if i == k else np.abs(d))
+        X = np.stack(x, axis=1).reshape(-1, 3, 3)
     bad = ~(ok & np.isfinite(err) & (err < tol))
     if np.any(bad):
         U, _, Vt = np.linalg.svd(A[bad])
@@ -268,15 +287,37 @@ def _face_frames(v: np.ndarray, f: np.ndarray):
     return e1, e2, _cross(e1, e2)
 
 
-def face_stretch(rest: np.ndarray, faces: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """(F',) |F - R|_F per non-degenerate face: F the (3, 2) deformation gradient from the rest
-    face's own 2D frame to positions x, R the nearest orthonormal map, i.e.
-    sqrt((s1 - 1)^2 + (s2 - 1)^2) for F's singular values s1, s2."""
+def face_quality(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) each face's height over its longest edge (twice the area / longest edge^2):
+    0.866 for an equilateral triangle, 0 for a degenerate one. Real meshes carry needles
+    (q < 1e-3: a face thinner than a thousandth of its length) whose deformation gradient and
+    normal are rounding, not geometry; the distortion measures can leave them out."""
+    v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
-    a1, a2, n0 = _face_frames(np.asarray(rest, np.float64), f)
-    b1, b2, _ = _face_frames(np.asarray(x, np.float64), f)
+    a = np.linalg.norm(_face_frames(v, f)[2], axis=1)
+    longest = np.max([((v[f[:, k]] - v[f[:, (k + 1) % 3]]) ** 2).sum(1) for k in range(3)], axis=0)
+    return a / np.maximum(longest, 1e-300)
+
+
+def _defined(rest: np.ndarray, f: np.ndarray, n0: np.ndarray, min_quality: float) -> np.ndarray:
+    """(F,) faces with a rest normal: non-zero area and quality >= min_quality."""
     area2 = np.linalg.norm(n0, axis=1)
     ok = area2 > 1e-12 * max(float(np.median(area2)), 1e-300)
+    if min_quality > 0:
+        ok &= face_quality(rest, f) >= min_quality
+    return ok
+
+
+def face_stretch(rest: np.ndarray, faces: np.ndarray, x: np.ndarray, min_quality: float = 0.0) -> np.ndarray:
+    """(F',) |F - R|_F per non-degenerate face: F the (3, 2) deformation gradient from the rest
+    face's own 2D frame to positions x, R the nearest orthonormal map, i.e.
+    sqrt((s1 - 1)^2 + (s2 - 1)^2) for F's singular values s1, s2. Faces of quality below
+    ``min_quality`` (``face_quality``) are left out."""
+    f = np.asarray(faces, np.int64)
+    rest = np.asarray(rest, np.float64)
+    a1, a2, n0 = _face_frames(rest, f)
+    b1, b2, _ = _face_frames(np.asarray(x, np.float64), f)
+    ok = _defined(rest, f, n0, min_quality)
     a1, a2, n0, b1, b2 = a1[ok], a2[ok], n0[ok], b1[ok], b2[ok]
     u = a1 / np.linalg.norm(a1, axis=1, keepdims=True)
     w = _cross(n0 / np.linalg.norm(n0, axis=1, keepdims=True), u)
@@ -287,16 +328,17 @@ def face_stretch(rest: np.ndarray, faces: np.ndarray, x: np.ndarray) -> np.ndarr
     return np.sqrt(((s - 1.0) ** 2).sum(1))
 
 
-def face_flips(rest: np.ndarray, faces: np.ndarray, x: np.ndarray) -> int:
-    """Faces whose normal at positions x points against their rest normal (non-degenerate)."""
+def face_flips(rest: np.ndarray, faces: np.ndarray, x: np.ndarray, min_quality: float = 0.0) -> int:
+    """Faces whose normal at positions x points against their rest normal (non-degenerate,
+    quality >= ``min_quality``)."""
     f = np.asarray(faces, np.int64)
-    n0 = _face_frames(np.asarray(rest, np.float64), f)[2]
+    rest = np.asarray(rest, np.float64)
+    n0 = _face_frames(rest, f)[2]
     n1 = _face_frames(np.asarray(x, np.float64), f)[2]
-    a = np.linalg.norm(n0, axis=1)
-    ok = a > 1e-12 * max(float(np.median(a)), 1e-300)
+    ok = _defined(rest, f, n0, min_quality)
     return int(((n0[ok] * n1[ok]).sum(1) < 0).sum())
 
 
-__all__ = ["DetailSystem", "cached_system", "cotan_weights", "edge_strain", "face_flips", "face_stretch", "mesh_edges",
+__all__ = ["DetailSystem", "cached_system", "cotan_weights", "edge_strain", "face_flips", "face_quality", "face_stretch", "mesh_edges",
            "fit_rotations", "polar_rotations", "prepare", "preserve_frames",
            "solve", "vertex_areas", "vertex_normals"]

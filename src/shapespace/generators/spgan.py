@@ -188,6 +188,36 @@ class SPGANDiscriminator(nn.Module):
         return self.mlp(f.max(dim=2).values).squeeze(1)
 
 
+class SNPointDiscriminator(nn.Module):
+    """A PointNet discriminator with spectral normalisation and no batch statistics:
+    (B, N, 3) points -> (B,) realism logits.
+
+    Each layer's Lipschitz constant is held near 1 (spectral norm), which keeps the
+    discriminator from winning outright as SP-GAN's BatchNorm one did on our data; without
+    BatchNorm each shape's logit depends on that shape alone, which an R1 penalty (a gradient
+    per real shape) needs. Max- and mean-pooled point features both feed the head, so a
+    thin part moved out of place and a change of point density are both visible.
+    """
+
+    def __init__(self, width: int = 256, neg: float = 0.2):
+        super().__init__()
+        sn = nn.utils.parametrizations.spectral_norm
+        self.points = nn.Sequential(
+            sn(nn.Conv1d(3, 64, 1)), nn.LeakyReLU(neg),
+            sn(nn.Conv1d(64, 128, 1)), nn.LeakyReLU(neg),
+            sn(nn.Conv1d(128, width, 1)), nn.LeakyReLU(neg),
+        )
+        self.head = nn.Sequential(
+            sn(nn.Linear(2 * width, 256)), nn.LeakyReLU(neg),
+            sn(nn.Linear(256, 64)), nn.LeakyReLU(neg),
+            sn(nn.Linear(64, 1)),
+        )
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        f = self.points(points.transpose(1, 2))  # (B, W, N)
+        return self.head(torch.cat([f.max(dim=2).values, f.mean(dim=2)], dim=1)).squeeze(1)
+
+
 def load_spgan_state_dict(state: dict, template: torch.Tensor | None = None, source: str = "state dict") -> SPGANGenerator:
     """Build an SPGANGenerator from the authors' generator state dict.
 

@@ -3,7 +3,12 @@
 Two objectives share the data pipeline, the checkpointing and the resume logic:
 
 - ``"gan"``: SP-GAN's least-squares adversarial objective with its PointNet discriminator,
-  latents z ~ N(0, 0.2^2) broadcast to all points (the authors' setting).
+  latents z ~ N(0, 0.2^2) broadcast to all points (the authors' setting). What is known to
+  stabilise point-cloud GANs is available beside it: hinge or non-saturating loss
+  (``gan_loss``), an R1 penalty on the real shapes (``r1_gamma``), a spectrally normalised
+  discriminator without batch statistics (``discriminator="sn"``), an exponential moving
+  average of G (``ema_decay``: the average is what is saved), and a warm start from another
+  generator's weights (``init_from``, e.g. the shipped VAE's decoder).
 - ``"vae"``: the same sphere-template generator used as the decoder of a variational
   auto-encoder (PointNet encoder, Chamfer reconstruction + KL to N(0, I)).
 
@@ -20,6 +25,7 @@ training state resumes under any number of processes.
 
 from __future__ import annotations
 
+import copy
 import io
 import json
 import logging
@@ -37,7 +43,7 @@ from shapespace.generators import distributed
 from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator
 from shapespace.generators.encoder import PointEncoder
-from shapespace.generators.spgan import SPGANConfig, SPGANDiscriminator, SPGANGenerator
+from shapespace.generators.spgan import SNPointDiscriminator, SPGANConfig, SPGANDiscriminator, SPGANGenerator
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.meshes import load_meshes
@@ -50,6 +56,8 @@ log = logging.getLogger(__name__)
 TRAIN_STATE_FORMAT = "shapespace-train-state"
 OBJECTIVES = ("vae", "gan")
 ARCHITECTURES = ("stylesphere", "spgan")
+GAN_LOSSES = ("ls", "hinge", "ns")
+DISCRIMINATORS = ("spgan", "sn")
 
 
 @dataclass
@@ -74,6 +82,12 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 100
     device: str = "cpu"
+    # GAN only
+    gan_loss: str = "ls"  # "ls" (SP-GAN's least squares), "hinge", "ns" (non-saturating logistic)
+    discriminator: str = "spgan"  # "spgan" (PointNet with BatchNorm) or "sn" (spectral norm, no BatchNorm)
+    r1_gamma: float = 0.0  # R1 penalty gamma/2 E|grad_x D(x)|^2 on real shapes (needs "sn")
+    ema_decay: float = 0.0  # EMA of G's weights, saved instead of G (0: off)
+    init_from: str = ""  # a generator file whose weights start G (same architecture)
 
 
 # -- data ----------------------------------------------------------------------------------
@@ -111,6 +125,8 @@ def fit_latent_prior(G, encoder, pool: torch.Tensor, points: int = 2048, batch: 
 
 
 def make_generator(cfg: TrainConfig):
+    if cfg.init_from:
+        return _warm_start(cfg)
     if cfg.architecture == "stylesphere":
         gcfg = StyleSphereConfig(**cfg.generator)
         if cfg.objective == "gan" and "latent_std" not in cfg.generator:
@@ -120,6 +136,48 @@ def make_generator(cfg: TrainConfig):
     if cfg.objective == "vae" and "latent_std" not in cfg.generator:
         gcfg.latent_std = 1.0
     return SPGANGenerator(gcfg)
+
+
+def _warm_start(cfg: TrainConfig):
+    """A fresh generator of ``cfg.init_from``'s architecture and config holding its weights
+    (its sampling prior included, so a GAN fine-tune starts from the shapes it samples)."""
+    from shapespace.generators import load_generator  # the package imports this module
+
+    src = load_generator(cfg.init_from)
+    kind = getattr(src, "kind", "")
+    if kind != cfg.architecture:
+        raise InputError(cfg.init_from, f"is a {kind or type(src).__name__} generator, not {cfg.architecture}")
+    if cfg.generator:
+        raise InputError("--config", "generator overrides cannot be combined with init_from")
+    cls, conf = (StyleSphereGenerator, StyleSphereConfig) if kind == "stylesphere" else (SPGANGenerator, SPGANConfig)
+    G = cls(dataclass_from_dict(conf, src.config_dict(), str(cfg.init_from)), src.template.clone())
+    if "latent_loc" in src._buffers:
+        G.set_latent_prior(src.latent_loc, src.latent_scale_tril)
+    # the VAE's encoder rides along as a submodule; the generator's own tensors are the rest
+    G.load_state_dict({k: v for k, v in src.state_dict().items() if not k.startswith("encoder.")})
+    return G
+
+
+def make_discriminator(cfg: TrainConfig) -> torch.nn.Module:
+    return SNPointDiscriminator(width=256) if cfg.discriminator == "sn" else SPGANDiscriminator(width=256)
+
+
+def gan_losses(kind: str, d_real: torch.Tensor, d_fake: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-shape discriminator losses on (B,) real and (B,) fake logits (the sum is D's loss)."""
+    if kind == "ls":
+        return 0.5 * (d_real - 1).pow(2), 0.5 * d_fake.pow(2)
+    if kind == "hinge":
+        return torch.relu(1 - d_real), torch.relu(1 + d_fake)
+    return torch.nn.functional.softplus(-d_real), torch.nn.functional.softplus(d_fake)
+
+
+def generator_loss(kind: str, d_fake: torch.Tensor) -> torch.Tensor:
+    """Per-shape generator loss on (B,) fake logits."""
+    if kind == "ls":
+        return 0.5 * (d_fake - 1).pow(2)
+    if kind == "hinge":
+        return -d_fake
+    return torch.nn.functional.softplus(-d_fake)
 
 
 # -- the loop --------------------------------------------------------------------------------
@@ -133,6 +191,15 @@ class Trainer:
             raise InputError("--objective", f"must be one of {', '.join(OBJECTIVES)}")
         if cfg.architecture not in ARCHITECTURES:
             raise InputError("--architecture", f"must be one of {', '.join(ARCHITECTURES)}")
+        if cfg.gan_loss not in GAN_LOSSES:
+            raise InputError("gan_loss", f"must be one of {', '.join(GAN_LOSSES)}")
+        if cfg.discriminator not in DISCRIMINATORS:
+            raise InputError("discriminator", f"must be one of {', '.join(DISCRIMINATORS)}")
+        if cfg.r1_gamma > 0 and cfg.discriminator != "sn":
+            raise InputError("r1_gamma", "the R1 penalty needs a discriminator without batch statistics "
+                                         '(discriminator "sn")')
+        if not 0.0 <= cfg.ema_decay < 1.0:
+            raise InputError("ema_decay", "must be in [0, 1)")
         self.cfg, self.out, self.meta, self.names = cfg, Path(out), meta, names
         self.device = torch.device(cfg.device)
         # this process's rows of every global batch (all of them without torchrun)
@@ -149,10 +216,15 @@ class Trainer:
             self.opt = torch.optim.Adam(list(self.G.parameters()) + list(self.E.parameters()), lr=cfg.lr)
             self.D = self.opt_d = None
         else:
-            self.D = SPGANDiscriminator(width=256).to(self.device)
+            self.D = make_discriminator(cfg).to(self.device)
             self.opt = torch.optim.Adam(self.G.parameters(), lr=cfg.lr_g, betas=(0.5, 0.99))
             self.opt_d = torch.optim.Adam(self.D.parameters(), lr=cfg.lr_d, betas=(0.5, 0.99))
             self.E = None
+        self.G_ema = None
+        if cfg.ema_decay > 0:
+            self.G_ema = copy.deepcopy(self.G).eval()
+            for p in self.G_ema.parameters():
+                p.requires_grad_(False)
         if world > 1:  # batch statistics of the global batch, not of this process's share
             for m in (self.G, self.D):
                 if m is not None:
@@ -180,6 +252,8 @@ class Trainer:
         if self.D is not None:
             state["D"] = self.D.state_dict()
             state["opt_d"] = self.opt_d.state_dict()
+        if self.G_ema is not None:
+            state["G_ema"] = self.G_ema.state_dict()
         buf = io.BytesIO()
         torch.save(state, buf)
         write_bytes(self.state_path, buf.getvalue())
@@ -209,6 +283,8 @@ class Trainer:
         if self.D is not None:
             self.D.load_state_dict(st["D"])
             self.opt_d.load_state_dict(st["opt_d"])
+        if self.G_ema is not None:
+            self.G_ema.load_state_dict(st["G_ema"])
         self.step = int(st["step"])
         self.history = st["history"].tolist()
         return True
@@ -253,29 +329,54 @@ class Trainer:
             distributed.sum_gradients(self.opt)  # -> the full-batch gradient on every process
             self.opt.step()
             return distributed.sum_values([loss, cd, kl])
-        # least-squares GAN (SP-GAN's default "ls")
-        z = torch.randn((B, self.G.latent_dim), generator=gen)[self.rows].to(self.device) * self.G.latent_std
+        z = self._prior(B, gen)[self.rows].to(self.device)
         sub = template_subset(self.G, self.cfg.template_points, gen)
         fake = self.G(z, sub)
         if sub is not None:  # the same point count on both sides, so density gives nothing away
             real = real[:, :sub.shape[0]]
         self.D.train()
-        d_loss = 0.5 * (distributed.batch_mean((self.D(real) - 1).pow(2), B)
-                        + distributed.batch_mean(self.D(fake.detach()).pow(2), B))
+        r1 = cfg.r1_gamma > 0
+        if r1:
+            real = real.detach().requires_grad_(True)
+        d_real = self.D(real)
+        l_real, l_fake = gan_losses(cfg.gan_loss, d_real, self.D(fake.detach()))
+        d_loss = distributed.batch_mean(l_real + l_fake, B)
+        penalty = torch.zeros((), device=self.device)
+        if r1:  # gamma/2 |grad_x D(x)|^2 on the real shapes (Mescheder et al. 2018)
+            (grad,) = torch.autograd.grad(d_real.sum(), real, create_graph=True)
+            penalty = distributed.batch_mean(0.5 * cfg.r1_gamma * grad.pow(2).sum(dim=(1, 2)), B)
         self.opt_d.zero_grad(set_to_none=True)
-        d_loss.backward()
+        (d_loss + penalty).backward()
         distributed.sum_gradients(self.opt_d)
         self.opt_d.step()
         for p in self.D.parameters():
             p.requires_grad_(False)
-        g_loss = 0.5 * distributed.batch_mean((self.D(fake) - 1).pow(2), B)
+        g_loss = distributed.batch_mean(generator_loss(cfg.gan_loss, self.D(fake)), B)
         self.opt.zero_grad(set_to_none=True)
         g_loss.backward()
         distributed.sum_gradients(self.opt)
         self.opt.step()
         for p in self.D.parameters():
             p.requires_grad_(True)
+        self._update_ema()
         return distributed.sum_values([d_loss + g_loss, d_loss, g_loss])
+
+    def _prior(self, B: int, gen: torch.Generator) -> torch.Tensor:
+        """(B, C) latents from G's prior, drawn from the step's generator (a set prior: the
+        warm-started VAE's fitted Gaussian; else N(0, latent_std^2))."""
+        z = torch.randn((B, self.G.latent_dim), generator=gen)
+        if "latent_loc" in self.G._buffers:
+            return self.G.latent_loc.cpu() + z @ self.G.latent_scale_tril.cpu().T
+        return z * self.G.latent_std
+
+    @torch.no_grad()
+    def _update_ema(self) -> None:
+        if self.G_ema is None:
+            return
+        for pe, p in zip(self.G_ema.parameters(), self.G.parameters()):
+            pe.lerp_(p, 1.0 - self.cfg.ema_decay)
+        for be, b in zip(self.G_ema.buffers(), self.G.buffers()):
+            be.copy_(b)
 
     def run(self, progress: bool = True, until: int | None = None) -> None:
         """Train to ``cfg.steps`` (or stop early after step ``until``, as a kill would)."""
@@ -301,6 +402,7 @@ class Trainer:
 
     def save_final(self) -> None:
         self.G.eval()
+        G = self.G_ema if self.G_ema is not None else self.G
         if self.E is not None:  # sample like the training shapes, not from the unevenly filled N(0, I)
             fit_latent_prior(self.G, self.E, self.pool)
         meta = dict(self.meta)
@@ -311,7 +413,7 @@ class Trainer:
             "final_losses": self.history[-1][1:] if self.history else None,
             "n_training_shapes": len(self.names),
         })
-        save_generator(self.G, self.out, meta, encoder=self.E)
+        save_generator(G, self.out, meta, encoder=self.E)
 
 
 def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None = None,
