@@ -313,11 +313,13 @@ def test_shipped_chair_decodes_a_subset_as_the_full_template():
     torch.testing.assert_close(d_sub, d_full, rtol=1e-4, atol=1e-6)
 
 
-def test_stabilised_gan_trains_resumes_and_saves_its_average(tmp_path):
-    """Hinge loss + R1 + spectral-norm D + EMA: a run killed after its checkpoint and resumed
-    ends exactly where an uninterrupted one does, and the saved generator is the EMA copy."""
+@pytest.mark.parametrize("loss,disc", [("hinge", "sn"), ("ns", "plain")])
+def test_stabilised_gan_trains_resumes_and_saves_its_average(tmp_path, loss, disc):
+    """Hinge / non-saturating loss + R1 + a D without batch statistics + EMA: a run killed after
+    its checkpoint and resumed ends exactly where an uninterrupted one does, and the saved
+    generator is the EMA copy."""
     pool = _toy_pool()
-    cfg = replace(_tiny_cfg("gan", 10), gan_loss="hinge", discriminator="sn", r1_gamma=1.0, ema_decay=0.9)
+    cfg = replace(_tiny_cfg("gan", 10), gan_loss=loss, discriminator=disc, r1_gamma=1.0, ema_decay=0.9)
     full = Trainer(cfg, pool, ["a"] * 6, tmp_path / "full.pt", {})
     full.run(progress=False)
     part = Trainer(cfg, pool, ["a"] * 6, tmp_path / "part.pt", {})

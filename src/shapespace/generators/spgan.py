@@ -188,20 +188,29 @@ class SPGANDiscriminator(nn.Module):
         return self.mlp(f.max(dim=2).values).squeeze(1)
 
 
-class SNPointDiscriminator(nn.Module):
-    """A PointNet discriminator with spectral normalisation and no batch statistics:
+class PointDiscriminator(nn.Module):
+    """A PointNet discriminator without batch statistics, spectrally normalised or not:
     (B, N, 3) points -> (B,) realism logits.
 
     Each layer's Lipschitz constant is held near 1 (spectral norm), which keeps the
     discriminator from winning outright as SP-GAN's BatchNorm one did on our data; without
     BatchNorm each shape's logit depends on that shape alone, which an R1 penalty (a gradient
-    per real shape) needs. Max- and mean-pooled point features both feed the head, so a
+    per real shape) needs; ``spectral=False`` leaves the Lipschitz control to that penalty
+    alone (as StyleGAN2 does). Max- and mean-pooled point features both feed the head, so a
     thin part moved out of place and a change of point density are both visible.
+
+    ``gain`` scales the input points: a 1-Lipschitz network of coordinates in [-1, 1] can
+    separate two shapes by no more than their point distances (about 0.1 for a blob against a
+    chair), which kept the logits near 0 and the losses at chance for hundreds of steps; without
+    spectral norm, PyTorch's default initialisation shrinks such small inputs layer by layer to
+    the same effect. (SP-GAN's BatchNorm discriminator learns fast for another reason: the
+    statistics of an all-real and an all-fake batch give the batch away, not the shapes.)
     """
 
-    def __init__(self, width: int = 256, neg: float = 0.2):
+    def __init__(self, width: int = 256, neg: float = 0.2, gain: float = 10.0, spectral: bool = True):
         super().__init__()
-        sn = nn.utils.parametrizations.spectral_norm
+        self.gain = float(gain)
+        sn = nn.utils.parametrizations.spectral_norm if spectral else (lambda m: m)
         self.points = nn.Sequential(
             sn(nn.Conv1d(3, 64, 1)), nn.LeakyReLU(neg),
             sn(nn.Conv1d(64, 128, 1)), nn.LeakyReLU(neg),
@@ -214,7 +223,7 @@ class SNPointDiscriminator(nn.Module):
         )
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        f = self.points(points.transpose(1, 2))  # (B, W, N)
+        f = self.points(self.gain * points.transpose(1, 2))  # (B, W, N)
         return self.head(torch.cat([f.max(dim=2).values, f.mean(dim=2)], dim=1)).squeeze(1)
 
 

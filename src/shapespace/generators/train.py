@@ -43,7 +43,7 @@ from shapespace.generators import distributed
 from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator
 from shapespace.generators.encoder import PointEncoder
-from shapespace.generators.spgan import SNPointDiscriminator, SPGANConfig, SPGANDiscriminator, SPGANGenerator
+from shapespace.generators.spgan import PointDiscriminator, SPGANConfig, SPGANDiscriminator, SPGANGenerator
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.meshes import load_meshes
@@ -57,7 +57,7 @@ TRAIN_STATE_FORMAT = "shapespace-train-state"
 OBJECTIVES = ("vae", "gan")
 ARCHITECTURES = ("stylesphere", "spgan")
 GAN_LOSSES = ("ls", "hinge", "ns")
-DISCRIMINATORS = ("spgan", "sn")
+DISCRIMINATORS = ("spgan", "sn", "plain")
 
 
 @dataclass
@@ -84,8 +84,9 @@ class TrainConfig:
     device: str = "cpu"
     # GAN only
     gan_loss: str = "ls"  # "ls" (SP-GAN's least squares), "hinge", "ns" (non-saturating logistic)
-    discriminator: str = "spgan"  # "spgan" (PointNet with BatchNorm) or "sn" (spectral norm, no BatchNorm)
-    r1_gamma: float = 0.0  # R1 penalty gamma/2 E|grad_x D(x)|^2 on real shapes (needs "sn")
+    # "spgan" (PointNet with BatchNorm), "sn" (spectral norm, no BatchNorm), "plain" (neither)
+    discriminator: str = "spgan"
+    r1_gamma: float = 0.0  # R1 penalty gamma/2 E|grad_x D(x)|^2 on real shapes (not with "spgan")
     ema_decay: float = 0.0  # EMA of G's weights, saved instead of G (0: off)
     init_from: str = ""  # a generator file whose weights start G (same architecture)
 
@@ -159,7 +160,9 @@ def _warm_start(cfg: TrainConfig):
 
 
 def make_discriminator(cfg: TrainConfig) -> torch.nn.Module:
-    return SNPointDiscriminator(width=256) if cfg.discriminator == "sn" else SPGANDiscriminator(width=256)
+    if cfg.discriminator == "spgan":
+        return SPGANDiscriminator(width=256)
+    return PointDiscriminator(width=256, spectral=cfg.discriminator == "sn")
 
 
 def gan_losses(kind: str, d_real: torch.Tensor, d_fake: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -195,9 +198,9 @@ class Trainer:
             raise InputError("gan_loss", f"must be one of {', '.join(GAN_LOSSES)}")
         if cfg.discriminator not in DISCRIMINATORS:
             raise InputError("discriminator", f"must be one of {', '.join(DISCRIMINATORS)}")
-        if cfg.r1_gamma > 0 and cfg.discriminator != "sn":
+        if cfg.r1_gamma > 0 and cfg.discriminator == "spgan":
             raise InputError("r1_gamma", "the R1 penalty needs a discriminator without batch statistics "
-                                         '(discriminator "sn")')
+                                         '(discriminator "sn" or "plain")')
         if not 0.0 <= cfg.ema_decay < 1.0:
             raise InputError("ema_decay", "must be in [0, 1)")
         self.cfg, self.out, self.meta, self.names = cfg, Path(out), meta, names
