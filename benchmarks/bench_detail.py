@@ -84,10 +84,12 @@ class Tally:
 
 
 def needles(meshes) -> str:
-    """'k of F faces are needles' over the distinct meshes."""
+    """'k of F faces are needles (per mesh ...)' over the distinct meshes."""
     seen = {id(m): m for m in meshes}.values()
-    n = sum(int((face_quality(m.vertices, m.faces) < NEEDLE).sum()) for m in seen)
-    return f"{n} of {sum(len(m.faces) for m in seen)} faces are needles (quality < {NEEDLE:g})"
+    per = {m.name: (int((face_quality(m.vertices, m.faces) < NEEDLE).sum()), len(m.faces)) for m in seen}
+    n, total = sum(k for k, _ in per.values()), sum(f for _, f in per.values())
+    detail = ", ".join(f"{name} {k}/{f}" for name, (k, f) in per.items())
+    return f"{n} of {total} faces are needles (quality < {NEEDLE:g}: {detail})"
 
 
 def rbf_deformations(G, pairs, steps, cache: Path | None):

@@ -356,3 +356,8 @@ def test_gan_warm_start_begins_at_the_source_generator(tmp_path):
     with torch.no_grad():
         assert torch.allclose(tr.G.eval()(z), vae(z))
     assert torch.allclose(tr.G.latent_loc, vae.latent_loc)  # samples like the VAE's training shapes
+    tr.run(progress=False)
+    gan = load_generator(tmp_path / "gan.pt")  # keeps the VAE's encoder as the projection's first guess
+    pts = torch.from_numpy(pool[:2])
+    assert torch.equal(gan.encoder(pts)[0], vae.encoder(pts)[0])
+    assert gan.metadata["encoder"].startswith("from ")

@@ -416,7 +416,15 @@ class Trainer:
             "final_losses": self.history[-1][1:] if self.history else None,
             "n_training_shapes": len(self.names),
         })
-        save_generator(G, self.out, meta, encoder=self.E)
+        encoder = self.E
+        if encoder is None and self.cfg.init_from:
+            # a fine-tune keeps the starting generator's encoder: no longer exact for the new
+            # weights, still a good first guess for projection (which refines it)
+            from shapespace.generators import load_generator
+
+            encoder = getattr(load_generator(self.cfg.init_from), "encoder", None)
+            meta["encoder"] = None if encoder is None else f"from {self.cfg.init_from}, not retrained"
+        save_generator(G, self.out, meta, encoder=encoder)
 
 
 def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None = None,
