@@ -140,3 +140,21 @@ def test_polar_rotations_match_the_svd_and_fix_reflections():
     assert np.allclose(np.einsum("nji,njk->nik", R, R), np.eye(3), atol=1e-8)
     assert np.allclose(np.linalg.det(R), 1.0, atol=1e-8)
     assert np.allclose(R, best, atol=1e-6)
+
+
+def test_needles_are_left_out_of_the_face_measures():
+    """A needle (height 1e-6 of its length) flipped by a tiny move counts as a flip, and a
+    tiny move away from its long edge as a huge stretch, over all faces; over faces of quality
+    >= 1e-3 neither counts."""
+    from shapespace.deform.detail import face_quality
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.5, -1e-6, 0], [1, 1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 3, 1], [1, 4, 2]])
+    q = face_quality(v, f)
+    assert q[0] == pytest.approx(0.5) and q[1] < 1e-5
+    x = v.copy()
+    x[3, 1] = 1e-6  # the needle's tip crosses its long edge
+    assert face_flips(v, f, x) == 1 and face_flips(v, f, x, min_quality=1e-3) == 0
+    x[3, 1] = -1e-4  # 1e-4 of the length away: the needle 100x higher
+    assert face_stretch(v, f, x).max() > 50 and face_stretch(v, f, x, min_quality=1e-3).max() < 1e-9
+    assert len(face_stretch(v, f, x, min_quality=1e-3)) == 2
