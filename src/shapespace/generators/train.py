@@ -39,7 +39,7 @@ import torch
 from tqdm.auto import tqdm
 
 from shapespace.errors import InputError
-from shapespace.generators import distributed
+from shapespace.generators import distributed, load_generator
 from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator
 from shapespace.generators.encoder import PointEncoder
@@ -142,8 +142,6 @@ def make_generator(cfg: TrainConfig):
 def _warm_start(cfg: TrainConfig):
     """A fresh generator of ``cfg.init_from``'s architecture and config holding its weights
     (its sampling prior included, so a GAN fine-tune starts from the shapes it samples)."""
-    from shapespace.generators import load_generator  # the package imports this module
-
     src = load_generator(cfg.init_from)
     kind = getattr(src, "kind", "")
     if kind != cfg.architecture:
@@ -420,8 +418,6 @@ class Trainer:
         if encoder is None and self.cfg.init_from:
             # a fine-tune keeps the starting generator's encoder: no longer exact for the new
             # weights, still a good first guess for projection (which refines it)
-            from shapespace.generators import load_generator
-
             encoder = getattr(load_generator(self.cfg.init_from), "encoder", None)
             meta["encoder"] = None if encoder is None else f"from {self.cfg.init_from}, not retrained"
         save_generator(G, self.out, meta, encoder=encoder)
