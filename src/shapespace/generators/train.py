@@ -40,10 +40,11 @@ from tqdm.auto import tqdm
 
 from shapespace.errors import InputError
 from shapespace.generators import distributed, load_generator
+from shapespace.generators.adversarial import gan_losses, generator_loss, make_discriminator, warm_start
 from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator
 from shapespace.generators.encoder import PointEncoder
-from shapespace.generators.spgan import PointDiscriminator, SPGANConfig, SPGANDiscriminator, SPGANGenerator
+from shapespace.generators.spgan import SPGANConfig, SPGANGenerator
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.meshes import load_meshes
@@ -127,7 +128,7 @@ def fit_latent_prior(G, encoder, pool: torch.Tensor, points: int = 2048, batch: 
 
 def make_generator(cfg: TrainConfig):
     if cfg.init_from:
-        return _warm_start(cfg)
+        return warm_start(cfg)
     if cfg.architecture == "stylesphere":
         gcfg = StyleSphereConfig(**cfg.generator)
         if cfg.objective == "gan" and "latent_std" not in cfg.generator:
@@ -137,48 +138,6 @@ def make_generator(cfg: TrainConfig):
     if cfg.objective == "vae" and "latent_std" not in cfg.generator:
         gcfg.latent_std = 1.0
     return SPGANGenerator(gcfg)
-
-
-def _warm_start(cfg: TrainConfig):
-    """A fresh generator of ``cfg.init_from``'s architecture and config holding its weights
-    (its sampling prior included, so a GAN fine-tune starts from the shapes it samples)."""
-    src = load_generator(cfg.init_from)
-    kind = getattr(src, "kind", "")
-    if kind != cfg.architecture:
-        raise InputError(cfg.init_from, f"is a {kind or type(src).__name__} generator, not {cfg.architecture}")
-    if cfg.generator:
-        raise InputError("--config", "generator overrides cannot be combined with init_from")
-    cls, conf = (StyleSphereGenerator, StyleSphereConfig) if kind == "stylesphere" else (SPGANGenerator, SPGANConfig)
-    G = cls(dataclass_from_dict(conf, src.config_dict(), str(cfg.init_from)), src.template.clone())
-    if "latent_loc" in src._buffers:
-        G.set_latent_prior(src.latent_loc, src.latent_scale_tril)
-    # the VAE's encoder rides along as a submodule; the generator's own tensors are the rest
-    G.load_state_dict({k: v for k, v in src.state_dict().items() if not k.startswith("encoder.")})
-    return G
-
-
-def make_discriminator(cfg: TrainConfig) -> torch.nn.Module:
-    if cfg.discriminator == "spgan":
-        return SPGANDiscriminator(width=256)
-    return PointDiscriminator(width=256, spectral=cfg.discriminator == "sn")
-
-
-def gan_losses(kind: str, d_real: torch.Tensor, d_fake: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-shape discriminator losses on (B,) real and (B,) fake logits (the sum is D's loss)."""
-    if kind == "ls":
-        return 0.5 * (d_real - 1).pow(2), 0.5 * d_fake.pow(2)
-    if kind == "hinge":
-        return torch.relu(1 - d_real), torch.relu(1 + d_fake)
-    return torch.nn.functional.softplus(-d_real), torch.nn.functional.softplus(d_fake)
-
-
-def generator_loss(kind: str, d_fake: torch.Tensor) -> torch.Tensor:
-    """Per-shape generator loss on (B,) fake logits."""
-    if kind == "ls":
-        return 0.5 * (d_fake - 1).pow(2)
-    if kind == "hinge":
-        return -d_fake
-    return torch.nn.functional.softplus(-d_fake)
 
 
 # -- the loop --------------------------------------------------------------------------------
