@@ -22,6 +22,7 @@ from shapespace.generators import (
     save_generator,
 )
 from shapespace.generators.train import TrainConfig, Trainer
+from shapespace.geometry import chamfer_distance
 
 SMALL_STYLE = StyleSphereConfig(n_points=256, latent_dim=16, width=32, style_dim=16, global_dim=32)
 SMALL_SPGAN = SPGANConfig(n_points=128, latent_dim=16)
@@ -361,3 +362,37 @@ def test_gan_warm_start_begins_at_the_source_generator(tmp_path):
     pts = torch.from_numpy(pool[:2])
     assert torch.equal(gan.encoder(pts)[0], vae.encoder(pts)[0])
     assert gan.metadata["encoder"].startswith("from ")
+
+
+def test_chamfer_anchor_keeps_a_fine_tune_reconstructing(tmp_path):
+    """recon_weight: beside the adversarial loss, G(E(x)) is kept near x (E the VAE's frozen
+    encoder). An anchored fine-tune reconstructs the training shapes better than the same
+    fine-tune without the anchor, and its loss log carries the anchor's Chamfer distance."""
+    pool = _toy_pool()
+    src = Trainer(_tiny_cfg("vae", 40), pool, ["a"] * 6, tmp_path / "vae.pt", {})
+    src.run(progress=False)
+    vae = load_generator(tmp_path / "vae.pt")
+    pts = torch.from_numpy(pool[:, :128])
+
+    def recon_error(G):
+        with torch.no_grad():
+            return chamfer_distance(G.eval()(vae.encoder(pts)[0]), pts).mean().item()
+
+    base = replace(_tiny_cfg("gan", 15), generator={}, init_from=str(tmp_path / "vae.pt"), lr_g=1e-2,
+                   gan_loss="ns", discriminator="plain")
+    free = Trainer(base, pool, ["a"] * 6, tmp_path / "free.pt", {})
+    free.run(progress=False)
+    anchored = Trainer(replace(base, recon_weight=30.0), pool, ["a"] * 6, tmp_path / "anchored.pt", {})
+    anchored.run(progress=False)
+    assert len(anchored.history[-1]) == 5 and anchored.history[-1][4] > 0
+    assert recon_error(anchored.G) < 0.7 * recon_error(free.G)
+    # the saved generator keeps the VAE's encoder and sampling prior
+    saved = load_generator(tmp_path / "anchored.pt")
+    assert torch.equal(saved.encoder(pts)[0], vae.encoder(pts)[0])
+    assert torch.allclose(saved.latent_loc, vae.latent_loc)
+
+
+def test_chamfer_anchor_needs_an_encoder(tmp_path):
+    pool = _toy_pool()
+    with pytest.raises(InputError, match="recon_weight"):
+        Trainer(replace(_tiny_cfg("gan", 2), recon_weight=1.0), pool, ["a"] * 6, tmp_path / "g.pt", {})

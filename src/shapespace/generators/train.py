@@ -90,6 +90,9 @@ class TrainConfig:
     r1_gamma: float = 0.0  # R1 penalty gamma/2 E|grad_x D(x)|^2 on real shapes (not with "spgan")
     ema_decay: float = 0.0  # EMA of G's weights, saved instead of G (0: off)
     init_from: str = ""  # a generator file whose weights start G (same architecture)
+    # Chamfer anchor beside the adversarial loss: recon_weight * CD(G(E(x)), x) on the real batch,
+    # E the init_from VAE's encoder (frozen): keeps thin parts together and the latent meaningful
+    recon_weight: float = 0.0
 
 
 # -- data ----------------------------------------------------------------------------------
@@ -160,6 +163,8 @@ class Trainer:
                                          '(discriminator "sn" or "plain")')
         if not 0.0 <= cfg.ema_decay < 1.0:
             raise InputError("ema_decay", "must be in [0, 1)")
+        if cfg.recon_weight < 0:
+            raise InputError("recon_weight", "must be >= 0")
         self.cfg, self.out, self.meta, self.names = cfg, Path(out), meta, names
         self.device = torch.device(cfg.device)
         # this process's rows of every global batch (all of them without torchrun)
@@ -180,6 +185,8 @@ class Trainer:
             self.opt = torch.optim.Adam(self.G.parameters(), lr=cfg.lr_g, betas=(0.5, 0.99))
             self.opt_d = torch.optim.Adam(self.D.parameters(), lr=cfg.lr_d, betas=(0.5, 0.99))
             self.E = None
+            if cfg.recon_weight > 0:
+                self.E = self._frozen_encoder()
         self.G_ema = None
         if cfg.ema_decay > 0:
             self.G_ema = copy.deepcopy(self.G).eval()
@@ -190,7 +197,18 @@ class Trainer:
                 if m is not None:
                     distributed.sync_batchnorm(m)
         self.step = 0
-        self.history: list[list[float]] = []  # [step, loss, chamfer-or-d_loss, kl-or-g_loss]
+        self.history: list[list[float]] = []  # [step, loss, chamfer-or-d_loss, kl-or-g_loss(, recon)]
+
+    def _frozen_encoder(self) -> PointEncoder:
+        """The init_from generator's encoder, fixed: the Chamfer anchor's latents."""
+        cfg = self.cfg
+        enc = getattr(load_generator(cfg.init_from), "encoder", None) if cfg.init_from else None
+        if enc is None:
+            raise InputError("recon_weight", "needs init_from a generator that carries an encoder (a VAE)")
+        enc = enc.to(self.device).eval()
+        for p in enc.parameters():
+            p.requires_grad_(False)
+        return enc
 
     @property
     def state_path(self) -> Path:
@@ -207,7 +225,7 @@ class Trainer:
             "opt": self.opt.state_dict(),
             "history": torch.tensor(self.history, dtype=torch.float64),
         }
-        if self.E is not None:
+        if self.cfg.objective == "vae":
             state["E"] = self.E.state_dict()
         if self.D is not None:
             state["D"] = self.D.state_dict()
@@ -232,13 +250,15 @@ class Trainer:
             raise InputError(p, "not a shapespace training state")
         saved = json.loads(st["config"])
         mine = asdict(self.cfg)
-        diff = [k for k in mine if k not in ("steps", "checkpoint_every", "device") and saved.get(k) != mine[k]]
+        defaults = asdict(TrainConfig())  # a field an older state lacks had its default then
+        diff = [k for k in mine if k not in ("steps", "checkpoint_every", "device")
+                and saved.get(k, defaults[k]) != mine[k]]
         if diff:
             raise InputError(p, f"training state was made with different settings ({', '.join(diff)}); "
                                 "delete it or use the same settings")
         self.G.load_state_dict(st["G"])
         self.opt.load_state_dict(st["opt"])
-        if self.E is not None:
+        if self.cfg.objective == "vae":
             self.E.load_state_dict(st["E"])
         if self.D is not None:
             self.D.load_state_dict(st["D"])
@@ -292,6 +312,11 @@ class Trainer:
         z = self._prior(B, gen)[self.rows].to(self.device)
         sub = template_subset(self.G, self.cfg.template_points, gen)
         fake = self.G(z, sub)
+        recon = torch.zeros((), device=self.device)
+        if cfg.recon_weight > 0:  # before the real batch is cut to the subset's size
+            with torch.no_grad():
+                mu = self.E(real)[0]
+            recon = distributed.batch_mean(chamfer_distance(self.G(mu, sub), real), B)
         if sub is not None:  # the same point count on both sides, so density gives nothing away
             real = real[:, :sub.shape[0]]
         self.D.train()
@@ -313,12 +338,14 @@ class Trainer:
             p.requires_grad_(False)
         g_loss = distributed.batch_mean(generator_loss(cfg.gan_loss, self.D(fake)), B)
         self.opt.zero_grad(set_to_none=True)
-        g_loss.backward()
+        (g_loss + cfg.recon_weight * recon).backward()
         distributed.sum_gradients(self.opt)
         self.opt.step()
         for p in self.D.parameters():
             p.requires_grad_(True)
         self._update_ema()
+        if cfg.recon_weight > 0:  # a fifth column: the anchor's Chamfer distance
+            return distributed.sum_values([d_loss + g_loss + cfg.recon_weight * recon, d_loss, g_loss, recon])
         return distributed.sum_values([d_loss + g_loss, d_loss, g_loss])
 
     def _prior(self, B: int, gen: torch.Generator) -> torch.Tensor:
@@ -363,7 +390,7 @@ class Trainer:
     def save_final(self) -> None:
         self.G.eval()
         G = self.G_ema if self.G_ema is not None else self.G
-        if self.E is not None:  # sample like the training shapes, not from the unevenly filled N(0, I)
+        if self.cfg.objective == "vae":  # sample like the training shapes, not from the unevenly filled N(0, I)
             fit_latent_prior(self.G, self.E, self.pool)
         meta = dict(self.meta)
         meta.update({
@@ -373,7 +400,7 @@ class Trainer:
             "final_losses": self.history[-1][1:] if self.history else None,
             "n_training_shapes": len(self.names),
         })
-        encoder = self.E
+        encoder = self.E if self.cfg.objective == "vae" else None
         if encoder is None and self.cfg.init_from:
             # a fine-tune keeps the starting generator's encoder: no longer exact for the new
             # weights, still a good first guess for projection (which refines it)
