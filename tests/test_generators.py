@@ -257,10 +257,10 @@ def test_resumed_training_matches_an_uninterrupted_run(tmp_path):
 
 # the shipped weights fit held-out shapes at about 0.013 (chair, table) and 0.009 (airplane)
 # of the bounding-box diagonal through their encoder: twice that is a regression
-FIT_BOUND = {"chair": 0.025, "table": 0.025, "airplane": 0.018}
+FIT_BOUND = {"chair": 0.025, "table": 0.025, "airplane": 0.018, "chair-gan": 0.025}
 
 
-@pytest.mark.parametrize("category", ["chair", "table", "airplane"])
+@pytest.mark.parametrize("category", ["chair", "table", "airplane", "chair-gan"])
 def test_shipped_defaults_load_by_name_and_fit_unseen_shapes(category):
     """The shipped weights load in one line and reproduce held-out procedural shapes."""
     from shapespace.generators import available_defaults, load_generator
@@ -277,12 +277,28 @@ def test_shipped_defaults_load_by_name_and_fit_unseen_shapes(category):
     ext = samples.amax(1) - samples.amin(1)
     assert (ext.amax(1) > 0.7).all() and (ext.amax(1) < 1.3).all()
     # held-out seeds (training used 0..1023): the encoder's latent decodes to a close fit
-    shapes = [generate(category, 1_000_000 + k) for k in range(4)]
+    shapes = [generate(category.removesuffix("-gan"), 1_000_000 + k) for k in range(4)]
     target = torch.stack([torch.from_numpy(sample_surface(s.vertices, s.faces, 4096, seed=k)).float()
                           for k, s in enumerate(shapes)])
     with torch.no_grad():
         fit = chamfer_fit(G(G.encoder(target)[0]), target)
     assert fit.max() < FIT_BOUND[category], fit
+
+
+def test_shipped_chair_gan_is_the_adversarial_fine_tune_of_the_chair_vae():
+    """chair-gan: trained adversarially (with the Chamfer anchor) from the shipped chair VAE,
+    saved as its EMA copy; it samples other shapes than the VAE from the same latents, and keeps
+    the VAE's encoder and sampling prior."""
+    gan, vae = load_generator("chair-gan"), load_generator("chair")
+    meta = gan.metadata
+    assert meta["objective"] == "gan" and meta["train_config"]["init_from"] == "chair"
+    assert meta["train_config"]["recon_weight"] > 0 and meta["train_config"]["ema_decay"] > 0
+    assert torch.equal(gan.latent_loc, vae.latent_loc)
+    z = vae.sample_latent(4, seed=0)
+    with torch.no_grad():
+        a, b = gan(z), vae(z)
+    d = chamfer_distance(a, b)
+    assert (d > 1e-5).all() and (d < 0.01).all()  # moved by training, still the same chairs
 
 
 def test_template_subsets_decode_exactly(gen):

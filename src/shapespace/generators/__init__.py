@@ -26,7 +26,7 @@ from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.generators.template import fibonacci_sphere, load_template_xyz
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-DEFAULT_NAMES = ("chair", "table", "airplane")
+DEFAULT_NAMES = ("chair", "table", "airplane", "chair-gan")  # chair-gan: adversarial fine-tune of chair
 
 
 def default_generator_path(name: str) -> Path:
