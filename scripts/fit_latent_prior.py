@@ -16,7 +16,8 @@ import numpy as np
 import torch
 
 from shapespace.generators import default_generator_path, load_generator, save_generator
-from shapespace.generators.train import TrainConfig, build_point_pool, fit_latent_prior
+from shapespace.generators.data import build_point_pool, fit_latent_prior
+from shapespace.generators.train import TrainConfig
 
 for cat in sys.argv[1:]:
     G = load_generator(cat)

@@ -125,8 +125,8 @@ def test_fitted_latent_prior_is_sampled_and_saved(gen, tmp_path):
 
 
 def test_training_fits_the_prior_to_the_training_latents(tmp_path):
+    from shapespace.generators.data import fit_latent_prior
     from shapespace.generators.encoder import PointEncoder
-    from shapespace.generators.train import fit_latent_prior
 
     torch.manual_seed(0)
     G = StyleSphereGenerator(StyleSphereConfig(**vars(SMALL_STYLE)))

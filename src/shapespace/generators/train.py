@@ -43,12 +43,11 @@ from shapespace.generators import distributed, load_generator
 from shapespace.generators.adversarial import gan_losses, generator_loss, make_discriminator, warm_start
 from shapespace.generators.base import template_subset
 from shapespace.generators.checkpoint import save_generator
+from shapespace.generators.data import build_point_pool, fit_latent_prior
 from shapespace.generators.encoder import PointEncoder
 from shapespace.generators.spgan import SPGANConfig, SPGANGenerator
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
-from shapespace.geometry import chamfer_distance, sample_surface
-from shapespace.meshes import load_meshes
-from shapespace.shapes import CATEGORIES, generate
+from shapespace.geometry import chamfer_distance
 from shapespace.store.atomic import write_bytes, write_npz
 from shapespace.store.schema import dataclass_from_dict
 
@@ -93,40 +92,6 @@ class TrainConfig:
     # Chamfer anchor beside the adversarial loss: recon_weight * CD(G(E(x)), x) on the real batch,
     # E the init_from VAE's encoder (frozen): keeps thin parts together and the latent meaningful
     recon_weight: float = 0.0
-
-
-# -- data ----------------------------------------------------------------------------------
-
-
-def build_point_pool(source: str | Path, n_shapes: int, pool_points: int, data_seed: int,
-                     up: str = "y", forward: str = "-z") -> tuple[np.ndarray, list[str]]:
-    """(S, pool_points, 3) float32 surface samples and shape names, from a procedural category
-    name (``chair``, ``table``, ``airplane``) or a mesh file/folder."""
-    meshes: list[tuple[str, np.ndarray, np.ndarray]] = []
-    if str(source) in CATEGORIES:
-        # seeds offset from 0 so held-out evaluation shapes (seeds from 10^6) never overlap
-        for k in tqdm(range(n_shapes), desc=f"generating {source} shapes", leave=False):
-            s = generate(str(source), data_seed * 100_003 + k)
-            meshes.append((s.name, s.vertices, s.faces))
-    else:
-        for m in load_meshes(source, up=up, forward=forward):
-            meshes.append((m.name, m.vertices, m.faces))
-    pool = np.stack([sample_surface(v, f, pool_points, seed=data_seed * 7919 + i).astype(np.float32)
-                     for i, (_, v, f) in enumerate(tqdm(meshes, desc="sampling surfaces", leave=False))])
-    return pool, [n for n, _, _ in meshes]
-
-
-def fit_latent_prior(G, encoder, pool: torch.Tensor, points: int = 2048, batch: int = 64,
-                     ridge: float = 1e-4) -> None:
-    """Fit N(mean, cov) to the encoder means of the (S, P, 3) training pool and make it the
-    generator's sampling prior (``set_latent_prior``); ``ridge`` keeps cov positive definite."""
-    encoder.eval()
-    with torch.no_grad():
-        mu = torch.cat([encoder(pool[i:i + batch, :points].to(G.device))[0].double()
-                        for i in range(0, pool.shape[0], batch)])
-    loc = mu.mean(0)
-    cov = torch.cov(mu.T) + ridge * torch.eye(mu.shape[1], dtype=mu.dtype, device=mu.device)
-    G.set_latent_prior(loc.float(), torch.linalg.cholesky(cov).float())
 
 
 def make_generator(cfg: TrainConfig):
@@ -400,11 +365,12 @@ class Trainer:
             "final_losses": self.history[-1][1:] if self.history else None,
             "n_training_shapes": len(self.names),
         })
-        encoder = self.E if self.cfg.objective == "vae" else None
-        if encoder is None and self.cfg.init_from:
+        encoder = self.E  # the VAE's own, or the anchor's (the starting generator's)
+        if self.cfg.objective == "gan" and self.cfg.init_from:
             # a fine-tune keeps the starting generator's encoder: no longer exact for the new
             # weights, still a good first guess for projection (which refines it)
-            encoder = getattr(load_generator(self.cfg.init_from), "encoder", None)
+            if encoder is None:
+                encoder = getattr(load_generator(self.cfg.init_from), "encoder", None)
             meta["encoder"] = None if encoder is None else f"from {self.cfg.init_from}, not retrained"
         save_generator(G, self.out, meta, encoder=encoder)
 
