@@ -7,7 +7,9 @@ every step the kernel maps and zeroes those pages again. ``benchmarks/bench_allo
 geodesic optimisation: 8 edges, 8 nodes, 20 steps, 2 threads) printed 21.5 s wall, 20.7 s of it
 system time, against 12.2 s and 0.6 s with the settings below (1.76x). ``keep_freed_memory`` raises the mmap threshold to
 1 GB and the trim threshold to 2 GB (``mallopt``), so freed buffers stay in the heap and the
-next step reuses them; the price is that a process's resident size stays near its peak.
+next step reuses them; the price is that a process's resident size stays near its peak. Reuse
+sets in after a few steps, not at once: until the heap has grown past the step's working set,
+small allocations made in between split the freed chunks and a large one still takes new pages.
 
 The CLI calls it first thing; library users call it once (a no-op where the C library is not
 glibc).
