@@ -43,5 +43,3 @@ def fit_latent_prior(G, encoder, pool: torch.Tensor, points: int = 2048, batch: 
     loc = mu.mean(0)
     cov = torch.cov(mu.T) + ridge * torch.eye(mu.shape[1], dtype=mu.dtype, device=mu.device)
     G.set_latent_prior(loc.float(), torch.linalg.cholesky(cov).float())
-
-
