@@ -7,9 +7,21 @@ Dirichlet energy in the generator's output space is
 
 (the K factor makes E the Riemann sum of the continuous energy, so paths with different node
 counts compare; the mean over the N points makes it independent of N). The straight line is
-the initial path; interior nodes are optimised with Adam and the polyline is resampled to
-twice the nodes on a schedule (8 -> 16 -> 32 -> 64 in the paper). All paths are optimised in
-one batch. A returned geodesic is never worse than the straight line it started from.
+the initial path, and the polyline is refined coarse to fine: its nodes double (8 -> 16 -> 32
+-> 64 in the paper) after each level. Two optimisers of the interior nodes:
+
+- ``"lbfgs"`` (default): on each level, batched L-BFGS (``shapespace.optim``) on the *exact*
+  energy (every template point), one problem per edge with its own step size and stopping test
+  (relative decrease below ``tol`` over ``patience`` iterations, or ``iterations`` per level),
+  preconditioned by the inverse of the polyline's second-difference matrix (the energy's
+  Hessian is that matrix times the generator's latent metric). The end clouds are decoded once;
+  an edge that has stopped is not decoded again; gradients are pulled back ``chunk`` latents at
+  a time, so memory does not grow with the number of edges;
+- ``"adam"`` (the paper's): Adam on a fresh random template subset per step, the polyline
+  resampled every ``subdivide_every`` steps, ``iterations`` steps in all.
+
+All paths are optimised in one batch. A returned geodesic is never worse than the straight
+line it started from.
 """
 
 from __future__ import annotations
@@ -21,26 +33,42 @@ import torch
 from tqdm.auto import tqdm
 
 from shapespace.generators.base import Generator, decode, template_subset
+from shapespace.optim import LBFGSConfig, minimize_groups
+
+GEODESIC_METHODS = ("lbfgs", "adam")
 
 
 @dataclass
 class GeodesicConfig:
-    # CPU defaults: 8 -> 16 nodes in 200 steps (the paper: 8 -> 64 in 500); measured on the
+    # CPU defaults: 8 -> 16 nodes (the paper: 8 -> 64 by Adam in 500 steps); measured on the
     # real chairs, see docs/landmarks.md
+    method: str = "lbfgs"  # or "adam", the paper's
     init_nodes: int = 8
     max_nodes: int = 16  # paper: 64
-    subdivide_every: int = 100  # paper: 100
-    iterations: int = 200  # total; the last level runs until the end
-    lr: float = 0.01
-    # template points decoded per iteration (a fresh random subset each time; 0: all). The
-    # energy is a mean over points, so a subset estimates it at a fraction of the cost; the
+    # lbfgs: the iteration budget of each level (every edge stops by itself before, see tol);
+    # adam: the steps in all, the polyline doubling every `subdivide_every` steps
+    iterations: int = 40
+    tol: float = 1e-3  # lbfgs: an edge stops when its energy fell by less than this over `patience` iterations
+    patience: int = 3
+    chunk: int = 32  # lbfgs: latents decoded with a graph at once (bounds the memory)
+    # lbfgs: precondition by the generator's latent metric at the edge's ends, damped by this
+    # share of its mean eigenvalue (0: the second-difference matrix alone)
+    metric_damping: float = 1e-2
+    subdivide_every: int = 100  # adam (paper: 100)
+    lr: float = 0.01  # adam
+    # adam: template points decoded per step (a fresh random subset each time; 0: all). Subsets
+    # are exact (G(z, idx) == G(z)[:, idx]) but cost nearly a full decode for StyleSphere; the
     # returned energies always use every point.
     template_points: int = 256
     seed: int = 0
 
+    def __post_init__(self):
+        if self.method not in GEODESIC_METHODS:
+            raise ValueError(f"geodesic method must be one of {GEODESIC_METHODS}, not {self.method!r}")
+
     @classmethod
     def paper(cls) -> "GeodesicConfig":
-        return cls(init_nodes=8, max_nodes=64, subdivide_every=100, iterations=500, template_points=0)
+        return cls(method="adam", init_nodes=8, max_nodes=64, subdivide_every=100, iterations=500, template_points=0)
 
 
 @dataclass
@@ -89,6 +117,103 @@ def path_energy(generator: Generator, nodes: torch.Tensor, chunk: int = 256,
     return (K1 - 1) * seg.sum(dim=1)
 
 
+def latent_metric(generator: Generator, z: torch.Tensor, step: float = 1e-3, chunk: int = 64) -> torch.Tensor:
+    """The pull-back metric of G at global latents z (B, C): M = J^T J / N (B, C, C), J the
+    (3N, C) Jacobian of the generated cloud, so that the mean squared point displacement of a
+    small latent step dz is dz^T M dz. J by forward differences along the C basis directions
+    (C + 1 decodes per latent, a quarter of the cost of forward-mode derivatives here; within
+    about 0.5% of them: it only preconditions). Repeated latents are computed once."""
+    uz, inv = torch.unique(z.detach(), dim=0, return_inverse=True)
+    B, C = uz.shape
+    M = torch.zeros(B, C, C, dtype=torch.float64)
+    eye = step * torch.eye(C, dtype=z.dtype, device=z.device)
+    with torch.no_grad():
+        for b in range(B):
+            y0 = generator(uz[b:b + 1]).reshape(1, -1)
+            J = torch.cat([generator(uz[b] + eye[s:s + chunk]).reshape(-1, y0.shape[1]) for s in range(0, C, chunk)])
+            J = (J - y0).double().cpu() / step  # (C, 3N): row i is dG/dz_i
+            M[b] = J @ J.T / (J.shape[1] // 3)
+    return M[inv]
+
+
+def metric_inverse(M: torch.Tensor, damping: float) -> torch.Tensor:
+    """(B, C, C) inverses of M + damping * mean(eig(M)) I: a preconditioner from the metric
+    (the damping keeps directions the generator barely responds to from taking huge steps)."""
+    C = M.shape[-1]
+    lam = damping * torch.diagonal(M, dim1=-2, dim2=-1).mean(-1)
+    return torch.linalg.inv(M + lam[:, None, None] * torch.eye(C, dtype=M.dtype))
+
+
+class _InnerEnergy:
+    """The energies of E polylines with fixed ends as a function of their interior nodes, for
+    ``minimize_groups``: rows are the (n - 2) interior nodes of each edge, edge-major."""
+
+    def __init__(self, generator: Generator, y_a: torch.Tensor, y_b: torch.Tensor, n: int, latent_shape, chunk: int,
+                 M_inv: torch.Tensor | None = None):
+        self.G, self.y_a, self.y_b, self.n, self.shape = generator, y_a, y_b, n, tuple(latent_shape)
+        self.M_inv = M_inv  # (E, D, D) per-edge inverse latent metric, or None
+        self.per_chunk = max(1, chunk // max(n - 2, 1))  # edges per decoded chunk
+        m = n - 2
+        T = 2 * torch.eye(m, dtype=torch.float64) - torch.diag(torch.ones(m - 1, dtype=torch.float64), 1) \
+            - torch.diag(torch.ones(m - 1, dtype=torch.float64), -1)
+        self.T_inv = torch.linalg.inv(T)  # the second-difference matrix of a polyline with fixed ends
+
+    def precond(self, v: torch.Tensor) -> torch.Tensor:
+        m = self.n - 2
+        w = torch.einsum("ij,ejd->eid", self.T_inv, v.view(-1, m, v.shape[1]))
+        if self.M_inv is not None:
+            w = w @ self.M_inv
+        return w.reshape(v.shape)
+
+    def __call__(self, x: torch.Tensor, active: torch.Tensor, need_grad: bool):
+        m, E = self.n - 2, self.y_a.shape[0]
+        xv = x.view(E, m, -1)
+        f = torch.zeros(E, dtype=torch.float64)
+        g = torch.zeros_like(x).view(E, m, -1) if need_grad else None
+        dev = self.y_a.device
+        for s in range(0, len(active), self.per_chunk):
+            ed = active[s:s + self.per_chunk]
+            z = xv[ed].to(dev, torch.float32).reshape(len(ed) * m, *self.shape)
+            with torch.set_grad_enabled(need_grad):
+                if need_grad:
+                    z.requires_grad_(True)
+                pts = self.G(z).view(len(ed), m, -1, 3)
+                pts = torch.cat([self.y_a[ed.to(dev)][:, None], pts, self.y_b[ed.to(dev)][:, None]], dim=1)
+                e = (self.n - 1) * (pts[:, 1:] - pts[:, :-1]).square().sum(-1).mean(-1).sum(1)
+                if need_grad:
+                    (gz,) = torch.autograd.grad(e.sum(), z)
+                    g[ed] = gz.reshape(len(ed), m, -1).double().cpu()
+            f[ed] = e.detach().double().cpu()
+        return f, (g.view(x.shape) if need_grad else None)
+
+
+def _lbfgs_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor, cfg: GeodesicConfig,
+                     progress: bool) -> torch.Tensor:
+    """(E, n, *S) polylines by batched L-BFGS on the exact energy, level by level."""
+    E, shape = z_a.shape[0], tuple(z_a.shape[1:])
+    with torch.no_grad():
+        y_a, y_b = decode(generator, z_a, cfg.chunk), decode(generator, z_b, cfg.chunk)
+    n = max(cfg.init_nodes, 3)
+    nodes = linear_path(z_a, z_b, n)
+    M_inv = None
+    if cfg.metric_damping > 0:  # the latent metric at both ends, averaged: Hessian ~ T (x) M
+        M = latent_metric(generator, torch.cat([z_a, z_b]))
+        M_inv = metric_inverse((M[:E] + M[E:]) / 2, cfg.metric_damping)
+    lcfg = LBFGSConfig(iterations=cfg.iterations, tol=cfg.tol, patience=cfg.patience, fused=True)
+    while True:
+        en = _InnerEnergy(generator, y_a, y_b, n, shape, cfg.chunk, M_inv)
+        x0 = nodes[:, 1:-1].detach().double().cpu().reshape(E * (n - 2), -1)
+        group = torch.arange(E).repeat_interleave(n - 2)
+        r = minimize_groups(en, en.precond, x0, group, E, lcfg,
+                            desc=f"geodesics ({E} paths, {n} nodes)" if progress else None)
+        inner = r.x.view(E, n - 2, *shape).to(z_a.device, z_a.dtype)
+        nodes = torch.cat([z_a[:, None], inner, z_b[:, None]], dim=1)
+        if n >= cfg.max_nodes:
+            return nodes
+        n = min(2 * n, cfg.max_nodes)
+        nodes = resample_polyline(nodes, n)
+
+
 def optimize_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor, config: GeodesicConfig | None = None,
                        progress: bool = True) -> GeodesicResult:
     """Geodesic polylines between (E, *S) start and end latents, optimised on the generator's
@@ -97,6 +222,10 @@ def optimize_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tenso
     dev = getattr(generator, "device", None)
     if dev is not None:
         z_a, z_b = z_a.to(dev), z_b.to(dev)
+    # per-point latents have N x C variables per node: L-BFGS's history would not fit; Adam
+    if cfg.method == "lbfgs" and z_a.dim() == 2:
+        geo = _lbfgs_geodesics(generator, z_a, z_b, cfg, progress)
+        return _never_worse(generator, z_a, z_b, geo)
     n = cfg.init_nodes
     nodes = linear_path(z_a, z_b, n)
     inner = nodes[:, 1:-1].clone().requires_grad_(True)
@@ -115,10 +244,16 @@ def optimize_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tenso
         opt.zero_grad(set_to_none=True)
         e.sum().backward()
         opt.step()
+    return _never_worse(generator, z_a, z_b, torch.cat([ends[0], inner.detach(), ends[1]], dim=1))
+
+
+def _never_worse(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor, geo: torch.Tensor) -> GeodesicResult:
+    """The result, each path replaced by the straight line where that line is cheaper (exact
+    energies on every template point)."""
     with torch.no_grad():
-        geo = torch.cat([ends[0], inner.detach(), ends[1]], dim=1)
+        geo = geo.clone()
         lin = linear_path(z_a, z_b, geo.shape[1])
-        e_geo, e_lin = path_energy(generator, geo), path_energy(generator, lin)
+        e_geo, e_lin = path_energy(generator, geo, 64), path_energy(generator, lin, 64)
         worse = e_geo > e_lin  # never return a path worse than the line it started from
         geo[worse] = lin[worse]
         e_geo = torch.where(worse, e_lin, e_geo)
