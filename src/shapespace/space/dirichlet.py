@@ -20,7 +20,7 @@ import torch
 from scipy.sparse.linalg import splu
 
 from shapespace.generators.base import Generator, decode
-from shapespace.space.fem import FEMesh, element_energy
+from shapespace.space.fem import FEMesh, element_energy, stiffness_matrix
 
 
 def cloud_energy(fem: FEMesh, clouds) -> np.ndarray:
@@ -70,13 +70,17 @@ def active_elements(fem: FEMesh) -> tuple[np.ndarray, np.ndarray]:
 
 
 class NodalEnergy:
-    """E(Z_free) on a FEM whose boundary nodes are fixed, with its exact gradient.
+    """E(Z_free) on a FEM whose boundary nodes are fixed, split by Delaunay facet, with its exact
+    gradient: the objective of the nodal solver, in the form ``optim.minimize_groups`` takes.
 
-    E = (1/N) trace(Y^T K Y), Y (U, 3N) the clouds G(Z) at the U nodes of the elements that touch
-    a free node (the other elements' energy does not change), K their stiffness matrix, so
-    dE/dY = (2/N) K Y. The boundary clouds are decoded once; an evaluation decodes the free
-    nodes without autograd (the value, and dE/dY), and the gradient pulls dE/dY back through
-    G chunk by chunk (a graph for all nodes at once would not fit in memory).
+    Free nodes lie inside one facet and elements never cross a facet, so with the edges fixed E
+    is a sum of independent per-facet energies E_f = (1/N) trace(Y_f^T K_f Y_f), Y_f (n_f, 3N)
+    the clouds G(Z) at the nodes of facet f's elements that touch a free node, K_f their
+    stiffness matrix. The groups are those facets; the rows of x are the free nodes, in
+    ``free_nodes`` order. The boundary clouds are decoded once; an evaluation decodes only the
+    free nodes of the facets asked for, without autograd; the gradient (dE/dY = (2/N) K Y)
+    reuses those clouds and pulls dE/dY back through G ``chunk`` latents at a time (a graph
+    for all nodes at once would not fit in memory).
 
     idx: the (k,) template points E is a mean over (None: all N; a fixed subset is a
     deterministic estimate, decoded exactly: ``G(z, idx) == G(z)[:, idx]``).
@@ -97,41 +101,76 @@ class NodalEnergy:
         self.free_nodes = used[f_loc]  # indices in fem
         self.K_ff = self.K[f_loc][:, f_loc].tocsc()
         self.precond = splu(self.K_ff)  # the stiffness of the free nodes: L-BFGS's initial inverse Hessian
+        # the facets: their local node sets and stiffness matrices, and the facet of every free row
+        self.facets = np.unique(sub.facet)
+        row_of = -np.ones(len(used), dtype=np.int64)
+        row_of[f_loc] = np.arange(len(f_loc))
+        self.group = np.zeros(len(f_loc), dtype=np.int64)
+        self.facet_nodes, self.facet_K = [], []
+        for gi, fct in enumerate(self.facets):
+            m = sub.facet == fct
+            nodes = np.unique(sub.elements[m])
+            loc = -np.ones(len(used), dtype=np.int64)
+            loc[nodes] = np.arange(len(nodes))
+            self.facet_K.append(stiffness_matrix(sub.nodes[nodes], loc[sub.elements[m]], sub.area[m], sub.grad[m]))
+            self.facet_nodes.append(nodes)
+            r = row_of[nodes]
+            self.group[r[r >= 0]] = gi
         zu = z0[torch.from_numpy(used)]
         with torch.no_grad():
             yb = decode_nodes(generator, zu[torch.from_numpy(b_loc)].float().to(generator.device), self.kw)
         self.k = yb.shape[1]
-        self.Y = np.zeros((len(used), self.k * 3), dtype=np.float64)
+        self.Y = np.zeros((len(used), self.k * 3), dtype=np.float64)  # the latest cloud of every node
         self.Y[b_loc] = yb.cpu().double().numpy().reshape(len(b_loc), -1)
         self.x0 = zu[torch.from_numpy(f_loc)].double()
+        self.x_at = torch.full_like(self.x0, float("nan"))  # the latent each free row of Y was decoded at
         self.evaluations = 0
         self.gradients = 0
 
-    def _clouds(self, x: torch.Tensor) -> np.ndarray:
+    @property
+    def n_groups(self) -> int:
+        return len(self.facets)
+
+    def _decode_rows(self, x: torch.Tensor, rows: np.ndarray) -> None:
+        if len(rows) == 0:
+            return
+        r = torch.from_numpy(rows)
         with torch.no_grad():
-            yf = decode_nodes(self.G, x.float().to(self.G.device), self.kw)
-        return yf.cpu().double().numpy().reshape(len(x), -1)
+            y = decode_nodes(self.G, x[r].float().to(self.G.device), self.kw)
+        self.Y[self.f_loc[rows]] = y.cpu().double().numpy().reshape(len(rows), -1)
+        self.x_at[r] = x[r]
 
-    def value(self, x: torch.Tensor) -> tuple[float, np.ndarray]:
-        """E at free latents x (F, *S), and the free clouds (F, 3k) it decoded."""
+    def __call__(self, x: torch.Tensor, active: torch.Tensor, need_grad: bool):
+        """Energies (n_groups,) of the facets in ``active`` at free latents x (F, *S) (the free
+        rows of other facets are not decoded), and with ``need_grad`` dE/dx (F, *S)."""
+        act = np.asarray(active, dtype=np.int64)
+        rows = np.flatnonzero(np.isin(self.group, act))
+        stale = rows[~(self.x_at[torch.from_numpy(rows)] == x[torch.from_numpy(rows)]).reshape(len(rows), -1)
+                     .all(1).numpy()] if len(rows) else rows
         self.evaluations += 1
-        Y = self.Y.copy()
-        Y[self.f_loc] = yf = self._clouds(x)
-        return float((Y * (self.K @ Y)).sum() / self.k), yf
-
-    def gradient(self, x: torch.Tensor, yf: np.ndarray) -> torch.Tensor:
-        """dE/dx (F, *S) at x, whose free clouds ``value`` decoded (yf)."""
+        self._decode_rows(x, stale)
+        f = torch.zeros(self.n_groups, dtype=torch.float64)
+        for gi in act:
+            Yf = self.Y[self.facet_nodes[gi]]
+            f[gi] = float((Yf * (self.facet_K[gi] @ Yf)).sum() / self.k)
+        if not need_grad:
+            return f, None
         self.gradients += 1
-        Y = self.Y.copy()
-        Y[self.f_loc] = yf
-        dY = torch.from_numpy((2.0 / self.k) * (self.K @ Y)[self.f_loc]).float().view(len(x), self.k, 3)
-        g = torch.zeros(x.shape, dtype=torch.float32)
-        for s in range(0, len(x), self.chunk):
-            z = x[s:s + self.chunk].float().to(self.G.device).requires_grad_(True)
+        g = torch.zeros(x.shape, dtype=torch.float64)
+        if len(rows) == 0:
+            return f, g
+        dY = torch.from_numpy((2.0 / self.k) * (self.K[self.f_loc[rows]] @ self.Y)).float().view(len(rows), self.k, 3)
+        for s in range(0, len(rows), self.chunk):
+            r = torch.from_numpy(rows[s:s + self.chunk])
+            z = x[r].float().to(self.G.device).requires_grad_(True)
             y = self.G(z, **self.kw)
             (gz,) = torch.autograd.grad(y, z, dY[s:s + self.chunk].to(y.device))
-            g[s:s + self.chunk] = gz.cpu()
-        return g.double()
+            g[r] = gz.cpu().double()
+        return f, g
+
+    def energy(self) -> float:
+        """E over all facets at the latest clouds."""
+        return float(sum((self.Y[n] * (K @ self.Y[n])).sum() for n, K in zip(self.facet_nodes, self.facet_K)) / self.k)
 
     def apply_precond(self, g: torch.Tensor) -> torch.Tensor:
         """K_ff^{-1} g for (F, *S) g (a sparse solve per latent coordinate)."""

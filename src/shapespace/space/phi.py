@@ -42,7 +42,8 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from shapespace.generators.base import Generator, template_subset
-from shapespace.landmarks.geodesics import polyline_at
+from shapespace.landmarks.geodesics import latent_metric, metric_inverse, polyline_at
+from shapespace.optim import LBFGSConfig, minimize_groups
 from shapespace.space.dirichlet import ElementEnergy, NodalEnergy, active_elements, decode_nodes, submesh
 from shapespace.space.fem import FEMConfig, FEMesh, harmonic_extension, triangulate
 
@@ -71,6 +72,9 @@ class PhiConfig:
     patience: int = 5
     history: int = 10  # L-BFGS curvature pairs
     first_step: float = 0.05  # rms size (latent units) of the first step, before L-BFGS has a scale
+    # precondition each facet by the mean latent metric of its three landmarks, damped by this
+    # share of its mean eigenvalue (0: the stiffness matrix alone)
+    metric_damping: float = 1e-2
     # mlp: the paper's settings; its 12-24 h of GPU training are not a CPU default
     mlp_iterations: int = 600
     mlp_lr: float = 3e-4
@@ -131,20 +135,20 @@ def barycentric_latents(fem: FEMesh, positions: np.ndarray, triangles: np.ndarra
     return z
 
 
-def _dot(a: torch.Tensor, b: torch.Tensor) -> float:
-    return float((a * b).sum())
-
-
 def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterations: int, cfg: PhiConfig,
                     rng: torch.Generator, level: str, t_start: float, history: list, progress: bool,
-                    log_: list) -> torch.Tensor:
-    """Minimise E over the free nodal latents of ``fem`` from z0 (V, *S): L-BFGS (history
-    ``cfg.history``) preconditioned by the free nodes' stiffness matrix (the energy's Hessian is
-    close to K_ff times the generator's latent metric, so K_ff^{-1} removes its dependence on
-    the mesh size), a backtracking Armijo line search, and a relative-decrease stopping test:
-    stop once the energy fell by less than ``cfg.tol`` (relative) over the last ``cfg.patience``
-    iterations, or after ``iterations``. Appends the level's record (where and why it stopped)
-    to ``log_``."""
+                    log_: list, metrics: torch.Tensor | None = None, facet_landmarks: np.ndarray | None = None
+                    ) -> torch.Tensor:
+    """Minimise E over the free nodal latents of ``fem`` from z0 (V, *S), one problem per
+    Delaunay facet (``dirichlet.NodalEnergy``): batched L-BFGS (``optim.minimize_groups``, history
+    ``cfg.history``, backtracking Armijo line search) preconditioned by the free nodes' stiffness
+    matrix and, with ``metrics`` ((n, C, C) latent metrics of the landmarks), by the inverse of
+    the mean of the facet's three landmark metrics (damped by ``cfg.metric_damping`` ``facet_landmarks`` (n_facets, 3)): the
+    energy's Hessian is close to K_ff times the generator's latent metric. Each facet stops by
+    itself once its energy fell by less than ``cfg.tol`` (relative) over the last
+    ``cfg.patience`` iterations, or after ``iterations``; a stopped facet is not decoded again.
+    Appends the level's record (totals, and per facet: iterations, energies, why it stopped) to
+    ``log_``."""
     free = ~fem.boundary
     rec = {"level": level, "free_nodes": int(free.sum()), "iterations": 0, "stopped": "no free nodes"}
     if iterations <= 0 or not free.any():
@@ -157,78 +161,53 @@ def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterati
     if 0 < n_pts < generator.n_points:
         idx = template_subset(generator, n_pts, rng)
     en = NodalEnergy(generator, fem, z0, idx)
-    x = en.x0.clone()
-    f, yf = en.value(x)
-    g = en.gradient(x, yf)
-    energies = [f]
-    S: list[torch.Tensor] = []
-    Yd: list[torch.Tensor] = []
-    rho: list[float] = []
-    history.append((time.time() - t_start, f, level))
-    stopped, rel = "budget", float("nan")
-    bar = tqdm(range(iterations), desc=f"Phi ({level}, {len(x)} free nodes)", disable=not progress, leave=False)
-    for it in bar:
-        # two-loop recursion with H0 = gamma K_ff^{-1}
-        q = g.clone()
-        alphas = []
-        for s_, y_, r_ in zip(reversed(S), reversed(Yd), reversed(rho)):
-            a = r_ * _dot(s_, q)
-            alphas.append(a)
-            q -= a * y_
-        Hq = en.apply_precond(q)
-        if S:
-            Hy = en.apply_precond(Yd[-1])
-            Hq *= _dot(S[-1], Yd[-1]) / max(_dot(Yd[-1], Hy), 1e-300)
-        for s_, y_, r_, a in zip(S, Yd, rho, reversed(alphas)):
-            b = r_ * _dot(y_, Hq)
-            Hq += (a - b) * s_
-        d = -Hq
-        slope = _dot(g, d)
-        if slope >= 0:  # not a descent direction (curvature pairs gone bad): restart
-            S, Yd, rho = [], [], []
-            d = -en.apply_precond(g)
-            slope = _dot(g, d)
-        if S:
-            t = cfg.step
-        else:  # first step (or a restart): a step of rms size ``first_step`` in latent units
-            t = cfg.first_step / max(float(d.square().mean().sqrt()), 1e-30)
-        for _ in range(30):  # backtracking (Armijo)
-            x_new = x + t * d
-            f_new, yf_new = en.value(x_new)
-            if f_new <= f + 1e-4 * t * slope:
-                break
-            t *= 0.5
-        else:
-            stopped = "line search failed"
-            break
-        g_new = en.gradient(x_new, yf_new)
-        s_, y_ = x_new - x, g_new - g
-        sy = _dot(s_, y_)
-        if sy > 1e-12 * max(_dot(y_, y_), 1e-300):
-            S.append(s_)
-            Yd.append(y_)
-            rho.append(1.0 / sy)
-            if len(S) > cfg.history:
-                S.pop(0), Yd.pop(0), rho.pop(0)
-        x, f, g = x_new, f_new, g_new
-        energies.append(f)
-        history.append((time.time() - t_start, f, level))
-        bar.set_postfix(energy=f"{f:.5g}")
-        if len(energies) > cfg.patience:
-            rel = (energies[-1 - cfg.patience] - f) / max(abs(f), 1e-30)
-            if rel < cfg.tol:
-                stopped = "converged"
-                break
-    rec.update({"iterations": len(energies) - 1, "evaluations": en.evaluations, "gradients": en.gradients,
-                "energy_start": energies[0], "energy_end": energies[-1],
-                "relative_decrease": float(rel) if np.isfinite(rel) else None,
-                "tol": cfg.tol, "patience": cfg.patience, "max_iterations": iterations, "stopped": stopped,
+    shape = tuple(en.x0.shape[1:])
+    x0 = en.x0.reshape(len(en.x0), -1)
+    group = torch.from_numpy(en.group)
+    minv = None
+    if metrics is not None and facet_landmarks is not None and len(shape) == 1:
+        minv = metric_inverse(metrics[torch.from_numpy(facet_landmarks[en.facets])].mean(1), cfg.metric_damping)
+
+    def precond(v: torch.Tensor) -> torch.Tensor:
+        w = en.apply_precond(v)
+        if minv is None:
+            return w
+        out = torch.empty_like(w)
+        for gi in range(en.n_groups):
+            m = group == gi
+            out[m] = w[m] @ minv[gi]
+        return out
+
+    def evaluate(x, active, need_grad):
+        f, g = en(x.view(len(x), *shape), active, need_grad)
+        history.append((time.time() - t_start, en.energy(), level)) if need_grad else None
+        return f, (None if g is None else g.reshape(len(x), -1))
+
+    lcfg = LBFGSConfig(iterations=iterations, history=cfg.history, tol=cfg.tol, patience=cfg.patience,
+                       step=cfg.step, first_step=cfg.first_step)
+    r = minimize_groups(evaluate, precond, x0, group, en.n_groups, lcfg,
+                        desc=f"Phi ({level}, {len(x0)} free nodes, {en.n_groups} facets)" if progress else None)
+    stopped = [r.stopped[gi] for gi in range(en.n_groups)]
+    e0, e1 = float(r.energy_start.sum()), float(r.energy.sum())
+    rel = [(float(r.energy_start[gi]) - float(r.energy[gi])) / max(abs(float(r.energy[gi])), 1e-30)
+           for gi in range(en.n_groups)]
+    counts = {k: stopped.count(k) for k in sorted(set(stopped))}
+    rec.update({"iterations": int(r.iterations.max()), "iterations_total": int(r.iterations.sum()),
+                "evaluations": en.evaluations, "gradients": en.gradients, "nodes_decoded": r.rows_evaluated,
+                "energy_start": e0, "energy_end": e1,
+                "relative_decrease": float((e0 - e1) / max(abs(e1), 1e-30)),
+                "tol": cfg.tol, "patience": cfg.patience, "max_iterations": iterations,
+                "stopped": ", ".join(f"{v} {k}" for k, v in counts.items()),
+                "facets": [{"facet": int(fct), "free_nodes": int((en.group == gi).sum()),
+                            "iterations": int(r.iterations[gi]), "energy_start": float(r.energy_start[gi]),
+                            "energy_end": float(r.energy[gi]), "stopped": stopped[gi]}
+                           for gi, fct in enumerate(en.facets)],
                 "template_points": int(en.k), "seconds": round(time.time() - t0, 2)})
     log_.append(rec)
-    log.info("Phi %s: %s after %d iterations, energy %.6g -> %.6g", level, stopped, rec["iterations"],
-             energies[0], energies[-1])
+    log.info("Phi %s: %s; at most %d iterations per facet, energy %.6g -> %.6g", level, rec["stopped"],
+             rec["iterations"], e0, e1)
     z = z0.clone()
-    z[torch.from_numpy(en.free_nodes)] = x.to(z.dtype)
+    z[torch.from_numpy(en.free_nodes)] = r.x.view(len(x0), *shape).to(z.dtype)
     return z
 
 
@@ -322,15 +301,19 @@ def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles:
         conv.append({"level": "mlp", "iterations": cfg.mlp_iterations, "stopped": "budget (fixed step count)"})
         return PhiResult(z, history, time.time() - t0, conv)
     z = torch.from_numpy(harmonic_extension(fem, bnd.numpy()))
+    minv = None
+    if cfg.metric_damping > 0 and lat.dim() == 2:  # the landmarks' latent metrics, once for both levels
+        minv = latent_metric(generator, lat.float().to(generator.device))
+    tri = np.asarray(triangles)
     if 0 < cfg.coarse_elements < len(fem.elements) and cfg.coarse_iterations > 0:
         coarse = triangulate(positions, triangles, replace(fem_config or FEMConfig(), elements=cfg.coarse_elements))
         cb = boundary_values(coarse, lat, edge_nodes)
         zc = torch.from_numpy(harmonic_extension(coarse, cb.numpy()))
         zc = _optimize_nodal(generator, coarse, zc, cfg.coarse_iterations, cfg, rng, "coarse", t0, history, progress,
-                             conv)
+                             conv, minv, tri)
         free = ~fem.boundary
         z[free] = coarse.interpolate(zc, fem.nodes[free], clamp=True)
-    z = _optimize_nodal(generator, fem, z, cfg.iterations, cfg, rng, "fine", t0, history, progress, conv)
+    z = _optimize_nodal(generator, fem, z, cfg.iterations, cfg, rng, "fine", t0, history, progress, conv, minv, tri)
     return PhiResult(z, history, time.time() - t0, conv)
 
 
