@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from torch import Tensor
 
 
@@ -189,6 +190,10 @@ def _nn_index(x: Tensor, y: Tensor, chunk_size: int) -> Tensor:
     return out
 
 
+#: above this many point pairs per shape, CPU neighbour searches use scipy's k-d tree
+_KDTREE_PAIRS = 1 << 21
+
+
 def _nn_rows(p: Tensor, q: Tensor, chunk_size: int) -> Tensor:
     """Index of each p[b, i]'s nearest q[b, j]: p (B, N, 3), q (B, M, 3) -> (B, N). No grad.
 
@@ -196,7 +201,9 @@ def _nn_rows(p: Tensor, q: Tensor, chunk_size: int) -> Tensor:
     does not change the argmin over j). In float32 the expansion's rounding (~1e-7 of |q|^2
     in the unit box) is far below point spacing, so it can only swap near-tied neighbours.
     On the CPU blocks are (chunk, M) per shape, small enough to stay in cache; a row-wise
-    argmin is several times faster than a column-wise one, hence one pass per direction.
+    argmin is several times faster than a column-wise one, hence one pass per direction. Large
+    searches on the CPU (N M >= 2^21) query a k-d tree of q instead (scipy's ``cKDTree``, exact
+    neighbours in float64: the same answer but for near-ties).
     """
     B, N, _ = p.shape
     out = torch.empty((B, N), dtype=torch.long, device=p.device)
@@ -205,6 +212,11 @@ def _nn_rows(p: Tensor, q: Tensor, chunk_size: int) -> Tensor:
     if p.is_cuda:  # one batched block per chunk: loops over B would starve the GPU
         for s in range(0, N, chunk_size):
             out[:, s:s + chunk_size] = torch.baddbmm(qq[:, None], p[:, s:s + chunk_size], qt, alpha=-2.0).argmin(2)
+        return out
+    if N * q.shape[1] >= _KDTREE_PAIRS:  # a k-d tree beats the (N, M) block (3.3x at 1024 x 8192)
+        qn, pn = q.detach().cpu().double().numpy(), p.detach().cpu().double().numpy()
+        for b in range(B):
+            out[b] = torch.from_numpy(cKDTree(qn[b]).query(pn[b], workers=1)[1].astype(np.int64))
         return out
     rows = max(1, min(chunk_size, (1 << 20) // max(q.shape[1], 1)))  # ~4 MB blocks
     for b in range(B):

@@ -35,11 +35,14 @@ class ProjectionConfig:
     template_points: int = 1024
     # surface points of the final fit measurement (0: max_points)
     fit_points: int = 0
+    # after this many iterations only the best restart of each mesh (by its Chamfer distance
+    # then, every template point) goes on; the others keep the latent they reached (0: never)
+    prune_at: int = 100
     seed: int = 0
 
     @classmethod
     def paper(cls) -> "ProjectionConfig":
-        return cls(iterations=4000, max_points=32768, double_every=800, restarts=4, template_points=0)
+        return cls(iterations=4000, max_points=32768, double_every=800, restarts=4, template_points=0, prune_at=0)
 
     @classmethod
     def amortised(cls, steps: int = 10, **kw) -> "ProjectionConfig":
@@ -104,21 +107,26 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
         idx = template_subset(generator, cfg.template_points, rng)
         return generator(latent) if idx is None else generator(latent, template_idx=idx)
 
+    rep = R  # restarts still optimised per mesh
+    pruned = None  # (M R, *S) where each restart stopped, once pruned
     for it in range(cfg.iterations):
         if it > 0 and it % cfg.double_every == 0 and n_pts < cfg.max_points:
             n_pts = min(2 * n_pts, cfg.max_points)
             target = _targets(meshes, n_pts, cfg.seed + it, dev)
+        if rep > 1 and it == cfg.prune_at > 0:
+            z, opt, pruned, kept_rows = _keep_best(generator, z, opt, target, M, R)
+            rep = 1
         pts = decode_subset(z)
-        loss = chamfer_distance(pts, target.repeat_interleave(R, dim=0))
+        loss = chamfer_distance(pts, target.repeat_interleave(rep, dim=0))
         opt.zero_grad(set_to_none=True)
         loss.sum().backward()
         opt.step()
         bar.update(1)
     if cfg.latent_mode == "per_point":
-        zp = z.detach()[:, None, :].expand(M * R, generator.n_points, z.shape[-1]).clone().requires_grad_(True)
+        zp = z.detach()[:, None, :].expand(z.shape[0], generator.n_points, z.shape[-1]).clone().requires_grad_(True)
         opt = torch.optim.Adam([zp], lr=cfg.lr * 0.3)
         for _ in range(cfg.per_point_iterations):
-            loss = chamfer_distance(decode_subset(zp), target.repeat_interleave(R, dim=0))
+            loss = chamfer_distance(decode_subset(zp), target.repeat_interleave(rep, dim=0))
             opt.zero_grad(set_to_none=True)
             loss.sum().backward()
             opt.step()
@@ -127,6 +135,10 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
     bar.close()
     with torch.no_grad():
         z = z.detach()
+        if pruned is not None:  # every restart where it stopped; the survivors' final latents
+            full = (pruned if z.dim() == 2 else generator.to_latent_mode(pruned, "per_point")).clone()
+            full[kept_rows] = z
+            z = full
         final = _targets(meshes, cfg.fit_points or cfg.max_points, cfg.seed + 10_000, dev)
         pts = generator(z)
         # one neighbour search gives both the Chamfer that picks the restart and the fit
@@ -138,6 +150,23 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
         fit = (d_pt[sel].sqrt().mean(-1) + d_tp[sel].sqrt().mean(-1)) / 2 / diag
     return ProjectionResult(z[sel].cpu(), cd[torch.arange(M, device=dev), best].cpu().numpy(), fit.cpu().numpy(),
                             cd.cpu().numpy())
+
+
+def _keep_best(generator: Generator, z: torch.Tensor, opt: torch.optim.Adam, target: torch.Tensor, M: int,
+               R: int) -> tuple[torch.Tensor, torch.optim.Adam, torch.Tensor, torch.Tensor]:
+    """Keep the best of the R restarts of every mesh (Chamfer of the full decode against the
+    current target): the kept latents (M, *S) with their Adam state, all latents as they were
+    (M R, *S), and the (M,) rows kept."""
+    with torch.no_grad():
+        all_z = z.detach().clone()
+        cd = torch.cat([chamfer_distance(generator(all_z[s:s + 32]), target.repeat_interleave(R, dim=0)[s:s + 32])
+                        for s in range(0, len(all_z), 32)]).view(M, R)
+    sel = torch.arange(M, device=z.device) * R + cd.argmin(dim=1).to(z.device)
+    state = opt.state[z]
+    kept = all_z[sel].clone().requires_grad_(True)
+    new = torch.optim.Adam([kept], lr=opt.param_groups[0]["lr"])
+    new.state[kept] = {k: (v[sel].clone() if torch.is_tensor(v) and v.dim() > 0 else v) for k, v in state.items()}
+    return kept, new, all_z, sel
 
 
 def quick_config(**kw) -> ProjectionConfig:
