@@ -24,6 +24,7 @@ failed"), or when the iteration budget is spent ("budget").
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -58,7 +59,9 @@ class LBFGSResult:
     stopped: list[str] = field(default_factory=list)  # per group
     evaluations: int = 0  # evaluate() calls
     rows_evaluated: int = 0  # rows (latents) evaluated, summed over calls: the decoding cost
-    history: list[float] = field(default_factory=list)  # total energy after every iteration
+    history: list[tuple[float, float]] = field(default_factory=list)  # (seconds, total energy) per iteration
+    # (n_groups,) relative decrease over each group's last `patience` iterations (nan: fewer)
+    last_decrease: torch.Tensor | None = None
 
 
 def minimize_groups(evaluate: Evaluate, precond: Callable[[torch.Tensor], torch.Tensor], x0: torch.Tensor,
@@ -104,7 +107,8 @@ def minimize_groups(evaluate: Evaluate, precond: Callable[[torch.Tensor], torch.
     RHO: list[torch.Tensor] = []  # (n_groups,) each; 0 where the pair is not valid for a group
     gamma = torch.ones(n_groups, dtype=x.dtype)
     has_pairs = torch.zeros(n_groups, dtype=torch.bool)
-    res.history.append(float(f.sum()))
+    t_start = time.perf_counter()
+    res.history.append((0.0, float(f.sum())))
     bar = tqdm(range(cfg.iterations), desc=desc, disable=desc is None, leave=False)
     for _ in bar:
         if not active.any():
@@ -183,10 +187,12 @@ def minimize_groups(evaluate: Evaluate, precond: Callable[[torch.Tensor], torch.
             if len(h) > cfg.patience and (h[-1 - cfg.patience] - h[-1]) / max(abs(h[-1]), 1e-30) < cfg.tol:
                 res.stopped[gi] = "converged"
                 active[gi] = False
-        res.history.append(float(f.sum()))
+        res.history.append((time.perf_counter() - t_start, float(f.sum())))
         bar.set_postfix(active=int(active.sum()), energy=f"{float(f.sum()):.5g}")
     bar.close()
     res.x, res.energy = x, f
+    res.last_decrease = torch.tensor([(h[-1 - cfg.patience] - h[-1]) / max(abs(h[-1]), 1e-30)
+                                      if len(h) > cfg.patience else float("nan") for h in hist], dtype=torch.float64)
     return res
 
 

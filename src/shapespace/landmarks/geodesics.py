@@ -173,7 +173,7 @@ class _InnerEnergy:
         dev = self.y_a.device
         for s in range(0, len(active), self.per_chunk):
             ed = active[s:s + self.per_chunk]
-            z = xv[ed].to(dev, torch.float32).reshape(len(ed) * m, *self.shape)
+            z = xv[ed].to(dev, self.y_a.dtype).reshape(len(ed) * m, *self.shape)
             with torch.set_grad_enabled(need_grad):
                 if need_grad:
                     z.requires_grad_(True)
@@ -188,7 +188,7 @@ class _InnerEnergy:
 
 
 def _lbfgs_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor, cfg: GeodesicConfig,
-                     progress: bool) -> torch.Tensor:
+                     progress: bool, metrics: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
     """(E, n, *S) polylines by batched L-BFGS on the exact energy, level by level."""
     E, shape = z_a.shape[0], tuple(z_a.shape[1:])
     with torch.no_grad():
@@ -197,8 +197,10 @@ def _lbfgs_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor,
     nodes = linear_path(z_a, z_b, n)
     M_inv = None
     if cfg.metric_damping > 0:  # the latent metric at both ends, averaged: Hessian ~ T (x) M
-        M = latent_metric(generator, torch.cat([z_a, z_b]))
-        M_inv = metric_inverse((M[:E] + M[E:]) / 2, cfg.metric_damping)
+        if metrics is None:
+            M = latent_metric(generator, torch.cat([z_a, z_b]))
+            metrics = (M[:E], M[E:])
+        M_inv = metric_inverse((metrics[0] + metrics[1]) / 2, cfg.metric_damping)
     lcfg = LBFGSConfig(iterations=cfg.iterations, tol=cfg.tol, patience=cfg.patience, fused=True)
     while True:
         en = _InnerEnergy(generator, y_a, y_b, n, shape, cfg.chunk, M_inv)
@@ -215,16 +217,20 @@ def _lbfgs_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor,
 
 
 def optimize_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor, config: GeodesicConfig | None = None,
-                       progress: bool = True) -> GeodesicResult:
+                       progress: bool = True, metrics: tuple[torch.Tensor, torch.Tensor] | None = None
+                       ) -> GeodesicResult:
     """Geodesic polylines between (E, *S) start and end latents, optimised on the generator's
-    device (latents elsewhere are moved there; the nodes are returned there)."""
+    device (latents elsewhere are moved there; the nodes are returned there).
+
+    metrics: optional ``latent_metric`` at z_a and at z_b ((E, C, C) each), where the caller has
+    them already (the build computes each landmark's once); else computed here (lbfgs)."""
     cfg = config or GeodesicConfig()
     dev = getattr(generator, "device", None)
     if dev is not None:
         z_a, z_b = z_a.to(dev), z_b.to(dev)
     # per-point latents have N x C variables per node: L-BFGS's history would not fit; Adam
     if cfg.method == "lbfgs" and z_a.dim() == 2:
-        geo = _lbfgs_geodesics(generator, z_a, z_b, cfg, progress)
+        geo = _lbfgs_geodesics(generator, z_a, z_b, cfg, progress, metrics)
         return _never_worse(generator, z_a, z_b, geo)
     n = cfg.init_nodes
     nodes = linear_path(z_a, z_b, n)

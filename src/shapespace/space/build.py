@@ -40,7 +40,7 @@ from shapespace.errors import InputError
 from shapespace.generators.base import Generator, decode
 from shapespace.landmarks.distances import shape_distances
 from shapespace.landmarks.embedding import embed_landmarks
-from shapespace.landmarks.geodesics import optimize_geodesics
+from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
 from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
 from shapespace.space.config import SpaceConfig, migrate_config
@@ -115,10 +115,13 @@ def _geodesics(run: StageRun) -> StageResult:
     edges = run.read("embedding")["edges"]
     z = torch.from_numpy(run.read("projection")["latents"]).to(G.device)
     cfg = run.config("geodesics")
+    # the preconditioner's latent metric, once per landmark (not once per edge and chunk)
+    M = latent_metric(G, z) if cfg.method == "lbfgs" and cfg.metric_damping > 0 and z.dim() == 2 else None
 
     def chunk(s: int, e: int) -> dict[str, np.ndarray]:
         ed = edges[s:e]
-        r = optimize_geodesics(G, z[ed[:, 0]], z[ed[:, 1]], cfg, progress=False)
+        r = optimize_geodesics(G, z[ed[:, 0]], z[ed[:, 1]], cfg, progress=False,
+                               metrics=None if M is None else (M[ed[:, 0]], M[ed[:, 1]]))
         return {"nodes": r.nodes.cpu().numpy(), "energy": r.energy, "linear_energy": r.linear_energy}
 
     g = run.chunks(len(edges), run.config("geodesic_chunk"), chunk, "geodesics", unit="edge")

@@ -50,8 +50,7 @@ class SpaceConfig:
     def quick(cls) -> SpaceConfig:
         """Minutes for a dozen landmarks: the demo's settings (short fits, coarse FEM)."""
         return cls(projection=quick_config(iterations=120, double_every=40, restarts=2),
-                   geodesics=GeodesicConfig(init_nodes=8, max_nodes=16, subdivide_every=50, iterations=100,
-                                            template_points=256),
+                   geodesics=GeodesicConfig(init_nodes=8, max_nodes=16, iterations=20, tol=3e-3),
                    switch=SwitchConfig(steps=60, samples=1024),
                    fem=FEMConfig(elements=800),
                    phi=PhiConfig(coarse_elements=300, coarse_iterations=80, iterations=20))

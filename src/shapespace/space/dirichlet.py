@@ -30,11 +30,13 @@ def cloud_energy(fem: FEMesh, clouds) -> np.ndarray:
     return element_energy(fem, c.reshape(len(c), -1)) / c.shape[1]
 
 
-def decode_nodes(generator: Generator, z: torch.Tensor, kw: dict) -> torch.Tensor:
+def decode_nodes(generator: Generator, z: torch.Tensor, kw: dict, chunk: int = 32) -> torch.Tensor:
+    """G at (P, *S) nodal latents, ``chunk`` at a time (small chunks bound the activations'
+    memory; larger ones are no faster on the CPU) -> (P, k, 3)."""
     if z.shape[0] == 0:
         k = len(kw["template_idx"]) if kw else generator.n_points
         return torch.zeros((0, k, 3), device=generator.device)
-    return decode(generator, z, 256, **kw)
+    return decode(generator, z, chunk, **kw)
 
 
 class ElementEnergy:
@@ -78,17 +80,16 @@ class NodalEnergy:
     the clouds G(Z) at the nodes of facet f's elements that touch a free node, K_f their
     stiffness matrix. The groups are those facets; the rows of x are the free nodes, in
     ``free_nodes`` order. The boundary clouds are decoded once; an evaluation decodes only the
-    free nodes of the facets asked for, without autograd; the gradient (dE/dY = (2/N) K Y)
-    reuses those clouds and pulls dE/dY back through G ``chunk`` latents at a time (a graph
-    for all nodes at once would not fit in memory).
+    free nodes of the facets asked for; the gradient is dE/dY = (2/N) K_f Y_f pulled back
+    through G (see ``__call__``).
 
     idx: the (k,) template points E is a mean over (None: all N; a fixed subset is a
     deterministic estimate, decoded exactly: ``G(z, idx) == G(z)[:, idx]``).
     """
 
     def __init__(self, generator: Generator, fem: FEMesh, z0: torch.Tensor, idx: torch.Tensor | None,
-                 chunk: int = 32):
-        self.G, self.chunk = generator, chunk
+                 chunk: int = 32, fused_rows: int = 64):
+        self.G, self.chunk, self.fused_rows = generator, chunk, fused_rows
         self.kw = {} if idx is None else {"template_idx": idx}
         free = ~fem.boundary
         el, used = active_elements(fem)
@@ -106,7 +107,7 @@ class NodalEnergy:
         row_of = -np.ones(len(used), dtype=np.int64)
         row_of[f_loc] = np.arange(len(f_loc))
         self.group = np.zeros(len(f_loc), dtype=np.int64)
-        self.facet_nodes, self.facet_K = [], []
+        self.facet_nodes, self.facet_K, self.facet_rows, self.facet_free = [], [], [], []
         for gi, fct in enumerate(self.facets):
             m = sub.facet == fct
             nodes = np.unique(sub.elements[m])
@@ -115,6 +116,8 @@ class NodalEnergy:
             self.facet_K.append(stiffness_matrix(sub.nodes[nodes], loc[sub.elements[m]], sub.area[m], sub.grad[m]))
             self.facet_nodes.append(nodes)
             r = row_of[nodes]
+            self.facet_rows.append(r[r >= 0])  # its rows of x, and their places among its nodes
+            self.facet_free.append(np.flatnonzero(r >= 0))
             self.group[r[r >= 0]] = gi
         zu = z0[torch.from_numpy(used)]
         with torch.no_grad():
@@ -123,7 +126,6 @@ class NodalEnergy:
         self.Y = np.zeros((len(used), self.k * 3), dtype=np.float64)  # the latest cloud of every node
         self.Y[b_loc] = yb.cpu().double().numpy().reshape(len(b_loc), -1)
         self.x0 = zu[torch.from_numpy(f_loc)].double()
-        self.x_at = torch.full_like(self.x0, float("nan"))  # the latent each free row of Y was decoded at
         self.evaluations = 0
         self.gradients = 0
 
@@ -131,41 +133,43 @@ class NodalEnergy:
     def n_groups(self) -> int:
         return len(self.facets)
 
-    def _decode_rows(self, x: torch.Tensor, rows: np.ndarray) -> None:
-        if len(rows) == 0:
-            return
-        r = torch.from_numpy(rows)
-        with torch.no_grad():
-            y = decode_nodes(self.G, x[r].float().to(self.G.device), self.kw)
-        self.Y[self.f_loc[rows]] = y.cpu().double().numpy().reshape(len(rows), -1)
-        self.x_at[r] = x[r]
-
     def __call__(self, x: torch.Tensor, active: torch.Tensor, need_grad: bool):
         """Energies (n_groups,) of the facets in ``active`` at free latents x (F, *S) (the free
-        rows of other facets are not decoded), and with ``need_grad`` dE/dx (F, *S)."""
-        act = np.asarray(active, dtype=np.int64)
-        rows = np.flatnonzero(np.isin(self.group, act))
-        stale = rows[~(self.x_at[torch.from_numpy(rows)] == x[torch.from_numpy(rows)]).reshape(len(rows), -1)
-                     .all(1).numpy()] if len(rows) else rows
+        rows of other facets are not decoded), and with ``need_grad`` dE/dx (F, *S).
+
+        A facet of at most ``fused_rows`` free nodes is decoded once, with its graph: its energy
+        and dE/dY follow from its own clouds (a free node's elements all lie in its facet), and
+        one backward pass gives its gradient. A larger facet is decoded without a graph first,
+        then pulled back ``chunk`` latents at a time (two passes, bounded memory)."""
         self.evaluations += 1
-        self._decode_rows(x, stale)
+        self.gradients += bool(need_grad)
         f = torch.zeros(self.n_groups, dtype=torch.float64)
-        for gi in act:
-            Yf = self.Y[self.facet_nodes[gi]]
-            f[gi] = float((Yf * (self.facet_K[gi] @ Yf)).sum() / self.k)
-        if not need_grad:
-            return f, None
-        self.gradients += 1
-        g = torch.zeros(x.shape, dtype=torch.float64)
-        if len(rows) == 0:
-            return f, g
-        dY = torch.from_numpy((2.0 / self.k) * (self.K[self.f_loc[rows]] @ self.Y)).float().view(len(rows), self.k, 3)
-        for s in range(0, len(rows), self.chunk):
-            r = torch.from_numpy(rows[s:s + self.chunk])
-            z = x[r].float().to(self.G.device).requires_grad_(True)
-            y = self.G(z, **self.kw)
-            (gz,) = torch.autograd.grad(y, z, dY[s:s + self.chunk].to(y.device))
-            g[r] = gz.cpu().double()
+        g = torch.zeros(x.shape, dtype=torch.float64) if need_grad else None
+        for gi in np.asarray(active, dtype=np.int64).tolist():
+            rows, loc = self.facet_rows[gi], self.facet_free[gi]
+            nodes, K = self.facet_nodes[gi], self.facet_K[gi]
+            r = torch.from_numpy(rows)
+            fused = need_grad and len(rows) <= self.fused_rows
+            z = x[r].float().to(self.G.device).requires_grad_(fused)
+            with torch.set_grad_enabled(fused):
+                y = self.G(z, **self.kw) if fused else decode_nodes(self.G, z, self.kw, self.chunk)
+            Yf = self.Y[nodes]
+            Yf[loc] = y.detach().cpu().double().numpy().reshape(len(rows), -1)
+            self.Y[nodes[loc]] = Yf[loc]
+            KY = K @ Yf
+            f[gi] = float((Yf * KY).sum() / self.k)
+            if not need_grad:
+                continue
+            dY = torch.from_numpy((2.0 / self.k) * KY[loc]).float().view(len(rows), self.k, 3).to(self.G.device)
+            if fused:
+                (gz,) = torch.autograd.grad(y, z, dY)
+                g[r] = gz.cpu().double()
+                continue
+            for s in range(0, len(rows), self.chunk):
+                zc = z[s:s + self.chunk].detach().requires_grad_(True)
+                yc = self.G(zc, **self.kw)
+                (gz,) = torch.autograd.grad(yc, zc, dY[s:s + self.chunk])
+                g[r[s:s + self.chunk]] = gz.cpu().double()
         return f, g
 
     def energy(self) -> float:

@@ -69,7 +69,7 @@ class PhiConfig:
     lr: float = 0.01  # the former nodal Adam step: unused since the solver is L-BFGS (kept: stored configs load)
     step: float = 1.0  # L-BFGS step tried first (after the first iteration)
     tol: float = 5e-4  # stop when E fell by less than tol (relative) over the last `patience` iterations
-    patience: int = 5
+    patience: int = 3
     history: int = 10  # L-BFGS curvature pairs
     first_step: float = 0.05  # rms size (latent units) of the first step, before L-BFGS has a scale
     # precondition each facet by the mean latent metric of its three landmarks, damped by this
@@ -180,27 +180,31 @@ def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterati
 
     def evaluate(x, active, need_grad):
         f, g = en(x.view(len(x), *shape), active, need_grad)
-        history.append((time.time() - t_start, en.energy(), level)) if need_grad else None
         return f, (None if g is None else g.reshape(len(x), -1))
 
+    # fused: a trial point's gradient comes with its energy (one decode per facet), so an
+    # accepted step -- nearly every one -- costs one pass instead of two
     lcfg = LBFGSConfig(iterations=iterations, history=cfg.history, tol=cfg.tol, patience=cfg.patience,
-                       step=cfg.step, first_step=cfg.first_step)
+                       step=cfg.step, first_step=cfg.first_step, fused=True)
     r = minimize_groups(evaluate, precond, x0, group, en.n_groups, lcfg,
                         desc=f"Phi ({level}, {len(x0)} free nodes, {en.n_groups} facets)" if progress else None)
+    history.extend((t0 - t_start + t, e, level) for t, e in r.history)
     stopped = [r.stopped[gi] for gi in range(en.n_groups)]
     e0, e1 = float(r.energy_start.sum()), float(r.energy.sum())
-    rel = [(float(r.energy_start[gi]) - float(r.energy[gi])) / max(abs(float(r.energy[gi])), 1e-30)
-           for gi in range(en.n_groups)]
+    last = r.last_decrease.tolist()
+    finite = [v for v in last if np.isfinite(v)]
     counts = {k: stopped.count(k) for k in sorted(set(stopped))}
     rec.update({"iterations": int(r.iterations.max()), "iterations_total": int(r.iterations.sum()),
                 "evaluations": en.evaluations, "gradients": en.gradients, "nodes_decoded": r.rows_evaluated,
                 "energy_start": e0, "energy_end": e1,
-                "relative_decrease": float((e0 - e1) / max(abs(e1), 1e-30)),
+                # the largest of the facets' relative decreases over their last `patience` iterations
+                "relative_decrease": max(finite) if finite else None,
                 "tol": cfg.tol, "patience": cfg.patience, "max_iterations": iterations,
-                "stopped": ", ".join(f"{v} {k}" for k, v in counts.items()),
+                "stopped": stopped[0] if len(counts) == 1 else ", ".join(f"{v} facets {k}" for k, v in counts.items()),
                 "facets": [{"facet": int(fct), "free_nodes": int((en.group == gi).sum()),
                             "iterations": int(r.iterations[gi]), "energy_start": float(r.energy_start[gi]),
-                            "energy_end": float(r.energy[gi]), "stopped": stopped[gi]}
+                            "energy_end": float(r.energy[gi]), "stopped": stopped[gi],
+                            "relative_decrease": last[gi] if np.isfinite(last[gi]) else None}
                            for gi, fct in enumerate(en.facets)],
                 "template_points": int(en.k), "seconds": round(time.time() - t0, 2)})
     log_.append(rec)

@@ -1,0 +1,143 @@
+"""A whole build, timed: this checkout against another commit's code on the same meshes.
+
+Runs ``shapespace build`` from scratch in a fresh process for this checkout ("new") and, unless
+``--no-baseline``, for the code of ``--baseline REF`` (checked out once into a git worktree
+under ``--out``, run with the same interpreter and packages), one after the other, never at
+once. For each it prints the seconds of every stage (from the space's manifest), the wall
+clock of the whole process, its peak resident memory (``wait4``'s ru_maxrss), and the quality
+figures a user would notice: projection fit (mean, max; Chamfer / bounding-box diagonal),
+geodesic / straight energy (mean, max over the Delaunay edges), Phi / barycentric and Phi /
+harmonic energies; then the ratios new / baseline.
+
+    python benchmarks/bench_build.py ../shared/data/real/chairs --forward +x
+    python benchmarks/bench_build.py ../shared/data/real/chairs --forward +x --limit 8
+    python benchmarks/bench_build.py chairs/ --quick --no-baseline
+
+Take timings alone on the machine: two heavy jobs on two cores run 2-3x slower each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: main before issue 24 (exact subsets at full cost, Adam geodesics, one joint Phi problem)
+DEFAULT_BASELINE = "2921899"
+STAGES = ("meshes", "projection", "distances", "embedding", "geodesics", "switch", "fem", "phi", "cache")
+
+
+def _worktree(ref: str, where: Path) -> Path:
+    """The source tree of ``ref`` (a git worktree, made once)."""
+    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", ref], check=True, capture_output=True,
+                         text=True).stdout.strip()
+    tree = where / f"baseline-{sha}"
+    if not (tree / "src" / "shapespace").is_dir():
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--force", "--detach", str(tree), sha], check=True,
+                       capture_output=True)
+    return tree
+
+
+def _inputs(folder: Path, limit: int, where: Path) -> Path:
+    """``folder`` itself, or a folder of links to its first ``limit`` mesh files (sorted)."""
+    if limit <= 0:
+        return folder
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".obj", ".ply", ".off", ".stl", ".glb"))
+    sub = where / f"first{limit}"
+    shutil.rmtree(sub, ignore_errors=True)
+    sub.mkdir(parents=True)
+    for p in files[:limit]:
+        (sub / p.name).symlink_to(p.resolve())
+    return sub
+
+
+def run_build(src: Path, meshes: Path, out: Path, extra: list[str]) -> dict:
+    """One fresh ``shapespace build`` with the package at ``src``: seconds, peak RSS, manifest."""
+    shutil.rmtree(out, ignore_errors=True)
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    cmd = [sys.executable, "-m", "shapespace", "build", str(meshes), "--out", str(out), *extra]
+    t = time.perf_counter()
+    with tempfile.TemporaryFile() as log:
+        proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t
+        if os.waitstatus_to_exitcode(status) != 0:
+            log.seek(0)
+            sys.exit(f"bench_build: the build with {src} failed:\n{log.read().decode(errors='replace')[-3000:]}")
+    man = json.loads((out / "manifest.json").read_text())
+    return {"wall": wall, "rss_mb": usage.ru_maxrss / 1024, "manifest": man}
+
+
+def figures(r: dict) -> dict:
+    m = r["manifest"]
+    s, st = m.get("summary", {}), m.get("stages", {})
+    out = {f"{k} s": float(st.get(k, {}).get("seconds", float("nan"))) for k in STAGES}
+    out["total of stages s"] = sum(v for k, v in out.items() if v == v)
+    out["wall clock s"] = r["wall"]
+    out["peak RSS MB"] = r["rss_mb"]
+    p, g, c = s.get("projection", {}), s.get("geodesics", {}), s.get("cache", {})
+    out["projection fit mean"] = p.get("fit_mean", float("nan"))
+    out["projection fit max"] = p.get("fit_max", float("nan"))
+    out["geodesic/straight mean"] = g.get("ratio_mean", float("nan"))
+    out["geodesic/straight max"] = g.get("ratio_max", float("nan"))
+    out["Phi/barycentric"] = c.get("energy_ratio", float("nan"))
+    e, h = c.get("energy"), c.get("harmonic_energy")
+    out["Phi/harmonic"] = e / h if e is not None and h else float("nan")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("meshes", type=Path, help="a folder of landmark meshes")
+    ap.add_argument("--forward", default="-z")
+    ap.add_argument("--generator", default="chair")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--limit", type=int, default=0, help="only the first N meshes (sorted by name)")
+    ap.add_argument("--quick", action="store_true", help="the --quick preset")
+    ap.add_argument("--baseline", default=DEFAULT_BASELINE, help=f"commit to compare with (default {DEFAULT_BASELINE})")
+    ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_build")
+    ap.add_argument("--json", type=Path, help="write the figures here")
+    args = ap.parse_args()
+    if not args.meshes.is_dir():
+        sys.exit(f"bench_build: {args.meshes}: not a folder of meshes")
+    args.out.mkdir(parents=True, exist_ok=True)
+    meshes = _inputs(args.meshes.resolve(), args.limit, args.out)
+    extra = ["--forward", args.forward, "--generator", args.generator, "--threads", str(args.threads)]
+    extra += ["--quick"] if args.quick else []
+    runs = {"new": ROOT / "src"}
+    if not args.no_baseline:
+        runs["baseline"] = _worktree(args.baseline, args.out) / "src"
+    res = {}
+    for name, src in runs.items():
+        print(f"building with {name} ({src}) ...", flush=True)
+        res[name] = figures(run_build(src, meshes, args.out / f"{name}.space", extra))
+    n = len(list(meshes.iterdir()))
+    print(f"\n{n} meshes from {args.meshes}, generator {args.generator}, {args.threads} threads"
+          + (", --quick" if args.quick else "") + (f"; baseline {args.baseline}" if "baseline" in res else ""))
+    cols = list(res)
+    print("| figure | " + " | ".join(cols) + (" | new / baseline |" if "baseline" in res else " |"))
+    print("|---|" + "---|" * (len(cols) + ("baseline" in res)))
+    for key in res["new"]:
+        vals = [res[c][key] for c in cols]
+        fmt = (lambda v: f"{v:.1f}") if key.endswith(" s") or key.endswith("MB") else (lambda v: f"{v:.4f}")
+        row = f"| {key} | " + " | ".join(fmt(v) for v in vals)
+        if "baseline" in res:
+            b = res["baseline"][key]
+            row += f" | {vals[0] / b:.3f}" if b else " | -"
+        print(row + " |")
+    if args.json:
+        args.json.write_text(json.dumps({"meshes": n, "args": vars(args) | {"meshes": str(args.meshes),
+                                         "out": str(args.out), "json": str(args.json)}, "figures": res}, indent=1,
+                                        default=str))
+
+
+if __name__ == "__main__":
+    main()
