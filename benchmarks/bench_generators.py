@@ -14,6 +14,7 @@ import time
 import torch
 
 from shapespace.generators import SPGANConfig, SPGANGenerator, StyleSphereGenerator, available_defaults, load_generator
+from shapespace.runtime import keep_freed_memory
 
 
 def sync(device: torch.device) -> None:
@@ -58,6 +59,7 @@ def main() -> None:
     ap.add_argument("--spgan-points", type=int, default=2048, help="template points of the SP-GAN baseline")
     ap.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     a = ap.parse_args()
+    keep_freed_memory()  # as the CLI does: freed activations are reused, not mapped anew each step
     torch.set_num_threads(a.threads)
     dev = torch.device(a.device)
     default = load_generator("chair") if "chair" in available_defaults() else StyleSphereGenerator()

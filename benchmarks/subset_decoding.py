@@ -21,6 +21,7 @@ import time
 import torch
 
 from shapespace.generators import load_generator
+from shapespace.runtime import keep_freed_memory
 
 
 def timed(fn, repeats: int = 3) -> float:
@@ -37,6 +38,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--latents", type=int, default=32)
     args = ap.parse_args()
+    keep_freed_memory()  # as the CLI does: freed activations are reused, not mapped anew each step
     torch.set_num_threads(2)
     G = load_generator("chair")
     for p in G.parameters():

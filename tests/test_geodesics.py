@@ -90,3 +90,33 @@ def test_template_subsets_estimate_the_energy_of_a_sphere_generator():
                            progress=False)
     torch.testing.assert_close(torch.tensor(r.energy), path_energy(G, r.nodes).detach(), rtol=1e-5, atol=0)
     assert (r.energy <= r.linear_energy + 1e-12).all()
+
+
+def test_lbfgs_geodesics_match_the_papers_adam_with_far_fewer_decodes():
+    """The default (batched L-BFGS, exact energy) goes around the bump as well as the paper's
+    Adam does in 300 steps, decoding far fewer nodes, every edge stopping by itself."""
+    import shapespace.landmarks.geodesics as geo
+
+    G = BumpG()
+    a = torch.tensor([[-1.0, 0.05], [-1.0, -0.1]])
+    b = torch.tensor([[1.0, -0.05], [1.0, 0.1]])
+    runs = []
+    real = geo.minimize_groups
+
+    def spy(*args, **kw):
+        r = real(*args, **kw)
+        runs.append(r)
+        return r
+
+    geo.minimize_groups = spy
+    try:
+        lb = optimize_geodesics(G, a, b, GeodesicConfig(max_nodes=16), progress=False)
+    finally:
+        geo.minimize_groups = real
+    adam = optimize_geodesics(G, a, b, GeodesicConfig(method="adam", iterations=300, max_nodes=16, lr=0.02),
+                              progress=False)
+    assert (lb.energy <= adam.energy * 1.02).all(), (lb.energy, adam.energy)
+    assert (lb.ratio < 0.6).all()
+    decoded = sum(r.rows_evaluated for r in runs)
+    assert decoded < 0.5 * 2 * (8 * 100 + 16 * 200)  # Adam decoded every node of both paths each step
+    assert all(s != "budget" for r in runs for s in r.stopped)  # every edge stopped before its budget

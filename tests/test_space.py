@@ -103,6 +103,30 @@ def test_rebuild_reuses_and_reruns_only_what_changed(built, tmp_path):
     assert changed == {"fem", "phi", "cache"}
 
 
+def test_a_space_built_before_the_lbfgs_solvers_loads_with_what_it_was_built_with(built, tmp_path):
+    """A manifest written before the L-BFGS geodesics, restart pruning and the metric
+    preconditioner (no such settings in its config) loads, and its config says what that
+    build did (Adam, every restart, no metric), not today's defaults."""
+    from shapespace.space.build import stage_hashes
+
+    space, meshes, G, out = built
+    old = tmp_path / "old.space"
+    shutil.copytree(out, old)
+    man = json.loads((old / "manifest.json").read_text())
+    for sub, name in (("geodesics", "method"), ("geodesics", "metric_damping"), ("geodesics", "tol"),
+                      ("projection", "prune_at"), ("phi", "metric_damping")):
+        del man["config"][sub][name]
+    for name, h in stage_hashes(man).items():  # the hashes such a build recorded
+        man["stages"][name]["hash"] = h
+    (old / "manifest.json").write_text(json.dumps(man))
+    loaded = Space.load(old)
+    assert loaded.config.geodesics.method == "adam" and loaded.config.projection.prune_at == 0
+    assert loaded.config.phi.metric_damping == 0.0
+    np.testing.assert_array_equal(loaded.clouds_at(space.positions[:2]), space.clouds_at(space.positions[:2]))
+    # a fresh build's config says today's defaults
+    assert space.config.geodesics.method == "lbfgs" and space.config.projection.prune_at > 0
+
+
 def test_damaged_and_foreign_files(built, tmp_path):
     space, meshes, G, out = built
     bad = tmp_path / "bad.space"

@@ -143,7 +143,7 @@ def test_build_upgrades_a_version_1_space_in_place_without_rerunning(tmp_path, c
     old = json.loads((copy / "manifest.json").read_text())
     G, meshes = _v1_inputs()
     assert generator_hash(G) == old["generator"]["hash"]  # the same weights (seeded)
-    cfg = SpaceConfig.from_dict(old["config"])
+    cfg = SpaceConfig.from_manifest(old["config"])  # what it was built with (no setting newer than it)
     with caplog.at_level("WARNING"):
         man = build_space(meshes, G, copy, cfg, generator_id="tiny", progress=False)
     assert "upgraded from manifest version 1" in caplog.text

@@ -313,7 +313,7 @@ def upgrade_manifest(man: dict) -> dict:
     try:
         old = _v1_hashes(man)
         cfg = man["config"]
-        new_cfg = SpaceConfig.from_dict(cfg, "manifest.json").to_dict()
+        new_cfg = SpaceConfig.from_manifest(cfg, "manifest.json").to_dict()
         same_flow = migrate_config({"flow": cfg["switch"].get("flow", cfg["flow"])})["flow"] == \
             migrate_config({"flow": cfg["flow"]})["flow"]
     except (KeyError, TypeError, AttributeError) as e:

@@ -75,11 +75,29 @@ class SpaceConfig:
         return asdict(self)
 
     @classmethod
+    def from_manifest(cls, d: object, source: str = "manifest.json") -> SpaceConfig:
+        """The config a space was built with, from its manifest: settings that did not exist
+        when it was built take the value every build then used (``_BUILT_BEFORE``), not today's
+        default (a user's config file, ``from_dict``, takes today's defaults)."""
+        if isinstance(d, dict):
+            d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items()}
+            for (sub, name), value in _BUILT_BEFORE.items():
+                if isinstance(d.get(sub), dict):
+                    d[sub].setdefault(name, value)
+        return cls.from_dict(d, source)
+
+    @classmethod
     def from_dict(cls, d: object, source: str = "config") -> SpaceConfig:
         """A config from its JSON dict (``to_dict``, a manifest's ``config`` or a user's file);
         missing fields take the defaults, anything wrong is an InputError naming the field."""
         return dataclass_from_dict(cls, migrate_config(d), source)
 
+
+#: settings added since (sub-config, name) -> what spaces built before them did: Adam geodesics
+#: (issue 24 made L-BFGS the default), every projection restart to the end, Phi without the
+#: latent-metric preconditioner
+_BUILT_BEFORE = {("geodesics", "method"): "adam", ("projection", "prune_at"): 0, ("phi", "metric_damping"): 0.0,
+                 ("geodesics", "metric_damping"): 0.0}
 
 #: fields renamed since version 1 of the manifest: (sub-config, old name) -> new name
 _RENAMED = {("flow", "centres"): "centers"}

@@ -104,7 +104,7 @@ class Space:
                                          "run build to finish it")
         try:
             want = stage_hashes(man)
-            config = SpaceConfig.from_dict(man["config"], str(store.manifest_path))
+            config = SpaceConfig.from_manifest(man["config"], str(store.manifest_path))
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise InputError(store.manifest_path, f"damaged manifest ({type(e).__name__}: {e})") from None
         stale = [s for s in STAGE_NAMES if man["stages"][s].get("hash") != want[s]]
