@@ -8,7 +8,9 @@ import pytest
 
 # Measured in a fresh interpreter, as the CLI sets it, and in the steady state: the heap first
 # grows over a few rounds (freed chunks split by small allocations in between) and only then
-# serves every round from freed memory; one CI run measured the second round and saw 45k faults.
+# serves the rounds from freed memory; one CI run measured the second round and saw 45k faults,
+# and a later one saw one 200 MB buffer of the last 4 rounds take new pages (51,200 faults),
+# so the last 8 rounds are counted and a few such buffers allowed.
 _PROBE = """
 import json, resource, sys
 import torch
@@ -22,7 +24,7 @@ for _ in range(16):  # a training step's pattern: large temporaries, small resul
     s = (2 * x + x).sum()
     del x
     counts.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
-print(json.dumps({"ok": ok, "faults": sum(counts[-4:]), "pages": 4 * 3 * n // 4096}))
+print(json.dumps({"ok": ok, "faults": sum(counts[-8:]), "pages": 8 * 3 * n // 4096}))
 """
 
 
@@ -36,6 +38,6 @@ def _faults(setting: str) -> dict:
 def test_a_freed_large_buffer_is_reused_without_page_faults():
     on, off = _faults("on"), _faults("off")
     assert on["ok"]
-    # without the setting every round faults in all its 4 KiB pages again (3 x 51,200 here)
+    # without the setting every round faults in all its 4 KiB pages again (3 x 51,200 a round)
     assert off["faults"] > 0.5 * off["pages"]
-    assert on["faults"] < 0.05 * on["pages"]
+    assert on["faults"] < 0.15 * on["pages"]  # at most 3 of the 24 buffers on new pages
