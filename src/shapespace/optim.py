@@ -35,6 +35,11 @@ def _nz(mask: torch.Tensor) -> torch.Tensor:
     return torch.nonzero(mask).flatten()
 
 
+def _decrease(h: list[float], patience: int) -> float:
+    """Relative decrease of a group's energy over its last ``patience`` iterations (nan: fewer)."""
+    return (h[-1 - patience] - h[-1]) / max(abs(h[-1]), 1e-30) if len(h) > patience else float("nan")
+
+
 Evaluate = Callable[[torch.Tensor, torch.Tensor, bool], tuple[torch.Tensor, torch.Tensor | None]]
 
 
@@ -98,6 +103,9 @@ def minimize_groups(evaluate: Evaluate, precond: Callable[[torch.Tensor], torch.
     def rows(v):  # per-group scalars broadcast to rows (R, 1)
         return v[group][:, None]
 
+    n_vars = torch.zeros(n_groups, dtype=x.dtype).index_add_(0, group, torch.full((R,), float(x.shape[1]),
+                                                                                dtype=x.dtype))
+
     f, g = call(x, _nz(active), True)
     f = torch.where(active, f.to(x.dtype), torch.zeros_like(res.energy))
     res.energy_start = f.clone()
@@ -135,8 +143,7 @@ def minimize_groups(evaluate: Evaluate, precond: Callable[[torch.Tensor], torch.
             d0 = -precond(g * amask) * amask
             d = torch.where(rows(bad.to(x.dtype)) > 0, d0, d)
             slope = gdot(g, d)
-        rms = (gdot(d, d) / torch.zeros(n_groups, dtype=x.dtype).index_add_(
-            0, group, torch.full((R,), float(x.shape[1]), dtype=x.dtype))).clamp_min(1e-60).sqrt()
+        rms = (gdot(d, d) / n_vars.clamp_min(1.0)).clamp_min(1e-60).sqrt()
         t = torch.where(has_pairs, torch.full_like(gamma, cfg.step), cfg.first_step / rms)
         searching = active.clone()
         accepted = torch.zeros(n_groups, dtype=torch.bool)
@@ -184,15 +191,14 @@ def minimize_groups(evaluate: Evaluate, precond: Callable[[torch.Tensor], torch.
         for gi in _nz(accepted).tolist():
             h = hist[gi]
             h.append(float(f[gi]))
-            if len(h) > cfg.patience and (h[-1 - cfg.patience] - h[-1]) / max(abs(h[-1]), 1e-30) < cfg.tol:
+            if _decrease(h, cfg.patience) < cfg.tol:
                 res.stopped[gi] = "converged"
                 active[gi] = False
         res.history.append((time.perf_counter() - t_start, float(f.sum())))
         bar.set_postfix(active=int(active.sum()), energy=f"{float(f.sum()):.5g}")
     bar.close()
     res.x, res.energy = x, f
-    res.last_decrease = torch.tensor([(h[-1 - cfg.patience] - h[-1]) / max(abs(h[-1]), 1e-30)
-                                      if len(h) > cfg.patience else float("nan") for h in hist], dtype=torch.float64)
+    res.last_decrease = torch.tensor([_decrease(h, cfg.patience) for h in hist], dtype=torch.float64)
     return res
 
 

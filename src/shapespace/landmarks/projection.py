@@ -136,7 +136,7 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
     with torch.no_grad():
         z = z.detach()
         if pruned is not None:  # every restart where it stopped; the survivors' final latents
-            full = (pruned if z.dim() == 2 else generator.to_latent_mode(pruned, "per_point")).clone()
+            full = (pruned if z.dim() == 2 else pruned[:, None, :].expand(-1, z.shape[1], -1)).clone()
             full[kept_rows] = z
             z = full
         final = _targets(meshes, cfg.fit_points or cfg.max_points, cfg.seed + 10_000, dev)

@@ -95,12 +95,12 @@ class NodalEnergy:
         el, used = active_elements(fem)
         sub, _ = submesh(fem, el)
         self.used = used
-        self.K = sub.stiffness()
+        K = sub.stiffness()
         f_loc = np.flatnonzero(free[used])
         b_loc = np.flatnonzero(~free[used])
         self.f_loc, self.b_loc = f_loc, b_loc
         self.free_nodes = used[f_loc]  # indices in fem
-        self.K_ff = self.K[f_loc][:, f_loc].tocsc()
+        self.K_ff = K[f_loc][:, f_loc].tocsc()
         self.precond = splu(self.K_ff)  # the stiffness of the free nodes: L-BFGS's initial inverse Hessian
         # the facets: their local node sets and stiffness matrices, and the facet of every free row
         self.facets = np.unique(sub.facet)
@@ -171,10 +171,6 @@ class NodalEnergy:
                 (gz,) = torch.autograd.grad(yc, zc, dY[s:s + self.chunk])
                 g[r[s:s + self.chunk]] = gz.cpu().double()
         return f, g
-
-    def energy(self) -> float:
-        """E over all facets at the latest clouds."""
-        return float(sum((self.Y[n] * (K @ self.Y[n])).sum() for n, K in zip(self.facet_nodes, self.facet_K)) / self.k)
 
     def apply_precond(self, g: torch.Tensor) -> torch.Tensor:
         """K_ff^{-1} g for (F, *S) g (a sparse solve per latent coordinate)."""

@@ -168,14 +168,15 @@ def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterati
     if metrics is not None and facet_landmarks is not None and len(shape) == 1:
         minv = metric_inverse(metrics[torch.from_numpy(facet_landmarks[en.facets])].mean(1), cfg.metric_damping)
 
+    members = [torch.from_numpy(r) for r in en.facet_rows]  # each facet's rows of x
+
     def precond(v: torch.Tensor) -> torch.Tensor:
         w = en.apply_precond(v)
         if minv is None:
             return w
         out = torch.empty_like(w)
-        for gi in range(en.n_groups):
-            m = group == gi
-            out[m] = w[m] @ minv[gi]
+        for gi, r in enumerate(members):
+            out[r] = w[r] @ minv[gi]
         return out
 
     def evaluate(x, active, need_grad):
