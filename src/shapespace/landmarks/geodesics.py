@@ -65,6 +65,8 @@ class GeodesicConfig:
     def __post_init__(self):
         if self.method not in GEODESIC_METHODS:
             raise ValueError(f"geodesic method must be one of {GEODESIC_METHODS}, not {self.method!r}")
+        if not (self.tol >= 0 and self.patience >= 1 and self.chunk >= 1 and self.metric_damping >= 0):
+            raise ValueError("tol and metric_damping must be >= 0, patience and chunk >= 1")
 
     @classmethod
     def paper(cls) -> "GeodesicConfig":

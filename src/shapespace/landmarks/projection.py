@@ -40,6 +40,10 @@ class ProjectionConfig:
     prune_at: int = 50
     seed: int = 0
 
+    def __post_init__(self):
+        if self.prune_at < 0:
+            raise ValueError(f"prune_at must be >= 0, not {self.prune_at}")
+
     @classmethod
     def paper(cls) -> "ProjectionConfig":
         return cls(iterations=4000, max_points=32768, double_every=800, restarts=4, template_points=0, prune_at=0)

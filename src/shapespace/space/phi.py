@@ -91,6 +91,8 @@ class PhiConfig:
     def __post_init__(self):
         if self.method not in PHI_METHODS:
             raise ValueError(f"Phi method must be one of {PHI_METHODS}, not {self.method!r}")
+        if not (self.metric_damping >= 0 and self.patience >= 1 and self.tol >= 0):
+            raise ValueError("metric_damping and tol must be >= 0, patience >= 1")
         if self.mlp_init not in ("random", "harmonic"):
             raise ValueError(f"mlp_init must be 'random' or 'harmonic', not {self.mlp_init!r}")
 
