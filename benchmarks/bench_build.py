@@ -82,6 +82,11 @@ def figures(r: dict) -> dict:
     out["total of stages s"] = sum(v for k, v in out.items() if v == v)
     out["wall clock s"] = r["wall"]
     out["peak RSS MB"] = r["rss_mb"]
+    # the process's peak after each stage (recorded since issue 24): where it rises is the stage
+    # that sets the build's memory
+    for k in STAGES:
+        if "peak_rss_mb" in st.get(k, {}):
+            out[f"RSS after {k} MB"] = float(st[k]["peak_rss_mb"])
     p, g, c = s.get("projection", {}), s.get("geodesics", {}), s.get("cache", {})
     out["projection fit mean"] = p.get("fit_mean", float("nan"))
     out["projection fit max"] = p.get("fit_max", float("nan"))
@@ -126,12 +131,12 @@ def main() -> None:
     print("| figure | " + " | ".join(cols) + (" | new / baseline |" if "baseline" in res else " |"))
     print("|---|" + "---|" * (len(cols) + ("baseline" in res)))
     for key in res["new"]:
-        vals = [res[c][key] for c in cols]
+        vals = [res[c].get(key, float("nan")) for c in cols]
         fmt = (lambda v: f"{v:.1f}") if key.endswith(" s") or key.endswith("MB") else (lambda v: f"{v:.4f}")
         row = f"| {key} | " + " | ".join(fmt(v) for v in vals)
         if "baseline" in res:
-            b = res["baseline"][key]
-            row += f" | {vals[0] / b:.3f}" if b else " | -"
+            b = res["baseline"].get(key, float("nan"))
+            row += f" | {vals[0] / b:.3f}" if b and b == b else " | -"
         print(row + " |")
     if args.json:
         args.json.write_text(json.dumps({"meshes": n, "args": vars(args) | {"meshes": str(args.meshes),

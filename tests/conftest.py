@@ -26,7 +26,7 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 def tiny_space_config() -> SpaceConfig:
     """A space in seconds: short fits, a coarse FEM (tests check behaviour, not quality)."""
     return SpaceConfig(projection=quick_config(iterations=30, double_every=10, restarts=1, max_points=2048),
-                       geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=6, iterations=12),
+                       geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=6, iterations=6),
                        switch=SwitchConfig(steps=20, samples=512), fem=FEMConfig(elements=200),
                        phi=PhiConfig(coarse_elements=0, iterations=4))
 

@@ -10,39 +10,24 @@ import urllib.error
 import urllib.request
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
 from browser import CHROMIUM, launch, map_to_page, metrics, open_explorer, state
-from conftest import tiny_space_config
 from shapespace.deform.detail import edge_strain
 from shapespace.errors import InputError
 from shapespace.explorer.server import TOKEN_HEADER, content_disposition, hex_colors, make_server
 from shapespace.explorer.session import Session
-from shapespace.generators import load_generator
-from shapespace.meshes import from_arrays, load_mesh
 from shapespace.render import landmark_palette
-from shapespace.shapes import generate_family
-from shapespace.space import Space
-
-CHAIRS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "chairs"
-#: small real chairs (300-1000 vertices, thin legs, several parts): what a user explores
-REAL = ("ChairNoArms1", "ChairNoArms2", "ChairNoArms4", "ChairNoArms9", "ChairNoArms13")
+from spaces import chairs_space
 
 
 @pytest.fixture(scope="module")
 def space(tmp_path_factory):
     """A tiny space of five real chairs (procedural chairs where the real ones are not here)."""
-    if CHAIRS.is_dir():
-        meshes = [load_mesh(CHAIRS / f"{n}.obj", forward="+x") for n in REAL]
-    else:
-        meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 21)]
-    out = tmp_path_factory.mktemp("explorer") / "chairs.space"
-    return Space.build(meshes, load_generator("chair"), out, tiny_space_config(), generator_id="chair",
-                       progress=False)
+    return chairs_space(tmp_path_factory)[0]
 
 
 #: base URL -> the token of the server there (the API refuses requests without it)

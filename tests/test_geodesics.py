@@ -120,3 +120,43 @@ def test_lbfgs_geodesics_match_the_papers_adam_with_far_fewer_decodes():
     decoded = sum(r.rows_evaluated for r in runs)
     assert decoded < 0.5 * 2 * (8 * 100 + 16 * 200)  # Adam decoded every node of both paths each step
     assert all(s != "budget" for r in runs for s in r.stopped)  # every edge stopped before its budget
+
+
+class ScaledG(nn.Module):
+    """z (B, 2) -> (B, 4, 3): a linear map scaled by a weight a training step could change."""
+
+    n_points = 4
+    device = torch.device("cpu")
+
+    def __init__(self):
+        super().__init__()
+        self.A = nn.Parameter(torch.randn(2, 12, generator=torch.Generator().manual_seed(0), dtype=torch.float64))
+
+    def forward(self, z):
+        return (z @ self.A).view(-1, 4, 3)
+
+
+def test_latent_metric_is_the_pull_back_and_is_kept_until_the_weights_change():
+    from shapespace.landmarks import geodesics
+
+    G = ScaledG()
+    z = torch.tensor([[0.2, -0.1], [0.5, 0.3], [0.2, -0.1]], dtype=torch.float64)
+    want = (G.A.detach() @ G.A.detach().T / 4).expand(3, 2, 2)  # J = A^T, N = 4 points
+    calls = {"n": 0}
+    real = G.forward
+
+    def counted(x):
+        calls["n"] += 1
+        return real(x)
+
+    G.forward = counted
+    M = geodesics.latent_metric(G, z)
+    torch.testing.assert_close(M, want, rtol=1e-6, atol=1e-9)
+    first = calls["n"]
+    assert first == 2 * 2  # the repeated latent once: y0 and one chunk of C = 2 steps, per latent
+    torch.testing.assert_close(geodesics.latent_metric(G, z[[1, 0]]), M[[1, 0]])
+    assert calls["n"] == first  # met before with these weights: not decoded again
+    with torch.no_grad():
+        G.A.mul_(2.0)  # an in-place update, as an optimiser step makes
+    torch.testing.assert_close(geodesics.latent_metric(G, z), 4 * want, rtol=1e-6, atol=1e-9)
+    assert calls["n"] == 2 * first

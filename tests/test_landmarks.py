@@ -27,7 +27,7 @@ def _quick() -> SpaceConfig:
     return tiny_space_config().with_options(
         projection=ProjectionConfig(iterations=40, start_points=1024, max_points=2048, double_every=20, restarts=2),
         embedding=EmbeddingConfig(k=3, stage1_iterations=150, stage2_iterations=60),
-        geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=15, iterations=30),
+        geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=15, iterations=12),
         geodesic_chunk=4,
     )
 

@@ -125,3 +125,28 @@ def test_phi_with_a_fixed_template_subset_is_deterministic(setup):
     a = fit_phi(G, small, pos, tri, z, nodes, cfg, progress=False)
     b = fit_phi(G, small, pos, tri, z, nodes, cfg, progress=False)
     assert torch.equal(a.latents, b.latents) and a.convergence[0]["template_points"] == 256
+
+
+def test_nodal_energy_is_the_same_whatever_the_graph_memory_bound(setup):
+    """A facet's free nodes beyond the kept-graph bound are decoded twice; the energies and
+    gradients do not depend on where the bound falls, and match the energy of the clouds."""
+    from shapespace.space.dirichlet import NodalEnergy
+
+    G, pos, tri, fem, z, nodes = setup
+    z0 = torch.from_numpy(harmonic_extension(fem, boundary_values(fem, z, nodes).numpy()))
+    en = NodalEnergy(G, fem, z0, None, chunk=3, fused_rows=10_000)
+    x = en.x0 + 0.05 * torch.randn(en.x0.shape, generator=torch.Generator().manual_seed(0), dtype=en.x0.dtype)
+    act = torch.arange(en.n_groups)
+    f_all, g_all = en(x, act, True)
+    assert max(len(r) for r in en.facet_rows) > 3  # the bounds below split a facet
+    for rows in (0, 1, 3):
+        f, g = NodalEnergy(G, fem, z0, None, chunk=3, fused_rows=rows)(x, act, True)
+        torch.testing.assert_close(f, f_all, rtol=1e-6, atol=0)
+        torch.testing.assert_close(g, g_all, rtol=1e-4, atol=1e-7)
+    # the facets' energies move as the Dirichlet energy of the decoded clouds does (elements
+    # without a free node are constant and left out)
+    zz = z0.clone()
+    zz[torch.from_numpy(en.free_nodes)] = x
+    f0, _ = en(en.x0, act, False)
+    assert float(f_all.sum() - f0.sum()) == pytest.approx(energy(G, fem, zz) - energy(G, fem, z0), rel=1e-3)
+    assert (g_all.abs().sum(-1) > 0).all()

@@ -14,6 +14,7 @@ from shapespace.meshes import from_arrays
 from shapespace.shapes import generate_family
 from shapespace.space import STAGE_NAMES as STAGES
 from shapespace.space import Space, SpaceConfig, resample_path
+from spaces import chairs_space
 
 
 def tiny_config() -> SpaceConfig:
@@ -22,11 +23,8 @@ def tiny_config() -> SpaceConfig:
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
-    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 6, 7)]
-    G = load_generator("chair")
-    out = tmp_path_factory.mktemp("spaces") / "chairs.space"
-    space = Space.build(meshes, G, out, tiny_config(), generator_id="chair", progress=False)
-    return space, meshes, G, out
+    """(space, meshes, G, folder): the five-chair space the test files share (tests/spaces.py)."""
+    return chairs_space(tmp_path_factory)
 
 
 def finished(out):
@@ -48,7 +46,7 @@ def test_build_writes_every_stage(built):
     for a, b in zip(re.meshes, meshes):
         np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-9)
         np.testing.assert_array_equal(a.faces, b.faces)
-    assert re.info()["landmarks"] == 6 and re.fem.n_nodes == len(re.clouds)
+    assert re.info()["landmarks"] == len(meshes) == 5 and re.fem.n_nodes == len(re.clouds)
 
 
 def test_inference_at_landmarks_and_inside(built):
@@ -57,7 +55,7 @@ def test_inference_at_landmarks_and_inside(built):
         want = decode(G, space.latents).float()
     got = space.clouds_at(space.positions)
     torch.testing.assert_close(got, want, rtol=0, atol=1e-5)  # landmark nodes hold G(z_i) exactly
-    np.testing.assert_array_equal(space.nearest_landmark(space.positions), np.arange(6))
+    np.testing.assert_array_equal(space.nearest_landmark(space.positions), np.arange(len(meshes)))
     # the cloud at a point is the barycentric blend of its element's node clouds
     x = space.positions[space.triangles[0]].mean(axis=0)
     el, bc = space.fem.locate(x[None])
@@ -157,7 +155,7 @@ def test_damaged_and_foreign_files(built, tmp_path):
 def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
     space, meshes, G, out = built
     assert main(["info", str(out)]) == 0
-    assert "6 landmarks" in capsys.readouterr().out
+    assert f"{len(meshes)} landmarks" in capsys.readouterr().out
     a, b = space.names[0], space.names[1]
     assert main(["deform", str(out), "--from", a, "--to", b, "--steps", "20", "--every", "10",
                  "--out", str(tmp_path / "d")]) == 0

@@ -52,6 +52,29 @@ def test_switch_point_between_two_chairs(two_chairs):
     assert sp.d_star < chamfer_distance(a, b).item()
 
 
+@pytest.mark.parametrize("steps,group", [(30, 3), (31, 4), (24, 1)])
+def test_switch_point_flows_only_as_far_as_the_range_and_finds_the_same_curve(two_chairs, steps, group):
+    """Each mesh flows to the end of the search range, not along the whole edge: the Chamfer
+    curve is the one of the whole edge's flows (step groups that straddle the range's end included)."""
+    from shapespace.deform import advect
+    from shapespace.deform.paths import path_clouds
+
+    G, meshes, z = two_chairs
+    nodes = linear_path(z[:1], z[1:], 5)[0]
+    cfg, flow = SwitchConfig(steps=steps, samples=512), FlowConfig(centers=96, group=group)
+    sp = switch_point(meshes[0], meshes[1], nodes, G, cfg, flow)
+    clouds = path_clouds(G, nodes, steps)
+    pi = sample_surface(meshes[0].vertices, meshes[0].faces, 512, seed=0)
+    pj = sample_surface(meshes[1].vertices, meshes[1].faces, 512, seed=1)
+    fwd = advect(pi, clouds, flow).float()
+    bwd = advect(pj, clouds.flip(0), flow).float().flip(0)
+    ks = np.round(sp.t * steps).astype(int)
+    np.testing.assert_allclose(sp.d, chamfer_distance(fwd[ks], bwd[ks]).numpy(), rtol=1e-5)
+    T = steps
+    half = chamfer_distance(fwd[T // 2], bwd[T // 2]).item() if T % 2 == 0 else float(np.interp(0.5, ks / T, sp.d))
+    assert sp.d_half == pytest.approx(half, rel=1e-5)
+
+
 def test_walk_switches_meshes_once_and_continues_smoothly(two_chairs):
     G, meshes, z = two_chairs
     path = linear_path(z[:1], z[1:], 41)[0]

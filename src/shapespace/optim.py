@@ -31,6 +31,7 @@ from typing import Callable
 import torch
 from tqdm.auto import tqdm
 
+
 def _nz(mask: torch.Tensor) -> torch.Tensor:
     return torch.nonzero(mask).flatten()
 

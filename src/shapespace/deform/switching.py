@@ -71,13 +71,18 @@ def switch_point(mesh_i: Mesh, mesh_j: Mesh, nodes: torch.Tensor, generator: Gen
     T = clouds.shape[0] - 1
     pi = sample_surface(mesh_i.vertices, mesh_i.faces, cfg.samples, seed=cfg.seed)
     pj = sample_surface(mesh_j.vertices, mesh_j.faces, cfg.samples, seed=cfg.seed + 1)
-    fwd = advect(pi, clouds, flow).float()  # (T+1, P, 3): M_i towards j
-    bwd = advect(pj, clouds.flip(0), flow).float().flip(0)  # M_j towards i, indexed by t
     k0, k1 = int(np.ceil(cfg.t_min * T)), int(np.floor(cfg.t_max * T))
     ks = np.arange(k0, k1 + 1)
-    d = chamfer_distance(fwd[ks], bwd[ks]).cpu().numpy()
+    # each mesh flows only as far as the range needs (to the end of the flow's step group
+    # there, so every frame is the one the whole edge's flow gives): about 2/3 of the edge
+    g = max(1, int(flow.group))
+    h = T // 2 if T % 2 == 0 else k1
+    reach = lambda k: min(T, -(-max(k, 1) // g) * g)  # noqa: E731
+    fwd = advect(pi, clouds[:reach(max(k1, h)) + 1], flow).float()  # M_i towards j: fwd[k] at t = k / T
+    bwd = advect(pj, clouds.flip(0)[:reach(T - min(k0, h)) + 1], flow).float()  # M_j towards i: bwd[T - k]
+    d = chamfer_distance(fwd[ks], bwd[T - ks]).cpu().numpy()
     best = int(np.argmin(d))
-    half = chamfer_distance(fwd[T // 2], bwd[T // 2]).item() if T % 2 == 0 else float(np.interp(0.5, ks / T, d))
+    half = chamfer_distance(fwd[T // 2], bwd[T - T // 2]).item() if T % 2 == 0 else float(np.interp(0.5, ks / T, d))
     return SwitchPoint(float(ks[best] / T), float(d[best]), float(half), ks / T, d)
 
 

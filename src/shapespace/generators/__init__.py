@@ -18,6 +18,7 @@ from shapespace.generators.base import (
     SphereTemplateGenerator,
     check_generator,
     decode,
+    graph_latents,
     template_subset,
 )
 from shapespace.generators.checkpoint import load_checkpoint, read_checkpoint, save_generator
@@ -73,7 +74,7 @@ def import_spgan(path: str | Path, template: str | Path | None = None) -> SPGANG
 
 
 __all__ = [
-    "Generator", "SphereTemplateGenerator", "check_generator", "LATENT_MODES", "decode", "template_subset",
+    "Generator", "SphereTemplateGenerator", "check_generator", "LATENT_MODES", "decode", "graph_latents", "template_subset",
     "SPGANConfig", "SPGANGenerator", "SPGANDiscriminator", "load_spgan_state_dict", "import_spgan",
     "StyleSphereConfig", "StyleSphereGenerator", "fibonacci_sphere", "load_template_xyz",
     "load_generator", "save_generator", "load_checkpoint", "available_defaults", "DEFAULT_NAMES",

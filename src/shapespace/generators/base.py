@@ -15,11 +15,15 @@ Both built-in generators accept either shape in ``forward``; ``latent_mode`` onl
 
 from __future__ import annotations
 
+import os
+import weakref
 from collections.abc import Iterator, Mapping
 from typing import Protocol, runtime_checkable
 
 import torch
 from torch import nn
+
+from shapespace.errors import InputError
 
 LATENT_MODES = ("global", "per_point")
 
@@ -196,6 +200,61 @@ def template_subset(generator: Generator, k: int, gen: torch.Generator | None = 
     if k <= 0 or k >= n or not subsets:
         return None
     return torch.randperm(n, generator=gen)[:k].to(generator.device)
+
+
+#: memory (MB) for the activations that decodes keep for a backward pass: the stages that
+#: differentiate through G (projection, Phi) take as many latents at a time as fit in it
+#: (``graph_latents``). The saved tensors are what is counted: a backward pass through them
+#: peaks at about 2.5x (glibc keeps freed memory, ``runtime``), so 384 MB (45 latents of the
+#: shipped StyleSphere) peaks near 1 GB. ``SHAPESPACE_GRAPH_MB`` overrides it, within GRAPH_MB_BOUNDS.
+GRAPH_MB = 384
+GRAPH_MB_BOUNDS = (16, 1 << 20)
+_graph_bytes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def graph_bytes(generator: Generator) -> int:
+    """Bytes a full decode of one latent keeps for its backward pass: the tensors autograd saves
+    for a decode of two latents less those of one (each storage counted once, so the weights
+    and what only the template determines cancel). Measured once per generator."""
+    try:
+        return _graph_bytes[generator]
+    except (KeyError, TypeError):
+        pass
+
+    def saved(b: int) -> int:
+        seen: dict[int, int] = {}
+
+        def pack(t: torch.Tensor) -> torch.Tensor:
+            st = t.untyped_storage()
+            seen[st.data_ptr()] = st.nbytes()
+            return t
+
+        z = torch.as_tensor(generator.sample_latent(b, seed=0)).to(generator.device).requires_grad_(True)
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+            generator(z)
+        return sum(seen.values())
+
+    n = max(saved(2) - saved(1), 1)
+    try:
+        _graph_bytes[generator] = n
+    except TypeError:  # not weak-referenceable: measured again next time
+        pass
+    return n
+
+
+def graph_latents(generator: Generator, budget_mb: float | None = None) -> int:
+    """How many latents' decode graphs fit in ``budget_mb`` (default ``SHAPESPACE_GRAPH_MB`` or
+    GRAPH_MB) -> >= 1."""
+    if budget_mb is None:
+        env = os.environ.get("SHAPESPACE_GRAPH_MB")
+        try:
+            budget_mb = float(env) if env else GRAPH_MB
+        except ValueError:
+            raise InputError("SHAPESPACE_GRAPH_MB", f"not a number: {env!r}") from None
+    lo, hi = GRAPH_MB_BOUNDS
+    if not lo <= budget_mb <= hi:
+        raise InputError("SHAPESPACE_GRAPH_MB", f"{budget_mb:g} MB is outside [{lo}, {hi}]")
+    return max(1, int(budget_mb * 2**20 // graph_bytes(generator)))
 
 
 def decode(generator: Generator, z: torch.Tensor, chunk: int = 64, **kwargs) -> torch.Tensor:

@@ -26,6 +26,8 @@ line it started from.
 
 from __future__ import annotations
 
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,22 +121,52 @@ def path_energy(generator: Generator, nodes: torch.Tensor, chunk: int = 256,
     return (K1 - 1) * seg.sum(dim=1)
 
 
+#: metrics already computed, per generator: its parameters' versions (an in-place update, as a
+#: training step makes, bumps them and empties the store) and up to METRIC_CACHE latents
+METRIC_CACHE = 256  # 128 KB each for C = 128
+_metrics: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _metric_rows(generator: Generator) -> OrderedDict | None:
+    versions = tuple(p._version for p in generator.parameters())
+    try:
+        store = _metrics.setdefault(generator, {})
+    except TypeError:  # not weak-referenceable: nothing kept
+        return None
+    if store.get("versions") != versions:
+        store.clear()
+        store.update(versions=versions, rows=OrderedDict())
+    return store["rows"]
+
+
 def latent_metric(generator: Generator, z: torch.Tensor, step: float = 1e-3, chunk: int = 64) -> torch.Tensor:
     """The pull-back metric of G at global latents z (B, C): M = J^T J / N (B, C, C), J the
     (3N, C) Jacobian of the generated cloud, so that the mean squared point displacement of a
     small latent step dz is dz^T M dz. J by forward differences along the C basis directions
     (C + 1 decodes per latent, a quarter of the cost of forward-mode derivatives here; within
-    about 0.5% of them: it only preconditions). Repeated latents are computed once."""
+    about 0.5% of them: it only preconditions). Repeated latents are computed once, and a
+    latent met before with the same generator weights is not computed again (a build's
+    geodesics and Phi stages, and an evaluation's sibling spaces, ask for the same landmarks)."""
     uz, inv = torch.unique(z.detach(), dim=0, return_inverse=True)
     B, C = uz.shape
     M = torch.zeros(B, C, C, dtype=torch.float64)
     eye = step * torch.eye(C, dtype=z.dtype, device=z.device)
+    rows = _metric_rows(generator)
     with torch.no_grad():
         for b in range(B):
+            key = (step, str(uz.dtype), uz[b].cpu().numpy().tobytes())
+            if rows is not None and key in rows:
+                rows.move_to_end(key)
+                M[b] = rows[key]
+                continue
             y0 = generator(uz[b:b + 1]).reshape(1, -1)
             J = torch.cat([generator(uz[b] + eye[s:s + chunk]).reshape(-1, y0.shape[1]) for s in range(0, C, chunk)])
             J = (J - y0).double().cpu() / step  # (C, 3N): row i is dG/dz_i
             M[b] = J @ J.T / (J.shape[1] // 3)
+            if rows is not None:
+                rows[key] = M[b].clone()
+                while len(rows) > METRIC_CACHE:
+                    rows.popitem(last=False)
     return M[inv]
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapespace.generators.base import Generator, template_subset
+from shapespace.generators.base import Generator, decode, graph_latents, template_subset
 from shapespace.geometry import chamfer_distance, chamfer_terms, sample_surface
 
 
@@ -107,9 +107,19 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
     bar = tqdm(total=total, desc=f"projecting {M} meshes x {R} restarts", disable=not progress, leave=False)
     rng = torch.Generator().manual_seed(cfg.seed)
 
-    def decode_subset(latent):  # a fresh random template subset each iteration (an estimate)
+    rows = graph_latents(generator)  # latents differentiated at once (the memory bound)
+
+    def step(latent: torch.Tensor, opt: torch.optim.Adam, target: torch.Tensor) -> None:
+        """One Adam step on the Chamfer distances of every latent to its target, on a fresh
+        random template subset (an estimate); the graphs are built ``rows`` latents at a time
+        (each latent's loss is its own, so the summed gradient is the batch's)."""
         idx = template_subset(generator, cfg.template_points, rng)
-        return generator(latent) if idx is None else generator(latent, template_idx=idx)
+        opt.zero_grad(set_to_none=True)
+        for s in range(0, latent.shape[0], rows):
+            zc = latent[s:s + rows]
+            pts = generator(zc) if idx is None else generator(zc, template_idx=idx)
+            chamfer_distance(pts, target[s:s + rows]).sum().backward()
+        opt.step()
 
     rep = R  # restarts still optimised per mesh
     pruned = None  # (M R, *S) where each restart stopped, once pruned
@@ -120,20 +130,13 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
         if rep > 1 and it == cfg.prune_at > 0:
             z, opt, pruned, kept_rows = _keep_best(generator, z, opt, target, M, R)
             rep = 1
-        pts = decode_subset(z)
-        loss = chamfer_distance(pts, target.repeat_interleave(rep, dim=0))
-        opt.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        opt.step()
+        step(z, opt, target.repeat_interleave(rep, dim=0))
         bar.update(1)
     if cfg.latent_mode == "per_point":
         zp = z.detach()[:, None, :].expand(z.shape[0], generator.n_points, z.shape[-1]).clone().requires_grad_(True)
         opt = torch.optim.Adam([zp], lr=cfg.lr * 0.3)
         for _ in range(cfg.per_point_iterations):
-            loss = chamfer_distance(decode_subset(zp), target.repeat_interleave(rep, dim=0))
-            opt.zero_grad(set_to_none=True)
-            loss.sum().backward()
-            opt.step()
+            step(zp, opt, target.repeat_interleave(rep, dim=0))
             bar.update(1)
         z = zp
     bar.close()
@@ -144,7 +147,7 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
             full[kept_rows] = z
             z = full
         final = _targets(meshes, cfg.fit_points or cfg.max_points, cfg.seed + 10_000, dev)
-        pts = generator(z)
+        pts = decode(generator, z, 16)  # 16 at a time: the activations of all M R at once are GBs
         # one neighbour search gives both the Chamfer that picks the restart and the fit
         d_pt, d_tp = chamfer_terms(pts, final.repeat_interleave(R, dim=0))  # (M R, N), (M R, P)
         cd = (d_pt.mean(-1) + d_tp.mean(-1)).view(M, R)

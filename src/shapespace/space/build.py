@@ -115,7 +115,7 @@ def _geodesics(run: StageRun) -> StageResult:
     edges = run.read("embedding")["edges"]
     z = torch.from_numpy(run.read("projection")["latents"]).to(G.device)
     cfg = run.config("geodesics")
-    # the preconditioner's latent metric, once per landmark (not once per edge and chunk)
+    # the preconditioner's metric at every landmark, once (latent_metric keeps them for Phi)
     M = latent_metric(G, z) if cfg.method == "lbfgs" and cfg.metric_damping > 0 and z.dim() == 2 else None
 
     def chunk(s: int, e: int) -> dict[str, np.ndarray]:
@@ -172,9 +172,10 @@ def _cache(run: StageRun) -> StageResult:
     fem = FEMesh.from_arrays(run.read("fem"))
     ph = run.read("phi")
     with torch.no_grad():
-        clouds = decode(G, torch.from_numpy(ph["latents"]), 64).cpu().float().numpy()
-        base = decode(G, torch.from_numpy(ph["baseline"]), 64).cpu().float().numpy()
-        harm = decode(G, torch.from_numpy(ph["harmonic"]), 64).cpu().float().numpy() if "harmonic" in ph else None
+        # 16 at a time: a 64-latent decode holds hundreds of MB of activations, and 16 keep the cores busy
+        clouds = decode(G, torch.from_numpy(ph["latents"]), 16).cpu().float().numpy()
+        base = decode(G, torch.from_numpy(ph["baseline"]), 16).cpu().float().numpy()
+        harm = decode(G, torch.from_numpy(ph["harmonic"]), 16).cpu().float().numpy() if "harmonic" in ph else None
     density, base_density = cloud_energy(fem, clouds), cloud_energy(fem, base)
     e_phi, e_base = float((density * fem.area).sum()), float((base_density * fem.area).sum())
     arrays = {"clouds": clouds, "density": density, "baseline_density": base_density}

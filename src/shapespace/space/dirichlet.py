@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from scipy.sparse.linalg import splu
 
-from shapespace.generators.base import Generator, decode
+from shapespace.generators.base import Generator, decode, graph_latents
 from shapespace.space.fem import FEMesh, element_energy, stiffness_matrix
 
 
@@ -88,8 +88,10 @@ class NodalEnergy:
     """
 
     def __init__(self, generator: Generator, fem: FEMesh, z0: torch.Tensor, idx: torch.Tensor | None,
-                 chunk: int = 32, fused_rows: int = 64):
-        self.G, self.chunk, self.fused_rows = generator, chunk, fused_rows
+                 chunk: int = 32, fused_rows: int | None = None):
+        # the decode graphs kept at once: as many as the graph memory budget holds
+        self.G, self.chunk = generator, chunk
+        self.fused_rows = graph_latents(generator) if fused_rows is None else fused_rows
         self.kw = {} if idx is None else {"template_idx": idx}
         free = ~fem.boundary
         el, used = active_elements(fem)
@@ -137,38 +139,68 @@ class NodalEnergy:
         """Energies (n_groups,) of the facets in ``active`` at free latents x (F, *S) (the free
         rows of other facets are not decoded), and with ``need_grad`` dE/dx (F, *S).
 
-        A facet of at most ``fused_rows`` free nodes is decoded once, with its graph: its energy
-        and dE/dY follow from its own clouds (a free node's elements all lie in its facet), and
-        one backward pass gives its gradient. A larger facet is decoded without a graph first,
-        then pulled back ``chunk`` latents at a time (two passes, bounded memory)."""
+        Facets are decoded together, whole, in batches of at most ``fused_rows`` free nodes with
+        their graphs (at most that many graphs are kept: the memory bound; a larger facet fills a
+        batch alone, and its nodes past the bound are decoded without a graph). A facet's energy
+        and dE/dY follow from its own clouds (a free node's elements all lie in its facet), one
+        backward pass through a batch's graphs gives their gradients, and nodes decoded without
+        a graph are decoded again with one ``chunk`` latents at a time and pulled back (a second
+        forward for them only). Without ``need_grad`` all is decoded ``chunk`` at a time."""
         self.evaluations += 1
         self.gradients += bool(need_grad)
         f = torch.zeros(self.n_groups, dtype=torch.float64)
         g = torch.zeros(x.shape, dtype=torch.float64) if need_grad else None
-        for gi in np.asarray(active, dtype=np.int64).tolist():
-            rows, loc = self.facet_rows[gi], self.facet_free[gi]
-            nodes, K = self.facet_nodes[gi], self.facet_K[gi]
+        act = np.asarray(active, dtype=np.int64).tolist()
+        cap = max(1, self.fused_rows) if need_grad else 0
+        batches: list[list[int]] = []
+        n = 0
+        for gi in act:  # whole facets, packed in order; one per batch when need_grad is off: all
+            m = len(self.facet_rows[gi])
+            if need_grad and batches and n + m <= cap:
+                batches[-1].append(gi)
+                n += m
+            elif need_grad or not batches:
+                batches.append([gi])
+                n = m
+            else:
+                batches[-1].append(gi)
+        dev = self.G.device
+        for batch in batches:
+            rows = np.concatenate([self.facet_rows[gi] for gi in batch])
             r = torch.from_numpy(rows)
-            fused = need_grad and len(rows) <= self.fused_rows
-            z = x[r].float().to(self.G.device).requires_grad_(fused)
-            with torch.set_grad_enabled(fused):
-                y = self.G(z, **self.kw) if fused else decode_nodes(self.G, z, self.kw, self.chunk)
-            Yf = self.Y[nodes]
-            Yf[loc] = y.detach().cpu().double().numpy().reshape(len(rows), -1)
-            self.Y[nodes[loc]] = Yf[loc]
-            KY = K @ Yf
-            f[gi] = float((Yf * KY).sum() / self.k)
+            z = x[r].float().to(dev)
+            n_fused = min(len(rows), cap) if need_grad and self.fused_rows > 0 else 0
+            zf = z[:n_fused].requires_grad_(True)
+            with torch.enable_grad():
+                yf = self.G(zf, **self.kw) if n_fused else None
+            with torch.no_grad():
+                rest = decode_nodes(self.G, z[n_fused:], self.kw, self.chunk) if n_fused < len(rows) else None
+            y = torch.cat([t.detach() for t in (yf, rest) if t is not None]).cpu().double().numpy()
+            y = y.reshape(len(rows), -1)
+            dY = np.empty_like(y) if need_grad else None
+            off = 0
+            for gi in batch:
+                loc, nodes, K = self.facet_free[gi], self.facet_nodes[gi], self.facet_K[gi]
+                m = len(loc)
+                Yf = self.Y[nodes]
+                Yf[loc] = y[off:off + m]
+                self.Y[nodes[loc]] = Yf[loc]
+                KY = K @ Yf
+                f[gi] = float((Yf * KY).sum() / self.k)
+                if need_grad:
+                    dY[off:off + m] = (2.0 / self.k) * KY[loc]
+                off += m
             if not need_grad:
                 continue
-            dY = torch.from_numpy((2.0 / self.k) * KY[loc]).float().view(len(rows), self.k, 3).to(self.G.device)
-            if fused:
-                (gz,) = torch.autograd.grad(y, z, dY)
-                g[r] = gz.cpu().double()
-                continue
-            for s in range(0, len(rows), self.chunk):
+            dYt = torch.from_numpy(dY).float().view(len(rows), self.k, 3).to(dev)
+            if n_fused:
+                (gz,) = torch.autograd.grad(yf, zf, dYt[:n_fused])
+                g[r[:n_fused]] = gz.cpu().double()
+            del yf
+            for s in range(n_fused, len(rows), self.chunk):
                 zc = z[s:s + self.chunk].detach().requires_grad_(True)
                 yc = self.G(zc, **self.kw)
-                (gz,) = torch.autograd.grad(yc, zc, dY[s:s + self.chunk])
+                (gz,) = torch.autograd.grad(yc, zc, dYt[s:s + self.chunk])
                 g[r[s:s + self.chunk]] = gz.cpu().double()
         return f, g
 

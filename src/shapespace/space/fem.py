@@ -125,11 +125,19 @@ def stiffness_matrix(nodes, elements, area=None, grad=None) -> sp.csr_matrix:
     return sp.coo_matrix((local.ravel(), (rows, cols)), shape=(V, V)).tocsr()
 
 
-def element_energy(fem: FEMesh, values) -> np.ndarray:
-    """Per-element energy density ||J_f||_F^2 (F,) of nodal values (V, D) (numpy)."""
-    u = np.asarray(values, dtype=np.float64).reshape(fem.n_nodes, -1)[fem.elements]  # (F, 3, D)
-    J = np.einsum("fkd,fkc->fdc", u, fem.grad)  # (F, D, 2)
-    return (J ** 2).sum(axis=(1, 2))
+def element_energy(fem: FEMesh, values, chunk_bytes: int = 32 << 20) -> np.ndarray:
+    """Per-element energy density ||J_f||_F^2 (F,) of nodal values (V, D) (numpy). Elements go
+    in blocks of about ``chunk_bytes`` of gathered values: for nodal clouds D is thousands, and
+    all (F, 3, D) at once would be hundreds of MB."""
+    vals = np.asarray(values, dtype=np.float64).reshape(fem.n_nodes, -1)
+    D = vals.shape[1]
+    step = max(1, chunk_bytes // (24 * max(D, 1)))
+    out = np.empty(len(fem.elements))
+    for s in range(0, len(fem.elements), step):
+        u = vals[fem.elements[s:s + step]]  # (f, 3, D)
+        J = np.einsum("fkd,fkc->fdc", u, fem.grad[s:s + step])  # (f, D, 2)
+        out[s:s + step] = np.einsum("fdc,fdc->f", J, J)
+    return out
 
 
 def dirichlet_energy(fem: FEMesh, values) -> float:

@@ -27,6 +27,7 @@ import hashlib
 import json
 import logging
 import os
+import resource
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -250,13 +251,17 @@ def run_stages(table: StageTable, directory: StageDir, man: dict, hashes: Mappin
             p.unlink(missing_ok=True)
         recs[stage.name] = {"hash": hashes[stage.name], "seconds": round(time.time() - t0, 2),
                             "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                            "sha256": file_sha256(directory.file(stage.name))}  # checked when opened
+                            "sha256": file_sha256(directory.file(stage.name)),  # checked when opened
+                            # the process's peak resident memory so far (Linux: KiB): the stage
+                            # where it rises is the one that sets a build's memory
+                            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
         if summ:
             summary[stage.name] = summ
         else:
             summary.pop(stage.name, None)
         directory.write_manifest(man)
-        log.info("stage %s: %.1f s", stage.name, recs[stage.name]["seconds"])
+        log.info("stage %s: %.1f s, peak resident %.0f MB", stage.name, recs[stage.name]["seconds"],
+                 recs[stage.name]["peak_rss_mb"])
     return man
 
 
