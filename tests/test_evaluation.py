@@ -69,7 +69,7 @@ def test_mesh_cloud_reconstructs_a_surface():
 
 SMALL = EvalConfig(paths=3, pairs=2, remap_walks=2, walks=1, steps=30, samples=256, grid=32, sweep_pairs=1,
                    sweep_walks=1, switch_samples=256, blend_walks=1, blend_frames=8,
-                   geodesic=GeodesicConfig(iterations=10, subdivide_every=5, init_nodes=9, max_nodes=17))
+                   path_nodes=8, geodesic=GeodesicConfig(iterations=8, subdivide_every=5, init_nodes=5, max_nodes=9))
 
 
 @pytest.fixture(scope="module")

@@ -45,4 +45,16 @@ def keep_freed_memory(mmap_threshold: int = 1 << 30, trim_threshold: int = 1 << 
     return ok
 
 
-__all__ = ["keep_freed_memory"]
+def release_freed_memory() -> bool:
+    """Give the heap's free memory back to the system now (glibc ``malloc_trim(0)``), e.g.
+    between the stages of a build: each stage then reuses its own buffers, and one stage's
+    freed buffers, cut up by the next stage's differently sized ones, do not add up to a
+    resident size above either. Returns whether anything was released (False elsewhere)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.malloc_trim(0))
+    except (OSError, AttributeError):
+        return False
+
+
+__all__ = ["keep_freed_memory", "release_freed_memory"]

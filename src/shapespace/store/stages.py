@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from shapespace.errors import InputError
+from shapespace.runtime import release_freed_memory
 from shapespace.store.atomic import write_json, write_npz
 from shapespace.store.files import file_sha256, load_npz, resumable_chunks
 
@@ -246,6 +247,7 @@ def run_stages(table: StageTable, directory: StageDir, man: dict, hashes: Mappin
             on_stage(stage.name)
         t0 = time.time()
         arrays, summ = stage.run(StageRun(stage, directory, hashes[stage.name], settings, inputs, progress))
+        release_freed_memory()  # the next stage's buffers start from a clean heap (``runtime``)
         write_npz(directory.file(stage.name), **arrays)
         for p in directory.path.glob(f"{stage.name}.partial.*.npz"):
             p.unlink(missing_ok=True)
