@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import tiny_space_config
 from shapespace.cli import main
 from shapespace.evaluation import EvalConfig, evaluate, mesh_cloud
 from shapespace.evaluation.classifier import features, frechet_distance, kernel_inception_distance, load_classifier
@@ -13,19 +12,16 @@ from shapespace.evaluation.shape_to_shape import landmark_pairs
 from shapespace.generators import load_generator
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.geodesics import GeodesicConfig
-from shapespace.meshes import from_arrays
-from shapespace.shapes import generate, generate_family
+from shapespace.shapes import generate
 from shapespace.space import Space
+from spaces import chairs_space
 
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
-    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 31)]
-    G = load_generator("chair")
-    out = tmp_path_factory.mktemp("eval") / "chairs.space"
-    # tinier still than tiny_space_config: the report builds two more spaces from it
-    cfg = tiny_space_config().with_options(fem={"elements": 120}, phi={"iterations": 3})
-    return Space.build(meshes, G, out, cfg, generator_id="chair", progress=False), G
+    """The five-chair space the test files share (tests/spaces.py), and its generator."""
+    space, _, G, _ = chairs_space(tmp_path_factory)
+    return space, G
 
 
 def test_classifier_separates_categories_and_frechet_behaves():

@@ -167,7 +167,12 @@ def test_a_partial_space_is_finished_by_build_without_redoing_a_stage(meshes, G,
                  "fem"]) == 0
     second = finished(out)
     assert {k: second[k] for k in first} == first and "fem" in second and "phi" not in second
+    capsys.readouterr()
     assert main(["build", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(out)]) == 0
     third = finished(out)
     assert {k: third[k] for k in second} == second and set(third) == set(build.STAGE_NAMES)
     assert Space.load(out).fem.n_nodes > 5
+    # what a build from files prints and stores (the CLI build of test_space's shared five chairs)
+    text = capsys.readouterr().out
+    assert "5 landmarks" in text and "Dirichlet energy: Phi" in text and "barycentric baseline" in text
+    assert Space.load(out).manifest["config"] == json.loads(cfg.read_text())
