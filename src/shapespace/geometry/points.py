@@ -215,9 +215,8 @@ def _nn_rows(p: Tensor, q: Tensor, chunk_size: int) -> Tensor:
         return out
     if N * q.shape[1] >= _KDTREE_PAIRS:  # a k-d tree beats the (N, M) block (3.3x at 1024 x 8192)
         qn, pn = q.detach().cpu().double().numpy(), p.detach().cpu().double().numpy()
-        workers = max(1, torch.get_num_threads())  # torch waits meanwhile: its threads' cores are free
         for b in range(B):
-            out[b] = torch.from_numpy(cKDTree(qn[b]).query(pn[b], workers=workers)[1].astype(np.int64))
+            out[b] = torch.from_numpy(cKDTree(qn[b]).query(pn[b], workers=1)[1].astype(np.int64))
         return out
     rows = max(1, min(chunk_size, (1 << 20) // max(q.shape[1], 1)))  # ~4 MB blocks
     for b in range(B):

@@ -50,7 +50,7 @@ class GeodesicConfig:
     # lbfgs: the iteration budget of each level (every edge stops by itself before, see tol);
     # adam: the steps in all, the polyline doubling every `subdivide_every` steps
     iterations: int = 40
-    tol: float = 1e-3  # lbfgs: an edge stops when its energy fell by less than this over `patience` iterations
+    tol: float = 2e-3  # lbfgs: an edge stops when its energy fell by less than this over `patience` iterations
     patience: int = 3
     chunk: int = 32  # lbfgs: latents decoded with a graph at once (bounds the memory)
     # lbfgs: precondition by the generator's latent metric at the edge's ends, damped by this

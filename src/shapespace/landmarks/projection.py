@@ -37,7 +37,7 @@ class ProjectionConfig:
     fit_points: int = 0
     # after this many iterations only the best restart of each mesh (by its Chamfer distance
     # then, every template point) goes on; the others keep the latent they reached (0: never)
-    prune_at: int = 50
+    prune_at: int = 25
     seed: int = 0
 
     def __post_init__(self):
