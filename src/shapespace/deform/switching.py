@@ -23,10 +23,9 @@ import torch
 from tqdm.auto import tqdm
 
 from shapespace.deform.flow import FlowConfig, advect, flow_for
-from shapespace.deform.paths import path_clouds
-from shapespace.generators.base import Generator
+from shapespace.generators.base import Generator, decode
 from shapespace.geometry import chamfer_distance, sample_surface
-from shapespace.landmarks.geodesics import polyline_at
+from shapespace.landmarks.geodesics import polyline_at, resample_polyline
 from shapespace.meshes import Mesh
 
 
@@ -66,9 +65,7 @@ def switch_point(mesh_i: Mesh, mesh_j: Mesh, nodes: torch.Tensor, generator: Gen
     ``flow`` (the flow the space shows; run on the generator's device, ``flow_for``)."""
     cfg = config or SwitchConfig()
     flow = flow_for(generator, flow)
-    if clouds is None:
-        clouds = path_clouds(generator, nodes, cfg.steps)
-    T = clouds.shape[0] - 1
+    T = cfg.steps if clouds is None else clouds.shape[0] - 1
     pi = sample_surface(mesh_i.vertices, mesh_i.faces, cfg.samples, seed=cfg.seed)
     pj = sample_surface(mesh_j.vertices, mesh_j.faces, cfg.samples, seed=cfg.seed + 1)
     k0, k1 = int(np.ceil(cfg.t_min * T)), int(np.floor(cfg.t_max * T))
@@ -78,8 +75,18 @@ def switch_point(mesh_i: Mesh, mesh_j: Mesh, nodes: torch.Tensor, generator: Gen
     g = max(1, int(flow.group))
     h = T // 2 if T % 2 == 0 else k1
     reach = lambda k: min(T, -(-max(k, 1) // g) * g)  # noqa: E731
-    fwd = advect(pi, clouds[:reach(max(k1, h)) + 1], flow).float()  # M_i towards j: fwd[k] at t = k / T
-    bwd = advect(pj, clouds.flip(0)[:reach(T - min(k0, h)) + 1], flow).float()  # M_j towards i: bwd[T - k]
+    f_end, b_end = reach(max(k1, h)), reach(T - min(k0, h))
+    if clouds is None:
+        # the flow reads its clouds only at the ends of its step groups (the frames in between
+        # are interpolated): only those are decoded (21 of 121 with the defaults)
+        need = sorted({*range(0, f_end + 1, g), f_end, *(T - s for s in range(0, b_end + 1, g)), T - b_end})
+        z = resample_polyline(nodes[None], T + 1)[0]
+        with torch.no_grad():
+            y = decode(generator, z[torch.tensor(need)], 32).cpu()
+        clouds = torch.zeros((T + 1, *y.shape[1:]), dtype=y.dtype)
+        clouds[torch.tensor(need)] = y
+    fwd = advect(pi, clouds[:f_end + 1], flow).float()  # M_i towards j: fwd[k] at t = k / T
+    bwd = advect(pj, clouds.flip(0)[:b_end + 1], flow).float()  # M_j towards i: bwd[T - k]
     d = chamfer_distance(fwd[ks], bwd[T - ks]).cpu().numpy()
     best = int(np.argmin(d))
     half = chamfer_distance(fwd[T // 2], bwd[T - T // 2]).item() if T % 2 == 0 else float(np.interp(0.5, ks / T, d))
