@@ -108,9 +108,10 @@ def resample_polyline(nodes: torch.Tensor, n_nodes: int) -> torch.Tensor:
     return polyline_at(nodes, torch.linspace(0, 1, n_nodes, dtype=torch.float64))
 
 
-def path_energy(generator: Generator, nodes: torch.Tensor, chunk: int = 256,
+def path_energy(generator: Generator, nodes: torch.Tensor, chunk: int = 32,
                 template_idx: torch.Tensor | None = None) -> torch.Tensor:
-    """(E, K+1, *S) polylines -> (E,) discrete Dirichlet energy (see module docstring).
+    """(E, K+1, *S) polylines -> (E,) discrete Dirichlet energy (see module docstring). Decoded
+    ``chunk`` latents at a time: 256 at once (16 edges of 16 nodes) is 268 MB per (B, N, W) activation.
 
     template_idx: optional (k,) template subset to decode (an estimate of the energy)."""
     E, K1 = nodes.shape[:2]
@@ -139,7 +140,7 @@ def _metric_rows(generator: Generator) -> OrderedDict | None:
     return store["rows"]
 
 
-def latent_metric(generator: Generator, z: torch.Tensor, step: float = 1e-3, chunk: int = 64) -> torch.Tensor:
+def latent_metric(generator: Generator, z: torch.Tensor, step: float = 1e-3, chunk: int = 32) -> torch.Tensor:
     """The pull-back metric of G at global latents z (B, C): M = J^T J / N (B, C, C), J the
     (3N, C) Jacobian of the generated cloud, so that the mean squared point displacement of a
     small latent step dz is dz^T M dz. J by forward differences along the C basis directions
