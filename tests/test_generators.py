@@ -412,3 +412,18 @@ def test_chamfer_anchor_needs_an_encoder(tmp_path):
     pool = _toy_pool()
     with pytest.raises(InputError, match="recon_weight"):
         Trainer(replace(_tiny_cfg("gan", 2), recon_weight=1.0), pool, ["a"] * 6, tmp_path / "g.pt", {})
+
+
+def test_graph_budget_sets_the_latents_per_backward_and_refuses_bad_values(monkeypatch):
+    from shapespace.errors import InputError
+    from shapespace.generators import graph_latents
+
+    G = load_generator("chair")
+    small, large = graph_latents(G, 32), graph_latents(G, 512)
+    assert 1 <= small < large  # more memory, more latents per pass
+    monkeypatch.setenv("SHAPESPACE_GRAPH_MB", "512")
+    assert graph_latents(G) == large
+    for bad in ("lots", "1", "nan"):
+        monkeypatch.setenv("SHAPESPACE_GRAPH_MB", bad)
+        with pytest.raises(InputError, match="SHAPESPACE_GRAPH_MB"):
+            graph_latents(G)

@@ -80,11 +80,12 @@ def switch_point(mesh_i: Mesh, mesh_j: Mesh, nodes: torch.Tensor, generator: Gen
         # the flow reads its clouds only at the ends of its step groups (the frames in between
         # are interpolated): only those are decoded (21 of 121 with the defaults)
         need = sorted({*range(0, f_end + 1, g), f_end, *(T - s for s in range(0, b_end + 1, g)), T - b_end})
+        need_t = torch.tensor(need)
         z = resample_polyline(nodes[None], T + 1)[0]
         with torch.no_grad():
-            y = decode(generator, z[torch.tensor(need)], 32).cpu()
+            y = decode(generator, z[need_t], 32).cpu()
         clouds = torch.zeros((T + 1, *y.shape[1:]), dtype=y.dtype)
-        clouds[torch.tensor(need)] = y
+        clouds[need_t] = y
     fwd = advect(pi, clouds[:f_end + 1], flow).float()  # M_i towards j: fwd[k] at t = k / T
     bwd = advect(pj, clouds.flip(0)[:b_end + 1], flow).float()  # M_j towards i: bwd[T - k]
     d = chamfer_distance(fwd[ks], bwd[T - ks]).cpu().numpy()

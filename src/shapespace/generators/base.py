@@ -204,9 +204,9 @@ def template_subset(generator: Generator, k: int, gen: torch.Generator | None = 
 
 #: memory (MB) for the activations that decodes keep for a backward pass: the stages that
 #: differentiate through G (projection, Phi) take as many latents at a time as fit in it
-#: (``graph_latents``). The saved tensors are what is counted: a backward pass through them
-#: peaks at about 2.5x (glibc keeps freed memory, ``runtime``), so 256 MB (30 latents of the
-#: shipped StyleSphere) peaks near 650 MB (384 MB took a 22-chair build to 1.9-2.1 GB). ``SHAPESPACE_GRAPH_MB`` overrides it, within GRAPH_MB_BOUNDS.
+#: (``graph_latents``: 30 of the shipped StyleSphere). The saved tensors are what is counted;
+#: a backward pass through them needs several times that at its peak (384 MB took a 22-chair
+#: build to 1.9-2.1 GB, docs/space.md). ``SHAPESPACE_GRAPH_MB`` overrides it, within GRAPH_MB_BOUNDS.
 GRAPH_MB = 256
 GRAPH_MB_BOUNDS = (16, 1 << 20)
 _graph_bytes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
