@@ -82,9 +82,18 @@ def init(device: str) -> tuple[str, bool]:
     return device, True
 
 
-def cleanup(created: bool) -> None:
-    """Leave the process group if :func:`init` created it."""
+def cleanup(created: bool, finished: bool = True) -> None:
+    """Leave the process group if :func:`init` created it.
+
+    ``finished``: every rank got here without an error, so all wait for each other first. A rank
+    that tore its gloo pairs down while process 0 was still writing the model aborted now and
+    then in C++ ("terminate called without an active exception", 1 run in 15 of the tests'
+    3-step run); after a barrier no rank has any exchange left in flight. After an error the
+    barrier is skipped: the other ranks may never arrive.
+    """
     if created and dist.is_initialized():
+        if finished:
+            dist.barrier()
         dist.destroy_process_group()
 
 

@@ -405,6 +405,7 @@ def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None
         return pool, names, (state_path.read_bytes() if resume and state_path.is_file() else None)
 
     device, created = distributed.init(cfg.device)
+    finished = False
     try:
         if device != cfg.device:
             cfg = replace(cfg, device=device)  # cuda:LOCAL_RANK under torchrun
@@ -414,8 +415,9 @@ def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None
         if state is not None:
             trainer.load_state(state)  # every process from the same bytes
         trainer.run(progress=progress)
+        finished = True
     finally:
-        distributed.cleanup(created)
+        distributed.cleanup(created, finished)
     return trainer
 
 
