@@ -12,6 +12,11 @@ harmonic energies; then the ratios new / baseline.
     python benchmarks/bench_build.py ../shared/data/real/chairs --forward +x
     python benchmarks/bench_build.py ../shared/data/real/chairs --forward +x --limit 8
     python benchmarks/bench_build.py chairs/ --quick --no-baseline
+    python benchmarks/bench_build.py ../shared/data/real/chairs --forward +x --baseline-json runs/b22.json
+
+``--baseline-json`` takes the baseline column from an earlier run's ``--json`` (same meshes and
+options, this machine) instead of building it again: the baseline's code does not change, and
+its 22-chair build takes 40 minutes. The printout names the file and when it was written.
 
 Take timings alone on the machine: two heavy jobs on two cores run 2-3x slower each.
 """
@@ -108,6 +113,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="the --quick preset")
     ap.add_argument("--baseline", default=DEFAULT_BASELINE, help=f"commit to compare with (default {DEFAULT_BASELINE})")
     ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument("--baseline-json", type=Path, help="the baseline figures of an earlier run's --json")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_build")
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args()
@@ -118,15 +124,25 @@ def main() -> None:
     extra = ["--forward", args.forward, "--generator", args.generator, "--threads", str(args.threads)]
     extra += ["--quick"] if args.quick else []
     runs = {"new": ROOT / "src"}
-    if not args.no_baseline:
+    res, reused = {}, None
+    if args.baseline_json:
+        old = json.loads(args.baseline_json.read_text())
+        if "baseline" not in old.get("figures", {}):
+            sys.exit(f"bench_build: {args.baseline_json}: no baseline figures in it")
+        if int(old.get("meshes", -1)) != len(list(meshes.iterdir())):
+            sys.exit(f"bench_build: {args.baseline_json}: measured on {old.get('meshes')} meshes, not these")
+        reused = (args.baseline_json, time.strftime("%Y-%m-%d %H:%M", time.localtime(args.baseline_json.stat().st_mtime)))
+    elif not args.no_baseline:
         runs["baseline"] = _worktree(args.baseline, args.out) / "src"
-    res = {}
     for name, src in runs.items():
         print(f"building with {name} ({src}) ...", flush=True)
         res[name] = figures(run_build(src, meshes, args.out / f"{name}.space", extra))
+    if reused:
+        res["baseline"] = old["figures"]["baseline"]
     n = len(list(meshes.iterdir()))
     print(f"\n{n} meshes from {args.meshes}, generator {args.generator}, {args.threads} threads"
-          + (", --quick" if args.quick else "") + (f"; baseline {args.baseline}" if "baseline" in res else ""))
+          + (", --quick" if args.quick else "") + (f"; baseline {args.baseline}" if "baseline" in res else "")
+          + (f" (its figures from {reused[0]}, written {reused[1]})" if reused else ""))
     cols = list(res)
     print("| figure | " + " | ".join(cols) + (" | new / baseline |" if "baseline" in res else " |"))
     print("|---|" + "---|" * (len(cols) + ("baseline" in res)))

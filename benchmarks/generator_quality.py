@@ -15,6 +15,7 @@ Pictures go to --images (samples colored by template index); the table is printe
 
     python benchmarks/generator_quality.py [--n 64] [--images docs/images] [--json out.json]
     python benchmarks/generator_quality.py --categories chair --checkpoint runs/chair_gan.pt
+    python benchmarks/generator_quality.py --suffix=-v1    # the defaults shipped before 2026-12-18
 """
 
 from __future__ import annotations
@@ -60,14 +61,26 @@ def _latents(G, pts: torch.Tensor, shapes) -> torch.Tensor:
     return project(G, [(s.vertices, s.faces) for s in shapes], quick_config(), progress=False).latents
 
 
-def evaluate(category: str, G, n: int, images: Path | None, pairs: int, per_point: bool) -> dict:
+def evaluate(category: str, G, n: int, images: Path | None, pairs: int, per_point: bool, draws: int = 1) -> dict:
     t0 = time.time()
     ref, ref_labels, ref_shapes = held_out(category, n, 2048)
-    with torch.no_grad():
-        gen = G(G.sample_latent(n, seed=123))
-    # metrics on 1024-point subsets (the pairwise Chamfer matrices dominate the run time)
+    # metrics on 1024-point subsets (the pairwise Chamfer matrices dominate the run time); with
+    # draws > 1, averaged over that many sets of n prior samples (seeds 123, 124, ...), their
+    # standard deviation beside (n = 64 samples make MMD-CD and 1-NNA move by several percent)
     sub = torch.randperm(2048, generator=torch.Generator().manual_seed(0))[:1024]
-    row = gan_metrics(gen[:, sub], ref[:, sub])
+    rows = []
+    for d in range(draws):
+        with torch.no_grad():
+            g = G(G.sample_latent(n, seed=123 + d))
+        rows.append(gan_metrics(g[:, sub], ref[:, sub]))
+        if d == 0:
+            gen = g
+    row = dict(rows[0])
+    if draws > 1:
+        for key in ("mmd_cd", "cov_cd", "1nna_cd"):
+            vals = np.array([r[key] for r in rows])
+            row[key], row[key + "_std"] = float(vals.mean()), float(vals.std(ddof=1))
+        row["draws"] = draws
     # correspondence: fit held-out shapes, label each template point by the part it lands on
     k = n if getattr(G, "encoder", None) is not None else min(n, 16)
     with torch.no_grad():
@@ -129,6 +142,10 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--checkpoint", help="evaluate this file instead of the shipped default "
                                          "(one category, given by --categories)")
+    ap.add_argument("--draws", type=int, default=1, help="sets of prior samples the generation metrics "
+                                                         "average over")
+    ap.add_argument("--suffix", default="", help="evaluate the shipped CATEGORY+SUFFIX (e.g. -v1: the "
+                                                 "earlier defaults)")
     ap.add_argument("--per-point", action="store_true", help="also geodesics in the per-point layout")
     ap.add_argument("--no-real", action="store_true", help="skip the real-chair projection")
     a = ap.parse_args()
@@ -138,14 +155,17 @@ def main() -> None:
         ap.error("--checkpoint needs exactly one category")
     results = {}
     for c in cats:
-        G = load_generator(a.checkpoint or c)
-        results[c] = evaluate(c, G, a.n, a.images, a.pairs, a.per_point)
+        G = load_generator(a.checkpoint or c + a.suffix)
+        results[c] = evaluate(c, G, a.n, a.images, a.pairs, a.per_point, a.draws)
         if REAL_CHAIRS.is_dir() and c == "chair" and not a.no_real:
             results[c]["projection"] = real_chair_fit(G)
         print(c, json.dumps(results[c]), flush=True)  # each category as soon as it is done
     print(f"{'category':9s} {'MMD-CD x1e3':>11s} {'COV-CD %':>9s} {'1-NNA %':>8s} {'parts':>6s} "
           f"{'(chance)':>8s} {'geo/lin':>8s} {'per-pt':>7s} {'real fit':>9s}")
     for c, r in results.items():
+        if "draws" in r:
+            print(f"{c:9s} over {r['draws']} draws: MMD-CD std {1e3 * r['mmd_cd_std']:.3f}, COV-CD std "
+                  f"{100 * r['cov_cd_std']:.1f}, 1-NNA std {100 * r['1nna_cd_std']:.1f}")
         fit = r.get("projection", {}).get("fit_mean")
         pp = r.get("geodesic_ratio_per_point_mean")
         geo = r.get("geodesic_ratio_mean", float("nan"))

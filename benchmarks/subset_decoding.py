@@ -1,5 +1,9 @@
-"""Template-subset decoding of the shipped chair generator: exact now, and what the old
-subset-normalized decoding got wrong.
+"""Template-subset decoding of the shipped chair generators: exact, what it costs, and what the
+old subset-normalized decoding got wrong.
+
+Both the default ``chair`` (pointwise StyleSphere: a subset costs its share of a decode) and
+``chair-v1`` (the legacy variant shipped before 2026-12-18: a subset needs the full template's
+point statistics) are measured, one after the other, in the same run.
 
 ``G(z, template_idx=idx)`` returns exactly ``G(z)[:, idx]`` (value and derivatives). Before, the
 subset was decoded on its own (its normalization statistics and pooled feature taken over the
@@ -10,7 +14,7 @@ error. Prints, for k template points of 2048:
 - the relative error of the directional derivative d/dz G along random directions;
 - the time of a forward+backward pass: full, exact subset, old subset (32 latents, 2 threads).
 
-    python benchmarks/subset_decoding.py [--latents 32]
+    python benchmarks/subset_decoding.py [--latents 32] [--generators chair,chair-v1]
 """
 
 from __future__ import annotations
@@ -37,13 +41,20 @@ def timed(fn, repeats: int = 3) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--latents", type=int, default=32)
+    ap.add_argument("--generators", default="chair,chair-v1")
     args = ap.parse_args()
     keep_freed_memory()  # as the CLI does: freed activations are reused, not mapped anew each step
     torch.set_num_threads(2)
-    G = load_generator("chair")
+    for name in args.generators.split(","):
+        measure(name, args.latents)
+
+
+def measure(name: str, latents: int) -> None:
+    G = load_generator(name)
+    print(f"{name} (pointwise: {bool(getattr(G, 'decodes_pointwise', False))})")
     for p in G.parameters():
         p.requires_grad_(False)
-    z = G.sample_latent(args.latents, seed=0)
+    z = G.sample_latent(latents, seed=0)
     v = torch.randn(z.shape, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         full = G(z)
@@ -67,8 +78,8 @@ def main() -> None:
         t_old = timed(lambda: G._decode(zg, G.template[idx]).square().sum().backward())
         print(f"k={k:4d}: exact subset max error {err_exact:.1e}; old subset mean error {err_old:.4f} "
               f"({err_old / between:.2f} of the between-shape distance); directional derivative relative error "
-              f"exact {rel(d_ex):.1e}, old {rel(d_old):.3f}; forward+backward of {args.latents} latents: full "
-              f"{t_full:.3f} s, exact subset {t_ex:.3f} s, old subset {t_old:.3f} s")
+              f"exact {rel(d_ex):.1e}, old {rel(d_old):.3f}; forward+backward of {latents} latents: full "
+              f"{t_full:.3f} s, exact subset {t_ex:.3f} s ({t_ex / t_full:.2f}x), old subset {t_old:.3f} s")
 
 
 if __name__ == "__main__":

@@ -5,13 +5,19 @@
 # Chamfer anchor CD(G(E(x)), x) with weight 200 beside the adversarial loss; 1500 steps, batch 16,
 # one thread (65 min on this 2-core machine, sharing it with one other job). It checkpoints every
 # 100 steps, so re-running this script resumes a killed run. The finished weights are copied
-# into the package.
+# into the package unless INSTALL=0 (then they stay in $RUNS, default runs/). THREADS: torch
+# threads (default 1).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${BIN:-.venv/bin}
-mkdir -p runs
-OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$BIN/shapespace" train-generator chair \
-  --config scripts/chair_gan_anchor.json --out runs/chair_gan_anchor.pt --threads 1 \
-  $( [ -f runs/chair_gan_anchor.pt.train.pt ] && echo --resume )
-cp runs/chair_gan_anchor.pt src/shapespace/generators/weights/chair-gan.pt
-ls -la src/shapespace/generators/weights/chair-gan.pt
+RUNS=${RUNS:-runs}
+INSTALL=${INSTALL:-1}
+THREADS=${THREADS:-1}
+mkdir -p "$RUNS"
+OMP_NUM_THREADS=$THREADS MKL_NUM_THREADS=$THREADS "$BIN/shapespace" train-generator chair \
+  --config scripts/chair_gan_anchor.json --out "$RUNS/chair_gan_anchor.pt" --threads "$THREADS" \
+  $( [ -f "$RUNS/chair_gan_anchor.pt.train.pt" ] && echo --resume )
+if [ "$INSTALL" = 1 ]; then
+  cp "$RUNS/chair_gan_anchor.pt" src/shapespace/generators/weights/chair-gan.pt
+fi
+ls -la "$RUNS/chair_gan_anchor.pt"

@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 from dataclasses import replace
@@ -28,11 +29,12 @@ SMALL_STYLE = StyleSphereConfig(n_points=256, latent_dim=16, width=32, style_dim
 SMALL_SPGAN = SPGANConfig(n_points=128, latent_dim=16)
 
 
-@pytest.fixture(params=["stylesphere", "spgan"])
+@pytest.fixture(params=["stylesphere", "stylesphere-legacy", "spgan"])
 def gen(request):
     torch.manual_seed(0)
-    if request.param == "stylesphere":
-        return StyleSphereGenerator(StyleSphereConfig(**vars(SMALL_STYLE))).eval()
+    if request.param.startswith("stylesphere"):
+        pointwise = request.param == "stylesphere"
+        return StyleSphereGenerator(StyleSphereConfig(**{**vars(SMALL_STYLE), "pointwise": pointwise})).eval()
     return SPGANGenerator(SPGANConfig(**vars(SMALL_SPGAN))).eval()
 
 
@@ -313,6 +315,25 @@ def test_template_subsets_decode_exactly(gen):
     torch.testing.assert_close(g_sub, g_full, rtol=1e-4, atol=1e-6)
 
 
+def test_a_legacy_checkpoint_loads_as_the_legacy_variant(tmp_path):
+    """A checkpoint whose config has no ``pointwise`` (the weights shipped before it existed)
+    decodes with the point statistics it was trained with."""
+    torch.manual_seed(0)
+    G = StyleSphereGenerator(StyleSphereConfig(**{**vars(SMALL_STYLE), "pointwise": False})).eval()
+    path = tmp_path / "old.pt"
+    save_generator(G, path)
+    payload = torch.load(path, weights_only=True)
+    conf = json.loads(payload["config"])
+    del conf["pointwise"]
+    payload["config"] = json.dumps(conf)
+    torch.save(payload, path)
+    H = load_generator(path)
+    assert H.config.pointwise is False
+    z = G.sample_latent(2, seed=1)
+    with torch.no_grad():
+        torch.testing.assert_close(H(z), G(z), rtol=0, atol=0)
+
+
 def test_shipped_chair_decodes_a_subset_as_the_full_template():
     """G(z, template_idx=idx) == G(z)[:, idx] for the shipped chair generator, in value and in
     directional derivative (before, a subset was normalized on its own statistics)."""
@@ -427,3 +448,37 @@ def test_graph_budget_sets_the_latents_per_backward_and_refuses_bad_values(monke
         monkeypatch.setenv("SHAPESPACE_GRAPH_MB", bad)
         with pytest.raises(InputError, match="SHAPESPACE_GRAPH_MB"):
             graph_latents(G)
+
+
+def test_subset_graphs_of_a_pointwise_generator_are_budgeted_by_their_points():
+    """A pointwise StyleSphere's subset decode keeps about its share of a full decode's graph,
+    so the budget holds that many more latents; the legacy variant's subsets are budgeted as
+    full decodes (their point statistics keep the full template's activations)."""
+    from shapespace.generators import graph_latents
+
+    torch.manual_seed(0)
+    for pointwise in (True, False):
+        G = StyleSphereGenerator(StyleSphereConfig(**{**vars(SMALL_STYLE), "pointwise": pointwise})).eval()
+        full, quarter = graph_latents(G, 16), graph_latents(G, 16, points=G.n_points // 4)
+        if pointwise:
+            assert 3.5 * full <= quarter <= 4.5 * full
+            # what a quarter decode really keeps for its backward pass, measured the same way
+            seen: dict[int, int] = {}
+
+            def pack(t):
+                seen[t.untyped_storage().data_ptr()] = t.untyped_storage().nbytes()
+                return t
+
+            idx = torch.arange(G.n_points // 4)
+            sizes = []
+            for b in (1, 2):
+                seen.clear()
+                z = G.sample_latent(b, seed=0).requires_grad_(True)
+                with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+                    G(z, template_idx=idx)
+                sizes.append(sum(seen.values()))
+            from shapespace.generators.base import graph_bytes
+
+            assert sizes[1] - sizes[0] <= 0.3 * graph_bytes(G)
+        else:
+            assert quarter == full

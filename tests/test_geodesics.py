@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import torch
 from torch import nn
@@ -90,6 +91,14 @@ def test_template_subsets_estimate_the_energy_of_a_sphere_generator():
                            progress=False)
     torch.testing.assert_close(torch.tensor(r.energy), path_energy(G, r.nodes).detach(), rtol=1e-5, atol=0)
     assert (r.energy <= r.linear_energy + 1e-12).all()
+    # L-BFGS on one fixed 256-point subset (the default for a pointwise generator) against all
+    # points: both below the line, the subset's path nearly as good on all points
+    cfg = GeodesicConfig(iterations=20, max_nodes=8)
+    sub = optimize_geodesics(G, z[:, 0], z[:, -1], replace(cfg, fixed_points=256), progress=False)
+    full = optimize_geodesics(G, z[:, 0], z[:, -1], replace(cfg, fixed_points=0), progress=False)
+    assert (sub.energy < sub.linear_energy).all() and (full.energy < full.linear_energy).all()
+    gain_sub, gain_full = sub.linear_energy - sub.energy, full.linear_energy - full.energy
+    assert (gain_sub > 0.8 * gain_full).all(), (gain_sub, gain_full)
 
 
 def test_lbfgs_geodesics_match_the_papers_adam_with_far_fewer_decodes():

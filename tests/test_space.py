@@ -283,3 +283,26 @@ def test_a_space_builds_with_a_generator_written_elsewhere(tmp_path):
         torch.testing.assert_close(space.clouds_at(space.positions), G(space.latents).float(), rtol=0, atol=1e-5)
     d = space.deform("box_0", "box_1", steps=8)
     assert d.frames.shape == (9, 8, 3) and (d.frames[-1] - d.frames[0]).abs().max() > 1e-3
+
+
+def test_a_space_finds_the_generator_it_was_built_with(tmp_path):
+    """A space built with a shipped default whose weights were retrained since still gets its
+    own weights (the earlier defaults stay installed as NAME-v1); weights nobody ships, or a
+    generator the user names with other weights, are refused with one line."""
+    from shapespace.space.build import generator_hash, space_generator
+
+    for name in ("chair", "table"):
+        old = load_generator(f"{name}-v1")
+        assert generator_hash(old) != generator_hash(load_generator(name))  # retrained
+        G = space_generator({"generator": {"id": name, "hash": generator_hash(old)}}, "old.space")
+        assert generator_hash(G) == generator_hash(old) and G.config.pointwise is False
+    new = load_generator("chair")
+    assert new.config.pointwise is True
+    man = {"generator": {"id": "chair", "hash": generator_hash(new)}}
+    assert generator_hash(space_generator(man, "new.space")) == generator_hash(new)
+    with pytest.raises(InputError, match="no longer ships"):
+        space_generator({"generator": {"id": "chair", "hash": "0" * 16}}, "lost.space")
+    with pytest.raises(InputError, match="pass it with --generator"):
+        space_generator({"generator": {"id": "tiny", "hash": "0" * 16}}, "tests/data/space_v1.space")
+    with pytest.raises(InputError, match="weights differ"):
+        space_generator(man, "new.space", name="table")

@@ -115,7 +115,9 @@ def test_temporary_files_of_a_killed_writer_are_cleaned(tmp_path):
 def _v1_inputs():
     """The generator and meshes tests/data/space_v1.space was built from (seeded)."""
     torch.manual_seed(0)
-    G = StyleSphereGenerator(StyleSphereConfig(n_points=96, latent_dim=8, width=16, style_dim=8, global_dim=16))
+    # the legacy variant: the one shapespace 0.1 had
+    G = StyleSphereGenerator(StyleSphereConfig(n_points=96, latent_dim=8, width=16, style_dim=8, global_dim=16,
+                                               pointwise=False))
     meshes = []
     for i, ext in enumerate([(1, 1, 1), (1.6, 0.8, 1), (0.7, 1.5, 1.2), (1.2, 1.2, 0.6), (0.9, 0.6, 1.4)]):
         b = trimesh.creation.box(extents=ext)

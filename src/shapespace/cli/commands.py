@@ -19,7 +19,7 @@ from shapespace.demo import run_demo
 from shapespace.errors import InputError
 from shapespace.evaluation import EvalConfig, evaluate
 from shapespace.explorer.server import make_server
-from shapespace.generators import available_defaults, import_spgan, load_generator, save_generator
+from shapespace.generators import import_spgan, load_generator, save_generator
 from shapespace.generators.train import TrainConfig, config_from_json, train_generator
 from shapespace.landmarks.collection import collection_name, find_meshes
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
@@ -27,7 +27,7 @@ from shapespace.landmarks.selection import project_collection, select_landmarks,
 from shapespace.meshes import load_mesh, load_meshes
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
 from shapespace.shapes import export_family
-from shapespace.space.build import STAGE_NAMES, build_space, generator_hash
+from shapespace.space.build import STAGE_NAMES, build_space, space_generator
 from shapespace.space.export import deformation_frames, export_deformation, export_walk, read_walk, write_frames
 from shapespace.space.space import Space
 from shapespace.space.store import SpaceStore
@@ -215,12 +215,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     space = Space.load(args.space)
-    gid = args.generator or str(space.manifest["generator"]["id"])
-    if args.generator is None and gid not in available_defaults():
-        raise InputError(args.space, f"built with generator {gid!r}: pass it with --generator FILE")
-    G = load_generator(gid, device=device(args.device))
-    if generator_hash(G) != space.manifest["generator"]["hash"]:
-        raise InputError(gid, f"is not the generator {args.space} was built with (weights differ)")
+    G = space_generator(space.manifest, args.space, args.generator, device=device(args.device))
     m = evaluate(space, G, args.out, eval_config(args), control=args.control)
     ls, s2, en, rm = m["local_smoothness"], m["shape_to_shape"], m["energy"], m["remapping"]
     print(f"evaluated {args.space} -> {Path(args.out) / 'index.md'}, {Path(args.out) / 'metrics.json'}")

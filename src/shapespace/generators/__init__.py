@@ -28,6 +28,9 @@ from shapespace.generators.template import fibonacci_sphere, load_template_xyz
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_NAMES = ("chair", "table", "airplane", "chair-gan")  # chair-gan: adversarial fine-tune of chair
+#: the defaults shipped before the pointwise StyleSphere (2026-12-18), kept under their own names
+#: so that spaces built with them still evaluate (``space.build.space_generator`` finds them)
+LEGACY_NAMES = ("chair-v1", "table-v1", "airplane-v1", "chair-gan-v1")
 
 
 def default_generator_path(name: str) -> Path:
@@ -35,8 +38,9 @@ def default_generator_path(name: str) -> Path:
 
 
 def available_defaults() -> list[str]:
-    """Names of the shipped default generators present in this installation."""
-    return [n for n in DEFAULT_NAMES if default_generator_path(n).is_file()]
+    """Names of the shipped generators present in this installation (the defaults, then the
+    earlier defaults kept under ``-v1`` names)."""
+    return [n for n in DEFAULT_NAMES + LEGACY_NAMES if default_generator_path(n).is_file()]
 
 
 def load_generator(name_or_path: str | Path, device: str | torch.device | None = None,
@@ -46,7 +50,7 @@ def load_generator(name_or_path: str | Path, device: str | torch.device | None =
     device: where to put it (default CPU); latent_mode: override ``"global"``/``"per_point"``.
     """
     p = Path(name_or_path)
-    if str(name_or_path) in DEFAULT_NAMES:
+    if str(name_or_path) in DEFAULT_NAMES + LEGACY_NAMES:
         p = default_generator_path(str(name_or_path))
         if not p.is_file():
             raise InputError(name_or_path, "default generator weights are not installed (see scripts/train_defaults.sh)")
@@ -77,5 +81,5 @@ __all__ = [
     "Generator", "SphereTemplateGenerator", "check_generator", "LATENT_MODES", "decode", "graph_latents", "template_subset",
     "SPGANConfig", "SPGANGenerator", "SPGANDiscriminator", "load_spgan_state_dict", "import_spgan",
     "StyleSphereConfig", "StyleSphereGenerator", "fibonacci_sphere", "load_template_xyz",
-    "load_generator", "save_generator", "load_checkpoint", "available_defaults", "DEFAULT_NAMES",
+    "load_generator", "save_generator", "load_checkpoint", "available_defaults", "DEFAULT_NAMES", "LEGACY_NAMES",
 ]

@@ -193,8 +193,10 @@ def template_subset(generator: Generator, k: int, gen: torch.Generator | None = 
     nor says ``decodes_subsets = True`` (a user's module need not support subsets).
 
     Subsets are decoded exactly (``G(z, idx) == G(z)[:, idx]``), so a mean over a random subset
-    is an unbiased estimate of the mean over all points; for StyleSphere it costs about 70% of a
-    full decode at 256 of 2048 points (the point statistics need every point)."""
+    is an unbiased estimate of the mean over all points. It costs the subset's share of a full
+    decode for a generator that decodes its points independently (``decodes_pointwise``: the
+    pointwise StyleSphere), most of a full decode otherwise (the legacy StyleSphere: 0.89x at 256
+    of 2048 points, its point statistics need every point)."""
     n = generator.n_points
     subsets = isinstance(generator, SphereTemplateGenerator) or getattr(generator, "decodes_subsets", False)
     if k <= 0 or k >= n or not subsets:
@@ -242,9 +244,11 @@ def graph_bytes(generator: Generator) -> int:
     return n
 
 
-def graph_latents(generator: Generator, budget_mb: float | None = None) -> int:
+def graph_latents(generator: Generator, budget_mb: float | None = None, points: int | None = None) -> int:
     """How many latents' decode graphs fit in ``budget_mb`` (default ``SHAPESPACE_GRAPH_MB`` or
-    GRAPH_MB) -> >= 1."""
+    GRAPH_MB) -> >= 1. points: template points per decode (a subset); a generator whose points
+    are decoded independently (``decodes_pointwise``) keeps a graph in proportion to them, any
+    other one the full decode's."""
     if budget_mb is None:
         env = os.environ.get("SHAPESPACE_GRAPH_MB")
         try:
@@ -254,7 +258,10 @@ def graph_latents(generator: Generator, budget_mb: float | None = None) -> int:
     lo, hi = GRAPH_MB_BOUNDS
     if not lo <= budget_mb <= hi:
         raise InputError("SHAPESPACE_GRAPH_MB", f"{budget_mb:g} MB is outside [{lo}, {hi}]")
-    return max(1, int(budget_mb * 2**20 // graph_bytes(generator)))
+    per = graph_bytes(generator)
+    if points is not None and getattr(generator, "decodes_pointwise", False):
+        per = max(1, per * min(int(points), generator.n_points) // generator.n_points)
+    return max(1, int(budget_mb * 2**20 // per))
 
 
 def decode(generator: Generator, z: torch.Tensor, chunk: int = 64, **kwargs) -> torch.Tensor:

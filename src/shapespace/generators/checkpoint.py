@@ -86,7 +86,10 @@ def generator_from_payload(payload: dict, source: str | Path):
         raise InputError(source, f"unknown generator kind {kind!r}")
     cls, cfg_cls = kinds[kind]
     try:
-        cfg = cfg_cls(**json.loads(payload["config"]))
+        conf = json.loads(payload["config"])
+        if kind == "stylesphere":
+            conf.setdefault("pointwise", False)  # written before the pointwise variant existed
+        cfg = cfg_cls(**conf)
         state = payload["state_dict"]
         gen = cls(cfg, template=state["template"])
         if "latent_loc" in state:

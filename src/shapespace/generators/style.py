@@ -1,26 +1,34 @@
 """StyleSphere: a small, fast sphere-template generator sized for laptop CPUs.
 
 It keeps SP-GAN's structure -- a fixed sphere template, a style head on [template point,
-latent], adaptive point normalization (AdaIN over points), a pooled global feature (SP-GAN
-max-pools; StyleSphere mean-pools) and a tanh tail -- but replaces the two EdgeConv blocks (a
-kNN search over all points per layer, about 300 ms per shape on 2 CPU cores) with per-point
-layers on a positional encoding of the template. Points still interact through the instance
-normalization and the global feature. About 0.3 M parameters, a few ms per shape in a batch:
-later stages evaluate G tens of thousands of times.
+latent], adaptive normalization, a global feature and a tanh tail -- but replaces the two
+EdgeConv blocks (a kNN search over all points per layer, about 300 ms per shape on 2 CPU cores)
+with per-point layers on a positional encoding of the template. About 0.3 M parameters, a few
+ms per shape in a batch: later stages evaluate G tens of thousands of times.
+
+Two variants, chosen by ``StyleSphereConfig.pointwise``:
+
+- ``pointwise=True`` (what training builds now): given z, every output point depends on its
+  own template point only. The first normalization is over the template (z plays no part in
+  it: its statistics are the same for every shape), the second normalizes each point over its
+  channels (as StyleGAN's pixel norm), and the global feature is computed from z. So a subset
+  decode runs on the subset alone and costs the subset's share of a full decode.
+- ``pointwise=False`` (the weights shipped before 2026-12-18, still loadable): points also
+  interact through the second AdaIN's statistics over the points and a mean-pooled global
+  feature, so a subset decode needs the full template's statistics and saves only the tail
+  (``benchmarks/subset_decoding.py``). Checkpoints without the field are this variant.
 
 Decoding a template subset (``G(z, template_idx=idx)``) returns exactly ``G(z)[:, idx]``, in
-value and in gradient: the point statistics of the second AdaIN and the pooled feature are
-computed over the full template (the first AdaIN's input is the template alone), and only the
-per-point tail runs on the subset alone. So a subset saves only the tail's share of a decode
-(measured in ``benchmarks/subset_decoding.py``). Before, the subset was decoded on its own, its
-statistics taken over the subset: a biased estimate of the shape.
+value and in gradient, with either variant.
 
-Shapes (B shapes, N template points, W width, S style width, C latent width):
+Shapes (B shapes, N template points, W width, S style width, C latent width, G global width):
   e      = embed(posenc(template))              (N, W)     shared by all shapes
   style  = head([template, z])                   (B, N, S)
-  h1     = AdaIN(lrelu(L1 e), style)             (B, N, W)
-  h2     = AdaIN(lrelu(L2 h1), style)            (B, N, W)
-  g      = global(mean_N h2)                     (B, G)
+  h1     = AdaIN_N(lrelu(L1 e), style)           (B, N, W)  statistics over the template
+  h2     = AdaIN_W(lrelu(L2 h1), style)          (B, N, W)  pointwise: over each point's channels
+         | AdaIN_N(lrelu(L2 h1), style)                     legacy: over the points
+  g      = global(lrelu(Lz mean z))              (B, G)     pointwise: from z
+         | global(mean_N h2)                                legacy: pooled
   points = tanh(tail([h2, g]))                   (B, N, 3)
 """
 
@@ -48,13 +56,19 @@ class StyleSphereConfig:
     neg_slope: float = 0.2
     latent_std: float = 1.0  # the prior the latents were trained under (VAE: N(0, 1))
     latent_mode: str = "global"
+    # every point decoded from its own template point and z alone (see the module docstring);
+    # checkpoints written before the field existed are False
+    pointwise: bool = True
 
 
 class _PointAdaIN(nn.Module):
-    """Instance norm over the points of each shape, then per-point scale/shift from the style."""
+    """Normalization, then per-point scale/shift from the style. ``over="points"``: instance
+    norm over the points of each shape; ``over="channels"``: each point over its own channels
+    (no interaction between points)."""
 
-    def __init__(self, channels: int, style_dim: int):
+    def __init__(self, channels: int, style_dim: int, over: str = "points"):
         super().__init__()
+        self.over = over
         self.style = nn.Linear(style_dim, 2 * channels)
         with torch.no_grad():
             self.style.weight.mul_(0.1)
@@ -64,12 +78,15 @@ class _PointAdaIN(nn.Module):
     def forward(self, h: torch.Tensor, style: torch.Tensor) -> torch.Tensor:  # (B, N, W) or (N, W), (B, N, S)
         # statistics in one pass over h; normalize and modulate in one fused multiply-add. A
         # 2-d h is shared by the whole batch: normalized once, broadcast in the multiply-add.
-        dim = h.dim() - 2
-        mu = h.mean(dim=dim, keepdim=True)
-        var = (h * h).mean(dim=dim, keepdim=True) - mu * mu
-        rstd = torch.rsqrt(var.clamp_min(0.0) + 1e-5)
         gamma, beta = self.style(style).chunk(2, dim=-1)
-        return torch.addcmul(beta, gamma, (h - mu) * rstd)
+        return torch.addcmul(beta, gamma, normalize(h, h.dim() - 2 if self.over == "points" else -1))
+
+
+def normalize(h: torch.Tensor, dim: int) -> torch.Tensor:
+    """(h - mean) / std along ``dim`` (statistics in one pass over h)."""
+    mu = h.mean(dim=dim, keepdim=True)
+    var = (h * h).mean(dim=dim, keepdim=True) - mu * mu
+    return (h - mu) * torch.rsqrt(var.clamp_min(0.0) + 1e-5)
 
 
 class StyleSphereGenerator(SphereTemplateGenerator):
@@ -92,12 +109,20 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         self.head_z = nn.Linear(cfg.latent_dim, S, bias=False)
         self.head_2 = nn.Linear(S, S)
         self.l1, self.l2 = nn.Linear(W, W), nn.Linear(W, W)
-        self.adain1, self.adain2 = _PointAdaIN(W, S), _PointAdaIN(W, S)
+        self.adain1 = _PointAdaIN(W, S)
+        self.adain2 = _PointAdaIN(W, S, over="channels" if cfg.pointwise else "points")
+        if cfg.pointwise:
+            self.global_z = nn.Linear(cfg.latent_dim, W)
         self.global_mlp = nn.Sequential(nn.Linear(W, G), nn.LeakyReLU(cfg.neg_slope), nn.Linear(G, G))
         self.tail_h = nn.Linear(W, 128)
         self.tail_g = nn.Linear(G, 128, bias=False)
         self.tail = nn.Sequential(nn.LeakyReLU(cfg.neg_slope), nn.Linear(128, 64),
                                   nn.LeakyReLU(cfg.neg_slope), nn.Linear(64, 3))
+
+    @property
+    def decodes_pointwise(self) -> bool:
+        """A subset decode costs the subset's share (``generators.base.graph_latents``)."""
+        return bool(self.config.pointwise)
 
     def _posenc(self, t: torch.Tensor) -> torch.Tensor:
         freqs = (2.0 ** torch.arange(self.config.pe_freqs, device=t.device, dtype=t.dtype)) * math.pi
@@ -105,6 +130,8 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         return torch.cat([t, torch.sin(a).flatten(1), torch.cos(a).flatten(1)], dim=1)
 
     def _decode(self, z: torch.Tensor, t: torch.Tensor, idx: torch.Tensor | None = None) -> torch.Tensor:
+        if self.config.pointwise:
+            return self._decode_pointwise(z, t, idx)
         slope = self.config.neg_slope
         e = self.embed(self._posenc(t))  # (N, W)
         zs = self.head_z(z)  # (B, S) or (B, N, S)
@@ -119,10 +146,36 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         out = self.tail(self.tail_h(h2) + self.tail_g(g)[:, None, :])
         return torch.tanh(out)
 
+    def _decode_pointwise(self, z: torch.Tensor, t: torch.Tensor, idx: torch.Tensor | None) -> torch.Tensor:
+        """pointwise: the template part (embedding, first layer, its normalization over the
+        template t) for all of t, shared by the batch; everything after it on the rows of
+        ``idx`` alone (all of t when None)."""
+        slope = self.config.neg_slope
+        a = normalize(F.leaky_relu(self.l1(self.embed(self._posenc(t))), slope), 0)  # (N, W), no z in it
+        zg = z.mean(dim=1) if z.dim() == 3 else z  # (B, C): the global feature's input
+        if idx is not None:
+            t, a = t[idx], a[idx]
+            if z.dim() == 3:
+                z = z[:, idx]
+        zs = self.head_z(z)
+        if zs.dim() == 2:
+            zs = zs[:, None, :]
+        style = F.leaky_relu(self.head_2(F.leaky_relu(self.head_t(t)[None] + zs, slope)), slope)
+        gamma, beta = self.adain1.style(style).chunk(2, dim=-1)
+        h1 = torch.addcmul(beta, gamma, a)
+        h2 = self.adain2(F.leaky_relu(self.l2(h1), slope), style)  # each point over its channels
+        g = self.global_mlp(F.leaky_relu(self.global_z(zg), slope))  # (B, G)
+        out = self.tail(self.tail_h(h2) + self.tail_g(g)[:, None, :])
+        return torch.tanh(out)
+
     def _decode_subset(self, z: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-        """Exactly ``_decode(z, template)[:, idx]``: the normalization statistics and the pooled
-        feature depend on every template point, so they are computed on the full template (for
-        each latent); only the tail, purely per point, runs on the subset alone."""
+        """Exactly ``_decode(z, template)[:, idx]``. pointwise: the subset is decoded on its own
+        (its template statistics are the full template's, which no latent changes). Legacy: the
+        normalization statistics and the pooled feature depend on every template point, so they
+        are computed on the full template (for each latent); only the tail, purely per point,
+        runs on the subset alone."""
+        if self.config.pointwise:
+            return self._decode_pointwise(z, self.template, idx)
         return self._decode(z, self.template, idx)
 
     def config_dict(self) -> dict:

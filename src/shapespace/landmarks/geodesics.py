@@ -59,9 +59,12 @@ class GeodesicConfig:
     subdivide_every: int = 100  # adam (paper: 100)
     lr: float = 0.01  # adam
     # adam: template points decoded per step (a fresh random subset each time; 0: all). Subsets
-    # are exact (G(z, idx) == G(z)[:, idx]) but cost nearly a full decode for StyleSphere; the
-    # returned energies always use every point.
+    # are exact (G(z, idx) == G(z)[:, idx]); the returned energies always use every point.
     template_points: int = 256
+    # lbfgs: the energy is optimised over one fixed random subset of this many template points
+    # (a deterministic objective, as L-BFGS needs; 0: all). A pointwise generator decodes 512 of
+    # 2048 at about a quarter of the cost; the returned energies use every point.
+    fixed_points: int = 512
     seed: int = 0
 
     def __post_init__(self):
@@ -184,8 +187,9 @@ class _InnerEnergy:
     ``minimize_groups``: rows are the (n - 2) interior nodes of each edge, edge-major."""
 
     def __init__(self, generator: Generator, y_a: torch.Tensor, y_b: torch.Tensor, n: int, latent_shape, chunk: int,
-                 M_inv: torch.Tensor | None = None):
+                 M_inv: torch.Tensor | None = None, idx: torch.Tensor | None = None):
         self.G, self.y_a, self.y_b, self.n, self.shape = generator, y_a, y_b, n, tuple(latent_shape)
+        self.kw = {} if idx is None else {"template_idx": idx}  # y_a, y_b: the same subset's points
         self.M_inv = M_inv  # (E, D, D) per-edge inverse latent metric, or None
         self.per_chunk = max(1, chunk // max(n - 2, 1))  # edges per decoded chunk
         m = n - 2
@@ -212,7 +216,7 @@ class _InnerEnergy:
             with torch.set_grad_enabled(need_grad):
                 if need_grad:
                     z.requires_grad_(True)
-                pts = self.G(z).view(len(ed), m, -1, 3)
+                pts = self.G(z, **self.kw).view(len(ed), m, -1, 3)
                 pts = torch.cat([self.y_a[ed.to(dev)][:, None], pts, self.y_b[ed.to(dev)][:, None]], dim=1)
                 e = (self.n - 1) * (pts[:, 1:] - pts[:, :-1]).square().sum(-1).mean(-1).sum(1)
                 if need_grad:
@@ -224,10 +228,18 @@ class _InnerEnergy:
 
 def _lbfgs_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor, cfg: GeodesicConfig,
                      progress: bool, metrics: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
-    """(E, n, *S) polylines by batched L-BFGS on the exact energy, level by level."""
+    """(E, n, *S) polylines by batched L-BFGS, level by level, on the energy over one fixed
+    template subset (``cfg.fixed_points``; all points when 0 or the generator decodes no
+    subsets). A pointwise generator's subset decodes keep subset-sized graphs, so as many more
+    latents are decoded at once within the same memory."""
     E, shape = z_a.shape[0], tuple(z_a.shape[1:])
+    idx = template_subset(generator, cfg.fixed_points, torch.Generator().manual_seed(cfg.seed))
+    kw = {} if idx is None else {"template_idx": idx}
+    chunk = cfg.chunk
+    if idx is not None and getattr(generator, "decodes_pointwise", False):
+        chunk = cfg.chunk * max(1, generator.n_points // len(idx))
     with torch.no_grad():
-        y_a, y_b = decode(generator, z_a, cfg.chunk), decode(generator, z_b, cfg.chunk)
+        y_a, y_b = decode(generator, z_a, chunk, **kw), decode(generator, z_b, chunk, **kw)
     n = max(cfg.init_nodes, 3)
     nodes = linear_path(z_a, z_b, n)
     M_inv = None
@@ -238,7 +250,7 @@ def _lbfgs_geodesics(generator: Generator, z_a: torch.Tensor, z_b: torch.Tensor,
         M_inv = metric_inverse((metrics[0] + metrics[1]) / 2, cfg.metric_damping)
     lcfg = LBFGSConfig(iterations=cfg.iterations, tol=cfg.tol, patience=cfg.patience, fused=True)
     while True:
-        en = _InnerEnergy(generator, y_a, y_b, n, shape, cfg.chunk, M_inv)
+        en = _InnerEnergy(generator, y_a, y_b, n, shape, chunk, M_inv, idx)
         x0 = nodes[:, 1:-1].detach().double().cpu().reshape(E * (n - 2), -1)
         group = torch.arange(E).repeat_interleave(n - 2)
         r = minimize_groups(en, en.precond, x0, group, E, lcfg,

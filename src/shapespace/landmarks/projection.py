@@ -107,7 +107,9 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
     bar = tqdm(total=total, desc=f"projecting {M} meshes x {R} restarts", disable=not progress, leave=False)
     rng = torch.Generator().manual_seed(cfg.seed)
 
-    rows = graph_latents(generator)  # latents differentiated at once (the memory bound)
+    # latents differentiated at once (the memory bound), counted as full decodes even for a
+    # pointwise generator's subsets: each latent's Chamfer matrices add as much again
+    rows = graph_latents(generator)
 
     def step(latent: torch.Tensor, opt: torch.optim.Adam, target: torch.Tensor) -> None:
         """One Adam step on the Chamfer distances of every latent to its target, on a fresh

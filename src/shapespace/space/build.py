@@ -37,6 +37,7 @@ import torch
 from shapespace import __version__
 from shapespace.deform.switching import switch_points
 from shapespace.errors import InputError
+from shapespace.generators import available_defaults, load_generator
 from shapespace.generators.base import Generator, decode
 from shapespace.landmarks.distances import shape_distances
 from shapespace.landmarks.embedding import embed_landmarks
@@ -71,6 +72,35 @@ def generator_hash(generator: Generator) -> str:
         h.update(k.encode())
         h.update(v.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()[:16]
+
+
+def space_generator(manifest: dict, source: str | Path, name: str | None = None,
+                    device: str | torch.device | None = None) -> Generator:
+    """The generator a space was built with, by the id and weights hash in its manifest.
+
+    name: the user's choice (a default name or a checkpoint file), which must have those weights.
+    Without it, the manifest's id is loaded if it is a shipped name; when the shipped weights
+    under that name have changed since (the defaults retrained), the shipped generator with the
+    recorded hash is used instead (the earlier defaults stay installed as ``NAME-v1``). Anything
+    else: an InputError naming ``source`` (the space) or the generator and what to pass.
+    """
+    want, gid = manifest["generator"]["hash"], str(manifest["generator"]["id"])
+    if name is not None:
+        G = load_generator(name, device=device)
+        if generator_hash(G) != want:
+            raise InputError(name, f"is not the generator {source} was built with (weights differ)")
+        return G
+    shipped = available_defaults()
+    if gid not in shipped:
+        raise InputError(source, f"built with generator {gid!r}: pass it with --generator FILE")
+    for cand in [gid] + [n for n in shipped if n != gid and n.startswith(gid + "-")]:
+        G = load_generator(cand, device=device)
+        if generator_hash(G) == want:
+            if cand != gid:
+                log.info("%s was built with the earlier %s weights: using %s", source, gid, cand)
+            return G
+    raise InputError(source, f"built with weights of {gid!r} that this installation no longer ships: "
+                             "pass them with --generator FILE")
 
 
 # -- the stages ---------------------------------------------------------------------------------
@@ -339,5 +369,5 @@ def mesh_hash(mesh: Mesh) -> str:
     return h.hexdigest()[:16]
 
 
-__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "generator_hash", "mesh_hash", "stage_hashes",
+__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "generator_hash", "mesh_hash", "space_generator", "stage_hashes",
            "upgrade_manifest"]

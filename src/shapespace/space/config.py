@@ -95,8 +95,9 @@ class SpaceConfig:
 
 #: settings added since (sub-config, name) -> what spaces built before them did: Adam geodesics
 #: (issue 24 made L-BFGS the default), every projection restart to the end, Phi without the
-#: latent-metric preconditioner
+#: latent-metric preconditioner, Phi's and the L-BFGS geodesics' energies over all template points
 _BUILT_BEFORE = {("geodesics", "method"): "adam", ("projection", "prune_at"): 0, ("phi", "metric_damping"): 0.0,
+                 ("phi", "template_points"): 0, ("geodesics", "fixed_points"): 0,
                  ("geodesics", "metric_damping"): 0.0}
 
 #: fields renamed since version 1 of the manifest: (sub-config, old name) -> new name

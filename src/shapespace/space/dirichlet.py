@@ -91,7 +91,8 @@ class NodalEnergy:
                  chunk: int = 32, fused_rows: int | None = None):
         # the decode graphs kept at once: as many as the graph memory budget holds
         self.G, self.chunk = generator, chunk
-        self.fused_rows = graph_latents(generator) if fused_rows is None else fused_rows
+        self.fused_rows = (graph_latents(generator, points=None if idx is None else len(idx))
+                           if fused_rows is None else fused_rows)
         self.kw = {} if idx is None else {"template_idx": idx}
         free = ~fem.boundary
         el, used = active_elements(fem)

@@ -57,9 +57,10 @@ class PhiConfig:
     method: str = "nodal"  # nodal | mlp
     # template points the energy is a mean over (0: all N, the exact energy). nodal: one fixed
     # random subset for the whole run (a deterministic estimate); mlp: a fresh subset per step.
-    # Subsets are decoded exactly (G(z, idx) == G(z)[:, idx]) but save little: the generator's
-    # point statistics need every template point anyway.
-    template_points: int = 0
+    # Subsets are decoded exactly (G(z, idx) == G(z)[:, idx]); for a pointwise generator 512 of
+    # 2048 cost about a quarter of a full decode. 8 real chairs: Phi 91 s instead of 312 s, the
+    # final (all-point) energy 0.08% higher (docs/space.md). The cache stage's energies are exact.
+    template_points: int = 512
     seed: int = 0
     # nodal: a coarse level first (0 elements: fine level only), then the final FEM; each level
     # runs L-BFGS until the relative-decrease test stops it or its iteration budget is spent
