@@ -74,11 +74,15 @@ def test_amortised_projection_fits_nearly_as_well_in_far_less_work(tmp_path):
     assert has_encoder(G)
     export_family("chair", 3, 7, tmp_path)
     meshes = [(m.vertices, m.faces) for m in load_meshes(tmp_path)]
-    enc = project(G, meshes, ProjectionConfig.amortised(0), progress=False).fit
-    refined = project(G, meshes, ProjectionConfig.amortised(30), progress=False).fit
-    full = project(G, meshes, ProjectionConfig(iterations=60, restarts=2, double_every=30), progress=False).fit
-    # the encoder alone lands near the shape; a few steps bring it within 15% of a full fit
-    assert enc.mean() < 1.3 * full.mean() and refined.mean() <= enc.mean() and refined.mean() < 1.15 * full.mean()
+    full_cfg = ProjectionConfig(iterations=60, restarts=2, double_every=30)
+    # every fit measured on as many surface samples as the full path's (the amortised path
+    # measures on 2048 by default: its distances come out larger by the sampling alone)
+    at = {"fit_points": full_cfg.max_points}
+    enc = project(G, meshes, ProjectionConfig.amortised(0, **at), progress=False).fit
+    refined = project(G, meshes, ProjectionConfig.amortised(30, **at), progress=False).fit
+    full = project(G, meshes, full_cfg, progress=False).fit
+    # the encoder alone lands near the shape; a few steps bring it within 10% of a full fit
+    assert enc.mean() < 1.3 * full.mean() and refined.mean() <= enc.mean() and refined.mean() < 1.1 * full.mean()
 
 
 def test_select_on_a_nested_tree_skips_bad_files_and_says_why(tmp_path):
