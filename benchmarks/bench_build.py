@@ -149,7 +149,7 @@ def main() -> None:
     for key in res["new"]:
         vals = [res[c].get(key, float("nan")) for c in cols]
         fmt = (lambda v: f"{v:.1f}") if key.endswith(" s") or key.endswith("MB") else (lambda v: f"{v:.4f}")
-        row = f"| {key} | " + " | ".join(fmt(v) for v in vals)
+        row = f"| {key} | " + " | ".join(fmt(v) if v == v else "-" for v in vals)
         if "baseline" in res:
             b = res["baseline"].get(key, float("nan"))
             row += f" | {vals[0] / b:.3f}" if b and b == b else " | -"

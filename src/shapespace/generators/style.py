@@ -174,8 +174,6 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         normalization statistics and the pooled feature depend on every template point, so they
         are computed on the full template (for each latent); only the tail, purely per point,
         runs on the subset alone."""
-        if self.config.pointwise:
-            return self._decode_pointwise(z, self.template, idx)
         return self._decode(z, self.template, idx)
 
     def config_dict(self) -> dict:
