@@ -119,7 +119,8 @@ def test_config_file_with_options_and_conflicts(tmp_path):
 
 def test_eval_options_keep_the_preset():
     quick = eval_config(build_parser().parse_args(["eval", "s.space", "--out", "r", "--quick", "--seed", "3"]))
-    assert (quick.paths, quick.pairs, quick.remap_walks, quick.walks, quick.seed) == (8, 4, 4, 2, 3)
+    assert (quick.paths, quick.pairs, quick.remap_walks, quick.walks, quick.seed) == (8, 8, 4, 2, 3)
+    assert quick.shapeflow.steps == 300
     assert (quick.sweep_pairs, quick.sweep_walks) == (2, 1)
     assert quick.path_nodes == EvalConfig().path_nodes and quick.geodesic == EvalConfig().geodesic
     plain = eval_config(build_parser().parse_args(["eval", "s.space", "--out", "r", "--seed", "3"]))

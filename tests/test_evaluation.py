@@ -8,7 +8,9 @@ import torch
 from shapespace.cli import main
 from shapespace.evaluation import EvalConfig, evaluate, mesh_cloud
 from shapespace.evaluation.classifier import features, frechet_distance, kernel_inception_distance, load_classifier
-from shapespace.evaluation.shape_to_shape import landmark_pairs
+from shapespace.evaluation.distribution import FoldSet, kid_table
+from shapespace.evaluation.shape_to_shape import SHAPE_TO_SHAPE_METHODS, fold_pairs, landmark_pairs
+from shapespace.evaluation.shapeflow import ShapeFlowConfig, shapeflow_path, train_shapeflow
 from shapespace.generators import load_generator
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.geodesics import GeodesicConfig
@@ -63,8 +65,9 @@ def test_mesh_cloud_reconstructs_a_surface():
     assert len(f) > 500 and d < 0.06  # the splat blurs by about a voxel
 
 
-SMALL = EvalConfig(paths=3, pairs=2, remap_walks=2, walks=1, steps=30, samples=256, grid=32, sweep_pairs=1,
-                   sweep_walks=1, switch_samples=256, blend_walks=1, blend_frames=8,
+SMALL = EvalConfig(paths=3, pairs=4, remap_walks=2, walks=1, steps=30, samples=256, grid=32, sweep_pairs=1,
+                   sweep_walks=1, switch_samples=256, blend_walks=1, blend_frames=8, resamples=200,
+                   shapeflow=ShapeFlowConfig(steps=30, batch=4, points=128, samples=1024, checkpoint_every=10),
                    path_nodes=8, geodesic=GeodesicConfig(iterations=8, subdivide_every=5, init_nodes=5, max_nodes=9))
 
 
@@ -85,13 +88,13 @@ def test_evaluate_writes_the_report(built, report, tmp_path):
     ls = m["local_smoothness"]
     # an optimised geodesic is never worse than the straight latent path it started from
     assert ls["z_opt"]["mean"] <= ls["z_linear"]["mean"] + 1e-9
-    assert all(np.isfinite(m["shape_to_shape"][k]["emd_mean"]) for k in ("ours", "z_linear", "generator_meshed"))
+    assert all(np.isfinite(m["shape_to_shape"][k]["emd_mean"]) for k in SHAPE_TO_SHAPE_METHODS)
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["energy"]["ratio"] == pytest.approx(m["energy"]["ratio"])
     text = (out / "index.md").read_text()
     assert "table 2" in text and "![energy maps](energy_maps.png)" in text
     # the same seeds give the same numbers (the siblings are reused, not rebuilt)
-    cfg = replace(SMALL, remap_walks=1, pairs=1, lambdas=(), sweep_pairs=1)
+    cfg = replace(SMALL, remap_walks=1, pairs=2, lambdas=(), sweep_pairs=1)
     again = evaluate(space, G, tmp_path / "again", cfg, progress=False)
     assert again["local_smoothness"]["ours"] == ls["ours"]
 
@@ -149,15 +152,74 @@ def test_switch_blend_lowers_the_visible_jump(report):
     assert "Switches with a cross-fade" in (report[1] / "index.md").read_text()
 
 
-def test_shape_to_shape_pools_fd_and_kid_over_enough_pairs(built, report):
+def test_shape_to_shape_has_its_bounds_and_scores_against_other_landmarks(built, report):
     space, _ = built
-    s2 = report[0]["shape_to_shape"]
-    n = len(space.names)
-    assert len(s2["pairs"]) == min(SMALL.pairs, n * (n - 1)) or s2["all_pairs"]
-    for k in ("ours", "z_linear", "generator_meshed"):
-        assert {"emd_mean", "fd", "kid"} <= set(s2[k]) and np.isfinite(s2[k]["kid"])
-    text = (report[1] / "index.md").read_text()
-    assert "ShapeFlow | not implemented" in text and "31.6" in text and "0.069" in text
+    m, out = report
+    s2 = m["shape_to_shape"]
+    assert s2["methods"] == list(SHAPE_TO_SHAPE_METHODS)
+    for k in SHAPE_TO_SHAPE_METHODS:
+        r = s2[k]
+        assert r["kid_ci"][0] <= r["kid_ci"][1] and np.isfinite(r["kid"])
+        assert r["emd_mean"] <= r["emd_max"]
+        assert r["fd"] is None  # folds of 2 and 3 landmarks: no FD is defined
+    # the undeformed source covers nothing; the flows through the generator cover some (the 30
+    # steps of ShapeFlow here need not: its own test trains it)
+    assert s2["source"]["coverage"] == pytest.approx(0.0)
+    for k in ("ours", "z_linear"):
+        assert s2[k]["coverage"] > 0 and s2[k]["emd_mean"] < s2["source"]["emd_mean"], k
+    # no pair's source or target is in the reference fold it is scored against
+    a, b = (set(f) for f in s2["folds"])
+    for i, j in s2["pairs"]:
+        assert {i, j} <= a or {i, j} <= b
+    assert m["shapeflow"]["steps"] == SMALL.shapeflow.steps and (shapeflow_path(space.path) / "model.pt").is_file()
+    text = (out / "index.md").read_text()
+    assert "ShapeFlow (trained on the landmarks)" in text and "not comparable" in text and "31.6" in text
+
+
+def test_shapeflow_lowers_the_chamfer_distance_of_its_training_pairs(built, tmp_path):
+    space, _ = built
+    cfg = ShapeFlowConfig(steps=250, batch=4, points=192, samples=2048, checkpoint_every=50)
+    meshes = space.meshes
+    part, _ = train_shapeflow(meshes, tmp_path / "sf", replace(cfg, steps=100), progress=False)
+    model, info = train_shapeflow(meshes, tmp_path / "sf", cfg, progress=False)
+    assert info["resumed_at"] == 100 and info["steps"] == 250  # the second call resumed the first
+    cd = lambda a, b: float(chamfer_distance(torch.from_numpy(a)[None].float(), torch.from_numpy(b)[None].float())[0])  # noqa: E731
+    before, after = [], []
+    for i, j in [(0, 1), (1, 0), (2, 4), (3, 2)]:
+        mi, mj = meshes[i], meshes[j]
+        end = model.frames(mi.vertices, i, j, [0.5, 1.0])[-1]
+        tgt = sample_surface(mj.vertices, mj.faces, 2048, seed=5)
+        before.append(cd(sample_surface(mi.vertices, mi.faces, 2048, seed=5), tgt))
+        after.append(cd(sample_surface(end, mi.faces, 2048, seed=5), tgt))
+    assert np.mean(after) < 0.6 * np.mean(before), (before, after)
+    # i -> hub -> i comes back: the two legs are inverse flows
+    v = meshes[0].vertices
+    back = model.leg(model.leg(torch.from_numpy(v).float()[None], model.codes[:1], 1.0, 0.0, 16), model.codes[:1],
+                     0.0, 1.0, 16)[0].numpy()
+    assert np.abs(back - v).max() < 1e-3
+
+
+def test_kid_table_intervals_tell_apart_what_differs():
+    rng = np.random.default_rng(1)
+    ref = [rng.normal(size=(12, 16)), rng.normal(size=(12, 16))]
+    pair = np.repeat(np.arange(15), 2)
+    sets = {"ours": [FoldSet(rng.normal(size=(30, 16)), pair, r) for r in ref],
+            "same": [FoldSet(rng.normal(size=(30, 16)), pair, r) for r in ref],
+            "far": [FoldSet(rng.normal(size=(30, 16)) + 1.5, pair, r) for r in ref]}
+    t = kid_table(sets, resamples=300, fd_dim=8)
+    assert t["ours"]["kid_ci"][0] < 0.02 < t["far"]["kid_ci"][0]
+    assert t["far"]["kid_minus_ours"]["excludes_zero"] and not t["same"]["kid_minus_ours"]["excludes_zero"]
+    assert t["far"]["fd"] > t["same"]["fd"] and t["_settings"]["fd_defined"]
+    small = kid_table({"ours": [FoldSet(s.scored, s.pair, s.reference[:6]) for s in sets["ours"]]}, resamples=10)
+    assert small["ours"]["fd"] is None and small["_settings"]["fd_defined"] is False
+
+
+def test_fold_pairs_stay_inside_their_fold():
+    rng = np.random.default_rng(0)
+    fs, fp = fold_pairs(22, 32, rng)
+    assert sorted(np.concatenate(fs).tolist()) == list(range(22)) and {len(f) for f in fs} == {11}
+    for f, pairs in zip(fs, fp):
+        assert len(pairs) == 16 and all(i in f and j in f and i != j for i, j in pairs)
 
 
 def test_landmark_pairs_are_all_pairs_for_small_spaces():

@@ -15,8 +15,10 @@ import sys
 
 from shapespace import __version__
 from shapespace.cli import commands as c
+from shapespace.cli.commands import QUICK_SHAPEFLOW_STEPS
 from shapespace.cli.options import (
     collection_args,
+    count,
     device_arg,
     mesh_input_args,
     positive_int,
@@ -26,6 +28,7 @@ from shapespace.cli.options import (
     threads,
 )
 from shapespace.errors import ShapespaceError
+from shapespace.evaluation.shapeflow import ShapeFlowConfig
 from shapespace.runtime import keep_freed_memory
 from shapespace.space.build import STAGE_NAMES
 
@@ -150,7 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="report folder")
     ev.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--quick", action="store_true", help="fewer paths, pairs and walks")
+    ev.add_argument("--quick", action="store_true", help="fewer paths, pairs and walks (and ShapeFlow steps)")
+    ev.add_argument("--shapeflow-steps", type=count,
+                    help=f"training steps of the ShapeFlow baseline, cached beside the space (default "
+                         f"{ShapeFlowConfig().steps}, --quick {QUICK_SHAPEFLOW_STEPS}; 0: no ShapeFlow row)")
     ev.add_argument("--control", choices=["warp"],
                     help="also build the same landmarks under a warped generator G o f (a sibling .space) and "
                          "report both side by side")

@@ -204,12 +204,19 @@ def cmd_explore(args: argparse.Namespace) -> int:
     return 0
 
 
+QUICK_SHAPEFLOW_STEPS = 300
+
+
 def eval_config(args: argparse.Namespace) -> EvalConfig:
-    """The evaluation preset (``--quick``: fewer paths, pairs, walks and lambda-sweep runs) with
-    the options."""
+    """The evaluation preset (``--quick``: fewer paths, pairs, walks, lambda-sweep runs and
+    ShapeFlow steps) with the options."""
     cfg = EvalConfig()
     if args.quick:
-        cfg = replace(cfg, paths=8, pairs=4, remap_walks=4, walks=2, sweep_pairs=2, sweep_walks=1, blend_walks=2)
+        cfg = replace(cfg, paths=8, pairs=8, remap_walks=4, walks=2, sweep_pairs=2, sweep_walks=1, blend_walks=2,
+                      shapeflow=replace(cfg.shapeflow, steps=QUICK_SHAPEFLOW_STEPS))
+    steps = getattr(args, "shapeflow_steps", None)
+    if steps is not None:
+        cfg = replace(cfg, shapeflow=replace(cfg.shapeflow, steps=steps) if steps > 0 else None)
     return replace(cfg, seed=args.seed)
 
 
@@ -226,9 +233,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"  switch jump (Chamfer) along walks: with remapping mean {rm['with']['mean']:.6f} max "
           f"{rm['with']['max']:.6f} ({rm['with']['switches']} switches); without mean {rm['without']['mean']:.6f} "
           f"max {rm['without']['max']:.6f} ({rm['without']['switches']})")
-    print("  shape to shape (EMD mean / FD / KID): " + ", ".join(
-        f"{k} {s2[k]['emd_mean']:.4f} / {s2[k]['fd']:.2f} / {s2[k]['kid']:.4f}"
-        for k in ("ours", "z_linear", "generator_meshed")))
+    print("  shape to shape (EMD mean / coverage / KID [95% interval]): " + ", ".join(
+        f"{k} {s2[k]['emd_mean']:.4f} / {s2[k]['coverage']:.2f} / {s2[k]['kid']:.4f} "
+        f"[{s2[k]['kid_ci'][0]:.4f}, {s2[k]['kid_ci'][1]:.4f}]" for k in s2["methods"]))
     if "control" in m:
         w = m["control"]["warp"]
         wl = w["local_smoothness"]

@@ -54,6 +54,14 @@ def positive_int(text: str) -> int:
     return int(t)
 
 
+def count(text: str) -> int:
+    """argparse type: an integer >= 0 written in ASCII digits, at most 10^6."""
+    t = text.strip()
+    if not (t.isascii() and t.isdigit()) or int(t) > 1_000_000:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 0 to 1000000, got {text!r}")
+    return int(t)
+
+
 def finite_float(text: str) -> float:
     """argparse type: a finite number."""
     try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from shapespace.evaluation.shapeflow import ShapeFlowConfig
 from shapespace.landmarks.geodesics import GeodesicConfig
 
 
@@ -21,10 +22,15 @@ class EvalConfig:
     switch_samples: int = 2048  # surface samples per mesh for the switch Chamfer distance
     blend_frames: int = 12  # experiment 3b: the cross-fade window at switches
     blend_walks: int = 4
-    pairs: int = 32  # experiment 4: all ordered pairs when n (n - 1) <= pairs, else this many
+    # experiment 4: pairs within each of two landmark folds, pairs / 2 per fold (all of a fold's
+    # ordered pairs when it has fewer)
+    pairs: int = 32
     samples: int = 1024  # surface samples for EMD and features
     steps: int = 180  # flow steps of deformations and walks
     grid: int = 64  # marching-cubes resolution of the meshed-generator baseline
+    resamples: int = 1000  # bootstrap resamples of the KID / FD intervals
+    fd_dim: int = 8  # principal axes FD is computed on (only where every set is larger)
+    shapeflow: ShapeFlowConfig | None = field(default_factory=ShapeFlowConfig)  # None: no ShapeFlow row
     walks: int = 3  # experiment 5
     lambdas: tuple[float, ...] = (5.0, 15.0, 50.0)  # experiment 6, in SP-GAN's frame
     sweep_pairs: int = 4

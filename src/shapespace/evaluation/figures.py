@@ -58,7 +58,7 @@ def energy_maps(space: Space, size: int = 480, maps: NodalMaps | None = None) ->
 def shape_to_shape_filmstrips(space: Space, examples: list[PairExample], steps: int, camera: Camera,
                               tile: int = 180) -> np.ndarray:
     """One captioned row per pair: our deformation at five times, the target, the straight
-    latent path's and the meshed generator cloud's result at t = 1."""
+    latent path's, the meshed generator cloud's and (when trained) ShapeFlow's result at t = 1."""
     size = (tile, tile)
     rows = []
     for ex in examples:
@@ -70,6 +70,9 @@ def shape_to_shape_filmstrips(space: Space, examples: list[PairExample], steps: 
                   render_mesh(ex.meshed[0], ex.meshed[1], camera=camera, size=size)]
         labels = [f"t={t / steps:.2f}" for t in pick] + [f"target {space.names[ex.j]}", "z-linear t=1",
                                                          "G meshed t=1"]
+        if ex.shapeflow is not None:
+            tiles.append(render_mesh(ex.shapeflow, mi.faces, camera=camera, size=size))
+            labels.append("ShapeFlow t=1")
         rows.append(filmstrip(tiles, labels))
     return image_grid(rows, ncols=1)
 

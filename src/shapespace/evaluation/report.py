@@ -39,8 +39,10 @@ SMOOTHNESS_METHODS = {"ours": "ours (Phi)", "harmonic": "harmonic extension (sam
                       "barycentric": "barycentric latents", "z_linear": "Z-linear", "z_opt": "Z-opt"}
 _PAPER_NAMES = {"ours": "ours", "z_opt": "Z-opt", "z_linear": "Z-linear"}
 #: Rows of the shape-to-shape table: metrics key -> label.
-SHAPE_TO_SHAPE_METHODS = {"ours": "ours (through the space)", "z_linear": "straight latent path",
-                          "generator_meshed": "generator cloud, marching cubes"}
+SHAPE_TO_SHAPE_METHODS = {"source": "source, undeformed (t = 0)", "ours": "ours (through the space)",
+                          "z_linear": "straight latent path", "generator_meshed": "generator cloud, marching cubes",
+                          "shapeflow": "ShapeFlow (trained on the landmarks)",
+                          "generator_target": "generator cloud itself (t = 1: the target's projection)"}
 _PAPER_S2S = {"ours": "ours", "shapeflow": "ShapeFlow", "generator_meshed": "SP-GAN (meshed)"}
 
 
@@ -199,36 +201,60 @@ def _switch_blend(sb: dict) -> list[str]:
     return L + [""]
 
 
-def _shape_to_shape(s2: dict) -> list[str]:
+def _interval(ci: list[float] | None, spec: str = ".4f") -> str:
+    return "-" if ci is None else f"[{ci[0]:{spec}}, {ci[1]:{spec}}]"
+
+
+def _shape_to_shape(s2: dict, sflow: dict | None = None) -> list[str]:
     p = PAPER["shape_to_shape"]
-    n_pairs = len(s2["pairs"])
+    methods = [k for k in s2.get("methods", SHAPE_TO_SHAPE_METHODS) if k in s2]
+    dist = s2["distribution"]
+    fd_note = (f"FD on the first {dist['fd_dim']} principal axes of the reference features (every set is larger "
+               "than that)" if dist["fd_defined"] else
+               f"no FD: a fold has no more shapes than the {s2['feature_dim']}-d features (or the reduced axes) "
+               "need")
     L = [_heading(4, "shape_to_shape"), "",
-         f"{n_pairs} landmark pairs ({'all ordered pairs' if s2['all_pairs'] else 'random ordered pairs'}). EMD: "
-         "deformed source at t = 1 vs the target mesh (surface samples). FD and KID: features of the shipped "
-         f"PointNet classifier, the {s2['shapes_scored']} shapes at t = 0.5 and 1 pooled against the "
-         f"{s2['collection']} landmarks ({s2['feature_dim']}-d features: with fewer shapes than dimensions the "
-         "FD's covariances are rank-deficient and FD is dominated by noise; KID is unbiased at any sample size).",
-         "", "| method | EMD mean | EMD max | FD | KID (+- std over halves) | paper FD | paper EMD |",
+         f"{len(s2['pairs'])} ordered landmark pairs, drawn within two random folds of the landmarks "
+         f"({' and '.join(str(len(f)) for f in s2['folds'])}); each fold's shapes are scored against the other "
+         f"fold's landmarks ({' and '.join(map(str, s2['reference']))}), so no reference contains a scored "
+         "shape's source or target. EMD: the shape at t = 1 against the target mesh (surface samples). "
+         "Coverage: 1 - EMD / EMD(source, target), the share of the distance a method covers (0: it leaves the "
+         f"mesh in place). KID: unbiased, features of the shipped PointNet classifier (trained on the procedural "
+         f"families only), the {s2['shapes_scored']} shapes at t = 0.5 and 1; 95% intervals from "
+         f"{dist['resamples']} bootstrap resamples of the pairs and the references; {fd_note}.",
+         "", "| row | EMD mean | EMD max | coverage | KID [95%] | KID - ours [95%] | FD [95%] |",
          "|---|---|---|---|---|---|---|"]
-    for k, name in SHAPE_TO_SHAPE_METHODS.items():
+    for k in methods:
         r = s2[k]
-        pr = p["rows"].get(k, {})
-        L.append(f"| {name} | {r['emd_mean']:.4f} | {r['emd_max']:.4f} | {r['fd']:.3f} | {r['kid']:.4f} +- "
-                 f"{r['kid_std']:.4f} | {_fmt(pr.get('fd'), 'g')} | {_fmt(pr.get('emd'), 'g')} |")
-    sf = p["rows"]["shapeflow"]
-    L.append(f"| ShapeFlow | not implemented | | | | {sf['fd']:g} | {sf['emd']:g} |")
-    best = lambda key: min(SHAPE_TO_SHAPE_METHODS, key=lambda k: s2[k][key])  # noqa: E731
+        diff = r.get("kid_minus_ours")
+        dtxt = "-" if diff is None else (f"{diff['value']:+.4f} {_interval(diff['ci'], '+.4f')}"
+                                         + (" *" if diff["excludes_zero"] else ""))
+        fd = "-" if r.get("fd") is None else f"{r['fd']:.3f} {_interval(r['fd_ci'], '.3f')}"
+        L.append(f"| {SHAPE_TO_SHAPE_METHODS[k]} | {r['emd_mean']:.4f} | {r['emd_max']:.4f} | {r['coverage']:.3f} | "
+                 f"{r['kid']:.4f} {_interval(r['kid_ci'])} | {dtxt} | {fd} |")
+    L += ["", "(* the interval of the difference from ours excludes 0)", ""]
+    movers = [k for k in methods if k not in ("source", "generator_target")]
+    best_emd = min(movers, key=lambda k: s2[k]["emd_mean"])
+    best_kid = min(movers, key=lambda k: s2[k]["kid"])
+    apart = [SHAPE_TO_SHAPE_METHODS[k] for k in movers if k != "ours" and s2[k].get("kid_minus_ours", {}).get("excludes_zero")]
+    same = [SHAPE_TO_SHAPE_METHODS[k] for k in movers if k != "ours" and not s2[k].get("kid_minus_ours", {}).get("excludes_zero")]
+    L.append(f"Of the methods that deform: lowest mean EMD {SHAPE_TO_SHAPE_METHODS[best_emd]}, lowest KID "
+             f"{SHAPE_TO_SHAPE_METHODS[best_kid]}. KID differs from ours beyond its interval for: "
+             f"{', '.join(apart) or 'none'}; within it for: {', '.join(same) or 'none'}.")
+    if "shapeflow" not in methods:
+        L.append("ShapeFlow was not trained for this report (`--shapeflow-steps 0`).")
+    elif sflow:
+        c = sflow.get("config", {})
+        L.append(f"ShapeFlow: {sflow['steps']} steps of {c.get('batch')} pairs x {c.get('points')} points "
+                 f"(Chamfer {_fmt(sflow.get('loss_start'), '.5f')} -> {_fmt(sflow.get('loss_end'), '.5f')}; "
+                 f"{c.get('code_dim')}-d codes, a {c.get('layers')}-layer velocity MLP of width {c.get('width')}, "
+                 f"RK4 {c.get('ode_steps')} steps per leg), cached in `{sflow['path']}`"
+                 + (f", resumed at step {sflow['resumed_at']}" if sflow.get("resumed_at") else "") + ".")
     paper_fd = {k: v["fd"] for k, v in p["rows"].items()}
     paper_emd = {k: v["emd"] for k, v in p["rows"].items() if v["emd"] is not None}
-    L += ["", f"The paper: lowest FD {_PAPER_S2S[min(paper_fd, key=paper_fd.get)]} "
-          f"({_order(paper_fd, _PAPER_S2S)}); lowest EMD {_PAPER_S2S[min(paper_emd, key=paper_emd.get)]} "
-          f"({_order(paper_emd, _PAPER_S2S)}; SP-GAN meshed has no EMD). Here, of the three methods implemented: "
-          f"lowest FD {SHAPE_TO_SHAPE_METHODS[best('fd')]}, lowest KID {SHAPE_TO_SHAPE_METHODS[best('kid')]}, "
-          f"lowest mean EMD {SHAPE_TO_SHAPE_METHODS[best('emd_mean')]}."
-          + (" Ours has the lower FD than the meshed generator, as in the paper."
-             if s2["ours"]["fd"] < s2["generator_meshed"]["fd"] else
-             " **Ours does not have a lower FD than the meshed generator here, unlike the paper.**"),
-          "", "![shape to shape](shape_to_shape.png)", ""]
+    L += ["", f"The paper's table 1 ({p['space']}, its own classifier, data and frame; its values are not comparable "
+          f"with these, only its orders are): FD {_order(paper_fd, _PAPER_S2S)}; EMD {_order(paper_emd, _PAPER_S2S)} "
+          "(SP-GAN meshed has no EMD).", "", "![shape to shape](shape_to_shape.png)", ""]
     return L
 
 
@@ -296,7 +322,7 @@ def report_markdown(m: dict) -> str:
     L += _remapping(m["remapping"])
     if "switch_blend" in m:
         L += _switch_blend(m["switch_blend"])
-    L += _shape_to_shape(m["shape_to_shape"])
+    L += _shape_to_shape(m["shape_to_shape"], m.get("shapeflow"))
     L += [_heading(5, "walks"), "", "![walks](walks.png)", ""]
     if "lambda_sweep" in m:
         L += _lambda(m["lambda_sweep"])

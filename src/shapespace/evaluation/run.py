@@ -7,7 +7,8 @@ generator (``EvalConfig.seed`` + its number), so they do not depend on each othe
 
 Table 3 needs the same landmarks built with and without remapping: the other one is built (or
 resumed) next to the space (``siblings.remap_sibling``: only its switch points, Phi and cache
-are computed). ``control="warp"`` also builds the space of the same landmarks under a warped
+are computed). The ShapeFlow baseline of table 1 is trained on the landmarks once and cached beside the
+space (``<name>.shapeflow/``, ``evaluation.shapeflow``; resumable). ``control="warp"`` also builds the space of the same landmarks under a warped
 generator G o f (``siblings.warp_sibling``) and reports its local smoothness and energies
 beside this space's (``metrics["control"]["warp"]``).
 """
@@ -42,6 +43,7 @@ from shapespace.evaluation.figures import (
 )
 from shapespace.evaluation.report import report_markdown
 from shapespace.evaluation.shape_to_shape import shape_to_shape
+from shapespace.evaluation.shapeflow import shapeflow_path, train_shapeflow
 from shapespace.evaluation.siblings import remap_sibling, warp_sibling
 from shapespace.evaluation.switch_blend import switch_blend
 from shapespace.generators.base import Generator
@@ -104,8 +106,13 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
     metrics["switch_blend"] = timed("switch_blend", lambda: switch_blend(
         space, random_polylines(space, cfg.blend_walks, cfg.walk_points, rng(5)), cfg.steps, cfg.blend_frames,
         samples=cfg.samples, seed=cfg.seed, progress=progress))
+    sflow = None
+    if cfg.shapeflow is not None:
+        sflow, sinfo = timed("shapeflow_training", lambda: train_shapeflow(
+            space.meshes, shapeflow_path(space.path), cfg.shapeflow, progress))
+        metrics["shapeflow"] = {"path": str(shapeflow_path(space.path)), **sinfo}
     s2s, examples = timed("shape_to_shape",
-                          lambda: shape_to_shape(space, generator, classifier, cfg, rng(2), progress))
+                          lambda: shape_to_shape(space, generator, classifier, cfg, rng(2), progress, sflow))
     metrics["shape_to_shape"] = s2s
     save_png(out / "shape_to_shape.png", shape_to_shape_filmstrips(space, examples, cfg.steps, cam))
     strips = timed("walks", lambda: walk_filmstrips(space, random_walks(space, cfg, rng(3)), cfg.steps, cam))
