@@ -125,6 +125,12 @@ def test_eval_options_keep_the_preset():
     assert quick.path_nodes == EvalConfig().path_nodes and quick.geodesic == EvalConfig().geodesic
     plain = eval_config(build_parser().parse_args(["eval", "s.space", "--out", "r", "--seed", "3"]))
     assert asdict(plain) == asdict(EvalConfig(seed=3))
+    none = eval_config(build_parser().parse_args(["eval", "s.space", "--out", "r", "--shapeflow-steps", "0"]))
+    assert none.shapeflow is None
+    more = eval_config(build_parser().parse_args(["eval", "s.space", "--out", "r", "--quick", "--shapeflow-steps", "50"]))
+    assert more.shapeflow.steps == 50 and more.pairs == 8
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["eval", "s.space", "--out", "r", "--shapeflow-steps", "-3"])
 
 
 def test_help_strings_read_the_defaults():

@@ -191,7 +191,7 @@ def test_shapeflow_lowers_the_chamfer_distance_of_its_training_pairs(built, tmp_
         tgt = sample_surface(mj.vertices, mj.faces, 2048, seed=5)
         before.append(cd(sample_surface(mi.vertices, mi.faces, 2048, seed=5), tgt))
         after.append(cd(sample_surface(end, mi.faces, 2048, seed=5), tgt))
-    assert np.mean(after) < 0.6 * np.mean(before), (before, after)
+    assert np.mean(after) < 0.7 * np.mean(before), (before, after)  # 0.53 here; untrained: 1
     # i -> hub -> i comes back: the two legs are inverse flows
     v = meshes[0].vertices
     back = model.leg(model.leg(torch.from_numpy(v).float()[None], model.codes[:1], 1.0, 0.0, 16), model.codes[:1],

@@ -3,12 +3,15 @@
 - ``config``       ``EvalConfig``: counts, seeds and sizes of every experiment
 - ``experiments``  the experiments' numbers (section 7's tables 2 and 3, figures 7 and 10, the
                    lambda sweep), with the space's stored results read through ``Space``
-- ``shape_to_shape`` experiment 4 (table 1): EMD, FD and KID of landmark-to-landmark deformations
+- ``shape_to_shape`` experiment 4 (table 1): EMD, coverage, KID and FD of landmark-to-landmark
+                   deformations, with the source and the generator's own cloud as bounds
+- ``shapeflow``    the ShapeFlow baseline of table 1, trained on the landmarks, cached beside the space
+- ``distribution`` KID and FD with bootstrap intervals against the other fold's landmarks
 - ``switch_blend`` experiment 3b (beyond the paper): the jump at switches with and without the
                    cross-fade, in images and in Chamfer distance
 - ``figures``      the report's pictures (energy maps, filmstrips, teaser, clouds)
 - ``report``       the markdown report, with the paper's numbers as data (``PAPER``)
-- ``classifier``   the PointNet classifier whose features give Frechet distances
+- ``classifier``   the PointNet classifier whose features KID and FD compare
 - ``siblings``     the same landmarks built without remapping, or under a warped generator
 - ``run``          ``evaluate``: all of it into one folder
 """

@@ -11,7 +11,8 @@ A space has tens of landmarks, so every shape set here is small. The rules (issu
   within a resample) and is shared by every method (paired differences);
 - FD only where each set is larger than the feature dimension: the features are projected on
   the first ``dim`` principal axes of the reference fold, and FD is reported only when every
-  fold has more than ``dim`` shapes on both sides.
+  fold has more than ``dim`` shapes on both sides; its interval resamples the pairs only (a
+  resampled reference of m shapes holds about 0.63 m distinct ones: a degenerate covariance).
 
 Shapes: n scored rows, m reference rows, D feature width, B bootstrap resamples.
 """
@@ -92,8 +93,10 @@ def kid_table(methods: dict[str, list[FoldSet]], baseline: str = "ours", resampl
             r, q = rows[f], refrows[f]
             kid += weights[f] * _mmd2(kxx[np.ix_(r, r)], kyy[np.ix_(q, q)], kxy[np.ix_(r, q)], r, q)
             if pcas is not None:
+                # FD's resamples keep the whole reference: a resample of m references holds about
+                # 0.63 m distinct shapes, too few for a covariance on ``fd_dim`` axes when m is small
                 mu, basis = pcas[f]
-                fd += weights[f] * frechet_distance((s.scored[r] - mu) @ basis, (s.reference[q] - mu) @ basis)
+                fd += weights[f] * frechet_distance((s.scored[r] - mu) @ basis, (s.reference - mu) @ basis)
         return kid, (fd if pcas is not None else None)
 
     full_rows = [np.arange(len(methods[names[0]][f].scored)) for f in range(nf)]

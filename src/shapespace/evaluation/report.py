@@ -210,7 +210,7 @@ def _shape_to_shape(s2: dict, sflow: dict | None = None) -> list[str]:
     methods = [k for k in s2.get("methods", SHAPE_TO_SHAPE_METHODS) if k in s2]
     dist = s2["distribution"]
     fd_note = (f"FD on the first {dist['fd_dim']} principal axes of the reference features (every set is larger "
-               "than that)" if dist["fd_defined"] else
+               "than that), its interval from resamples of the pairs only" if dist["fd_defined"] else
                f"no FD: a fold has no more shapes than the {s2['feature_dim']}-d features (or the reduced axes) "
                "need")
     L = [_heading(4, "shape_to_shape"), "",
