@@ -197,6 +197,12 @@ def test_shapeflow_lowers_the_chamfer_distance_of_its_training_pairs(built, tmp_
     back = model.leg(model.leg(torch.from_numpy(v).float()[None], model.codes[:1], 1.0, 0.0, 16), model.codes[:1],
                      0.0, 1.0, 16)[0].numpy()
     assert np.abs(back - v).max() < 1e-3
+    # a killed training resumed from its checkpoint takes the same steps as one that was not
+    small = ShapeFlowConfig(steps=24, batch=2, points=64, samples=512, checkpoint_every=12)
+    whole, _ = train_shapeflow(meshes, None, small, progress=False)
+    train_shapeflow(meshes, tmp_path / "sf2", replace(small, steps=12), progress=False)
+    resumed, _ = train_shapeflow(meshes, tmp_path / "sf2", small, progress=False)
+    assert torch.equal(whole.codes, resumed.codes) and torch.equal(whole.net[0].weight, resumed.net[0].weight)
 
 
 def test_kid_table_intervals_tell_apart_what_differs():

@@ -380,7 +380,8 @@ raise SystemExit(main(["eval", sys.argv[1], "--generator", sys.argv[2], "--quick
 
 def _without_timings(x):
     if isinstance(x, dict):
-        return {k: _without_timings(v) for k, v in x.items() if k not in ("seconds", "time")}
+        # resumed_at: where the cached ShapeFlow training was picked up (0 on the first run)
+        return {k: _without_timings(v) for k, v in x.items() if k not in ("seconds", "time", "resumed_at")}
     if isinstance(x, list):
         return [_without_timings(v) for v in x]
     return x

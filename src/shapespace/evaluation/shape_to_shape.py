@@ -138,7 +138,11 @@ def shape_to_shape(space: Space, generator: Generator, classifier: PointNetClass
               "z_linear": tuple(samp(fl[k].numpy(), mi.faces, 3) for k in (half, cfg.steps))}
         meshed = [mesh_cloud(gen[t], cfg.grid) for t in (0.5, 1.0)]
         at["generator_meshed"] = tuple(samp(v, fc, 3) for v, fc in meshed)
-        pick = np.random.default_rng(cfg.seed + 7).permutation(len(gen[1.0]))[: cfg.samples]
+        # as many points as the surface samples (EMD matches equal sets): a subset, or repeats for a
+        # generator of fewer points
+        n_gen = len(gen[1.0])
+        r7 = np.random.default_rng(cfg.seed + 7)
+        pick = r7.permutation(n_gen)[: cfg.samples] if n_gen >= cfg.samples else r7.choice(n_gen, cfg.samples)
         at["generator_target"] = (gen[0.5][pick], gen[1.0][pick])
         sf_end = None
         if shapeflow is not None:

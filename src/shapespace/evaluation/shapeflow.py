@@ -231,12 +231,14 @@ def train_shapeflow(meshes, out: str | Path | None = None, config: ShapeFlowConf
     resumed_at = step
     clouds = torch.from_numpy(np.stack([sample_surface(m.vertices, m.faces, cfg.samples, seed=101 + k)
                                         for k, m in enumerate(meshes)])).float()  # (n, S, 3)
-    g = torch.Generator().manual_seed(cfg.seed + 1 + step)
+    g = torch.Generator()
     t0 = time.time()
     model.train()
     bar = tqdm(total=cfg.steps, initial=min(step, cfg.steps), desc="training ShapeFlow", disable=not progress,
                leave=False)
     while step < cfg.steps:
+        # each step's draws depend on the step alone, so a resumed training takes the same steps
+        g.manual_seed(cfg.seed * 1_000_003 + step)
         i = torch.randint(0, n, (cfg.batch,), generator=g)
         j = (i + torch.randint(1, n, (cfg.batch,), generator=g)) % n  # j != i
         pick = lambda: torch.randint(0, cfg.samples, (cfg.batch, cfg.points), generator=g)  # noqa: E731
