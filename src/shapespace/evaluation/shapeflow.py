@@ -174,7 +174,7 @@ def shapeflow_path(space_path: str | Path) -> Path:
 def _key(meshes, cfg: ShapeFlowConfig) -> str:
     """What the trained model depends on: the landmark meshes and the settings (not ``steps``,
     so a longer training resumes a shorter one)."""
-    h = hashlib.sha256()
+    h = hashlib.sha256(b"shapeflow-2")  # 2: per-step draws (a checkpoint of 1 is trained again)
     for m in meshes:
         h.update(np.ascontiguousarray(m.vertices, np.float32).tobytes())
         h.update(np.ascontiguousarray(m.faces, np.int64).tobytes())
