@@ -7,8 +7,8 @@ import torch
 
 from shapespace.cli import main
 from shapespace.evaluation import EvalConfig, evaluate, mesh_cloud
-from shapespace.evaluation.classifier import features, frechet_distance, kernel_inception_distance, load_classifier
-from shapespace.evaluation.distribution import FoldSet, kid_table
+from shapespace.evaluation.classifier import features, frechet_distance, load_classifier
+from shapespace.evaluation.distribution import FoldSet, kernel_inception_distance, kid_table
 from shapespace.evaluation.shape_to_shape import SHAPE_TO_SHAPE_METHODS, fold_pairs, landmark_pairs
 from shapespace.evaluation.shapeflow import ShapeFlowConfig, shapeflow_path, train_shapeflow
 from shapespace.generators import load_generator

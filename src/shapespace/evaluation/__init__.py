@@ -21,10 +21,10 @@ from shapespace.evaluation.classifier import (
                                               PointNetClassifier,
                                               features,
                                               frechet_distance,
-                                              kernel_inception_distance,
                                               load_classifier,
 )
 from shapespace.evaluation.config import EvalConfig
+from shapespace.evaluation.distribution import kernel_inception_distance
 from shapespace.evaluation.experiments import (
                                               energy_totals,
                                               lambda_sweep,

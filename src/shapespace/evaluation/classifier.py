@@ -160,26 +160,5 @@ def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(((mu_a - mu_b) ** 2).sum() + np.trace(sa) + np.trace(sb) - 2 * tr_covmean)
 
 
-def kernel_inception_distance(a: np.ndarray, b: np.ndarray, subsets: int = 20, seed: int = 0) -> dict:
-    """Kernel distance (KID) between feature sets a (n, D) and b (m, D): the unbiased estimate
-    of the squared MMD with the cubic polynomial kernel k(x, y) = (x.y / D + 1)^3 (Binkowski
-    et al. 2018), unbiased for any sample size (unlike FD, which needs n, m > D for full-rank
-    covariances). -> {"kid": the estimate on all of a and b, "std": its spread over
-    ``subsets`` random halves of each set}."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    D = a.shape[1]
-
-    def mmd2(x: np.ndarray, y: np.ndarray) -> float:
-        kxx, kyy, kxy = ((x @ x.T) / D + 1) ** 3, ((y @ y.T) / D + 1) ** 3, ((x @ y.T) / D + 1) ** 3
-        n, m = len(x), len(y)
-        return float((kxx.sum() - np.trace(kxx)) / (n * (n - 1)) + (kyy.sum() - np.trace(kyy)) / (m * (m - 1))
-                     - 2 * kxy.mean())
-
-    rng = np.random.default_rng(seed)
-    halves = [mmd2(a[rng.permutation(len(a))[: max(2, len(a) // 2)]], b[rng.permutation(len(b))[: max(2, len(b) // 2)]])
-              for _ in range(subsets)]
-    return {"kid": mmd2(a, b), "std": float(np.std(halves))}
-
-
-__all__ = ["ClassifierTrainConfig", "PointNetClassifier", "features", "frechet_distance", "kernel_inception_distance",
+__all__ = ["ClassifierTrainConfig", "PointNetClassifier", "features", "frechet_distance",
            "load_classifier", "save_classifier", "shape_label", "train_classifier"]

@@ -25,7 +25,7 @@ import numpy as np
 
 from shapespace.evaluation.classifier import frechet_distance
 
-__all__ = ["FoldSet", "folds", "kid_table"]
+__all__ = ["FoldSet", "folds", "kernel_inception_distance", "kid_table"]
 
 
 def folds(n: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -54,6 +54,22 @@ def _mmd2(kxx, kyy, kxy, ox: np.ndarray, oy: np.ndarray) -> float:
     mx = ox[:, None] != ox[None, :]
     my = oy[:, None] != oy[None, :]
     return float((kxx * mx).sum() / max(mx.sum(), 1) + (kyy * my).sum() / max(my.sum(), 1) - 2 * kxy.mean())
+
+
+def kernel_inception_distance(a: np.ndarray, b: np.ndarray, subsets: int = 20, seed: int = 0) -> dict:
+    """KID between feature sets a (n, D) and b (m, D): the unbiased squared MMD with the cubic
+    kernel k(x, y) = (x.y / D + 1)^3 (Binkowski et al. 2018), unbiased at any sample size (unlike
+    FD, which needs n, m > D). -> {"kid": the estimate on all of a and b, "std": its spread over
+    ``subsets`` random halves of each set}."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+
+    def mmd2(x: np.ndarray, y: np.ndarray) -> float:
+        return _mmd2(_kernel(x, x), _kernel(y, y), _kernel(x, y), np.arange(len(x)), np.arange(len(y)))
+
+    rng = np.random.default_rng(seed)
+    halves = [mmd2(a[rng.permutation(len(a))[: max(2, len(a) // 2)]], b[rng.permutation(len(b))[: max(2, len(b) // 2)]])
+              for _ in range(subsets)]
+    return {"kid": mmd2(a, b), "std": float(np.std(halves))}
 
 
 def _pca(reference: np.ndarray, dim: int) -> tuple[np.ndarray, np.ndarray]:

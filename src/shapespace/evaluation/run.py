@@ -7,10 +7,11 @@ generator (``EvalConfig.seed`` + its number), so they do not depend on each othe
 
 Table 3 needs the same landmarks built with and without remapping: the other one is built (or
 resumed) next to the space (``siblings.remap_sibling``: only its switch points, Phi and cache
-are computed). The ShapeFlow baseline of table 1 is trained on the landmarks once and cached beside the
-space (``<name>.shapeflow/``, ``evaluation.shapeflow``; resumable). ``control="warp"`` also builds the space of the same landmarks under a warped
-generator G o f (``siblings.warp_sibling``) and reports its local smoothness and energies
-beside this space's (``metrics["control"]["warp"]``).
+are computed). Table 1's ShapeFlow baseline is trained on the landmarks once and cached
+beside the space (``<name>.shapeflow/``, ``evaluation.shapeflow``; resumable).
+``control="warp"`` also builds the space of the same landmarks under a warped generator G o f
+(``siblings.warp_sibling``) and reports its local smoothness and energies beside this space's
+(``metrics["control"]["warp"]``).
 """
 
 from __future__ import annotations

@@ -37,6 +37,7 @@ from skimage.measure import marching_cubes
 from tqdm.auto import tqdm
 
 from shapespace.deform import Deformation, advect, path_clouds
+from shapespace.errors import InputError
 from shapespace.evaluation.classifier import PointNetClassifier, features
 from shapespace.evaluation.config import EvalConfig
 from shapespace.evaluation.distribution import FoldSet, folds, kid_table
@@ -112,7 +113,7 @@ def shape_to_shape(space: Space, generator: Generator, classifier: PointNetClass
     ``PairExample``s."""
     n = len(space.names)
     if n < 4:
-        raise ValueError(f"shape to shape needs at least 4 landmarks (two folds of two), not {n}")
+        raise InputError(space.path, f"shape to shape needs at least 4 landmarks (two folds of two), not {n}")
     fs, fpairs = fold_pairs(n, cfg.pairs, rng)
     methods = [m for m in SHAPE_TO_SHAPE_METHODS if m != "shapeflow" or shapeflow is not None]
     samp = lambda v, f, s: sample_surface(v, f, cfg.samples, seed=s)  # noqa: E731
@@ -124,6 +125,11 @@ def shape_to_shape(space: Space, generator: Generator, classifier: PointNetClass
     emds = {m: [] for m in methods}
     examples = []
     flat = [(f, i, j) for f, p in enumerate(fpairs) for i, j in p]
+    # the generator rows: as many of its points as the surface samples (EMD matches equal sets),
+    # one subset for every pair (repeats for a generator of fewer points)
+    r7 = np.random.default_rng(cfg.seed + 7)
+    n_gen = generator.n_points
+    pick = r7.permutation(n_gen)[: cfg.samples] if n_gen >= cfg.samples else r7.choice(n_gen, cfg.samples)
     for f, i, j in tqdm(flat, desc="shape to shape", disable=not progress, leave=False):
         mi = space.meshes[i]
         d = space.deform(i, j, steps=cfg.steps)
@@ -138,11 +144,6 @@ def shape_to_shape(space: Space, generator: Generator, classifier: PointNetClass
               "z_linear": tuple(samp(fl[k].numpy(), mi.faces, 3) for k in (half, cfg.steps))}
         meshed = [mesh_cloud(gen[t], cfg.grid) for t in (0.5, 1.0)]
         at["generator_meshed"] = tuple(samp(v, fc, 3) for v, fc in meshed)
-        # as many points as the surface samples (EMD matches equal sets): a subset, or repeats for a
-        # generator of fewer points
-        n_gen = len(gen[1.0])
-        r7 = np.random.default_rng(cfg.seed + 7)
-        pick = r7.permutation(n_gen)[: cfg.samples] if n_gen >= cfg.samples else r7.choice(n_gen, cfg.samples)
         at["generator_target"] = (gen[0.5][pick], gen[1.0][pick])
         sf_end = None
         if shapeflow is not None:
