@@ -31,6 +31,7 @@ from shapespace.space.build import STAGE_NAMES, build_space, space_generator
 from shapespace.space.export import deformation_frames, export_deformation, export_walk, read_walk, write_frames
 from shapespace.space.space import Space
 from shapespace.space.store import SpaceStore
+from shapespace.space.update import add_landmarks, remove_landmarks
 from shapespace.store.atomic import write_npz
 from shapespace.store.executors import make_executor
 from shapespace.store.files import prepare_output_dir, prepare_output_file
@@ -72,6 +73,41 @@ def cmd_info(args: argparse.Namespace) -> int:
         return 0
     space = Space.load(args.space)  # finished: checked completely, every problem named
     print(json.dumps(space.info(), indent=2) if args.json else text.space_text(space))
+    return 0
+
+
+def _space_meshes(args: argparse.Namespace, paths: list[str]) -> list:
+    meshes = load_meshes(find_meshes(paths), up=args.up, forward=args.forward)
+    for m in meshes:  # named as build names them
+        m.name = collection_name(m.source)
+    return meshes
+
+
+def cmd_locate(args: argparse.Namespace) -> int:
+    space = Space.load(args.space)
+    mesh = load_mesh(args.mesh, up=args.up, forward=args.forward)
+    G = space_generator(space.manifest, args.space, args.generator, device=device(args.device))
+    loc = space.locate(mesh, G)
+    print(json.dumps(loc.to_dict(), indent=2) if args.json else text.location_text(args.mesh, loc))
+    return 0
+
+
+def cmd_add(args: argparse.Namespace) -> int:
+    man = SpaceStore(args.space).read_manifest()
+    meshes = _space_meshes(args, args.meshes)
+    G = space_generator(man, args.space, args.generator, device=device(args.device))
+    man = add_landmarks(args.space, meshes, G, max_fit=args.max_fit)
+    print(text.update_text(args.space, man["history"][-1]))
+    print(text.space_text(Space.load(args.space)))
+    return 0
+
+
+def cmd_remove(args: argparse.Namespace) -> int:
+    man = SpaceStore(args.space).read_manifest()
+    G = space_generator(man, args.space, args.generator, device=device(args.device))
+    man = remove_landmarks(args.space, args.names, G)
+    print(text.update_text(args.space, man["history"][-1]))
+    print(text.space_text(Space.load(args.space)))
     return 0
 
 

@@ -73,6 +73,14 @@ def finite_float(text: str) -> float:
     return v
 
 
+def fit_bound(text: str) -> float:
+    """argparse type: a projection fit bound, a fraction of the bounding-box diagonal in (0, 1]."""
+    v = finite_float(text)
+    if not 0 < v <= 1:
+        raise argparse.ArgumentTypeError(f"expected a fit above 0 and at most 1 (of the bbox diagonal), got {text!r}")
+    return v
+
+
 def projection_options(args: argparse.Namespace, base: ProjectionConfig) -> ProjectionConfig:
     """``base`` with --iterations / --restarts applied. A new iteration count keeps the
     preset's coarse-to-fine schedule in proportion (the same number of point doublings)."""
@@ -195,5 +203,5 @@ def device_arg(p: argparse.ArgumentParser) -> None:
                         "reproducible bit for bit for the same thread count)")
 
 
-__all__ = ["device", "device_arg", "finite_float", "mesh_input_args", "positive_int", "projection_args",
+__all__ = ["device", "device_arg", "finite_float", "fit_bound", "mesh_input_args", "positive_int", "projection_args",
            "projection_options", "space_args", "space_config"]

@@ -75,7 +75,26 @@ def space_text(space: Space) -> str:
     lines += summary_lines(i["summary"])
     secs = ", ".join(f"{k} {v:.0f}s" for k, v in i["stage_seconds"].items() if v is not None)
     lines.append(f"  stage times: {secs}")
+    for rec in space.manifest.get("history", []):  # landmarks added or removed since the build
+        lines.append(f"  {rec['at']}: {'added' if rec['op'] == 'add' else 'removed'} {', '.join(rec['names'])} "
+                     f"({rec['seconds']:.0f} s, {rec['facets_solved']} facets solved, {rec['facets_kept']} kept)")
     return "\n".join(lines)
+
+
+def update_text(path: str | Path, rec: dict) -> str:
+    """One update of a space (an entry of its manifest's history)."""
+    verb = "added" if rec["op"] == "add" else "removed"
+    return (f"{path}: {verb} {', '.join(rec['names'])} in {rec['seconds']:.0f} s ({rec['landmarks']} landmarks now); "
+            f"{rec['edges_new']} new edges ({rec['edges_kept']} kept), {rec['facets_solved']} facets solved "
+            f"({rec['facets_kept']} kept as they were)")
+
+
+def location_text(mesh: str | Path, loc) -> str:
+    """Where a mesh sits in a space (``space.locate.Location``)."""
+    where = "in the space" if loc.inside else "FAR from the space"
+    own = "" if loc.projection_fit is None else f"; its own projection fits {loc.projection_fit:.4f}"
+    return (f"{mesh}: at ({loc.point[0]:.4f}, {loc.point[1]:.4f}), in the cell of {loc.name}; fit {loc.fit:.4f} of "
+            f"the bbox diagonal, {loc.ratio:.2f} x the landmarks' own ({loc.landmark_fit:.4f}): {where}{own}")
 
 
 def partial_text(path: str | Path, manifest: dict) -> str:

@@ -153,13 +153,15 @@ def _normalize(x: np.ndarray) -> np.ndarray:
 
 
 def triplet_embedding(knn: np.ndarray, cfg: EmbeddingConfig, init: np.ndarray | None = None,
-                      progress: bool = False) -> np.ndarray:
+                      progress: bool = False, fixed: np.ndarray | None = None) -> np.ndarray:
     """Stage 1: (n, k) kNN graph -> (n, 2) positions minimising the paper's triplet loss
-    sum max(|a-p|^2 - |a-n|^2 + margin, 0) over every anchor, neighbour and non-neighbour."""
+    sum max(|a-p|^2 - |a-n|^2 + margin, 0) over every anchor, neighbour and non-neighbour.
+    fixed: (n,) bool, points that keep their ``init`` positions (landmarks added to a space)."""
     n, k = knn.shape
     g = torch.Generator().manual_seed(cfg.seed)
     x0 = torch.as_tensor(init, dtype=torch.float64) if init is not None else torch.randn(n, 2, generator=g, dtype=torch.float64) * 0.3
-    x = x0.clone().requires_grad_(True)
+    keep = torch.zeros(n, dtype=torch.bool) if fixed is None else torch.as_tensor(np.asarray(fixed, dtype=bool))
+    var = x0.clone().requires_grad_(True)
     is_nb = np.zeros((n, n), dtype=bool)
     is_nb[np.repeat(np.arange(n), k), knn.ravel()] = True
     is_nb = is_nb | is_nb.T  # a neighbour either way is not a negative
@@ -167,8 +169,9 @@ def triplet_embedding(knn: np.ndarray, cfg: EmbeddingConfig, init: np.ndarray | 
     anchors = torch.as_tensor(np.repeat(np.arange(n), k))
     pos = torch.as_tensor(knn.ravel())
     neg_mask = torch.as_tensor(~is_nb)[anchors]  # (n*k, n): valid negatives of each pair
-    opt = torch.optim.Adam([x], lr=cfg.stage1_lr)
+    opt = torch.optim.Adam([var], lr=cfg.stage1_lr)
     for _ in tqdm(range(cfg.stage1_iterations), desc="embedding: triplets", disable=not progress, leave=False):
+        x = torch.where(keep[:, None], x0, var)
         # the scale is free: measure in units of the current diameter so the margin means something
         xs = x / (x - x.mean(0)).norm(dim=1).max().clamp_min(1e-9)
         d2 = torch.cdist(xs, xs).square()
@@ -178,7 +181,7 @@ def triplet_embedding(knn: np.ndarray, cfg: EmbeddingConfig, init: np.ndarray | 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-    return x.detach().numpy()
+    return torch.where(keep[:, None], x0, var).detach().numpy()
 
 
 def stage1(distances: np.ndarray, knn: np.ndarray, cfg: EmbeddingConfig, progress: bool = False) -> np.ndarray:
@@ -205,14 +208,17 @@ def stage1(distances: np.ndarray, knn: np.ndarray, cfg: EmbeddingConfig, progres
 # -- stage 2 -----------------------------------------------------------------------------------
 
 
-def regularize(x: np.ndarray, cfg: EmbeddingConfig, progress: bool = False) -> tuple[np.ndarray, dict]:
+def regularize(x: np.ndarray, cfg: EmbeddingConfig, progress: bool = False,
+               pinned: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Stage 2: even out the Delaunay triangles of (n, 2) points, hull pinned, never folding.
+    pinned: (n,) bool, more points that keep their positions (a space's landmarks when new
+    ones are added).
 
     Returns the new positions and {"steps", "backtracks", "loss_start", "loss_end"}.
     """
     tri = delaunay(x)
     hull = ConvexHull(x).vertices
-    free = np.ones(len(x), dtype=bool)
+    free = np.ones(len(x), dtype=bool) if pinned is None else ~np.asarray(pinned, dtype=bool)
     free[hull] = False
     tri_t = torch.as_tensor(tri)
     xt = torch.as_tensor(x, dtype=torch.float64)
@@ -262,8 +268,9 @@ def regularize(x: np.ndarray, cfg: EmbeddingConfig, progress: bool = False) -> t
     return out.numpy(), info
 
 
-def snap_to_hull(x: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """Move interior points within ``threshold`` of the convex hull's boundary onto it.
+def snap_to_hull(x: np.ndarray, threshold: float, movable: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Move interior points within ``threshold`` of the convex hull's boundary onto it
+    (movable: (n,) bool, the points that may move; default all).
 
     (n, 2) -> (new positions, (s,) indices of the snapped points)."""
     x = np.array(x, dtype=np.float64)
@@ -272,7 +279,7 @@ def snap_to_hull(x: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarra
     ring = hull.vertices
     snapped = []
     for i in range(len(x)):
-        if i in on_hull:
+        if i in on_hull or (movable is not None and not movable[i]):
             continue
         best, best_d = None, np.inf
         for a, b in zip(ring, np.roll(ring, -1)):
@@ -315,6 +322,49 @@ def embed_landmarks(distances: np.ndarray, config: EmbeddingConfig | None = None
                     "snapped_to_hull": snapped.tolist(),
                     "knn_preserved": knn_preservation(x, knn)})
     return Embedding(positions=x, triangles=tri, hull=hull, knn=knn, voronoi=Voronoi(x), quality=quality)
+
+
+def place_landmarks(distances: np.ndarray, fixed: np.ndarray, config: EmbeddingConfig | None = None,
+                    progress: bool = False) -> Embedding:
+    """Embed new landmarks beside a space's, whose positions stay.
+
+    distances (n + m, n + m) between the n landmarks of ``fixed`` (n, 2) positions and m new
+    ones (last) -> the :class:`Embedding` of all n + m. The new points start at the
+    inverse-distance mean of their k nearest old landmarks and minimise the same triplet loss
+    with the old points fixed; the triangle-quality step moves them with the old points and
+    the hull pinned; a new point near the hull is snapped onto it, as ``embed_landmarks`` does.
+    The Delaunay triangulation of the result keeps every old facet the new points do not
+    fall in the circumcircle of."""
+    cfg = config or EmbeddingConfig()
+    d = np.asarray(distances, dtype=np.float64)
+    old = np.asarray(fixed, dtype=np.float64)
+    n, N = len(old), d.shape[0]
+    if d.shape != (N, N) or not np.isfinite(d).all() or N <= n or old.shape != (n, 2):
+        raise ValueError("distances must be a finite (n + m, n + m) matrix over n fixed positions (n, 2), m >= 1")
+    d = 0.5 * (d + d.T)
+    knn = knn_graph(d, min(cfg.k, N - 1))
+    init = np.vstack([old, np.zeros((N - n, 2))])
+    rng = np.random.default_rng(cfg.seed)
+    diam = np.sqrt(((old[:, None] - old[None]) ** 2).sum(-1)).max()
+    for a in range(n, N):
+        near = np.argsort(d[a, :n], kind="stable")[: min(cfg.k, n)]
+        w = 1.0 / np.maximum(d[a, near], 1e-12)
+        # a little spread, so two new landmarks with the same neighbours do not start as one point
+        init[a] = (w[:, None] * old[near]).sum(0) / w.sum() + rng.normal(scale=1e-2 * diam, size=2)
+    keep = np.zeros(N, dtype=bool)
+    keep[:n] = True
+    x = triplet_embedding(knn, cfg, init=init, progress=progress, fixed=keep) if cfg.method == "triplet" else init
+    x[:n] = old  # exactly
+    q_before = triangle_quality(x, delaunay(x))
+    x, info = regularize(x, cfg, progress=progress, pinned=keep)
+    x[:n] = old
+    x, snapped = snap_to_hull(x, cfg.snap_fraction * np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1)).max(), ~keep)
+    tri = delaunay(x)
+    quality = triangle_quality(x, tri)
+    quality.update({"before_regularization": q_before, "regularization": info, "snapped_to_hull": snapped.tolist(),
+                    "knn_preserved": knn_preservation(x, knn), "placed": list(range(n, N))})
+    return Embedding(positions=x, triangles=tri, hull=ConvexHull(x).vertices.astype(np.int64), knn=knn,
+                     voronoi=Voronoi(x), quality=quality)
 
 
 def knn_preservation(x: np.ndarray, knn: np.ndarray) -> float:

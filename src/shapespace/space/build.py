@@ -46,7 +46,7 @@ from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
 from shapespace.space.config import SpaceConfig, migrate_config
 from shapespace.space.dirichlet import cloud_energy
-from shapespace.space.fem import FEMesh, harmonic_extension, triangulate
+from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
 from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
 from shapespace.space.store import VERSION, SpaceStore, input_hash
 from shapespace.store.executors import Executor
@@ -173,9 +173,13 @@ def _switch(run: StageRun) -> StageResult:
 
 def _fem(run: StageRun) -> StageResult:
     e = run.read("embedding")
-    fem = triangulate(e["positions"], e["triangles"], run.config("fem"))
-    return fem.to_arrays(), {"nodes": fem.n_nodes, "elements": int(len(fem.elements)),
-                             "boundary_nodes": int(fem.boundary.sum())}
+    cfg = run.config("fem")
+    area = element_area(e["positions"], e["triangles"], cfg)
+    fem = triangulate(e["positions"], e["triangles"], cfg, area=area)
+    # the nominal element area is kept: landmarks added later mesh their facets at the same size
+    return {**fem.to_arrays(), "element_area": np.float64(area)}, \
+        {"nodes": fem.n_nodes, "elements": int(len(fem.elements)), "boundary_nodes": int(fem.boundary.sum()),
+         "element_area": area}
 
 
 def _phi(run: StageRun) -> StageResult:
@@ -235,8 +239,10 @@ STAGE_NAMES = STAGES.names
 # -- the build ----------------------------------------------------------------------------------
 
 
-def _check_meshes(meshes: list[Mesh]) -> None:
-    if len(meshes) < 4:
+def check_meshes(meshes: list[Mesh], at_least: int = 4) -> None:
+    """The landmark meshes of a space: at least ``at_least``, unique names, no shape twice
+    (InputError naming the mesh)."""
+    if len(meshes) < at_least:
         raise InputError("meshes", f"need at least 4 landmark meshes for a 2D space, got {len(meshes)}")
     names = [m.name for m in meshes]
     if len(set(names)) != len(names):
@@ -269,12 +275,13 @@ def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, confi
     cfg = config or SpaceConfig()
     if until is not None and until not in STAGE_NAMES:
         raise InputError("--until", f"unknown stage {until!r} (stages: {', '.join(STAGE_NAMES)})")
-    _check_meshes(meshes)
+    check_meshes(meshes)
     store = SpaceStore(out)
     if store.path.exists() and not store.path.is_dir():
         raise InputError(store.path, "exists and is not a directory")
     store.path.mkdir(parents=True, exist_ok=True)
     with store.lock():  # a second build into the same directory stops with a clear message
+        store.finish_update()  # an update killed after its commit began (``space.update``)
         man = store.read_manifest() if store.exists() else None
         if man is not None and man["version"] < store.version:
             man = upgrade_manifest(man)
@@ -369,5 +376,5 @@ def mesh_hash(mesh: Mesh) -> str:
     return h.hexdigest()[:16]
 
 
-__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "generator_hash", "mesh_hash", "space_generator", "stage_hashes",
+__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "check_meshes", "generator_hash", "mesh_hash", "space_generator", "stage_hashes",
            "upgrade_manifest"]

@@ -1,10 +1,13 @@
 """The finite-element discretisation of the exploration space (paper 4.2, supplement A.3).
 
-The convex region spanned by the landmark Delaunay triangulation is triangulated densely with
-every Delaunay edge kept as a constrained segment, so each Delaunay facet is exactly a union of
-elements and the nodes on an edge can carry that edge's geodesic as a boundary value. Elements
-are of one size everywhere (a facet gets a number of elements proportional to its area, at
-least ``min_per_facet``), with no angle below ``min_angle`` (Shewchuk's Triangle, ``pq``).
+The convex region spanned by the landmark Delaunay triangulation is triangulated densely, facet
+by facet: each Delaunay facet is exactly a union of elements, and the nodes on an edge (evenly
+spaced, shared by its two facets) carry that edge's geodesic as a boundary value. Elements are
+of one size everywhere (a facet gets a number of elements proportional to its area, at least
+``min_per_facet``), with no angle below ``min_angle`` inside a facet (Shewchuk's Triangle,
+``pq``, with no Steiner point on the facet's boundary). A facet's mesh depends on its corners
+and the nominal element area only, so adding or removing landmarks leaves the mesh of every
+facet they do not touch unchanged (``space.update``).
 
 Functions on the space are piecewise linear (P1): a value per node, barycentric inside an
 element. The discrete Dirichlet energy of nodal values U (V, D) is
@@ -145,55 +148,110 @@ def dirichlet_energy(fem: FEMesh, values) -> float:
     return float((element_energy(fem, values) * fem.area).sum())
 
 
-def triangulate(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig | None = None) -> FEMesh:
-    """Triangulate the space spanned by the landmark Delaunay triangulation.
+def element_area(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig | None = None) -> float:
+    """The nominal element area of a space: its facets' total area over ``config.elements``.
+    A space keeps it when landmarks are added (``space.update``), so its old facets mesh the same."""
+    cfg = config or FEMConfig()
+    return float(_facet_areas(np.asarray(positions, np.float64), np.asarray(triangles, np.int64)).sum()
+                 / max(cfg.elements, 1))
 
-    positions (n, 2) landmark positions; triangles (T, 3) their Delaunay facets. Node i < n is
-    landmark i (Triangle keeps input vertices first)."""
+
+def _facet_areas(pos: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    p = pos[tri]
+    return 0.5 * np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
+                        - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0]))
+
+
+def _before(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether point a comes before point b (lexicographic): the canonical direction of an edge."""
+    return (a[0], a[1]) < (b[0], b[1])
+
+
+def triangulate(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig | None = None,
+                area: float | None = None) -> FEMesh:
+    """Triangulate the space spanned by the landmark Delaunay triangulation, facet by facet.
+
+    positions (n, 2) landmark positions; triangles (T, 3) their Delaunay facets; area: the
+    nominal element area (default ``element_area`` of these facets). Node i < n is landmark i,
+    then the nodes inside each edge (edge order, evenly spaced: the edge's length over the
+    side of an equilateral element of ``area``), then each facet's interior nodes.
+
+    Every facet is meshed alone from its corners and its edges' nodes (Triangle with no
+    Steiner point on its boundary), its corners taken in an order fixed by their positions:
+    the mesh of a facet depends only on its three corner positions and ``area``, never on the
+    other facets or on the landmarks' numbering, so a facet kept when landmarks are added or
+    removed keeps its elements bit for bit."""
     cfg = config or FEMConfig()
     pos = np.asarray(positions, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
     edges = triangle_edges(tri)
-    p = pos[tri]
-    facet_area = 0.5 * np.abs((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
-                              - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0]))
+    facet_area = _facet_areas(pos, tri)
     if np.any(facet_area <= 0):
         raise InputError("embedding", "degenerate Delaunay facet (zero area)")
-    # One element size everywhere, smaller where a facet would otherwise get too few elements.
-    h_area = facet_area.sum() / max(cfg.elements, 1)
-    max_area = np.minimum(h_area, facet_area / max(cfg.min_per_facet, 1))
-    regions = np.column_stack([p.mean(axis=1), np.arange(len(tri)), max_area])
-    out = tr.triangulate({"vertices": pos, "segments": edges, "regions": regions},
-                         f"pq{cfg.min_angle:g}Aa")
-    nodes = np.asarray(out["vertices"], dtype=np.float64)
-    elements = np.asarray(out["triangles"], dtype=np.int64)
-    facet = np.asarray(out["triangle_attributes"]).ravel().round().astype(np.int64)
-    if not np.allclose(nodes[: len(pos)], pos):
-        raise RuntimeError("Triangle reordered the input vertices")
-    # counter-clockwise elements
-    q = nodes[elements]
-    det = (q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) - (q[:, 1, 1] - q[:, 0, 1]) * (q[:, 2, 0] - q[:, 0, 0])
-    elements[det < 0] = elements[det < 0][:, [0, 2, 1]]
-    V = len(nodes)
-    landmark = np.full(V, -1, dtype=np.int64)
-    landmark[: len(pos)] = np.arange(len(pos))
-    edge = np.full(V, -1, dtype=np.int64)
-    edge_t = np.zeros(V)
-    # Nodes on a Delaunay edge: on the segment up to a tolerance (Triangle inserts them exactly
-    # on it, up to rounding).
-    scale = np.ptp(pos, axis=0).max()
-    free = np.arange(len(pos), V)
+    h_area = element_area(pos, tri, cfg) if area is None else float(area)
+    if not (np.isfinite(h_area) and h_area > 0):
+        raise InputError("fem", f"element area must be a positive number, got {h_area!r}")
+    h_len = np.sqrt(4.0 * h_area / np.sqrt(3.0))
+    n = len(pos)
+    nodes = [pos]
+    edge_of, t_of = [np.full(n, -1, dtype=np.int64)], [np.zeros(n)]
+    # the nodes inside each edge, from its canonical end (the lexicographically first)
+    edge_nodes: dict[tuple[int, int], np.ndarray] = {}
+    start = n
     for e, (i, j) in enumerate(edges):
-        a, d = pos[i], pos[j] - pos[i]
-        L2 = d @ d
-        rel = nodes[free] - a
-        t = rel @ d / L2
-        dist = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / np.sqrt(L2)
-        on = (dist < 1e-9 * scale) & (t > 0) & (t < 1)
-        edge[free[on]] = e
-        edge_t[free[on]] = t[on]
-    area, grad = element_gradients(nodes, elements)
-    return FEMesh(nodes, elements, facet, landmark, edge, edge_t, edges, area, grad)
+        a, b = (i, j) if _before(pos[i], pos[j]) else (j, i)
+        m = max(1, int(np.ceil(np.linalg.norm(pos[b] - pos[a]) / h_len - 1e-9)))
+        k = np.arange(1, m)
+        pts = pos[a] + (k / m)[:, None] * (pos[b] - pos[a])
+        nodes.append(pts)
+        edge_of.append(np.full(len(k), e, dtype=np.int64))
+        t_of.append(k / m if a == i else (m - k) / m)  # the parameter from edges[e, 0]
+        edge_nodes[(a, b)] = np.arange(start, start + len(k))
+        start += len(k)
+    bnodes = np.concatenate(nodes)  # landmarks and edge nodes: every facet's boundary
+    elements, facet = [], []
+    for f, t in enumerate(tri):
+        # corners counter-clockwise, from the lexicographically first: an order of positions only
+        c = t if signed_area(pos[t]) > 0 else t[[0, 2, 1]]
+        r = min(range(3), key=lambda q: (pos[c[q], 0], pos[c[q], 1]))
+        c = np.roll(c, -r)
+        ring = []
+        for q in range(3):
+            a, b = int(c[q]), int(c[(q + 1) % 3])
+            inner = edge_nodes[(a, b)] if (a, b) in edge_nodes else edge_nodes[(b, a)][::-1]
+            ring += [a, *inner.tolist()]
+        ring = np.asarray(ring, dtype=np.int64)
+        poly = bnodes[ring]
+        seg = np.column_stack([np.arange(len(ring)), np.roll(np.arange(len(ring)), -1)])
+        max_area = min(h_area, facet_area[f] / max(cfg.min_per_facet, 1))
+        out = tr.triangulate({"vertices": poly, "segments": seg}, f"pq{cfg.min_angle:g}a{max_area:.17g}YQ")
+        v = np.asarray(out["vertices"], dtype=np.float64)
+        el = np.asarray(out["triangles"], dtype=np.int64)
+        if len(v) < len(ring) or not np.array_equal(v[: len(ring)], poly):
+            raise RuntimeError("Triangle moved a facet's boundary nodes")
+        extra = v[len(ring):]
+        glob = np.concatenate([ring, np.arange(start, start + len(extra))])
+        nodes.append(extra)
+        edge_of.append(np.full(len(extra), -1, dtype=np.int64))
+        t_of.append(np.zeros(len(extra)))
+        start += len(extra)
+        elements.append(glob[el])
+        facet.append(np.full(len(el), f, dtype=np.int64))
+    all_nodes = np.concatenate(nodes)
+    elements = np.concatenate(elements)
+    q = all_nodes[elements]
+    det = (q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) - (q[:, 1, 1] - q[:, 0, 1]) * (q[:, 2, 0] - q[:, 0, 0])
+    elements[det < 0] = elements[det < 0][:, [0, 2, 1]]  # counter-clockwise elements
+    landmark = np.full(len(all_nodes), -1, dtype=np.int64)
+    landmark[:n] = np.arange(n)
+    area_, grad = element_gradients(all_nodes, elements)
+    return FEMesh(all_nodes, elements, np.concatenate(facet), landmark, np.concatenate(edge_of),
+                  np.concatenate(t_of), edges, area_, grad)
+
+
+def signed_area(p: np.ndarray) -> float:
+    """Signed area of a triangle (3, 2) (> 0: counter-clockwise)."""
+    return 0.5 * float((p[1, 0] - p[0, 0]) * (p[2, 1] - p[0, 1]) - (p[1, 1] - p[0, 1]) * (p[2, 0] - p[0, 0]))
 
 
 def harmonic_extension(fem: FEMesh, values: np.ndarray, known: np.ndarray | None = None) -> np.ndarray:
@@ -271,5 +329,6 @@ def _clip_barycentric(fem: FEMesh, el: np.ndarray, x: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["FEMConfig", "FEMesh", "dirichlet_energy", "element_energy", "element_gradients", "harmonic_extension",
+__all__ = ["FEMConfig", "FEMesh", "dirichlet_energy", "element_area", "element_energy", "element_gradients",
+           "harmonic_extension",
            "locate", "stiffness_matrix", "triangulate"]

@@ -289,12 +289,15 @@ def _fit_mlp(generator: Generator, fem: FEMesh, boundary: torch.Tensor, cfg: Phi
 
 def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles: np.ndarray, landmark_latents: torch.Tensor,
             edge_nodes: torch.Tensor, config: PhiConfig | None = None, fem_config: FEMConfig | None = None,
-            progress: bool = True) -> PhiResult:
+            progress: bool = True, coarse_area: float | None = None) -> PhiResult:
     """Nodal latents (V, *S) of Phi on ``fem`` with the hard boundary values of the landmark
     latents (n, *S) and the (remapped) edge polylines (E, K+1, *S), ordered like ``fem.edges``.
 
     positions / triangles: the landmark embedding ``fem`` was made from (for the coarse level,
-    built with ``fem_config`` at ``coarse_elements``)."""
+    built with ``fem_config`` at ``coarse_elements``: their area over ``coarse_elements`` is its
+    nominal element area). coarse_area: that area given instead, with the coarse level run
+    whatever the size of ``fem`` (a few facets of a larger space re-solved alone,
+    ``space.update``, mesh their coarse level as the whole space would)."""
     cfg = config or PhiConfig()
     for p in generator.parameters():
         p.requires_grad_(False)
@@ -313,8 +316,10 @@ def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles:
     if cfg.metric_damping > 0 and lat.dim() == 2:  # the landmarks' latent metrics, once for both levels
         minv = latent_metric(generator, lat.float().to(generator.device))
     tri = np.asarray(triangles)
-    if 0 < cfg.coarse_elements < len(fem.elements) and cfg.coarse_iterations > 0:
-        coarse = triangulate(positions, triangles, replace(fem_config or FEMConfig(), elements=cfg.coarse_elements))
+    run_coarse = cfg.coarse_elements > 0 and (coarse_area is not None or cfg.coarse_elements < len(fem.elements))
+    if run_coarse and cfg.coarse_iterations > 0:
+        coarse = triangulate(positions, triangles, replace(fem_config or FEMConfig(), elements=cfg.coarse_elements),
+                             area=coarse_area)
         cb = boundary_values(coarse, lat, edge_nodes)
         zc = torch.from_numpy(harmonic_extension(coarse, cb.numpy()))
         zc = _optimize_nodal(generator, coarse, zc, cfg.coarse_iterations, cfg, rng, "coarse", t0, history, progress,

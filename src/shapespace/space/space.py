@@ -28,6 +28,7 @@ from shapespace.space.checks import check_arrays, check_files, check_manifest
 from shapespace.space.config import SpaceConfig
 from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMesh
+from shapespace.space.locate import Location, locate_mesh
 from shapespace.space.store import SpaceStore
 
 log = logging.getLogger(__name__)
@@ -94,6 +95,9 @@ class Space:
     @classmethod
     def load(cls, path: str | Path) -> Space:
         store = SpaceStore(path)
+        if store.update_pending():  # an add or remove was killed while committing: finish it
+            with store.lock():
+                store.finish_update()
         man = store.read_manifest()
         if man["version"] < store.version:
             man = upgrade_manifest(man)  # in memory; ``build`` writes the upgrade
@@ -218,6 +222,12 @@ class Space:
         x = np.atleast_2d(x)
         return ((x[:, None, :] - self.positions[None]) ** 2).sum(-1).argmin(axis=1)
 
+    def locate(self, mesh: Mesh, generator: Generator | None = None) -> Location:
+        """Where ``mesh`` (working frame) sits in the space: its point (2,), the landmark whose
+        cell holds it and how well the space fits it there (``space.locate``; with the
+        space's generator, also its own projection's fit)."""
+        return locate_mesh(self, mesh, generator)
+
     def energy(self) -> float:
         """The Dirichlet energy of G(Phi) over the space (from the cached node clouds)."""
         return float((cloud_energy(self.fem, self.clouds.numpy()) * self.fem.area).sum())
@@ -255,7 +265,8 @@ class Space:
                 "generator": m["generator"], "triangles": int(len(self.triangles)), "edges": int(len(self.edges)),
                 "fem_nodes": self.fem.n_nodes, "fem_elements": int(len(self.fem.elements)),
                 "bounds": [b.tolist() for b in self.bounds], "summary": m.get("summary", {}),
-                "stage_seconds": {k: v.get("seconds") for k, v in m["stages"].items()}}
+                "stage_seconds": {k: v.get("seconds") for k, v in m["stages"].items()},
+                "history": m.get("history", [])}
 
 
 __all__ = ["Space", "resample_path"]
