@@ -12,6 +12,7 @@ from shapespace.landmarks.embedding import (
     delaunay,
     embed_landmarks,
     knn_graph,
+    place_landmarks,
     regularize,
     signed_areas,
     snap_to_hull,
@@ -101,3 +102,27 @@ def test_triangle_helpers():
 def test_too_few_landmarks_is_an_error():
     with pytest.raises(ValueError, match="at least 4"):
         embed_landmarks(np.zeros((3, 3)))
+
+
+def test_place_landmarks_keeps_the_old_and_places_the_new_among_their_neighbours():
+    uv, d = _swiss_landmarks(34, seed=1)
+    old = embed_landmarks(d[:30, :30], EmbeddingConfig(seed=0))
+    emb = place_landmarks(d, old.positions, EmbeddingConfig(seed=0))
+    x = emb.positions
+    np.testing.assert_array_equal(x[:30], old.positions)  # bit for bit
+    assert (signed_areas(x, emb.triangles) > 0).all() and set(np.unique(emb.triangles)) == set(range(34))
+    # each new point's 2D neighbours among the old are mostly its shape-space neighbours
+    k = 5
+    shape_nn = np.argsort(d[30:, :30], axis=1)[:, :k]
+    plane_nn = np.argsort(((x[30:, None] - x[None, :30]) ** 2).sum(-1), axis=1)[:, :k]
+    assert np.mean([len(set(a) & set(b)) / k for a, b in zip(shape_nn, plane_nn)]) >= 0.4
+    # the old facets no new point falls in the circumcircle of are still there
+    def circum_holds(t, p):
+        a, b, c = x[t]
+        m = np.array([[*(a - p), ((a - p) ** 2).sum()], [*(b - p), ((b - p) ** 2).sum()],
+                      [*(c - p), ((c - p) ** 2).sum()]])
+        return np.linalg.det(m) > 0  # counter-clockwise t: p inside its circumcircle
+    new_set = {frozenset(t) for t in emb.triangles.tolist()}
+    untouched = [t for t in old.triangles if not any(circum_holds(t, x[j]) for j in range(30, 34))]
+    assert untouched and all(frozenset(t.tolist()) in new_set for t in untouched)
+    assert emb.quality["placed"] == [30, 31, 32, 33]

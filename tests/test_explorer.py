@@ -1,5 +1,6 @@
 """The explorer: its API (validation, sessions, concurrency) and the page in a real browser."""
 
+import base64
 import io
 import json
 import os
@@ -20,6 +21,7 @@ from shapespace.deform.detail import edge_strain
 from shapespace.errors import InputError
 from shapespace.explorer.server import TOKEN_HEADER, content_disposition, hex_colors, make_server
 from shapespace.explorer.session import Session
+from shapespace.meshes import mesh_bytes
 from shapespace.render import landmark_palette
 from spaces import chairs_space
 
@@ -491,3 +493,59 @@ def test_switch_blend_in_the_page_and_the_walk_animation_plays_in_three(page, se
     assert len(got["clips"]) == 1 and got["clips"][0]["tracks"] == len(doc["nodes"])
     assert got["clips"][0]["duration"] == pytest.approx(31 / 30, abs=1e-3)
     assert got["transparent"] > 0 and min(got["opacities"]) < 0.5 and max(got["opacities"]) == 1
+
+
+def _landmark_file(space, k: int, tmp_path) -> tuple[str, bytes]:
+    """Landmark k's mesh as a file a user would drop: its own file's bytes (OBJ written from
+    its file-frame vertices where it has no file)."""
+    m = space.meshes[k]
+    if m.source and os.path.isfile(m.source):
+        return os.path.basename(m.source), open(m.source, "rb").read()
+    return f"{m.name}.obj", mesh_bytes(m.original_vertices(), m.faces, "obj")
+
+
+def test_locate_a_dropped_mesh_file(server, space, tmp_path):
+    base, srv = server
+    name, blob = _landmark_file(space, 2, tmp_path)
+    status, body = call(base, "/api/locate", {"name": name, "data": base64.b64encode(blob).decode()})
+    assert status == 200, body
+    r = json.loads(body)
+    assert r["location"]["landmark"] == 2 and r["location"]["inside"]
+    assert len(r["mesh"]["vertices"]) == 3 * space.meshes[2].n_vertices  # oriented as the space's own
+    np.testing.assert_allclose(np.reshape(r["mesh"]["vertices"], (-1, 3)), space.meshes[2].vertices, atol=1e-4)
+    good = base64.b64encode(blob).decode()
+    for body, code, says in [({"name": "a.obj"}, 400, "base64"),
+                             ({"name": "../a.obj", "data": good}, 400, "name"),
+                             ({"name": "a.exe", "data": good}, 415, "not a mesh file"),
+                             ({"name": "a.obj", "data": "@@@"}, 400, "not valid base64"),
+                             ({"name": "a.obj", "data": base64.b64encode(b"v 0 0 0\nf 1 1 1\n").decode()}, 400,
+                              "a.obj:"),
+                             ({"name": "b.obj", "data": ""}, 413, "1 to")]:
+        status, out = call(base, "/api/locate", body)
+        assert status == code and says in json.loads(out)["error"], (body.get("name"), status, out)
+    # the body's size is refused from its declared length, before it is read
+    big = {"name": "a.obj", "data": "A" * (srv.limits.max_upload * 4 // 3 + 8192)}
+    assert call(base, "/api/locate", big)[0] == 413
+    assert call(base, "/api/move", {"session": "x", "x": 0, "y": 0, "pad": "A" * (2 << 20)})[0] == 413
+
+
+def test_page_locates_a_mesh_file_and_shows_it_beside(page, space, tmp_path):
+    pg = page
+    name, blob = _landmark_file(space, 3, tmp_path)
+    f = tmp_path / name
+    f.write_bytes(blob)
+    pg.set_input_files("#locateFile", str(f))
+    pg.wait_for_function("shapespace.state().located !== null && !shapespace.state().inflight", timeout=60000)
+    loc = state(pg, "located")
+    assert loc["landmark"] == 3 and loc["inside"] and state(pg, "landmark") == 3
+    assert metrics(pg, "compareVertices") == space.meshes[3].n_vertices and not metrics(pg, "errors")
+    assert name in pg.locator("#status").inner_text()
+    pixels = pg.evaluate("(p) => { const c = document.getElementById('map').getContext('2d');"
+                         " const d = c.getImageData(p[0] - 3, p[1] - 3, 7, 7).data; let n = 0;"
+                         " for (let i = 0; i < d.length; i += 4) if (d[i] > 220 && d[i + 1] > 130 && d[i + 1] < 180"
+                         " && d[i + 2] < 60) n++; return n; }",
+                         pg.evaluate("(p) => { const r = document.getElementById('map').getBoundingClientRect();"
+                                     " const [x, y] = shapespace.mapToClient(p);"
+                                     " return [Math.round((x - r.left) * 560 / r.width),"
+                                     " Math.round((y - r.top) * 560 / r.height)]; }", loc["point"]))
+    assert pixels > 5  # the orange mark where it sits

@@ -103,3 +103,30 @@ def test_locate_and_interpolate(fem):
         fem.locate(np.array([[1.5, 0.5]]))
     _, bc = fem.locate(np.array([[1.5, 0.5]]), clamp=True)
     assert (bc >= 0).all() and np.isclose(bc.sum(), 1)
+
+
+def test_a_facet_meshes_the_same_whatever_else_changes(landmarks):
+    """A facet's mesh depends on its corners and the element area only: a landmark added far
+    from it, or the landmarks renumbered, leave its nodes and elements bit for bit."""
+    pos, tri = landmarks
+    area = 1.0 / 600
+    a = triangulate(pos, tri, FEMConfig(elements=600), area=area)
+    more = np.vstack([pos, [[1.6, 0.5]]])  # outside the square, beside its right side
+    b = triangulate(more, Delaunay(more).simplices, FEMConfig(elements=600), area=area)
+    perm = np.random.default_rng(0).permutation(len(pos))  # landmark i becomes inv[i]
+    inv = np.argsort(perm)
+    c = triangulate(pos[perm], inv[tri], FEMConfig(elements=600), area=area)
+
+    def facets(fem, p, t):
+        return {frozenset(map(tuple, p[row])): sorted(map(tuple, fem.nodes[fem.elements[fem.facet == f]]
+                                                          .reshape(-1, 6).tolist()))
+                for f, row in enumerate(t)}
+
+    fa = facets(a, pos, tri)
+    fb = facets(b, more, Delaunay(more).simplices)
+    fc = facets(c, pos[perm], inv[tri])
+    kept = [k for k in fa if k in fb]
+    assert 0 < len(kept) < len(fa)  # the new landmark changed some facets, not all
+    for k in kept:
+        assert fa[k] == fb[k]
+    assert fa == fc

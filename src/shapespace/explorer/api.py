@@ -25,6 +25,9 @@ parameter ``token``):
   GET  /api/frame?session=&i=     binary: frame i of the session's deformation
   GET  /api/export/mesh?session=&format=obj|glb      the current mesh (its file's frame)
   POST /api/export/walk {"points", "steps", "blend"?} a zip: OBJ frames, walk.json, walk.glb (animated)
+  POST /api/locate  {"name", "data"}                 -> JSON: where the mesh file (base64 ``data``,
+                                                        named ``name``) sits in the space, and the
+                                                        mesh (working frame) to show beside
 
 A binary state's vertices are the shown mesh's (``n_vertices`` rows), then, when the state has
 a ``ghost`` (the neighbouring cell's mesh in the blend band), the ghost's.
@@ -32,6 +35,8 @@ a ``ghost`` (the neighbouring cell's mesh in the blend band), the ghost's.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import re
@@ -39,6 +44,8 @@ import struct
 import tempfile
 import time
 import zipfile
+from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -47,11 +54,14 @@ from shapespace.errors import InputError
 from shapespace.explorer.app import _TYPES
 from shapespace.explorer.handler import ApiError, GuardedHandler, _split_path, content_disposition
 from shapespace.explorer.session import SessionConfig
-from shapespace.meshes import mesh_bytes
+from shapespace.meshes import load_mesh, mesh_bytes
+from shapespace.meshes.mesh import axes_of
 from shapespace.space import Space
 from shapespace.space.export import blend_frames, frame_files, walk_animation, walk_frames, walk_record
 
 _DIGITS = re.compile(r"^-?[0-9]{1,9}$")
+#: mesh files a user may drop on the map (one file each: an OBJ's .mtl or a glTF's buffers cannot come along)
+LOCATE_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb")
 
 
 def vertices_payload(state: dict, vertices: torch.Tensor | np.ndarray) -> bytes:
@@ -159,7 +169,9 @@ class ApiHandler(GuardedHandler):
         if not p.startswith("/api/"):
             raise ApiError(404, "no such resource")
         self._check_token(self._query(query))
-        d = self._body()
+        L = self.server.limits
+        # a dropped mesh file arrives as base64 in JSON: a third larger, plus its name
+        d = self._body(L.max_upload * 4 // 3 + 4096 if p == "/api/locate" else None)
         if p == "/api/session":
             k = _landmark(app.space, d.get("landmark", 0))
             sid, s = app.new_session(self._client())
@@ -210,7 +222,43 @@ class ApiHandler(GuardedHandler):
                 return self._json(app.deform(sid, src, tgt))
         if p == "/api/export/walk":
             return self._export_walk(d)
+        if p == "/api/locate":
+            return self._locate(d)
         raise ApiError(404, "no such resource")
+
+    def _locate(self, d: dict):
+        app, L = self.server.app, self.server.limits
+        name, data = d.get("name"), d.get("data")
+        if not isinstance(name, str) or not 0 < len(name) <= 200 or any(ch in name for ch in "/\\\r\n\0"):
+            raise ApiError(400, "name must be a mesh file's name (no path)")
+        suffix = ("." + name.rsplit(".", 1)[-1].lower()) if "." in name else ""
+        if suffix not in LOCATE_SUFFIXES:
+            raise ApiError(415, f"{name}: not a mesh file the explorer reads ({', '.join(LOCATE_SUFFIXES)})")
+        if not isinstance(data, str):
+            raise ApiError(400, "data must be the file's bytes in base64")
+        try:
+            blob = base64.b64decode(data, validate=True)
+        except (binascii.Error, ValueError):
+            raise ApiError(400, f"{name}: data is not valid base64") from None
+        if not blob or len(blob) > L.max_upload:
+            raise ApiError(413, f"{name}: a mesh file to locate must have 1 to {L.max_upload} bytes")
+        with app.heavy_slot(), tempfile.TemporaryDirectory() as tmp:
+            f = Path(tmp) / ("upload" + suffix)
+            f.write_bytes(blob)
+            # oriented as most of the space's landmarks were when it was built
+            axes = Counter(axes_of(m.normalization.rotation) for m in app.space.meshes).most_common(1)[0][0]
+            up, forward = axes or ("y", "-z")
+            try:
+                mesh = load_mesh(f, up=up, forward=forward)
+            except InputError as e:
+                raise ApiError(400, f"{name}: {e.problem}") from None
+            if mesh.n_vertices > L.max_upload_vertices:
+                raise ApiError(413, f"{name}: {mesh.n_vertices} vertices, at most {L.max_upload_vertices} here "
+                                    "(use `shapespace locate`)")
+            loc = app.space.locate(mesh)
+        return self._json({"location": loc.to_dict(), "name": name,
+                           "mesh": {"vertices": np.round(mesh.vertices, 5).ravel().tolist(),
+                                    "faces": mesh.faces.astype(np.int64).ravel().tolist()}})
 
     def _export_mesh(self, q: dict):
         app = self.server.app

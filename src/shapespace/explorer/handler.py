@@ -247,9 +247,9 @@ class GuardedHandler(BaseHTTPRequestHandler):
             return None
         return int(values[0].strip())
 
-    def _body(self) -> dict:
-        """The JSON object of a POST body: its declared size is checked before a byte is
-        read; chunked or undeclared bodies are refused."""
+    def _body(self, limit: int | None = None) -> dict:
+        """The JSON object of a POST body: its declared size is checked (against ``limit``,
+        default ``max_body``) before a byte is read; chunked or undeclared bodies are refused."""
         if self.headers.get("Transfer-Encoding") is not None:
             raise ApiError(411, "chunked request bodies are not accepted: send Content-Length")
         values = self.headers.get_all("Content-Length") or []
@@ -257,9 +257,10 @@ class GuardedHandler(BaseHTTPRequestHandler):
             raise ApiError(411, "a request body needs a Content-Length")
         if self._unread is None:
             raise ApiError(400, "bad Content-Length")
-        n, L = self._unread, self.server.limits
-        if n > L.max_body:
-            raise ApiError(413, f"request body over {L.max_body} bytes")
+        n = self._unread
+        limit = self.server.limits.max_body if limit is None else limit
+        if n > limit:
+            raise ApiError(413, f"request body over {limit} bytes")
         ctype = (self.headers.get("Content-Type") or "").split(";")[0].strip().lower()
         if ctype != "application/json":
             raise ApiError(415, "request bodies must be application/json")

@@ -92,6 +92,16 @@ def normalization_for(vertices: np.ndarray, up: str = "y", forward: str = "-z") 
     return Normalization(rot, scale, offset)
 
 
+def axes_of(rotation: np.ndarray) -> tuple[str, str] | None:
+    """The (up, forward) a normalization's (3, 3) rotation was made from (None: neither)."""
+    for up in ("y", "z"):
+        for fw in FORWARD_AXES:
+            rot = _FORWARD_TO_MINUS_Z[fw] @ (np.eye(3) if up == "y" else _Z_UP_TO_Y_UP)
+            if np.allclose(rot, rotation, atol=1e-9):
+                return up, fw
+    return None
+
+
 def normalize_vertices(vertices: np.ndarray, up: str = "y",
                        forward: str = "-z") -> tuple[np.ndarray, Normalization]:
     """Normalize (V, 3) vertices into the working frame; returns (V', normalization)."""

@@ -46,8 +46,14 @@ from shapespace.deform.switching import switch_points
 from shapespace.errors import InputError
 from shapespace.generators.base import Generator, decode
 from shapespace.landmarks.distances import shape_distances
-from shapespace.landmarks.embedding import (delaunay, knn_graph, knn_preservation, place_landmarks,
-                                            triangle_edges, triangle_quality)
+from shapespace.landmarks.embedding import (
+    delaunay,
+    knn_graph,
+    knn_preservation,
+    place_landmarks,
+    triangle_edges,
+    triangle_quality,
+)
 from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
 from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
@@ -92,6 +98,7 @@ def add_landmarks(path: str | Path, meshes: list[Mesh], generator: Generator, pr
         cfg = sp.config
         # the new meshes' projection, under the space's settings (a checkpoint of its own)
         f = store.update_step("projection")
+        t0 = time.time()
         if f.exists():
             pr = load_npz(f)
         else:
@@ -106,6 +113,8 @@ def add_landmarks(path: str | Path, meshes: list[Mesh], generator: Generator, pr
                 raise InputError(m.source or m.name, f"projects badly into the space's generator (fit {fit:.4g} > "
                                                      f"{limit:.4g}, {why}); pass a larger --max-fit to add it anyway")
         proj = {k: np.concatenate([old_proj[k], pr[k]]) for k in ("latents", "chamfer", "fit")}
+        seconds = {"projection": time.time() - t0}
+        t0 = time.time()
         n0 = len(old_meshes)
         origin = np.concatenate([np.arange(n0), -np.ones(len(meshes), dtype=np.int64)])
         all_meshes = old_meshes + list(meshes)
@@ -122,10 +131,12 @@ def add_landmarks(path: str | Path, meshes: list[Mesh], generator: Generator, pr
             quality = emb.quality
             write_json(store.update_dir / "embedding.json", quality)
             write_npz(f, distances=dist, **e)
+        seconds["embedding"] = time.time() - t0  # with the distances
         landmarks = sp.manifest["landmarks"] + [_landmark_record(m) for m in meshes]
         record = {"op": "add", "names": [m.name for m in meshes],
                   "sources": [m.source for m in meshes], "fit": [float(v) for v in pr["fit"]]}
-        return _apply(store, sp, generator, landmarks, all_meshes, origin, proj, dist, e, quality, record, progress)
+        return _apply(store, sp, generator, landmarks, all_meshes, origin, proj, dist, e, quality, record, progress,
+                      seconds)
 
 
 def remove_landmarks(path: str | Path, names: list[str], generator: Generator, progress: bool = True) -> dict:
@@ -156,7 +167,7 @@ def remove_landmarks(path: str | Path, names: list[str], generator: Generator, p
         landmarks = [sp.manifest["landmarks"][i] for i in keep]
         record = {"op": "remove", "names": [sp.names[i] for i in drop]}
         return _apply(store, sp, generator, landmarks, [sp.meshes[i] for i in keep], keep, proj, dist, e, quality,
-                      record, progress)
+                      record, progress, {})
 
 
 # -- the shared part ----------------------------------------------------------------------------
@@ -190,13 +201,14 @@ def _node_index(nodes: np.ndarray) -> dict[bytes, int]:
 
 
 def _apply(store: SpaceStore, sp: Space, G: Generator, landmarks: list[dict], meshes: list[Mesh], origin: np.ndarray,
-           proj: dict, dist: np.ndarray, emb: dict, quality: dict, record: dict, progress: bool) -> dict:
+           proj: dict, dist: np.ndarray, emb: dict, quality: dict, record: dict, progress: bool,
+           seconds: dict[str, float]) -> dict:
     """Compute what the new landmark set needs beyond what ``sp`` stored, and commit it.
-    origin (n,): each new landmark's index in ``sp`` (-1: added); increasing where >= 0."""
-    t_start = time.time()
+    origin (n,): each new landmark's index in ``sp`` (-1: added); increasing where >= 0;
+    seconds: what the caller spent on stages already (projection, embedding), filled in here."""
+    t_start = time.time() - sum(seconds.values())
     cfg = sp.config
     old = {s: store.arrays(s) for s in STAGE_NAMES}
-    seconds: dict[str, float] = {}
     new_of_old = {int(o): i for i, o in enumerate(origin) if o >= 0}
     edges = emb["edges"]
     old_edge = {(new_of_old[int(a)], new_of_old[int(b)]): k for k, (a, b) in enumerate(old["embedding"]["edges"])

@@ -98,6 +98,13 @@ export async function cloud(p) { return (await payload(`/api/cloud?x=${p[0]}&y=$
 export async function walkZip(points, steps, blend = 0) {
   return (await request("/api/export/walk", { points, steps, blend })).blob();
 }
+/** Where a mesh file (a File or Blob named name) sits in the space: {location, name, mesh}. */
+export async function locate(name, file) {
+  const bytes = new Uint8Array(await file.arrayBuffer());
+  let bin = "";
+  for (let i = 0; i < bytes.length; i += 0x8000) bin += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+  return (await request("/api/locate", { name, data: btoa(bin) })).json();
+}
 export const meshUrl = (session, format) => withToken(`/api/export/mesh?session=${session}&format=${format}`);
 export const thumbUrl = (k) => withToken(`/api/thumb/${k}.png`);
 

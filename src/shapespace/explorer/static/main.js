@@ -18,6 +18,7 @@ const state = {
   detail: false, // the session's flow preserves the mesh's detail
   blend: 0, // half-width of the cross-fade band at Voronoi boundaries (of the space's diameter)
   ghost: null, // {landmark, name, opacity} of the neighbouring cell's mesh shown, or null
+  located: null, // {name, point, landmark, ratio, inside} of the last mesh file located, or null
 };
 
 // read-only views for tests, benchmarks and the screenshot script
@@ -26,7 +27,8 @@ window.shapespace = {
   state: () => ({ session: state.session, landmark: state.landmark, point: [...state.point],
                   trail: state.trail.map((p) => [...p]), source: state.source, target: state.target,
                   frames: state.frames.length, playing: state.playing, inflight: state.inflight,
-                  detail: state.detail, blend: state.blend, ghost: state.ghost && { ...state.ghost } }),
+                  detail: state.detail, blend: state.blend, ghost: state.ghost && { ...state.ghost },
+                  located: state.located && { ...state.located } }),
   /** Viewport (client) coordinates of the space point p on the map. */
   mapToClient: (p) => {
     const [x, y] = map.toScreen(p), r = map.canvas.getBoundingClientRect();
@@ -157,10 +159,29 @@ function onClick(k, p) {
   if (state.source === null || (k !== null && state.target !== null)) {
     if (k === null) return;
     state.source = k; state.target = null;
+    if (state.located) { state.located = null; view.setCompare(null, null); } // back to the space's own
     resetTo(k).catch(() => { /* shown in the banner */ });
   } else {
     deformTo(k !== null ? k : p).catch(() => { /* shown in the banner */ });
   }
+}
+
+// -- a mesh of the user's: where it sits ------------------------------------------------------
+async function locateFile(file) {
+  stopPlay();
+  $("status").textContent = `locating ${file.name}…`;
+  const r = await api.locate(file.name, file);
+  const loc = r.location;
+  state.located = { name: r.name, point: loc.point, landmark: loc.landmark, ratio: loc.ratio, inside: loc.inside };
+  await resetTo(loc.landmark);
+  state.trail = [state.point];
+  await apply(await api.move(state.session, loc.point)); // the space's mesh where the file's sits
+  state.trail.push(state.point);
+  updateWalkJson();
+  view.setCompare(Float32Array.from(r.mesh.vertices), Uint32Array.from(r.mesh.faces));
+  $("label").textContent += ` · ${r.name}`;
+  $("status").textContent = `${r.name}: in the cell of ${state.space.names[loc.landmark]}, fit ` +
+    `${loc.ratio.toFixed(2)} × the landmarks' own` + (loc.inside ? "" : " — far from this space");
 }
 
 // -- walk files and exports ------------------------------------------------------------------
@@ -198,6 +219,16 @@ function wireControls() {
       state.blend = meta.blend;
     } catch (e) { box.value = state.blend; /* shown in the banner */ }
     box.disabled = false;
+  });
+  $("locateFile").addEventListener("change", () => {
+    const f = $("locateFile").files[0];
+    if (f) locateFile(f).catch(() => { /* shown in the banner */ }).finally(() => { $("locateFile").value = ""; });
+  });
+  $("map").addEventListener("dragover", (e) => e.preventDefault());
+  $("map").addEventListener("drop", (e) => {
+    e.preventDefault();
+    const f = e.dataTransfer.files[0];
+    if (f) locateFile(f).catch(() => { /* shown in the banner */ });
   });
   $("expObj").addEventListener("click", () => { location.href = api.meshUrl(state.session, "obj"); });
   $("expGlb").addEventListener("click", () => { location.href = api.meshUrl(state.session, "glb"); });

@@ -33,6 +33,11 @@ export class View3D {
     this.ghost.visible = false;
     this.ghost.renderOrder = 1;
     this.scene.add(this.ghost);
+    // a mesh of the user's (dropped on the map), beside the space's mesh at its point
+    this.compare = new THREE.Mesh(new THREE.BufferGeometry(),
+                                  new THREE.MeshLambertMaterial({ color: 0xe8c48a, side: THREE.DoubleSide }));
+    this.compare.visible = false;
+    this.scene.add(this.compare);
     this.cloud = new THREE.Points(new THREE.BufferGeometry(),
                                   new THREE.PointsMaterial({ color: 0xd0402a, size: 0.012 }));
     this.cloud.visible = false;
@@ -110,6 +115,27 @@ export class View3D {
     });
     tmp.dispose();
     return out;
+  }
+
+  /** Show a mesh (Float32Array V * 3, Uint32Array F * 3, working frame) beside the shown one,
+   * or hide it (null). The view turns to look between the two. */
+  setCompare(vertices, faces) {
+    this.compare.visible = Boolean(vertices);
+    const dx = vertices ? 1.15 : 0; // the working frame is about one unit wide
+    if (vertices) {
+      const g = new THREE.BufferGeometry();
+      g.setIndex(new THREE.BufferAttribute(faces, 1));
+      g.setAttribute("position", new THREE.BufferAttribute(vertices, 3));
+      g.computeVertexNormals();
+      this.compare.geometry.dispose();
+      this.compare.geometry = g;
+      this.compare.position.set(dx, 0, 0);
+    }
+    this.camera.position.add(new THREE.Vector3(dx / 2 - this.controls.target.x, 0, 0));
+    this.controls.target.set(dx / 2, 0, 0);
+    this.controls.update();
+    metrics.compareVertices = vertices ? vertices.length / 3 : 0;
+    this.render();
   }
 
   get cloudVisible() { return this.cloud.visible; }
