@@ -535,17 +535,19 @@ def test_page_locates_a_mesh_file_and_shows_it_beside(page, space, tmp_path):
     f = tmp_path / name
     f.write_bytes(blob)
     pg.set_input_files("#locateFile", str(f))
-    pg.wait_for_function("shapespace.state().located !== null && !shapespace.state().inflight", timeout=60000)
+    pg.wait_for_function("shapespace.metrics.compareVertices > 0", timeout=60000)
     loc = state(pg, "located")
     assert loc["landmark"] == 3 and loc["inside"] and state(pg, "landmark") == 3
     assert metrics(pg, "compareVertices") == space.meshes[3].n_vertices and not metrics(pg, "errors")
     assert name in pg.locator("#status").inner_text()
     pixels = pg.evaluate("(p) => { const c = document.getElementById('map').getContext('2d');"
-                         " const d = c.getImageData(p[0] - 3, p[1] - 3, 7, 7).data; let n = 0;"
+                         " const d = c.getImageData(p[0] - 12, p[1] - 12, 25, 25).data; let n = 0;"
                          " for (let i = 0; i < d.length; i += 4) if (d[i] > 220 && d[i + 1] > 130 && d[i + 1] < 180"
                          " && d[i + 2] < 60) n++; return n; }",
                          pg.evaluate("(p) => { const r = document.getElementById('map').getBoundingClientRect();"
                                      " const [x, y] = shapespace.mapToClient(p);"
                                      " return [Math.round((x - r.left) * 560 / r.width),"
                                      " Math.round((y - r.top) * 560 / r.height)]; }", loc["point"]))
-    assert pixels > 5  # the orange mark where it sits
+    assert pixels > 30  # the orange ring round the point where it sits
+    pg.screenshot(path=str(tmp_path / "locate.png"))
+    pg.locator("#view").screenshot(path=str(tmp_path / "locate_view.png"))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import torch
 from shapespace.cli import main
 from shapespace.errors import InputError
 from shapespace.evaluation.experiments import energy_totals, nodal_maps
-from shapespace.meshes import from_arrays, load_mesh
+from shapespace.meshes import load_mesh, mesh_bytes
 from shapespace.shapes import generate_family
 from shapespace.space import Space
 from shapespace.space import update as update_mod
@@ -27,12 +28,20 @@ def built(tmp_path_factory):
     return chairs_space(tmp_path_factory)
 
 
-def new_chair():
-    """A chair the shared space does not hold (a sixth small real chair, or a procedural one)."""
+def new_chair_file(tmp_path) -> tuple[Path, list[str]]:
+    """A chair the shared space does not hold, as a file, and the CLI options to read it: a
+    sixth small real chair, or a procedural one where the real ones are not here."""
     if CHAIRS.is_dir():
-        return load_mesh(CHAIRS / "ChairNoArms3.obj", forward="+x")
+        return CHAIRS / "ChairNoArms3.obj", ["--forward", "+x"]
     s = generate_family("chair", 1, 77)[0]
-    return from_arrays(s.vertices, s.faces, name="chair_new")
+    f = tmp_path / "chair_new.obj"
+    f.write_bytes(mesh_bytes(s.vertices, s.faces, "obj"))
+    return f, []
+
+
+def new_chair(tmp_path):
+    f, opts = new_chair_file(tmp_path)
+    return load_mesh(f, forward=opts[1] if opts else "-z")
 
 
 def copy_space(src, dst):
@@ -50,7 +59,7 @@ def facet_arrays(sp: Space, f: int) -> dict[bytes, tuple]:
     return {sp.fem.nodes[v].tobytes(): (sp.phi[v].numpy(), sp.clouds[v].numpy()) for v in nodes}
 
 
-def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(built, tmp_path, monkeypatch):
+def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(built, tmp_path, monkeypatch, capsys):
     space, meshes, G, path = built
     out = copy_space(path, tmp_path / "grown.space")
     solved = []
@@ -61,16 +70,17 @@ def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(buil
         return real_fit(G_, fem, positions, triangles, *a, **k)
 
     monkeypatch.setattr(update_mod, "fit_phi", counting_fit)
-    chair = new_chair()
-    man = add_landmarks(out, [chair], G, progress=False)
+    f, opts = new_chair_file(tmp_path)
+    assert main(["add", str(out), str(f), *opts]) == 0
+    assert f"added {f.stem}" in capsys.readouterr().out
     grown = Space.load(out)
-    assert grown.names == space.names + [chair.name]
+    assert grown.names == space.names + [f.stem]
     assert np.array_equal(grown.positions[: len(space.names)], space.positions)  # old landmarks stay put
     old_keys, new_keys = facet_keys(space), facet_keys(grown)
     kept = [k for k in new_keys if k in old_keys]
     touched = [k for k in new_keys if k not in old_keys]
     assert kept and touched
-    rec = man["history"][-1]
+    rec = grown.manifest["history"][-1]
     assert rec["facets_solved"] == len(touched) and rec["facets_kept"] == len(kept)
     assert solved == [len(touched)]  # Phi solved once, on the touched facets only
     for k in kept:  # every node of a kept facet: the same place, latent and cloud, bit for bit
@@ -81,14 +91,28 @@ def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(buil
         da = np.sort(space.energy_density()["phi"][space.fem.facet == old_keys[k]])
         db = np.sort(grown.energy_density()["phi"][grown.fem.facet == new_keys[k]])
         assert np.array_equal(da, db)
-    # it explores: a walk through the new landmark switches to its mesh; and it evaluates
+    # it explores: a walk into the new landmark switches to its mesh; and it evaluates
     new = len(grown.names) - 1
     segs = grown.walk(np.stack([grown.positions[0], grown.positions[new]]), steps=24)
     assert segs[-1].landmark == new and torch.isfinite(segs[-1].frames).all()
     e = energy_totals(grown, nodal_maps(grown, G))
     assert 0 < e["phi"] <= e["barycentric"] * 1.05
+    # info lists the update; the new landmark's file is located in its own cell
+    assert main(["info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["landmarks"] == len(space.names) + 1 and info["history"][0]["op"] == "add"
+    assert main(["locate", str(out), str(f), *opts, "--json"]) == 0
+    loc = json.loads(capsys.readouterr().out)
+    assert loc["name"] == f.stem and loc["inside"] and loc["projection_fit"] > 0
+    for argv, what in ((["add", str(out), str(f), *opts], "already a landmark"),
+                       (["add", str(out), str(f), "--max-fit", "2"], "--max-fit"),
+                       (["remove", str(out), "no_such_chair"], "no such landmark")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert what in err and len(err.splitlines()) == 1
     # removing it again gives back the original layout
-    remove_landmarks(out, [chair.name], G, progress=False)
+    assert main(["remove", str(out), f.stem]) == 0
+    assert f"removed {f.stem}" in capsys.readouterr().out
     back = Space.load(out)
     assert back.names == space.names
     assert np.array_equal(back.positions, space.positions) and np.array_equal(back.triangles, space.triangles)
@@ -104,7 +128,7 @@ def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(built, tmp_path, mo
 
     monkeypatch.setattr(update_mod, "fit_phi", killed)
     with pytest.raises(KeyboardInterrupt):
-        add_landmarks(out, [new_chair()], G, progress=False)
+        add_landmarks(out, [new_chair(tmp_path)], G, progress=False)
     assert Space.load(out).names == space.names  # untouched until the commit
     store = SpaceStore(out)
     assert store.update_step("projection").exists() and store.update_step("embedding").exists()
@@ -115,7 +139,7 @@ def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(built, tmp_path, mo
     monkeypatch.setattr(update_mod, "project", lambda *a, **k: pytest.fail("projected again after the kill"))
     # and this time killed right after the commit's marker, before a file moved
     monkeypatch.setattr(SpaceStore, "finish_update", lambda self: None)
-    add_landmarks(out, [new_chair()], G, progress=False)
+    add_landmarks(out, [new_chair(tmp_path)], G, progress=False)
     assert geodesic_calls == []  # the new edges' geodesics came from the checkpoint
     assert store.update_pending()
     monkeypatch.undo()
@@ -129,35 +153,11 @@ def test_refusals_name_the_mesh(built, tmp_path):
     with pytest.raises(InputError, match="same mesh as"):
         add_landmarks(out, [dataclasses.replace(meshes[1], name="another_name")], G, progress=False)
     with pytest.raises(InputError, match="already a landmark"):
-        c = new_chair()
+        c = new_chair(tmp_path)
         c.name = space.names[0]
         add_landmarks(out, [c], G, progress=False)
     with pytest.raises(InputError, match="projects badly"):
-        add_landmarks(out, [new_chair()], G, progress=False, max_fit=1e-6)
+        add_landmarks(out, [new_chair(tmp_path)], G, progress=False, max_fit=1e-6)
     with pytest.raises(InputError, match="at least 4"):
         remove_landmarks(out, space.names[:2], G, progress=False)
     assert Space.load(out).names == space.names
-
-
-def test_cli_add_locate_remove_info(built, tmp_path, capsys):
-    space, meshes, G, path = built
-    out = copy_space(path, tmp_path / "cli.space")
-    src = CHAIRS / "ChairNoArms3.obj"
-    if not src.exists():
-        pytest.skip("needs the real chairs (../shared/data/real)")
-    assert main(["add", str(out), str(src), "--forward", "+x"]) == 0
-    assert "added ChairNoArms3" in capsys.readouterr().out
-    assert main(["info", str(out), "--json"]) == 0
-    info = json.loads(capsys.readouterr().out)
-    assert info["landmarks"] == len(space.names) + 1 and info["history"][0]["op"] == "add"
-    assert main(["locate", str(out), str(src), "--forward", "+x", "--json"]) == 0
-    loc = json.loads(capsys.readouterr().out)
-    assert loc["name"] == "ChairNoArms3" and loc["inside"]
-    for argv, what in ((["add", str(out), str(src), "--forward", "+x"], "already a landmark"),
-                       (["add", str(out), str(src), "--max-fit", "2"], "--max-fit"),
-                       (["remove", str(out), "no_such_chair"], "no such landmark")):
-        assert main(argv) == 2
-        err = capsys.readouterr().err.strip()
-        assert what in err and len(err.splitlines()) == 1
-    assert main(["remove", str(out), "ChairNoArms3"]) == 0
-    assert "removed ChairNoArms3" in capsys.readouterr().out

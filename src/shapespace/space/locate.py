@@ -2,7 +2,8 @@
 
 The search needs no generator: the space caches G(Phi(x)) at every FEM node. Every node's
 cloud is scored against the mesh's surface samples on a subset of points, then the best few
-are refined by a local search over x (Nelder-Mead on the interpolated cloud, every point).
+are refined by a local search over x (Nelder-Mead on the interpolated cloud, every cloud point
+against a larger subset of the samples), and the best point is scored on all of them.
 The score is the projection's fit measure (``landmarks.projection.chamfer_fit``: the mean of
 the two one-way nearest-neighbour distances over the mesh's bounding-box diagonal), so it
 reads against the landmarks' own: ``ratio`` is the fit at the point over the median fit of
@@ -64,8 +65,12 @@ def _fits(clouds: torch.Tensor, target: torch.Tensor, chunk: int = 64) -> torch.
 
 
 def locate_mesh(space, mesh: Mesh, generator: Generator | None = None, samples: int = 2048, coarse_points: int = 512,
-                candidates: int = 4, far: float = FAR, seed: int = 0) -> Location:
-    """Locate ``mesh`` (working frame) in ``space`` (a ``Space``); see the module docstring."""
+                refine_points: int = 1024, candidates: int = 3, far: float = FAR, seed: int = 0) -> Location:
+    """Locate ``mesh`` (working frame) in ``space`` (a ``Space``); see the module docstring.
+
+    samples: surface samples of the mesh (the reported fits use all); coarse_points: of them
+    and of each cloud, scored at every node; refine_points: of the mesh's, against every cloud
+    point, in the local search from the best ``candidates`` nodes."""
     target = torch.from_numpy(sample_surface(mesh.vertices, mesh.faces, samples, seed=seed)).float()
     clouds = space.clouds.float()
     g = torch.Generator().manual_seed(seed)
@@ -81,10 +86,12 @@ def locate_mesh(space, mesh: Mesh, generator: Generator | None = None, samples: 
         el, bc = fem.locate(np.asarray(x, dtype=np.float64)[None], clamp=True)
         return bc[0] @ fem.nodes[fem.elements[el[0]]]
 
-    def score(x: np.ndarray) -> float:
+    tref = target[torch.randperm(len(target), generator=g)[: min(refine_points, len(target))]]
+
+    def score(x: np.ndarray, t: torch.Tensor = tref) -> float:
         with torch.no_grad():
             c = space.clouds_at(snap(x)[None]).float()
-            return float(_fits(c, target)[0])
+            return float(_fits(c, t)[0])
 
     best_x, best_f = None, np.inf
     for v in torch.argsort(coarse)[:candidates].tolist():
@@ -93,7 +100,7 @@ def locate_mesh(space, mesh: Mesh, generator: Generator | None = None, samples: 
         r = minimize(score, x0, method="Nelder-Mead",
                      options={"initial_simplex": simplex, "xatol": 1e-3 * scale, "fatol": 1e-7, "maxiter": 80})
         x = snap(r.x)
-        f = score(x)
+        f = score(x, target)
         if f < best_f:
             best_x, best_f = x, f
     own = []

@@ -150,7 +150,7 @@ export class SpaceMap {
     });
     if (m.source !== null) this.dot(sp.positions[m.source], 7, "#2c5be6", "#000");
     if (m.target !== null) this.dot(m.target, 7, "#e02a2a", "#000");
-    if (m.located) this.dot(m.located.point, 7, "#f29a1d", "#000"); // where a dropped mesh sits
+    if (m.located) this.dot(m.located.point, 11, "#f29a1d", "#000"); // where a dropped mesh sits (a ring round the point)
     this.dot(m.point, 6, "#fff", "#000");
     this.dot(m.point, 3, "#000");
     metrics.mapDraws += 1;

@@ -12,6 +12,7 @@ export const metrics = {
   playFps: null, // frames per second of the last finished playback
   playFrames: 0, // frames it showed
   cloudPoints: 0, // generator points shown last in the 3D view
+  compareVertices: 0, // vertices of the user's mesh shown beside the space's (a located file; 0: none)
   errors: [], // messages shown in the banner
   ghostOpacity: 0, // opacity of the neighbouring cell's mesh shown (0: none)
   ghostLandmark: null,

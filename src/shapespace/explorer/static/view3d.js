@@ -120,6 +120,7 @@ export class View3D {
   /** Show a mesh (Float32Array V * 3, Uint32Array F * 3, working frame) beside the shown one,
    * or hide it (null). The view turns to look between the two. */
   setCompare(vertices, faces) {
+    const was = this.compare.visible;
     this.compare.visible = Boolean(vertices);
     const dx = vertices ? 1.15 : 0; // the working frame is about one unit wide
     if (vertices) {
@@ -131,8 +132,12 @@ export class View3D {
       this.compare.geometry = g;
       this.compare.position.set(dx, 0, 0);
     }
-    this.camera.position.add(new THREE.Vector3(dx / 2 - this.controls.target.x, 0, 0));
+    // look between the two, from far enough to see both (and back when the mesh goes)
+    const dir = this.camera.position.clone().sub(this.controls.target);
+    if (vertices && !was) dir.multiplyScalar(1.7);
+    if (!vertices && was) dir.multiplyScalar(1 / 1.7);
     this.controls.target.set(dx / 2, 0, 0);
+    this.camera.position.copy(this.controls.target).add(dir);
     this.controls.update();
     metrics.compareVertices = vertices ? vertices.length / 3 : 0;
     this.render();
