@@ -119,28 +119,29 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("--json", action="store_true")
     inf.set_defaults(func=c.cmd_info)
 
-    lo = sub.add_parser("locate", help="where in a built .space a mesh sits, and how far from the space it is")
-    lo.add_argument("space")
+    def on_space(name: str, help_: str) -> argparse.ArgumentParser:
+        """A subcommand on a built .space that loads the generator it was built with."""
+        q = sub.add_parser(name, help=help_)
+        q.add_argument("space")
+        q.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
+        return q
+
+    lo = on_space("locate", "where in a built .space a mesh sits, and how far from the space it is")
     lo.add_argument("mesh", help="a mesh file")
-    lo.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
     lo.add_argument("--json", action="store_true")
     mesh_input_args(lo)
     lo.set_defaults(func=c.cmd_locate)
 
-    ad = sub.add_parser("add", help="add landmark meshes to a built .space without a rebuild")
-    ad.add_argument("space")
+    ad = on_space("add", "add landmark meshes to a built .space without a rebuild")
     ad.add_argument("meshes", nargs="+", help="mesh files and/or folders, searched recursively")
-    ad.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
     ad.add_argument("--max-fit", type=fit_bound,
                     help="refuse a mesh whose projection fit (of the bbox diagonal) is above this (default: twice "
                          "the space's worst landmark fit)")
     mesh_input_args(ad)
     ad.set_defaults(func=c.cmd_add)
 
-    rm = sub.add_parser("remove", help="remove landmarks from a built .space without a rebuild")
-    rm.add_argument("space")
+    rm = on_space("remove", "remove landmarks from a built .space without a rebuild")
     rm.add_argument("names", nargs="+", help="landmark names, file names or indices")
-    rm.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
     device_arg(rm)
     rm.set_defaults(func=c.cmd_remove)
 
