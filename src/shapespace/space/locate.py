@@ -64,6 +64,20 @@ def _fits(clouds: torch.Tensor, target: torch.Tensor, chunk: int = 64) -> torch.
     return torch.cat(out) if out else torch.zeros(0)
 
 
+def _landmark_fit(space, samples: int, seed: int) -> float:
+    """The median of the landmarks' fits at their own points, measured as a located mesh's is;
+    kept on the space (it is the same for every mesh located in it)."""
+    cache = space.__dict__.setdefault("_landmark_fit", {})
+    if (samples, seed) not in cache:
+        own = []
+        with torch.no_grad():
+            for i, m in enumerate(space.meshes):
+                t = torch.from_numpy(sample_surface(m.vertices, m.faces, samples, seed=seed)).float()
+                own.append(float(_fits(space.clouds_at(space.positions[i][None]).float(), t)[0]))
+        cache[(samples, seed)] = float(np.median(own))
+    return cache[(samples, seed)]
+
+
 def locate_mesh(space, mesh: Mesh, generator: Generator | None = None, samples: int = 2048, coarse_points: int = 512,
                 refine_points: int = 1024, candidates: int = 3, far: float = FAR, seed: int = 0) -> Location:
     """Locate ``mesh`` (working frame) in ``space`` (a ``Space``); see the module docstring.
@@ -103,12 +117,7 @@ def locate_mesh(space, mesh: Mesh, generator: Generator | None = None, samples: 
         f = score(x, target)
         if f < best_f:
             best_x, best_f = x, f
-    own = []
-    with torch.no_grad():
-        for i, m in enumerate(space.meshes):  # the landmarks' fits at their own points, measured the same way
-            t = torch.from_numpy(sample_surface(m.vertices, m.faces, samples, seed=seed)).float()
-            own.append(float(_fits(space.clouds_at(space.positions[i][None]).float(), t)[0]))
-    ref = float(np.median(own))
+    ref = _landmark_fit(space, samples, seed)
     proj_fit = None
     if generator is not None:
         cfg = space.config.projection
