@@ -8,10 +8,11 @@ OUT ?= out/demo
 
 VENDOR := src/shapespace/explorer/static/vendor
 
-$(BIN)/shapespace: pyproject.toml web/package-lock.json
+$(BIN)/shapespace: pyproject.toml constraints.txt web/package-lock.json
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test]'
+	# constraints.txt: the exact versions we test with (torch's CPU wheel); pyproject has ranges
+	$(BIN)/pip install -q -c constraints.txt -e '.[test]'
 	# the explorer's front-end modules: from npm (pinned by the lock file), never from a CDN
 	npm ci --prefix web --no-audit --no-fund --loglevel=error
 	mkdir -p $(VENDOR)

@@ -12,7 +12,7 @@ import trimesh
 
 from shapespace.deform import FlowConfig, blend_layers, walk_clouds
 from shapespace.geometry import chamfer_distance, sample_surface
-from shapespace.meshes.animation import flipbook_glb, read_glb_json
+from shapespace.meshes.animation import morph_glb, read_glb_json
 from shapespace.render import fit_camera
 from shapespace.space.export import render_layers
 
@@ -91,22 +91,33 @@ def test_blend_lowers_the_image_jump_at_the_switch(chairs, clouds):
 def test_animated_glb_carries_the_blend(chairs, clouds):
     segs = walk(chairs, clouds, 8)
     layers = blend_layers(segs)
-    frames = [[(v.numpy(), segs[i].landmark, a) for i, v, a in ls] for ls in layers]
-    blob = flipbook_glb(frames, {k: chairs[k].faces for k in (0, 1)}, fps=30)
+    frames = [[(v.numpy(), i, a) for i, v, a in ls] for ls in layers]
+    blob = morph_glb(frames, {k: chairs[k].faces for k in (0, 1)}, fps=30, runs=[s.landmark for s in segs])
     doc = read_glb_json(blob)
-    n_layers = sum(len(ls) for ls in layers)
-    assert len(doc["nodes"]) == len(doc["meshes"]) == n_layers
-    # faces stored once per mesh: index accessors are shared
+    # one node per run and opacity: the opaque frames of each segment, then one per fade level
+    alphas = {i: {round(255 * a) for ls in layers for j, _, a in ls if j == i} for i in range(len(segs))}
+    assert len(doc["nodes"]) == len(doc["meshes"]) == sum(len(a) for a in alphas.values())
+    # faces stored once per landmark; a run's nodes share its positions and morph targets
     assert len({m["primitives"][0]["indices"] for m in doc["meshes"]}) == 2
-    alphas = sorted({m["pbrMetallicRoughness"]["baseColorFactor"][3] for m in doc["materials"]})
-    assert alphas[-1] == 1.0 and len(alphas) > 4
-    assert all(m.get("alphaMode") == "BLEND" for m in doc["materials"] if m["pbrMetallicRoughness"]["baseColorFactor"][3] < 1)
+    assert len({m["primitives"][0]["attributes"]["POSITION"] for m in doc["meshes"]}) == len(segs)
+    for i, s in enumerate(segs):
+        n_frames = sum(1 for ls in layers for j, _, _ in ls if j == i)
+        mesh = next(m for m in doc["meshes"] if m["name"].endswith(f"_run{i:02d}"))
+        assert len(mesh["primitives"][0]["targets"]) == n_frames - 1
+    mats = doc["materials"]
+    opacity = sorted({m["pbrMetallicRoughness"]["baseColorFactor"][3] for m in mats})
+    assert opacity[-1] == 1.0 and len(opacity) > 4
+    assert all(m.get("alphaMode") == "BLEND" for m in mats if m["pbrMetallicRoughness"]["baseColorFactor"][3] < 1)
     anim = doc["animations"][0]
-    assert len(anim["channels"]) == n_layers and {s["interpolation"] for s in anim["samplers"]} == {"STEP"}
+    paths = [c["target"]["path"] for c in anim["channels"]]
+    assert paths.count("scale") == len(doc["nodes"]) and paths.count("weights") == len(doc["nodes"])
+    interp = {c["target"]["path"]: anim["samplers"][c["sampler"]]["interpolation"] for c in anim["channels"]}
+    assert interp == {"scale": "STEP", "weights": "LINEAR"}
     # only the first frame is visible without the animation
     assert sum(n["scale"] == [1.0, 1.0, 1.0] for n in doc["nodes"]) == len(layers[0])
     # another reader sees every node's mesh with its vertices
     scene = trimesh.load(io.BytesIO(blob), file_type="glb")
-    assert len(scene.geometry) == n_layers
+    assert len(scene.geometry) == len(doc["nodes"])
     counts = sorted({len(g.vertices) for g in scene.geometry.values()})
     assert counts == sorted({len(chairs[0].vertices), len(chairs[1].vertices)})
+

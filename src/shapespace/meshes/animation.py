@@ -1,15 +1,18 @@
 """Animated meshes as one glTF 2.0 binary (GLB) file that any glTF viewer plays.
 
 A walk shows, frame after frame, one deformed mesh, or two fading into each other around a
-switch. glTF has no per-frame vertex arrays of varying topology, so the file is a flipbook:
-one node per (frame, mesh) with its own positions and normals, the faces of each distinct
-mesh stored once, and a single animation that shows each node during its frame only (a STEP
-scale channel: 1 in its frame, 0 outside). A node's opacity is its material's base-colour alpha
-(``alphaMode`` BLEND below 1), so a cross-fade plays in viewers that are not ours: three.js's
-GLTFLoader, Blender, model-viewer.
+switch. The frames that show one landmark's mesh in a row (a *run*) are one glTF mesh with
+morph targets: its first frame is the base, every later frame a target (its offsets from the
+base), and a weights animation turns each target on at its frame, linearly in between, so
+Blender imports a run as one object with shape keys and three.js plays it with its
+AnimationMixer. A node is shown only while its run is (a STEP scale channel: 1 inside, 0
+outside). A cross-fade's opacity is a material's base-colour alpha (``alphaMode`` BLEND): the
+frames of a run drawn at an opacity below 1 are extra nodes of the same run, one per opacity,
+sharing its vertex and target data (glTF cannot animate a material's alpha without an
+extension most readers lack), so a walk without cross-fades is exactly one object per run.
 
-Shapes: V vertices, F faces of a mesh; a frame is a list of layers (vertices (V, 3), face-set
-key, opacity).
+Shapes: V vertices, F faces of a mesh; a frame is a list of layers (vertices (V, 3), run key,
+opacity).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from collections.abc import Hashable, Sequence
 
 import numpy as np
 
-#: one mesh shown in a frame: (vertices (V, 3), key of its faces in ``faces``, opacity in (0, 1])
+#: one mesh shown in a frame: (vertices (V, 3), key of its run, opacity in (0, 1])
 AnimationLayer = tuple[np.ndarray, Hashable, float]
 
 _FLOAT, _UINT = 5126, 5125  # glTF component types
@@ -65,63 +68,123 @@ class _Buffer:
         return len(self.accessors) - 1
 
 
-def flipbook_glb(frames: Sequence[Sequence[AnimationLayer]], faces: dict[Hashable, np.ndarray], fps: float = 30.0,
-                 color: Sequence[float] = (0.75, 0.78, 0.85), names: dict[Hashable, str] | None = None) -> bytes:
-    """The GLB bytes of an animation of ``len(frames)`` frames at ``fps``: frame t shows its
-    layers (vertices (V, 3) float, faces key, opacity), the faces (F, 3) of each key looked up
-    in ``faces``. ``names``: a node name prefix per faces key (default: the key)."""
-    if not frames or any(not layers for layers in frames):
-        raise ValueError("every frame needs at least one mesh")
-    buf = _Buffer()
-    index_of = {k: buf.add(np.asarray(f, dtype=np.uint32).reshape(-1), _UINT, "SCALAR", _ELEMENTS)
-                for k, f in faces.items()}
-    materials: list[dict] = []
-    material_of: dict[int, int] = {}
-    nodes, channels, samplers = [], [], []
-    times = np.arange(len(frames) + 1, dtype=np.float32) / float(fps)
-    for t, layers in enumerate(frames):
-        for v, key, opacity in layers:
-            v = np.asarray(v, dtype=np.float32).reshape(-1, 3)
-            alpha = int(round(255 * min(max(float(opacity), 0.0), 1.0)))
-            if alpha not in material_of:
-                material_of[alpha] = len(materials)
-                m = {"pbrMetallicRoughness": {"baseColorFactor": [*map(float, color), alpha / 255],
-                                              "metallicFactor": 0.0, "roughnessFactor": 0.8},
-                     "doubleSided": True}
-                if alpha < 255:
-                    m["alphaMode"] = "BLEND"
-                materials.append(m)
-            pos = buf.add(v, _FLOAT, "VEC3", _ARRAY, bounds=True)
-            nrm = buf.add(_normals(v.astype(np.float64), np.asarray(faces[key])).astype(np.float32), _FLOAT, "VEC3", _ARRAY)
-            mesh = {"primitives": [{"attributes": {"POSITION": pos, "NORMAL": nrm}, "indices": index_of[key],
-                                    "material": material_of[alpha]}]}
-            node = len(nodes)
-            # hidden outside its frame; a viewer without animation shows the first frame
-            nodes.append({"name": f"{(names or {}).get(key, key)}_frame{t:04d}", "mesh": node,
-                          "scale": [1.0, 1.0, 1.0] if t == 0 else [0.0, 0.0, 0.0], "_mesh": mesh})
-            if len(frames) > 1:
-                key_t = np.array([0.0, times[t], times[t + 1]] if t > 0 else [0.0, times[1]], dtype=np.float32)
-                vals = np.zeros((len(key_t), 3), dtype=np.float32)
-                vals[-2 if t > 0 else 0] = 1.0
-                if t == len(frames) - 1:
-                    vals[-1] = 1.0  # the last frame stays after the clip's end
-                inp = buf.add(key_t, _FLOAT, "SCALAR", bounds=True)
-                out = buf.add(vals, _FLOAT, "VEC3")
-                samplers.append({"input": inp, "output": out, "interpolation": "STEP"})
-                channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "scale"}})
-    meshes = [n.pop("_mesh") for n in nodes]
-    doc = {"asset": {"version": "2.0", "generator": "shapespace"}, "scene": 0,
-           "scenes": [{"nodes": list(range(len(nodes)))}], "nodes": nodes, "meshes": meshes,
-           "materials": materials, "accessors": buf.accessors, "bufferViews": buf.views,
-           "buffers": [{"byteLength": buf.size}]}
-    if channels:
-        doc["animations"] = [{"name": "walk", "channels": channels, "samplers": samplers}]
+def _visibility(shown: Sequence[bool], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """STEP keys (K,) and scales (K, 3) of a node shown at the frames where ``shown`` is True;
+    frame t lasts from times[t] to times[t + 1], and the last frame stays after the end (a last
+    key at the end time makes every node's track, so the clip, last the whole walk)."""
+    keys, vals, prev = [], [], None
+    for t, on in enumerate(shown):
+        if on != prev:
+            keys.append(times[t])
+            vals.append([1.0, 1.0, 1.0] if on else [0.0, 0.0, 0.0])
+            prev = on
+    keys.append(times[len(shown)])
+    vals.append(vals[-1])
+    return np.asarray(keys, dtype=np.float32), np.asarray(vals, dtype=np.float32)
+
+
+def _glb(doc: dict, buf: _Buffer) -> bytes:
     js = json.dumps(doc, separators=(",", ":")).encode()
     js += b" " * ((-len(js)) % 4)
     binary = b"".join(buf.chunks)
     total = 12 + 8 + len(js) + 8 + len(binary)
     return (struct.pack("<III", 0x46546C67, 2, total) + struct.pack("<II", len(js), 0x4E4F534A) + js
             + struct.pack("<II", len(binary), 0x004E4942) + binary)
+
+
+def morph_glb(frames: Sequence[Sequence[AnimationLayer]], faces: dict[Hashable, np.ndarray], fps: float = 30.0,
+              color: Sequence[float] = (0.75, 0.78, 0.85), names: dict[Hashable, str] | None = None,
+              runs: Sequence[Hashable] | None = None) -> bytes:
+    """The GLB bytes of an animation of ``len(frames)`` frames at ``fps``: frame t shows its
+    layers (vertices (V, 3) float, run key, opacity). ``faces`` (F, 3) per run key, or per
+    landmark with ``runs`` giving each run key's landmark (``runs[key]``: a key into ``faces``
+    and ``names``); ``names``: the node name prefix of each landmark (default: the key).
+
+    Each run becomes one mesh with ``n - 1`` morph targets for its ``n`` frames (see the module
+    docstring); its mesh's ``extras.targetNames`` name them ``frame_XXXX``."""
+    if not frames or any(not layers for layers in frames):
+        raise ValueError("every frame needs at least one mesh")
+    landmark_of = (lambda k: runs[k]) if runs is not None else (lambda k: k)
+    buf = _Buffer()
+    index_of: dict[Hashable, int] = {}
+    times = np.arange(len(frames) + 1, dtype=np.float32) / float(fps)
+    # each run's frames, in time order: (frame index, vertices, opacity)
+    order: list[Hashable] = []
+    seen: dict[Hashable, list[tuple[int, np.ndarray, float]]] = {}
+    for t, layers in enumerate(frames):
+        for v, key, opacity in layers:
+            if key not in seen:
+                seen[key] = []
+                order.append(key)
+            seen[key].append((t, np.asarray(v, dtype=np.float64).reshape(-1, 3), min(max(float(opacity), 0.0), 1.0)))
+    materials: list[dict] = []
+    material_of: dict[int, int] = {}
+
+    def material(alpha: int) -> int:
+        if alpha not in material_of:
+            material_of[alpha] = len(materials)
+            m = {"pbrMetallicRoughness": {"baseColorFactor": [*map(float, color), alpha / 255],
+                                          "metallicFactor": 0.0, "roughnessFactor": 0.8},
+                 "doubleSided": True}
+            if alpha < 255:
+                m["alphaMode"] = "BLEND"
+            materials.append(m)
+        return material_of[alpha]
+
+    nodes, meshes, channels, samplers = [], [], [], []
+    for r, key in enumerate(order):
+        lm = landmark_of(key)
+        if lm not in index_of:
+            index_of[lm] = buf.add(np.asarray(faces[lm], dtype=np.uint32).reshape(-1), _UINT, "SCALAR", _ELEMENTS)
+        f = np.asarray(faces[lm], dtype=np.int64)
+        run = seen[key]
+        base_v = run[0][1]
+        base_n = _normals(base_v, f)
+        attributes = {"POSITION": buf.add(base_v.astype(np.float32), _FLOAT, "VEC3", _ARRAY, bounds=True),
+                      "NORMAL": buf.add(base_n.astype(np.float32), _FLOAT, "VEC3", _ARRAY)}
+        targets = []
+        for _, v, _ in run[1:]:
+            # glTF requires min/max on a POSITION target accessor
+            targets.append({"POSITION": buf.add((v - base_v).astype(np.float32), _FLOAT, "VEC3", _ARRAY, bounds=True),
+                            "NORMAL": buf.add((_normals(v, f) - base_n).astype(np.float32), _FLOAT, "VEC3", _ARRAY)})
+        weights_sampler = None
+        if targets and len(frames) > 1:
+            n_t = len(targets)
+            w = np.zeros((len(run), n_t), dtype=np.float32)
+            w[np.arange(1, len(run)), np.arange(n_t)] = 1.0  # frame j of the run: target j - 1 fully on
+            inp = buf.add(np.asarray([times[t] for t, _, _ in run], dtype=np.float32), _FLOAT, "SCALAR", bounds=True)
+            samplers.append({"input": inp, "output": buf.add(w.reshape(-1), _FLOAT, "SCALAR"), "interpolation": "LINEAR"})
+            weights_sampler = len(samplers) - 1
+        prefix = f"{(names or {}).get(lm, lm)}_run{r:02d}"
+        # one node per opacity the run is drawn at: the opaque frames first
+        alphas = sorted({int(round(255 * a)) for _, _, a in run}, reverse=True)
+        for k, alpha in enumerate(alphas):
+            at = {t for t, _, a in run if int(round(255 * a)) == alpha}
+            prim = {"attributes": attributes, "indices": index_of[lm], "material": material(alpha)}
+            mesh = {"name": prefix, "primitives": [prim]}
+            if targets:
+                prim["targets"] = targets
+                mesh["weights"] = [0.0] * len(targets)
+                mesh["extras"] = {"targetNames": [f"frame_{t:04d}" for t, _, _ in run[1:]]}
+            node = len(nodes)
+            nodes.append({"name": prefix if alpha == 255 else f"{prefix}_fade{k:02d}", "mesh": len(meshes),
+                          # hidden outside its frames; a viewer without animation shows the first frame
+                          "scale": [1.0, 1.0, 1.0] if 0 in at else [0.0, 0.0, 0.0]})
+            meshes.append(mesh)
+            if len(frames) > 1:
+                keys, vals = _visibility([t in at for t in range(len(frames))], times)
+                samplers.append({"input": buf.add(keys, _FLOAT, "SCALAR", bounds=True),
+                                 "output": buf.add(vals, _FLOAT, "VEC3"), "interpolation": "STEP"})
+                channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "scale"}})
+                if weights_sampler is not None:
+                    channels.append({"sampler": weights_sampler, "target": {"node": node, "path": "weights"}})
+    doc = {"asset": {"version": "2.0", "generator": "shapespace"}, "scene": 0,
+           "scenes": [{"nodes": list(range(len(nodes)))}], "nodes": nodes, "meshes": meshes,
+           "materials": materials, "accessors": buf.accessors, "bufferViews": buf.views,
+           "buffers": [{"byteLength": buf.size}]}
+    if channels:
+        doc["animations"] = [{"name": "walk", "channels": channels, "samplers": samplers}]
+    return _glb(doc, buf)
 
 
 def read_glb_json(blob: bytes) -> dict:
@@ -135,4 +198,4 @@ def read_glb_json(blob: bytes) -> dict:
     return json.loads(blob[20:20 + n])
 
 
-__all__ = ["AnimationLayer", "flipbook_glb", "read_glb_json"]
+__all__ = ["AnimationLayer", "morph_glb", "read_glb_json"]

@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 
 from shapespace.errors import InputError
+from shapespace.meshes.asset import read_asset
 from shapespace.meshes.mesh import Mesh, check_axes, normalize_vertices
 from shapespace.store.atomic import write_bytes
 
@@ -274,14 +275,17 @@ def load_mesh(path: str | os.PathLike, up: str = "y", min_vertices: int = 4,
               forward: str = "-z") -> Mesh:
     """Load one mesh file (OBJ, PLY, OFF, STL, GLB, glTF) into the working frame.
 
-    Scenes are merged into one mesh with each node's transform applied. ``up`` is the file's up
+    Scenes are merged into one mesh with each node's transform applied; the file itself (vertex
+    order, UVs, materials, textures, nodes) is kept as ``mesh.asset`` for exports. ``up`` is the file's up
     axis (``"y"`` or ``"z"``), ``forward`` the way it faces once y is up (turned to -z). Raises InputError naming the file for anything unusable: missing,
     unreadable or unsupported, no faces, NaN/inf vertices, zero area, < min_vertices vertices.
     """
     check_axes(up, forward)
     p = Path(path)
     vertices, faces = _read_arrays(p)
-    return _finish(vertices, faces, p.stem, str(p), up, min_vertices, p, forward)
+    mesh = _finish(vertices, faces, p.stem, str(p), up, min_vertices, p, forward)
+    mesh.asset = read_asset(p, mesh.vertices, mesh.normalization)
+    return mesh
 
 
 def _mesh_files(folder: Path) -> list[Path]:

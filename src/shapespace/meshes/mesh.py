@@ -16,6 +16,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from shapespace.errors import InputError
+from shapespace.meshes.asset import Asset
 
 # Rotation taking a z-up frame to y-up (x stays, z -> y, y -> -z).
 _Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -120,7 +121,8 @@ class Mesh:
 
     vertices: (V, 3) float64, working frame; faces: (F, 3) int64 indices into ``vertices``.
     name: file stem (or the name given to ``from_arrays``); source: the path it came from,
-    ``""`` if built in memory; normalization: original frame -> working frame.
+    ``""`` if built in memory; normalization: original frame -> working frame; asset: the file
+    as made (UVs, materials, vertex order: ``meshes.asset``), None for arrays or STL.
     """
 
     vertices: np.ndarray
@@ -128,6 +130,7 @@ class Mesh:
     name: str = "mesh"
     source: str = ""
     normalization: Normalization = field(default_factory=Normalization)
+    asset: Asset | None = field(default=None, repr=False, compare=False)
 
     def original_vertices(self) -> np.ndarray:
         """(V, 3) vertices back in the frame (axes and units) of the file they came from."""

@@ -44,6 +44,7 @@ from shapespace.landmarks.embedding import embed_landmarks
 from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
 from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
+from shapespace.meshes.asset import asset_arrays
 from shapespace.space.config import SpaceConfig, migrate_config
 from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
@@ -106,12 +107,29 @@ def space_generator(manifest: dict, source: str | Path, name: str | None = None,
 # -- the stages ---------------------------------------------------------------------------------
 
 
-def _meshes(run: StageRun) -> StageResult:
+def mesh_arrays(meshes: list[Mesh]) -> dict[str, np.ndarray]:
+    """The meshes stage's arrays: each landmark's file-frame vertices and faces, and its asset
+    (the file's bytes and references, its vertex map: ``meshes.asset.asset_arrays``)."""
     arrays = {}
-    for i, m in enumerate(run.inputs.meshes):
+    for i, m in enumerate(meshes):
         arrays[f"vertices_{i}"] = m.original_vertices()
         arrays[f"faces_{i}"] = m.faces
-    return arrays, {}
+        if m.asset is not None:
+            arrays.update(asset_arrays(m.asset, f"asset_{i}")[0])
+    return arrays
+
+
+def landmark_record(m: Mesh) -> dict:
+    """A landmark's manifest entry (its asset's file names where it has one)."""
+    rec = {"name": m.name, "source": m.source, "hash": mesh_hash(m), "n_vertices": m.n_vertices,
+           "n_faces": m.n_faces, "normalization": m.normalization.to_dict()}
+    if m.asset is not None:
+        rec["asset"] = asset_arrays(m.asset, "")[1]
+    return rec
+
+
+def _meshes(run: StageRun) -> StageResult:
+    return mesh_arrays(run.inputs.meshes), {}
 
 
 def _projection(run: StageRun) -> StageResult:
@@ -309,8 +327,7 @@ def _build_locked(store: SpaceStore, man: dict | None, inputs: BuildInputs, cfg:
         "generator": {"id": generator_id or getattr(generator, "kind", "generator"), "hash": generator_hash(generator),
                       "n_points": int(generator.n_points), "latent_shape": list(generator.latent_shape)},
         "config": cfg.to_dict(),
-        "landmarks": [{"name": m.name, "source": m.source, "hash": mesh_hash(m), "n_vertices": m.n_vertices,
-                       "n_faces": m.n_faces, "normalization": m.normalization.to_dict()} for m in meshes],
+        "landmarks": [landmark_record(m) for m in meshes],
         "provenance": {"shapespace": __version__, "python": platform.python_version(), "torch": torch.__version__,
                        "numpy": np.__version__, "platform": platform.platform(), "argv": sys.argv,
                        # results are bitwise reproducible for the same inputs, config and thread count
@@ -376,5 +393,5 @@ def mesh_hash(mesh: Mesh) -> str:
     return h.hexdigest()[:16]
 
 
-__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "check_meshes", "generator_hash", "mesh_hash", "space_generator", "stage_hashes",
+__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "check_meshes", "generator_hash", "landmark_record", "mesh_arrays", "mesh_hash", "space_generator", "stage_hashes",
            "upgrade_manifest"]

@@ -14,6 +14,7 @@ import numpy as np
 
 from shapespace.errors import InputError
 from shapespace.meshes.mesh import Normalization
+from shapespace.meshes.asset import safe_name
 from shapespace.store.files import file_sha256
 
 
@@ -98,6 +99,17 @@ def check_arrays(man: dict, path: Path, arrays: dict[str, dict[str, np.ndarray]]
         _shape(fc, (m["n_faces"], 3), f, f"faces_{i}")
         _finite(v, f, f"vertices_{i}")
         _indices(fc, m["n_vertices"], f, f"faces_{i}")
+        if "asset" in m:  # the file as made; its names are written into export folders: relative only
+            a = m["asset"]
+            names = a.get("files") if isinstance(a, dict) else None
+            _need(isinstance(names, list) and names and all(isinstance(x, str) and safe_name(x) == x for x in names)
+                  and a.get("main") == names[0], path / "manifest.json", f"damaged manifest (landmark {i} asset)")
+            vm = arrays["meshes"].get(f"asset_{i}_map")
+            _need(vm is not None and vm.ndim == 1 and vm.dtype.kind == "i"
+                  and (vm.size == 0 or (vm.min() >= -1 and vm.max() < m["n_vertices"])), f,
+                  f"asset_{i}_map is missing or holds indices outside -1..{m['n_vertices'] - 1}")
+            for k in range(len(names)):
+                _need(f"asset_{i}_file{k}" in arrays["meshes"], f, f"asset_{i}_file{k} is missing")
     p = arrays["projection"]
     _need("latents" in p, path / "projection.npz", "has no latents")
     _shape(p["latents"], (n, *S), path / "projection.npz", "latents")

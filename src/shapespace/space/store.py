@@ -27,6 +27,7 @@ import numpy as np
 
 from shapespace.errors import InputError
 from shapespace.meshes import Mesh, Normalization
+from shapespace.meshes.asset import asset_from_arrays
 from shapespace.store.atomic import write_bytes, write_json
 from shapespace.store.stages import MANIFEST, StageDir, json_hash
 
@@ -56,7 +57,10 @@ class SpaceStore(StageDir):
                 v, f = ms[f"vertices_{i}"], ms[f"faces_{i}"]
             except KeyError:
                 raise InputError(self.file("meshes"), f"no mesh for landmark {i} ({info['name']})") from None
-            out.append(Mesh(norm.apply(v), f, info["name"], info["source"], norm))
+            asset = None
+            if isinstance(info.get("asset"), dict) and f"asset_{i}_map" in ms:
+                asset = asset_from_arrays(ms, f"asset_{i}", info["asset"])
+            out.append(Mesh(norm.apply(v), f, info["name"], info["source"], norm, asset=asset))
         return out
 
     def arrays(self, stage: str) -> dict[str, np.ndarray]:

@@ -57,7 +57,15 @@ from shapespace.landmarks.embedding import (
 from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
 from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
-from shapespace.space.build import STAGE_NAMES, check_meshes, generator_hash, mesh_hash, stage_hashes
+from shapespace.space.build import (
+    STAGE_NAMES,
+    check_meshes,
+    generator_hash,
+    landmark_record,
+    mesh_arrays,
+    mesh_hash,
+    stage_hashes,
+)
 from shapespace.space.dirichlet import cloud_energy, submesh
 from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
 from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
@@ -132,7 +140,7 @@ def add_landmarks(path: str | Path, meshes: list[Mesh], generator: Generator, pr
             write_json(store.update_dir / "embedding.json", quality)
             write_npz(f, distances=dist, **e)
         seconds["embedding"] = time.time() - t0  # with the distances
-        landmarks = sp.manifest["landmarks"] + [_landmark_record(m) for m in meshes]
+        landmarks = sp.manifest["landmarks"] + [landmark_record(m) for m in meshes]
         record = {"op": "add", "names": [m.name for m in meshes],
                   "sources": [m.source for m in meshes], "fit": [float(v) for v in pr["fit"]]}
         return _apply(store, sp, generator, landmarks, all_meshes, origin, proj, dist, e, quality, record, progress,
@@ -189,11 +197,6 @@ def _begin(store: SpaceStore, key: str) -> None:
     store.update_dir.mkdir(parents=True, exist_ok=True)
     if not req.exists():
         write_json(req, {"key": key})
-
-
-def _landmark_record(m: Mesh) -> dict:
-    return {"name": m.name, "source": m.source, "hash": mesh_hash(m), "n_vertices": m.n_vertices,
-            "n_faces": m.n_faces, "normalization": m.normalization.to_dict()}
 
 
 def _node_index(nodes: np.ndarray) -> dict[bytes, int]:
@@ -353,13 +356,9 @@ def _apply(store: SpaceStore, sp: Space, G: Generator, landmarks: list[dict], me
         cache_summary.update({"harmonic_energy": e_h, "harmonic_ratio": e_h / max(e_base, 1e-30)})
     seconds["cache"] = time.time() - t0
 
-    mesh_arrays = {}
-    for i, m in enumerate(meshes):
-        mesh_arrays[f"vertices_{i}"] = m.original_vertices()
-        mesh_arrays[f"faces_{i}"] = m.faces
     ratio = geo["energy"] / np.maximum(geo["linear_energy"], 1e-30)
     arrays = {
-        "meshes": mesh_arrays,
+        "meshes": mesh_arrays(meshes),
         "projection": proj,
         "distances": {"distances": dist},
         "embedding": {k: emb[k] for k in ("positions", "triangles", "hull", "knn", "edges")},
