@@ -139,6 +139,23 @@ def test_deformed_glb_is_the_users_file_with_positions_moved(textured, tmp_path)
             first[inv[::-1]] = np.arange(len(inv))[::-1]
             assert np.abs(np.asarray(h.vertices) - np.asarray(h.vertices)[first[inv]]).max() < 1e-5
     assert moved > 0.01 * np.ptp(meshes[0].original_vertices(), 0).max()
+    # rewritten in place: the glTF document is the file's own but for the positions' bounds, and
+    # the texture's bytes are untouched (not re-encoded)
+    def plain(doc):
+        for a in doc["accessors"]:
+            a.pop("min", None), a.pop("max", None)
+        return doc
+
+    before, after = (src / f"{meshes[0].name}.glb").read_bytes(), frames[-1].read_bytes()
+    assert plain(read_glb_json(after)) == plain(read_glb_json(before))
+    doc = read_glb_json(before)
+    view = doc["bufferViews"][doc["images"][0]["bufferView"]]
+
+    def image(blob):  # the BIN chunk's data follows the JSON chunk
+        lo = 12 + 8 + int.from_bytes(blob[12:16], "little") + 8 + view.get("byteOffset", 0)
+        return blob[lo:lo + view["byteLength"]]
+
+    assert image(before) == image(after) and len(image(before)) == view["byteLength"]
 
 
 def test_walk_writes_textured_obj_frames_and_morph_targets(textured, tmp_path):

@@ -9,9 +9,12 @@ the file with only the positions changed: every file vertex takes its working ve
 position (vertices merged for the working mesh, like both sides of a UV seam, move together) and
 normals are recomputed where the file had them. Everything else is the file's own.
 
-OBJ is rewritten line by line (``v`` and ``vn`` lines replaced, nothing else touched); glTF, GLB,
-PLY and OFF go through trimesh's reader and writer, geometry by geometry, which keep vertex order,
-UVs, materials, textures and node names. STL has no shared vertices or materials to keep.
+OBJ is rewritten line by line (``v`` and ``vn`` lines replaced, nothing else touched); GLB and
+glTF have their POSITION and NORMAL accessors rewritten in place (``meshes.gltf``: textures,
+extensions, skins and animations stay byte for byte); PLY and OFF, and glTF files that cannot be
+rewritten in place (quantized or sparse positions), go through trimesh's reader and writer,
+geometry by geometry, which keep vertex order, UVs, materials, textures and node names. STL has
+no shared vertices or materials to keep.
 
 Shapes: N the file's vertices (OBJ: its ``v`` lines; a scene: its geometries' vertices, in file
 order), V working vertices.
@@ -20,6 +23,7 @@ order), V working vertices.
 from __future__ import annotations
 
 import io
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -28,6 +32,8 @@ from urllib.parse import unquote
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
+
+from shapespace.meshes.gltf import encode, read_gltf, read_vec3, world_vertices, write_vec3
 
 log = logging.getLogger(__name__)
 
@@ -90,8 +96,6 @@ def _obj_references(text: str, folder: Path) -> list[str]:
 
 
 def _gltf_references(blob: bytes, folder: Path) -> list[str]:
-    import json
-
     doc = json.loads(blob)
     out = []
     for item in doc.get("buffers", []) + doc.get("images", []):
@@ -192,7 +196,12 @@ def read_asset(path: str | Path, working_vertices: np.ndarray, normalization) ->
                         path, total >> 20, MAX_ASSET_BYTES >> 20)
             return None
         files.update({r: (path.parent / r).read_bytes() for r in refs})
-        file_v = _obj_vertices(text) if path.suffix.lower() == ".obj" else _scene_vertices(_load_scene(files, main))
+        if path.suffix.lower() == ".obj":
+            file_v = _obj_vertices(text)
+        elif (g := read_gltf(files, main) if path.suffix.lower() in (".glb", ".gltf") else None) is not None:
+            file_v = world_vertices(g)
+        else:
+            file_v = _scene_vertices(_load_scene(files, main))
     except Exception as e:  # a file trimesh read once but our second look cannot: keep the mesh only
         log.warning("%s: its materials and vertex order cannot be kept (%s): exports are plain meshes", path, e)
         return None
@@ -297,8 +306,11 @@ def asset_files(asset: Asset, vertices: np.ndarray, faces: np.ndarray, main: str
         text = asset.files[asset.main].decode("utf-8", errors="replace")
         pos = _file_positions(asset, _obj_vertices(text), vertices)
         return {main_out: _rewrite_obj(text, pos).encode("utf-8"), **refs}
-    scene = _load_scene(asset.files, asset.main)
     welded_n = _vertex_normals(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
+    g = read_gltf(asset.files, asset.main) if asset.suffix in (".glb", ".gltf") else None
+    if g is not None:
+        return _rewrite_gltf(asset, g, vertices, welded_n, main_out)
+    scene = _load_scene(asset.files, asset.main)
     pos = _file_positions(asset, _scene_vertices(scene), vertices)
     start = 0
     for name, transform in _scene_parts(scene):
@@ -311,11 +323,8 @@ def asset_files(asset: Asset, vertices: np.ndarray, faces: np.ndarray, main: str
         normals = np.asarray(g.vertex_normals, dtype=np.float64).copy() if had_normals else None
         g.vertices = local
         if normals is not None:
-            # the welded mesh's normal where the vertex is one of its own, taken into the node's
-            # frame (normals map by the inverse transpose: world -> local is n @ A)
-            nl = welded_n[m[m >= 0]] @ transform[:3, :3]
-            nl /= np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-300)
-            normals[m >= 0] = nl
+            # the welded mesh's normal where the vertex is one of its own, in the node's frame
+            normals[m >= 0] = _to_local(welded_n[m[m >= 0]], transform)
             g.vertex_normals = normals
         start += n
     fmt = asset.suffix[1:]
@@ -325,6 +334,35 @@ def asset_files(asset: Asset, vertices: np.ndarray, faces: np.ndarray, main: str
         return {main_out: blob if isinstance(blob, bytes) else blob.encode("utf-8")}
     blob = scene.export(file_type=fmt, include_normals=True) if fmt == "glb" else scene.export(file_type=fmt)
     return {main_out: blob if isinstance(blob, bytes) else blob.encode("utf-8"), **refs}
+
+
+def _to_local(normals: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    """World-frame unit normals (K, 3) in a node's frame: normals map by the inverse transpose,
+    so world -> local is ``n @ A`` for the node's linear part A; renormalized."""
+    nl = normals @ transform[:3, :3]
+    return nl / np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-300)
+
+
+def _rewrite_gltf(asset: Asset, g, vertices: np.ndarray, welded_n: np.ndarray, main_out: str) -> dict[str, bytes]:
+    """A glTF/GLB with its POSITION (and NORMAL) accessors rewritten in place (``meshes.gltf``)."""
+    pos = _file_positions(asset, world_vertices(g), vertices)
+    start = 0
+    for acc, transform, normal_accs in g.parts:
+        n = g.doc["accessors"][acc]["count"]
+        inv = np.linalg.inv(transform)
+        write_vec3(g, acc, pos[start:start + n] @ inv[:3, :3].T + inv[:3, 3], bounds=True)
+        m = asset.vertex_map[start:start + n]
+        for na in normal_accs:
+            if g.doc["accessors"][na]["count"] != n:
+                continue
+            normals = read_vec3(g, na)
+            normals[m >= 0] = _to_local(welded_n[m[m >= 0]], transform)
+            write_vec3(g, na, normals)
+        start += n
+    out = encode(g, main_out)
+    buffers = {b.get("uri") for b in g.doc.get("buffers", [])}
+    # the images (and other references) stay shared; the buffers are this frame's own
+    return {**out, **{k: b for k, b in asset.files.items() if k != asset.main and k not in buffers}}
 
 
 # -- storing in a space ---------------------------------------------------------------------------
