@@ -14,17 +14,27 @@ Shapes: V mesh vertices, N cloud points, T steps, K+1 latent nodes, S the latent
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+import trimesh
 
 from shapespace.deform.flow import FlowConfig, advect, flow_for
+from shapespace.errors import InputError
 from shapespace.generators.base import Generator, decode
 from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics, resample_polyline
 from shapespace.landmarks.projection import ProjectionConfig, project
 from shapespace.meshes import Mesh
+from shapespace.render import Camera, filmstrip, fit_camera, html_figure, png_bytes, render_mesh
+
+log = logging.getLogger(__name__)
+
+#: frames the notebook's filmstrip of a deformation shows, and each tile's side in pixels
+FILM_FRAMES = 6
+FILM_TILE = 160
 
 
 def path_clouds(generator: Generator, nodes: torch.Tensor, steps: int, chunk: int = 32) -> torch.Tensor:
@@ -52,6 +62,60 @@ class Deformation:
     def original_frames(self) -> np.ndarray:
         """(T+1, V, 3) frames in the mesh file's own coordinate frame."""
         return np.stack([self.mesh.normalization.invert(f.numpy()) for f in self.frames])
+
+    def to_trimesh(self, t: int = -1) -> trimesh.Trimesh:
+        """Frame ``t`` (negative counts from the end) as a ``trimesh.Trimesh`` in the mesh file's
+        own frame: vertices (V, 3), faces (F, 3). Not processed (``process=False``), so vertex i
+        is still vertex i of the mesh and of every other frame."""
+        n = len(self.frames)
+        if not isinstance(t, (int, np.integer)) or not -n <= int(t) < n:
+            raise InputError("frame", f"index {t!r} out of range {-n}..{n - 1}")
+        v = self.mesh.normalization.invert(self.frames[int(t)].detach().cpu().numpy().astype(np.float64))
+        return trimesh.Trimesh(vertices=v, faces=np.asarray(self.faces), process=False)
+
+    def filmstrip(self, n: int = FILM_FRAMES, camera: Camera | None = None, tile: int = FILM_TILE) -> np.ndarray:
+        """``n`` frames evenly spaced from the first to the last (fewer if there are fewer frames),
+        rendered in the working frame, ``tile`` pixels square, captioned with their t in [0, 1]:
+        an (H, W, 3) uint8 image, W = k * tile + (k + 1) * 4 for k tiles. One camera for all
+        (default: framing every shown frame), so the motion shows instead of being refitted away."""
+        last = len(self.frames) - 1
+        pick = np.unique(np.linspace(0, last, max(1, int(n))).round().astype(int))
+        frames = self.frames[torch.from_numpy(pick)].detach().cpu().numpy()
+        cam = camera if camera is not None else fit_camera(frames.reshape(-1, 3), size=(tile, tile))
+        tiles = [render_mesh(f, self.faces, camera=cam, size=(tile, tile)) for f in frames]
+        return filmstrip(tiles, [f"t={t / max(last, 1):.2f}" for t in pick])
+
+    def _repr_png_(self) -> bytes | None:
+        """Jupyter's picture of a deformation: ``filmstrip()`` as PNG; None (the text repr) if it
+        cannot be drawn, since an exception in a repr would hide the object from the user."""
+        # IPython asks for every representation at each display (PNG, then HTML, which embeds
+        # it): the strip is drawn once and kept while the frames are the same tensor, unchanged
+        cached = getattr(self, "_png", None)  # (frames, their version, faces, PNG)
+        if (cached is not None and cached[0] is self.frames and cached[1] == self.frames._version
+                and cached[2] is self.faces):
+            return cached[3]
+        try:
+            png = png_bytes(self.filmstrip())
+        except Exception:  # noqa: BLE001 - a repr never raises; the log says why
+            log.debug("no picture of the deformation", exc_info=True)
+            return None
+        self._png = (self.frames, self.frames._version, self.faces, png)
+        return png
+
+    def _repr_html_(self) -> str | None:
+        """Jupyter's card: what was deformed, along what, and the filmstrip."""
+        try:
+            source = ("latent path" if self.latent_path is not None
+                      else "2D path" if self.points is not None else "clouds")
+            rows = [("mesh", self.mesh.name), ("frames", len(self.frames)),
+                    ("vertices / faces", f"{self.frames.shape[1]} / {len(self.faces)}"), ("along", source)]
+            if self.points is not None:
+                a, b = np.asarray(self.points)[[0, -1]]
+                rows.append(("from -> to", f"({a[0]:.3f}, {a[1]:.3f}) -> ({b[0]:.3f}, {b[1]:.3f})"))
+            return html_figure("Deformation", rows, self._repr_png_())
+        except Exception:  # noqa: BLE001 - as in _repr_png_
+            log.debug("no HTML card of the deformation", exc_info=True)
+            return None
 
 
 def deform_between(mesh_a: Mesh, mesh_b: Mesh, generator: Generator, steps: int = 180,

@@ -7,7 +7,10 @@ Images are (H, W, 3) uint8 arrays. Shapes: n landmarks, N template points, P 2D 
 
 from __future__ import annotations
 
+import base64
 import colorsys
+import html
+import io
 import math
 import os
 from dataclasses import dataclass
@@ -20,8 +23,8 @@ from scipy.spatial import Delaunay
 from shapespace.render._image import as_rgb_uint8, to_uint8, vec3
 from shapespace.store.atomic import atomic_open
 
-__all__ = ["MapTransform", "colormap", "filmstrip", "image_grid", "landmark_palette", "save_png", "space_map",
-           "template_colors"]
+__all__ = ["MapTransform", "colormap", "filmstrip", "html_figure", "image_grid", "landmark_palette", "png_bytes",
+           "save_png", "space_map", "template_colors"]
 
 
 # -- layout and output ----------------------------------------------------------------------------
@@ -84,11 +87,27 @@ def filmstrip(images: Sequence[np.ndarray], labels: Sequence[str] | None = None,
     return image_grid(images, ncols=len(images), labels=labels, pad=pad)
 
 
+def png_bytes(image: np.ndarray) -> bytes:
+    """An (H, W, 3) image (uint8, or floats in [0, 1]) encoded as PNG."""
+    buf = io.BytesIO()
+    Image.fromarray(as_rgb_uint8(image)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
 def save_png(path: str | os.PathLike, image: np.ndarray) -> None:
     """Write an (H, W, 3) image (uint8, or floats in [0, 1]) as PNG, atomically."""
-    pil = Image.fromarray(as_rgb_uint8(image))
+    blob = png_bytes(image)
     with atomic_open(path, "wb") as f:
-        pil.save(f, format="PNG")
+        f.write(blob)
+
+
+def html_figure(title: str, rows: Sequence[tuple[str, object]], png: bytes | None) -> str:
+    """A small HTML card for notebooks: ``title``, a two-column table of (label, value) ``rows``
+    and the PNG ``png`` inline (base64; left out when None). Everything given is escaped."""
+    cells = "".join(f"<tr><th style='text-align:left;padding-right:1em'>{html.escape(str(k))}</th>"
+                    f"<td style='text-align:left'>{html.escape(str(v))}</td></tr>" for k, v in rows)
+    img = "" if png is None else f"<img src='data:image/png;base64,{base64.b64encode(png).decode('ascii')}'/>"
+    return f"<div><b>{html.escape(title)}</b><table>{cells}</table>{img}</div>"
 
 
 # -- colors ---------------------------------------------------------------------------------------

@@ -17,12 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import trimesh
 
 from shapespace.deform.flow import FlowConfig, advect
 from shapespace.deform.paths import Deformation, WalkSegment, walk_clouds
 from shapespace.errors import InputError
 from shapespace.generators.base import Generator
 from shapespace.meshes import Mesh
+from shapespace.render import html_figure, png_bytes, space_map
 from shapespace.space.build import STAGE_NAMES, build_space, stage_hashes, upgrade_manifest
 from shapespace.space.checks import check_arrays, check_files, check_manifest
 from shapespace.space.config import SpaceConfig
@@ -32,6 +34,12 @@ from shapespace.space.locate import Location, locate_mesh
 from shapespace.space.store import SpaceStore
 
 log = logging.getLogger(__name__)
+
+#: side in pixels of the map a notebook shows for a space (``Space._repr_png_``)
+MAP_REPR_SIZE = 384
+#: the longest flow step bringing a landmark's mesh to a point (``Space.mesh_at``), of the
+#: diameter: the explorer's step (``SessionConfig.step``), without its cap for interactivity
+MESH_AT_STEP = 1.0 / 180
 
 
 def resample_path(points: np.ndarray, steps: int) -> np.ndarray:
@@ -231,6 +239,59 @@ class Space:
     def energy(self) -> float:
         """The Dirichlet energy of G(Phi) over the space (from the cached node clouds)."""
         return float((cloud_energy(self.fem, self.clouds.numpy()) * self.fem.area).sum())
+
+    def mesh_at(self, x) -> tuple[int, np.ndarray]:
+        """The mesh the space shows at ``x`` (a landmark, "x,y" or a point (2,); outside the
+        space: InputError): (k, vertices (V_k, 3) float64, working frame), k the landmark whose
+        Voronoi cell holds x, its mesh brought from its own position to x along the straight
+        segment (``segment_clouds``, steps of at most ``MESH_AT_STEP`` of the diameter), as the
+        explorer shows it after a switch. At a landmark: its own mesh, unchanged."""
+        p, k = self.resolve(x)
+        if k is None:
+            k = int(self.nearest_landmark(p)[0])
+        m = self.meshes[k]
+        if np.array_equal(p, self.positions[k]):  # no flow at all, not a zero-length one
+            return k, m.vertices.copy()
+        lead = self.segment_clouds(self.positions[k], p, MESH_AT_STEP * self.diameter)
+        v = advect(m.vertices, lead, self.flow, return_frames=False, faces=m.faces, rest=m.vertices)
+        return k, v.detach().cpu().numpy().astype(np.float64)
+
+    def to_trimesh(self, x) -> trimesh.Trimesh:
+        """The mesh shown at ``x`` (see ``mesh_at``) as a ``trimesh.Trimesh`` in its landmark
+        file's own frame: vertices (V_k, 3), faces (F_k, 3) of landmark k's mesh, not processed
+        (``process=False``: vertex i is vertex i of the landmark's mesh)."""
+        k, v = self.mesh_at(x)
+        m = self.meshes[k]
+        return trimesh.Trimesh(vertices=m.normalization.invert(v), faces=m.faces, process=False)
+
+    # -- notebooks ------------------------------------------------------------------------------
+
+    def _repr_png_(self) -> bytes | None:
+        """Jupyter's picture of a space: its map (``render.space_map``), ``MAP_REPR_SIZE``
+        pixels square, as PNG; None (the text repr) if it cannot be drawn, since an exception
+        in a repr would hide the object from the user."""
+        try:
+            return png_bytes(space_map(self, size=MAP_REPR_SIZE))
+        except Exception:  # noqa: BLE001 - a repr never raises; the log says why
+            log.debug("no picture of the space", exc_info=True)
+            return None
+
+    def _repr_html_(self) -> str | None:
+        """Jupyter's card: where the space is, its landmarks and generator, and the map (drawn
+        again rather than kept: it takes a few tens of milliseconds, and a kept one could
+        outlive an edit of the landmarks)."""
+        try:
+            lo, hi = self.bounds
+            more = len(self.names) - 12  # a long list of names would push the map out of view
+            names = ", ".join(self.names[:12]) + (f", ... ({more} more)" if more > 0 else "")
+            rows = [("path", self.path), ("landmarks", f"{len(self.names)}: {names}"),
+                    ("generator", self.manifest.get("generator", {}).get("id", "?")),
+                    ("FEM", f"{self.fem.n_nodes} nodes, {len(self.fem.elements)} elements"),
+                    ("bounds", f"x {lo[0]:.3f}..{hi[0]:.3f}, y {lo[1]:.3f}..{hi[1]:.3f}")]
+            return html_figure("Space", rows, self._repr_png_())
+        except Exception:  # noqa: BLE001 - as in _repr_png_
+            log.debug("no HTML card of the space", exc_info=True)
+            return None
 
     # -- deformations ---------------------------------------------------------------------------
 
