@@ -154,3 +154,41 @@ def test_bad_numbers_and_devices_are_one_line(tmp_path):
 
     with pytest.raises(InputError, match="unknown device 'tpu'"):
         device("tpu")
+
+
+@pytest.fixture(scope="module")
+def chairs(tmp_path_factory):
+    """The five-chair space the test files share (tests/spaces.py): (space, its folder)."""
+    from spaces import chairs_space
+
+    space, _, _, out = chairs_space(tmp_path_factory)
+    return space, out
+
+
+def test_deform_video_mp4_gif_and_a_bad_suffix(chairs, tmp_path, capsys):
+    from shapespace.render.video import read_video_info
+
+    space, out = chairs
+    a, b = space.names[0], space.names[1]
+    mp4 = tmp_path / "walk.mp4"
+    assert main(["deform", str(out), "--from", a, "--to", b, "--steps", "8", "--out", str(tmp_path / "d"),
+                 "--video", str(mp4), "--video-size", "96", "--fps", "12"]) == 0
+    assert str(mp4) in capsys.readouterr().out
+    assert mp4.read_bytes()[4:8] == b"ftyp"
+    assert read_video_info(mp4) == (9, 96, 96, 12.0)  # every frame, not every 10th
+    assert len(list((tmp_path / "d" / "frames").iterdir())) == 2
+    # a walk with a cross-fade, as a GIF; an odd size stays odd in a GIF
+    gif = tmp_path / "w" / "walk.gif"
+    assert main(["deform", str(out), "--path", a, b, "--steps", "10", "--blend", "4", "--out", str(tmp_path / "w"),
+                 "--video", str(gif), "--video-size", "65", "--fps", "10"]) == 0
+    assert read_video_info(gif) == (11, 65, 65, 10.0)
+    assert sorted(p.name for p in gif.parent.iterdir() if p.name.startswith(".")) == []  # no temporary left
+    # a bad suffix, a bad size: one line naming it, exit 2, before any work
+    r = run("deform", str(out), "--from", a, "--to", b, "--out", str(tmp_path / "x"), "--video", str(tmp_path / "v.avi"))
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
+    assert "v.avi: unknown video format '.avi'" in r.stderr and not (tmp_path / "x").exists()
+    for opt, bad in (("--video-size", "8"), ("--fps", "0")):
+        assert main(["deform", str(out), "--from", a, "--to", b, "--out", str(tmp_path / "x"),
+                     "--video", str(mp4), opt, bad]) == 2
+        err = capsys.readouterr().err
+        assert err.strip().count("\n") == 0 and opt in err

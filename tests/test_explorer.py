@@ -230,9 +230,34 @@ def test_api_validates_everything(server, space):
     assert [n for n in names if n.endswith(".obj")] == [f"frame_{t:04d}.obj" for t in range(7)]
     assert walk["format"] == "shapespace-walk" and walk["steps"] == 6
     np.testing.assert_allclose(walk["points"], space.positions[:2])
-    assert last.count(b"\nf ") + last.startswith(b"f ") == space.meshes[1].n_faces  # the walk ends in cell 1
+    # the walk ends in cell 1, its frames copies of that landmark's own file (its faces, as written)
+    m1 = space.meshes[1]
+    own = m1.asset.files[m1.asset.main] if m1.asset is not None else None
+    want = own.count(b"\nf ") + own.startswith(b"f ") if own is not None else m1.n_faces
+    assert last.count(b"\nf ") + last.startswith(b"f ") == want
+    assert sum(ln.startswith(b"v ") for ln in last.splitlines()) == (m1.asset.n_vertices if own else m1.n_vertices)
     assert zf_glb(z)[:4] == b"glTF"  # and the walk as an animation
     assert call(base, "/api/export/walk", {"points": [[0, 0], [0, 0]], "steps": 6, "blend": 3})[0] == 400
+
+
+def test_export_video_renders_every_frame_of_the_walk(server, space, tmp_path):
+    from shapespace.render.video import read_video_info
+
+    base, srv = server
+    ends = [space.positions[0].tolist(), space.positions[1].tolist()]
+    status, blob, h = call(base, "/api/export/video", {"points": ends, "steps": 8, "blend": 0.05}, headers=True)
+    assert status == 200 and h["Content-Type"] == "video/mp4" and blob[4:8] == b"ftyp"
+    assert "walk.mp4" in h["Content-Disposition"]
+    (tmp_path / "walk.mp4").write_bytes(blob)
+    assert read_video_info(tmp_path / "walk.mp4") == (9, 320, 320, 30.0)
+    # the walk export's checks and cost limits, and a bound on the frames rendered
+    assert call(base, "/api/export/video", {"points": [[0, 0]], "steps": 10})[0] == 400
+    assert call(base, "/api/export/video", {"points": [[0, 0], [9, 9]], "steps": 10})[0] == 400  # outside
+    status, body = call(base, "/api/export/video", {"points": ends, "steps": srv.limits.max_video_frames})
+    assert status == 413 and "video too long" in json.loads(body)["error"]
+    mid = space.positions[space.triangles[0]].mean(0).tolist()  # standing still far from a landmark
+    status, body = call(base, "/api/export/video", {"points": [mid, mid], "steps": 10})
+    assert status == 413 and "flow steps" in json.loads(body)["error"]
 
 
 def zf_glb(z: bytes) -> bytes:
@@ -384,6 +409,23 @@ def test_drag_across_a_voronoi_boundary_switches_mesh(page, space, tmp_path):
     walk = json.loads(pg.locator("#walkJson").input_value())
     assert walk["format"] == "shapespace-walk" and len(walk["points"]) > 2
     pg.screenshot(path=str(tmp_path / "walk.png"))
+    # the export menu's video entry posts the walk drawn, and downloads walk.mp4 (rendered here
+    # with fewer steps than the page asks for, to keep the test short)
+    sent = []
+
+    def fewer_steps(route):
+        sent.append(route.request.post_data_json)
+        route.continue_(post_data=json.dumps({**sent[-1], "steps": 6}))
+
+    pg.route("**/api/export/video*", fewer_steps)
+    with pg.expect_download(timeout=60000) as dl:
+        pg.click("#expVideo")
+    assert dl.value.suggested_filename == "walk.mp4" and dl.value.failure() is None
+    assert sent[0]["points"] == state(pg, "trail") and sent[0]["steps"] == walk["steps"]
+    dl.value.save_as(tmp_path / "walk.mp4")
+    from shapespace.render.video import read_video_info
+
+    assert read_video_info(tmp_path / "walk.mp4")[0] == 7
 
 
 def test_page_says_when_the_server_is_gone(space, tmp_path):
@@ -489,10 +531,17 @@ def test_switch_blend_in_the_page_and_the_walk_animation_plays_in_three(page, se
                       " return await shapespace.checkGltf(u.buffer); }", base64.b64encode(glb).decode())
     from shapespace.meshes.animation import read_glb_json
     doc = read_glb_json(glb)
-    assert got["meshes"] == len(doc["nodes"]) > 31  # 31 frames, some with two meshes
-    assert len(got["clips"]) == 1 and got["clips"][0]["tracks"] == len(doc["nodes"])
-    assert got["clips"][0]["duration"] == pytest.approx(31 / 30, abs=1e-3)
+    runs = {m["primitives"][0]["attributes"]["POSITION"] for m in doc["meshes"]}
+    assert got["meshes"] == len(doc["nodes"]) > len(runs) >= 2  # a node per run, more for the fades
+    targets = sum(len(m["primitives"][0].get("targets", [])) for m in doc["meshes"])
+    assert got["morphTargets"] == targets > 0
+    n_weights = sum("targets" in m["primitives"][0] for m in doc["meshes"])
+    assert len(got["clips"]) == 1 and got["clips"][0]["tracks"] == len(doc["nodes"]) + n_weights
+    assert got["clips"][0]["duration"] == pytest.approx(31 / 30, abs=1e-3)  # 31 frames at 30 per second
     assert got["transparent"] > 0 and min(got["opacities"]) < 0.5 and max(got["opacities"]) == 1
+    # it plays: at every sampled time some mesh is shown, its shape a blend of at most one frame's worth
+    assert all(p["shown"] >= 1 and 0 <= p["influence"] <= 1 + 1e-6 for p in got["played"])
+    assert max(p["influence"] for p in got["played"]) > 0.5
 
 
 def _landmark_file(space, k: int, tmp_path) -> tuple[str, bytes]:

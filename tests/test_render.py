@@ -258,3 +258,29 @@ def test_landmark_palette_hues_a_golden_angle_apart():
     for i in range(7):
         np.testing.assert_allclose(c[i], colorsys.hls_to_rgb(((i * 222.5) % 360) / 360, 0.82, 0.55))
     assert len({tuple(np.round(x, 3)) for x in c}) == 7
+
+
+def test_video_pads_odd_sizes_and_writes_atomically(tmp_path):
+    from shapespace.errors import InputError
+    from shapespace.render.video import read_video_info, video_bytes, write_video
+
+    frames = np.zeros((5, 33, 45, 3), np.uint8)
+    frames[:, :, :, 0] = np.arange(5)[:, None, None] * 50  # every frame differs
+    assert write_video(tmp_path / "v.mp4", frames, fps=10) == 5
+    assert read_video_info(tmp_path / "v.mp4") == (5, 46, 34, 10.0)  # H.264 in yuv420p: even sizes
+    assert write_video(tmp_path / "v.gif", iter(frames), fps=10) == 5
+    assert read_video_info(tmp_path / "v.gif") == (5, 45, 33, 10.0)
+    assert video_bytes(frames, 10, "mp4")[4:8] == b"ftyp" and video_bytes(frames, 10, "gif")[:6] == b"GIF89a"
+
+    def broken():
+        yield frames[0]
+        raise RuntimeError("renderer failed")
+
+    with pytest.raises(RuntimeError):
+        write_video(tmp_path / "v.mp4", broken())
+    assert read_video_info(tmp_path / "v.mp4")[0] == 5  # the old file stays, no temporary beside it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v.gif", "v.mp4"]
+    with pytest.raises(InputError, match=r"v\.webm: unknown video format"):
+        write_video(tmp_path / "v.webm", frames)
+    with pytest.raises(ValueError, match="frame 1"):
+        write_video(tmp_path / "w.mp4", [frames[0], frames[0, :10]])

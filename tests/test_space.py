@@ -180,7 +180,10 @@ def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
     from shapespace.meshes.animation import read_glb_json
     plain_glb = read_glb_json((tmp_path / "w" / "walk.glb").read_bytes())
     blend_glb = read_glb_json((tmp_path / "b" / "walk.glb").read_bytes())
-    assert len(plain_glb["nodes"]) == 4  # every 10th of 25 frames, and the last
+    plain = np.load(tmp_path / "w" / "walk.npz", allow_pickle=False)
+    assert len(plain_glb["nodes"]) == len(plain["landmark"])  # one mesh per run of one landmark's frames
+    # every 10th of 25 frames, and the last: each run's first chosen frame the base, the others targets
+    assert sum(len(m["primitives"][0].get("targets", [])) + 1 for m in plain_glb["meshes"]) == 4
     assert len(blend_glb["nodes"]) >= len(plain_glb["nodes"]) and "animations" in blend_glb
     capsys.readouterr()
     assert main(["deform", str(out), "--path", *p, "--blend", "-1", "--out", str(tmp_path / "x")]) == 2

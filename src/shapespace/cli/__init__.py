@@ -21,6 +21,7 @@ from shapespace.cli.options import (
     count,
     device_arg,
     fit_bound,
+    int_in,
     mesh_input_args,
     positive_int,
     projection_args,
@@ -30,8 +31,10 @@ from shapespace.cli.options import (
 )
 from shapespace.errors import ShapespaceError
 from shapespace.evaluation.shapeflow import ShapeFlowConfig
+from shapespace.render.video import FPS_RANGE, SIZE_RANGE
 from shapespace.runtime import keep_freed_memory
 from shapespace.space.build import STAGE_NAMES
+from shapespace.space.export import VIDEO_SIZE
 
 
 class _Parser(argparse.ArgumentParser):
@@ -155,7 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
     df.add_argument("--out", required=True, help="output folder")
     df.add_argument("--steps", type=positive_int, help="flow steps (default 180, or the walk file's)")
     df.add_argument("--every", type=positive_int, default=10, help="write every k-th frame (and the last)")
-    df.add_argument("--format", choices=["obj", "ply", "off", "stl", "glb"], default="obj")
+    df.add_argument("--format", choices=["asset", "obj", "ply", "off", "stl", "glb"], default="asset",
+                    help="frame files; asset (default): each in its mesh file's own format, vertex order, UVs, "
+                         "materials and textures (OBJ for meshes without a file, or read from STL)")
     df.add_argument("--filmstrip", type=positive_int, default=6, help="frames in the filmstrip")
     df.add_argument("--category", choices=["chair", "table", "airplane"], help="camera preset")
     df.add_argument("--blend", type=int, default=0, metavar="FRAMES",
@@ -163,6 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "the filmstrip and walk.npz; default 0: the mesh switches at once)")
     df.add_argument("--preserve-detail", action="store_true",
                     help="mesh to mesh: keep the mesh's local shape while it follows the flow (slower)")
+    df.add_argument("--video", metavar="FILE.mp4|FILE.gif",
+                    help="also render every frame (not only every k-th) into a video: MP4 (H.264) or GIF, by suffix")
+    df.add_argument("--video-size", type=int_in(*SIZE_RANGE), default=VIDEO_SIZE[0], metavar="PIXELS",
+                    help=f"the video's width and height ({SIZE_RANGE[0]} to {SIZE_RANGE[1]}; default {VIDEO_SIZE[0]})")
+    df.add_argument("--fps", type=int_in(*FPS_RANGE), default=30,
+                    help=f"the video's frames per second ({FPS_RANGE[0]} to {FPS_RANGE[1]}; default 30)")
     projection_args(df)
     mesh_input_args(df)
     df.set_defaults(func=c.cmd_deform)

@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from shapespace.cli import text
 from shapespace.cli.options import collection_projection, device, ingest_options, projection_options, space_config
@@ -26,9 +27,17 @@ from shapespace.landmarks.projection import ProjectionConfig, has_encoder
 from shapespace.landmarks.selection import project_collection, select_landmarks, write_selection
 from shapespace.meshes import load_mesh, load_meshes
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
+from shapespace.render.video import check_video, write_video
 from shapespace.shapes import export_family
 from shapespace.space.build import STAGE_NAMES, build_space, space_generator
-from shapespace.space.export import deformation_frames, export_deformation, export_walk, read_walk, write_frames
+from shapespace.space.export import (
+    deformation_frames,
+    deformation_video_frames,
+    export_deformation,
+    export_walk,
+    read_walk,
+    write_frames,
+)
 from shapespace.space.space import Space
 from shapespace.space.store import SpaceStore
 from shapespace.space.update import add_landmarks, remove_landmarks
@@ -153,6 +162,8 @@ def cmd_deform(args: argparse.Namespace) -> int:
     args.steps_given = args.steps is not None
     if args.steps is None:
         args.steps = 180
+    if args.video is not None:  # a bad name or option fails before any work
+        check_video(args.video, args.fps, (args.video_size, args.video_size))
     prepare_output_dir(args.out)
     if Path(args.source).is_dir() and SpaceStore(args.source).exists():
         return _deform_space(args)
@@ -176,15 +187,22 @@ def cmd_deform(args: argparse.Namespace) -> int:
     tiles.append(render_mesh(b.vertices, b.faces, camera=cam, size=(240, 240)))
     labels = [f"t={t / (len(d.frames) - 1):.2f}" for t in pick] + ["target"]
     save_png(out / "filmstrip.png", filmstrip(tiles, labels))
+    video = ""
+    if args.video is not None:
+        bar = tqdm(deformation_video_frames(d, cam, (args.video_size, args.video_size)), total=len(d.frames),
+                   desc=f"rendering {Path(args.video).name}", unit="frame", leave=False)
+        write_video(args.video, bar, args.fps)
+        video = f", {args.video}"
     print(f"deformed {Path(args.source).name} towards {Path(args.target).name} in {args.steps} steps: "
           f"{len(frames)} {args.format.upper()} frames in {out / 'frames'}, {out / 'filmstrip.png'}, "
-          f"{out / 'deformation.npz'}")
+          f"{out / 'deformation.npz'}{video}")
     return 0
 
 
 def _deform_space(args: argparse.Namespace) -> int:
     space = Space.load(args.source)
-    kw = {"every": args.every, "fmt": args.format, "n_film": args.filmstrip}
+    kw = {"every": args.every, "fmt": args.format, "n_film": args.filmstrip, "video": args.video,
+          "video_size": (args.video_size, args.video_size), "fps": args.fps, "progress": True}
     if args.path and len(args.path) == 1 and args.path[0].endswith(".json"):  # a walk file: replay it exactly
         if args.from_ or args.to:
             raise InputError("--path", "give either a walk file or --from/--to, not both")

@@ -62,6 +62,19 @@ def count(text: str) -> int:
     return int(t)
 
 
+def int_in(lo: int, hi: int):
+    """argparse type: an integer from ``lo`` to ``hi`` written in ASCII digits."""
+
+    def parse(text: str) -> int:
+        t = text.strip()
+        if not (t.isascii() and t.isdigit()) or not lo <= int(t) <= hi:
+            raise argparse.ArgumentTypeError(f"expected a whole number from {lo} to {hi}, got {text!r}")
+        return int(t)
+
+    parse.__name__ = f"int from {lo} to {hi}"  # argparse names the type in its errors
+    return parse
+
+
 def finite_float(text: str) -> float:
     """argparse type: a finite number."""
     try:

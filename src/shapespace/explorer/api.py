@@ -24,7 +24,8 @@ parameter ``token``):
   POST /api/deform  {"session", "source", "target"}  -> JSON (frames precomputed)
   GET  /api/frame?session=&i=     binary: frame i of the session's deformation
   GET  /api/export/mesh?session=&format=obj|glb      the current mesh (its file's frame)
-  POST /api/export/walk {"points", "steps", "blend"?} a zip: OBJ frames, walk.json, walk.glb (animated)
+  POST /api/export/walk {"points", "steps", "blend"?} a zip: frames (each landmark file's format), walk.json, walk.glb
+  POST /api/export/video {"points", "steps", "blend"?} video/mp4: every frame of the walk rendered (walk.mp4)
   POST /api/locate  {"name", "data"}                 -> JSON: where the mesh file (base64 ``data``,
                                                         named ``name``) sits in the space, and the
                                                         mesh (working frame) to show beside
@@ -56,8 +57,17 @@ from shapespace.explorer.handler import ApiError, GuardedHandler, _split_path, c
 from shapespace.explorer.session import SessionConfig
 from shapespace.meshes import load_mesh, mesh_bytes
 from shapespace.meshes.mesh import axes_of
+from shapespace.render.video import video_bytes
 from shapespace.space import Space
-from shapespace.space.export import blend_frames, frame_files, walk_animation, walk_frames, walk_record
+from shapespace.space.export import (
+    ASSET_FORMAT,
+    blend_frames,
+    frame_files,
+    walk_animation,
+    walk_frames,
+    walk_record,
+    walk_video_frames,
+)
 
 _DIGITS = re.compile(r"^-?[0-9]{1,9}$")
 #: mesh files a user may drop on the map (one file each: an OBJ's .mtl or a glTF's buffers cannot come along)
@@ -222,6 +232,8 @@ class ApiHandler(GuardedHandler):
                 return self._json(app.deform(sid, src, tgt))
         if p == "/api/export/walk":
             return self._export_walk(d)
+        if p == "/api/export/video":
+            return self._export_video(d)
         if p == "/api/locate":
             return self._locate(d)
         raise ApiError(404, "no such resource")
@@ -275,7 +287,8 @@ class ApiHandler(GuardedHandler):
         self._send(200, blob, "model/obj" if fmt == "obj" else "model/gltf-binary",
                    {"Content-Disposition": content_disposition(name)})
 
-    def _export_walk(self, d: dict):
+    def _walk_args(self, d: dict) -> tuple[np.ndarray, int, int]:
+        """An exported walk's (points (P, 2), steps, blend frames), checked, within the cost limits."""
         app, L = self.server.app, self.server.limits
         pts = d.get("points")
         if not isinstance(pts, list) or not 2 <= len(pts) <= L.max_walk_points:
@@ -301,10 +314,27 @@ class ApiHandler(GuardedHandler):
                                 f"{c['flow_steps']} flow steps, {c['work']} steps x vertices; at most "
                                 f"{L.max_walk_vertices}, {L.max_walk_flow_steps} and {L.max_walk_work}): "
                                 "use fewer steps, or `shapespace deform SPACE --path walk.json`")
+        return arr, steps, fade
+
+    def _export_video(self, d: dict):
+        app, L = self.server.app, self.server.limits
+        arr, steps, fade = self._walk_args(d)
+        if steps + 1 > L.max_video_frames:
+            raise ApiError(413, f"video too long to render here ({steps + 1} frames, at most {L.max_video_frames}): "
+                                "use fewer steps, or `shapespace deform SPACE --path walk.json --video walk.mp4`")
+        with app.heavy_slot():
+            segs = app.space.walk(arr, steps, blend=fade)
+            blob = video_bytes(walk_video_frames(app.space, segs), fps=30, fmt="mp4")
+            del segs
+        self._send(200, blob, "video/mp4", {"Content-Disposition": content_disposition("walk.mp4")})
+
+    def _export_walk(self, d: dict):
+        app = self.server.app
+        arr, steps, fade = self._walk_args(d)
         with app.heavy_slot(), tempfile.SpooledTemporaryFile(16 << 20) as buf:
             segs = app.space.walk(arr, steps, blend=fade)
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-                for name, blob in frame_files(walk_frames(app.space, segs, every=1), "obj"):
+                for name, blob in frame_files(walk_frames(app.space, segs, every=1), ASSET_FORMAT):
                     z.writestr(name, blob)
                 z.writestr("walk.json", json.dumps(walk_record(arr, steps)))
                 z.writestr("walk.glb", walk_animation(app.space, segs, every=1))

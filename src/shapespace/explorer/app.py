@@ -57,6 +57,7 @@ class Limits:
     max_walk_vertices: int = 8_000_000  # frames x vertices an exported walk writes
     max_walk_flow_steps: int = 20_000  # flow steps it integrates (frames and lead-ins)
     max_walk_work: int = 40_000_000  # flow steps x vertices it integrates
+    max_video_frames: int = 361  # frames of an exported video (steps + 1), each rendered on the CPU
     max_upload: int = 8 << 20  # bytes of a mesh file dropped on the map to locate (base64 in a JSON body)
     max_upload_vertices: int = 200_000  # its vertices, once loaded
 

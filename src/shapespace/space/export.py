@@ -15,25 +15,34 @@ Shapes: T+1 frames, V vertices, F faces, P points.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from shapespace.deform.paths import Deformation, Layer, WalkSegment, blend_layers
 from shapespace.errors import InputError
 from shapespace.meshes import Mesh, mesh_bytes
-from shapespace.meshes.animation import flipbook_glb
+from shapespace.meshes.asset import asset_files
+from shapespace.meshes.animation import morph_glb
 from shapespace.render import Camera, default_camera, filmstrip, fit_camera, render_mesh, save_png, space_map
+from shapespace.render.video import check_video, write_video
 from shapespace.space.space import Space, resample_path
 from shapespace.store.atomic import write_bytes, write_json, write_npz
 from shapespace.store.files import read_json
 
 WALK_FORMAT = "shapespace-walk"
+_FRAME_NAME = re.compile(r"frame_\d{4,}\.\w+")
 
-#: (frame index, vertices (V, 3) in the mesh file's frame, faces (F, 3))
-Frame = tuple[int, np.ndarray, np.ndarray]
+#: (frame index, vertices (V, 3) in the mesh file's frame, the landmark mesh shown (its faces, asset))
+Frame = tuple[int, np.ndarray, Mesh]
+
+#: ``frame_files`` format: each frame in its landmark file's own format, vertex order, UVs,
+#: materials and textures (``meshes.asset``); OBJ for a mesh made in memory or read from STL
+ASSET_FORMAT = "asset"
 
 
 @dataclass
@@ -62,7 +71,7 @@ def frame_indices(n_frames: int, every: int) -> list[int]:
 def deformation_frames(d: Deformation, every: int = 1) -> Iterator[Frame]:
     """The chosen frames of a deformation, in its mesh file's frame."""
     for t in frame_indices(len(d.frames), every):
-        yield t, d.mesh.normalization.invert(d.frames[t].numpy()), d.faces
+        yield t, d.mesh.normalization.invert(d.frames[t].numpy()), d.mesh
 
 
 def walk_frames(space: Space, segments: list[WalkSegment], every: int = 1) -> Iterator[Frame]:
@@ -73,20 +82,21 @@ def walk_frames(space: Space, segments: list[WalkSegment], every: int = 1) -> It
         m = space.meshes[s.landmark]
         for t in range(s.start, s.stop):
             if t in keep:
-                yield t, m.normalization.invert(s.frames[t - s.start].numpy()), m.faces
+                yield t, m.normalization.invert(s.frames[t - s.start].numpy()), m
 
 
 def walk_animation(space: Space, segments: list[WalkSegment], every: int = 1, fps: float = 30.0) -> bytes:
-    """The walk as an animated GLB (``meshes.animation.flipbook_glb``): the chosen frames, each
-    landmark mesh in its file's frame, both meshes of a blend window with their opacities;
-    played at ``fps`` / ``every`` frames per second (the walk's duration at ``fps``)."""
+    """The walk as an animated GLB (``meshes.animation.morph_glb``): each segment (a run of
+    frames showing one landmark's mesh, in its file's frame) one mesh whose chosen frames are
+    morph targets, both meshes of a blend window with their opacities; played at ``fps`` /
+    ``every`` frames per second (the walk's duration at ``fps``)."""
     layers = blend_layers(segments)
     picks = frame_indices(len(layers), every)
-    frames = [[(space.meshes[segments[i].landmark].normalization.invert(v.numpy()), segments[i].landmark, a)
+    frames = [[(space.meshes[segments[i].landmark].normalization.invert(v.numpy()), i, a)
                for i, v, a in layers[t]] for t in picks]
     used = sorted({s.landmark for s in segments})
-    return flipbook_glb(frames, {k: space.meshes[k].faces for k in used}, fps=fps / every,
-                        names={k: space.names[k] for k in used})
+    return morph_glb(frames, {k: space.meshes[k].faces for k in used}, fps=fps / every,
+                     names={k: space.names[k] for k in used}, runs=[s.landmark for s in segments])
 
 
 def blend_frames(space: Space, points: np.ndarray, steps: int, width: float) -> int:
@@ -112,19 +122,35 @@ def render_layers(meshes: list[Mesh], segments: list[WalkSegment], layers: list[
 
 
 def frame_files(frames: Iterable[Frame], fmt: str) -> Iterator[tuple[str, bytes]]:
-    """(file name, encoded mesh) of every frame: ``frame_XXXX.FMT``."""
-    for t, v, f in frames:
-        name = f"frame_{t:04d}.{fmt}"
-        yield name, mesh_bytes(v, f, fmt, source=name)
+    """(file name, encoded mesh) of every frame: ``frame_XXXX.FMT``. With ``fmt`` ``"asset"``
+    (``ASSET_FORMAT``) or the format of a landmark's own file, that landmark's frames are copies of
+    its file with the positions moved (``meshes.asset.asset_files``), and the files it refers to
+    (materials, textures) come once, under their own names, before its first frame."""
+    sent: set[str] = set()
+    for t, v, m in frames:
+        own = m.asset is not None and fmt.lower() in (ASSET_FORMAT, m.asset.suffix[1:])
+        ext = m.asset.suffix[1:] if own else ("obj" if fmt.lower() == ASSET_FORMAT else fmt)
+        name = f"frame_{t:04d}.{ext}"
+        if not own:
+            yield name, mesh_bytes(v, m.faces, ext, source=name)
+            continue
+        files = asset_files(m.asset, v, m.faces, main=name)
+        for ref, blob in list(files.items())[1:]:
+            if ref not in sent:
+                sent.add(ref)
+                yield ref, blob
+        yield name, files[name]
 
 
 def write_frames(folder: str | Path, frames: Iterable[Frame], fmt: str) -> list[Path]:
-    """Write every frame as ``folder/frame_XXXX.FMT`` (atomically); returns the paths."""
+    """Write every frame as ``folder/frame_XXXX.FMT`` (atomically), and the materials and
+    textures of assets beside them; returns the frames' paths."""
     folder = Path(folder)
     written = []
     for name, blob in frame_files(frames, fmt):
         write_bytes(folder / name, blob)
-        written.append(folder / name)
+        if _FRAME_NAME.fullmatch(name):
+            written.append(folder / name)
     return written
 
 
@@ -183,11 +209,41 @@ def _film_picks(n_frames: int, n_film: int) -> np.ndarray:
     return np.linspace(0, n_frames - 1, n_film).round().astype(int)
 
 
+#: (width, height) of a video's frames unless asked otherwise
+VIDEO_SIZE = (320, 320)
+
+
+def deformation_video_frames(d: Deformation, camera: Camera, size: tuple[int, int] = VIDEO_SIZE) -> Iterator[np.ndarray]:
+    """Every frame of a deformation rendered (H, W, 3) uint8, one at a time."""
+    for t in range(len(d.frames)):
+        yield render_mesh(d.frames[t].numpy(), d.faces, camera=camera, size=size)
+
+
+def walk_video_frames(space: Space, segments: list[WalkSegment], camera: Camera | None = None,
+                      size: tuple[int, int] = VIDEO_SIZE) -> Iterator[np.ndarray]:
+    """Every frame of a walk rendered (H, W, 3) uint8, one at a time: the mesh of its cell, or a
+    blend window's dissolve (``render_layers``); ``camera``: ``space_camera`` unless given."""
+    cam = space_camera(space) if camera is None else camera
+    for layers in blend_layers(segments):
+        yield render_layers(space.meshes, segments, layers, cam, size=size)
+
+
+def _write_video(path: str | Path, frames: Iterator[np.ndarray], n: int, fps: float, progress: bool) -> Path:
+    bar = tqdm(frames, total=n, desc=f"rendering {Path(path).name}", unit="frame", disable=not progress, leave=False)
+    write_video(path, bar, fps)
+    return Path(path)
+
+
 def export_deformation(space: Space, source, target, out: str | Path, steps: int = 180, every: int = 10,
-                       fmt: str = "obj", n_film: int = 6) -> Export:
+                       fmt: str = "obj", n_film: int = 6, video: str | Path | None = None,
+                       video_size: tuple[int, int] = VIDEO_SIZE, fps: float = 30.0, progress: bool = False) -> Export:
     """The source landmark's mesh along the straight path to ``target`` (landmark, "x,y" or
-    (2,) point): frames, ``deformation.npz``, ``walk.json``, ``filmstrip.png``, ``map.png``."""
+    (2,) point): frames, ``deformation.npz``, ``walk.json``, ``filmstrip.png``, ``map.png``;
+    with ``video`` (a .mp4 or .gif path) every frame rendered at ``video_size``, played at
+    ``fps`` (``files["video"]``; ``progress``: a progress bar while it renders)."""
     out = Path(out)
+    if video is not None:
+        check_video(video, fps, video_size)
     s = space.landmark(source)
     b, k = space.resolve(target)
     d = space.deform(s, b, steps)
@@ -208,20 +264,27 @@ def export_deformation(space: Space, source, target, out: str | Path, steps: int
     save_png(ex.files["filmstrip"], filmstrip(tiles, labels))
     ex.files["map"] = out / "map.png"
     save_png(ex.files["map"], space_map(space, path=d.points))
+    if video is not None:
+        ex.files["video"] = _write_video(video, deformation_video_frames(d, cam, video_size), len(d.frames), fps, progress)
     return ex
 
 
 def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 180, every: int = 10,
-                fmt: str = "obj", n_film: int = 6, blend: int = 0) -> Export:
+                fmt: str = "obj", n_film: int = 6, blend: int = 0, video: str | Path | None = None,
+                video_size: tuple[int, int] = VIDEO_SIZE, fps: float = 30.0, progress: bool = False) -> Export:
     """A free-form walk through ``points`` (P, 2), frames showing the nearest landmark's mesh:
     frames, ``walk.npz``, ``walk.json``, ``walk.glb`` (animated), ``filmstrip.png``,
     ``map.png``. ``blend``: frames of the cross-fade at each switch, carried by ``walk.glb``,
     the filmstrip and the npz (``fade_in_i`` / ``fade_out_i``); a frame file shows the mesh of the
-    Voronoi cell the frame is in."""
+    Voronoi cell the frame is in. ``video`` (a .mp4 or .gif path): every frame rendered at
+    ``video_size`` (the dissolve in blend windows), played at ``fps`` (``files["video"]``;
+    ``progress``: a progress bar while it renders)."""
     out = Path(out)
     points = np.asarray(points, dtype=np.float64)
     if blend < 0:
         raise InputError("--blend", "must be 0 (no cross-fade) or a number of frames")
+    if video is not None:
+        check_video(video, fps, video_size)
     segs = space.walk(points, steps, blend=blend)
     x = resample_path(points, steps)
     ex = Export(steps=steps, landmarks=[space.names[s.landmark] for s in segs])
@@ -250,9 +313,11 @@ def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 
     save_png(ex.files["filmstrip"], filmstrip(tiles, labels))
     ex.files["map"] = out / "map.png"
     save_png(ex.files["map"], space_map(space, path=x))
+    if video is not None:
+        ex.files["video"] = _write_video(video, walk_video_frames(space, segs, cam, video_size), steps + 1, fps, progress)
     return ex
 
 
-__all__ = ["WALK_FORMAT", "Export", "Frame", "deformation_frames", "export_deformation", "export_walk",
+__all__ = ["ASSET_FORMAT", "WALK_FORMAT", "Export", "Frame", "deformation_frames", "export_deformation", "export_walk",
            "blend_frames", "frame_files", "frame_indices", "read_walk", "render_layers", "space_camera", "walk_animation", "walk_frames",
-           "walk_record", "write_frames", "write_walk"]
+           "walk_record", "write_frames", "write_walk", "VIDEO_SIZE", "deformation_video_frames", "walk_video_frames"]

@@ -98,6 +98,10 @@ export async function cloud(p) { return (await payload(`/api/cloud?x=${p[0]}&y=$
 export async function walkZip(points, steps, blend = 0) {
   return (await request("/api/export/walk", { points, steps, blend })).blob();
 }
+/** A Blob: the walk's video (MP4), every frame rendered by the server. */
+export async function walkVideo(points, steps, blend = 0) {
+  return (await request("/api/export/video", { points, steps, blend })).blob();
+}
 /** Where a mesh file (a File or Blob named name) sits in the space: {location, name, mesh}. */
 export async function locate(name, file) {
   const bytes = new Uint8Array(await file.arrayBuffer());

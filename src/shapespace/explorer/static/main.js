@@ -244,6 +244,18 @@ function wireControls() {
     const a = document.createElement("a");
     a.href = URL.createObjectURL(zip); a.download = "walk.zip"; a.click();
   });
+  $("expVideo").addEventListener("click", async () => {
+    if (state.trail.length < 2) { showError("Walk first: drag the black point."); return; }
+    const btn = $("expVideo");
+    btn.disabled = true;
+    $("status").textContent = "rendering the walk video…";
+    let video;
+    try { video = await api.walkVideo(state.trail, WALK_STEPS, state.blend); } catch (e) { return; } // shown in the banner
+    finally { btn.disabled = false; }
+    $("status").textContent = "walk video rendered";
+    const a = document.createElement("a");
+    a.href = URL.createObjectURL(video); a.download = "walk.mp4"; a.click();
+  });
 }
 
 // -- start -----------------------------------------------------------------------------------

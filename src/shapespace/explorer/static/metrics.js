@@ -27,19 +27,37 @@ export function fingerprint(vertices, landmark) {
   metrics.version += 1;
 }
 
-/** What three.js's GLTFLoader makes of a GLB (ArrayBuffer): meshes, animation clips and their
- * durations, the opacities of the materials. Loaded on demand: the page itself never needs it. */
+/** What three.js's GLTFLoader makes of a GLB (ArrayBuffer): meshes, their morph targets,
+ * animation clips and their durations, the opacities of the materials, and what three.js's own
+ * AnimationMixer shows when it plays the first clip (at 1/4, 1/2 and 3/4 of it: the meshes
+ * visible and the largest sum of their morph weights). Loaded on demand: the page never needs it. */
 export async function checkGltf(buffer) {
   const { GLTFLoader } = await import("./vendor/loaders/GLTFLoader.js");
+  const THREE = await import("three");
   const gltf = await new GLTFLoader().parseAsync(buffer, "");
   const meshes = [];
   gltf.scene.traverse((o) => { if (o.isMesh) meshes.push(o); });
+  const played = [];
+  if (gltf.animations.length) {
+    const mixer = new THREE.AnimationMixer(gltf.scene);
+    mixer.clipAction(gltf.animations[0]).play();
+    const s = new THREE.Vector3();
+    for (const f of [0.25, 0.5, 0.75]) {
+      mixer.setTime(f * gltf.animations[0].duration);
+      gltf.scene.updateMatrixWorld(true);
+      const shown = meshes.filter((m) => m.getWorldScale(s).x > 0);
+      const influence = shown.map((m) => (m.morphTargetInfluences || []).reduce((a, b) => a + b, 0));
+      played.push({ shown: shown.length, influence: Math.max(0, ...influence) });
+    }
+  }
   metrics.gltf = {
     meshes: meshes.length,
     vertices: meshes.reduce((n, m) => n + m.geometry.attributes.position.count, 0),
+    morphTargets: meshes.reduce((n, m) => n + (m.geometry.morphAttributes.position || []).length, 0),
     clips: gltf.animations.map((c) => ({ name: c.name, duration: c.duration, tracks: c.tracks.length })),
     opacities: [...new Set(meshes.map((m) => Math.round(m.material.opacity * 1000) / 1000))].sort(),
     transparent: meshes.filter((m) => m.material.transparent).length,
+    played,
   };
   return metrics.gltf;
 }
