@@ -4,7 +4,6 @@ targets that Blender (Debian's, headless) and trimesh read back."""
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import shutil
@@ -13,10 +12,10 @@ import subprocess
 import numpy as np
 import pytest
 import trimesh
-from conftest import tiny_space_config
 from PIL import Image
 from scipy.sparse.csgraph import connected_components
 
+from conftest import tiny_space_config
 from shapespace.cli import main
 from shapespace.generators import load_generator
 from shapespace.meshes import load_meshes

@@ -23,21 +23,13 @@ from collections.abc import Hashable, Sequence
 
 import numpy as np
 
+from shapespace.meshes.mesh import vertex_normals
+
 #: one mesh shown in a frame: (vertices (V, 3), key of its run, opacity in (0, 1])
 AnimationLayer = tuple[np.ndarray, Hashable, float]
 
 _FLOAT, _UINT = 5126, 5125  # glTF component types
 _ARRAY, _ELEMENTS = 34962, 34963  # buffer view targets
-
-
-def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (V, 3), unit length (0 for isolated vertices)."""
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(n, f[:, c], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
 class _Buffer:
@@ -139,14 +131,14 @@ def morph_glb(frames: Sequence[Sequence[AnimationLayer]], faces: dict[Hashable, 
         f = np.asarray(faces[lm], dtype=np.int64)
         run = seen[key]
         base_v = run[0][1]
-        base_n = _normals(base_v, f)
+        base_n = vertex_normals(base_v, f)
         attributes = {"POSITION": buf.add(base_v.astype(np.float32), _FLOAT, "VEC3", _ARRAY, bounds=True),
                       "NORMAL": buf.add(base_n.astype(np.float32), _FLOAT, "VEC3", _ARRAY)}
         targets = []
         for _, v, _ in run[1:]:
             # glTF requires min/max on a POSITION target accessor
             targets.append({"POSITION": buf.add((v - base_v).astype(np.float32), _FLOAT, "VEC3", _ARRAY, bounds=True),
-                            "NORMAL": buf.add((_normals(v, f) - base_n).astype(np.float32), _FLOAT, "VEC3", _ARRAY)})
+                            "NORMAL": buf.add((vertex_normals(v, f) - base_n).astype(np.float32), _FLOAT, "VEC3", _ARRAY)})
         weights_sampler = None
         if targets and len(frames) > 1:
             n_t = len(targets)

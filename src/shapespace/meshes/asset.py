@@ -25,7 +25,6 @@ from __future__ import annotations
 import io
 import json
 import logging
-from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote
 
@@ -34,6 +33,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from shapespace.meshes.gltf import encode, read_gltf, read_vec3, world_vertices, write_vec3
+from shapespace.meshes.mesh import Asset, vertex_normals
 
 log = logging.getLogger(__name__)
 
@@ -43,25 +43,6 @@ MAX_ASSET_BYTES = 256 * 2**20
 # working-frame distance (the frame's longest side is 1) under which a file vertex is the working
 # vertex: the working vertices are the file's own coordinates, merged within 1e-9 of the extent
 _MATCH_TOL = 1e-6
-
-
-@dataclass
-class Asset:
-    """A mesh file as made: ``files`` maps names to bytes, ``main`` (the mesh file) first, then the
-    files it refers to by relative name; ``vertex_map`` (N,) int64 gives the working vertex of
-    each of the file's vertices (-1: none, e.g. a vertex no face uses; it stays where it was)."""
-
-    main: str
-    files: dict[str, bytes]
-    vertex_map: np.ndarray
-
-    @property
-    def suffix(self) -> str:
-        return PurePosixPath(self.main).suffix.lower()
-
-    @property
-    def n_vertices(self) -> int:
-        return int(len(self.vertex_map))
 
 
 # -- what a file refers to ----------------------------------------------------------------------
@@ -220,15 +201,6 @@ def match_vertices(file_vertices: np.ndarray, working_vertices: np.ndarray, tol:
 # -- writing ----------------------------------------------------------------------------------------
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(n, f[:, c], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
 def _fmt(x: np.ndarray) -> str:
     return " ".join(f"{c:.9g}" for c in x)
 
@@ -306,7 +278,7 @@ def asset_files(asset: Asset, vertices: np.ndarray, faces: np.ndarray, main: str
         text = asset.files[asset.main].decode("utf-8", errors="replace")
         pos = _file_positions(asset, _obj_vertices(text), vertices)
         return {main_out: _rewrite_obj(text, pos).encode("utf-8"), **refs}
-    welded_n = _vertex_normals(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
+    welded_n = vertex_normals(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
     g = read_gltf(asset.files, asset.main) if asset.suffix in (".glb", ".gltf") else None
     if g is not None:
         return _rewrite_gltf(asset, g, vertices, welded_n, main_out)

@@ -10,13 +10,13 @@ Shapes: V vertices, F faces.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import PurePosixPath
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from shapespace.errors import InputError
-from shapespace.meshes.asset import Asset
 
 # Rotation taking a z-up frame to y-up (x stays, z -> y, y -> -z).
 _Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -116,13 +116,33 @@ def normalize_vertices(vertices: np.ndarray, up: str = "y",
 
 
 @dataclass
+class Asset:
+    """A mesh file as made: ``files`` maps names to bytes, ``main`` (the mesh file) first, then the
+    files it refers to by relative name; ``vertex_map`` (N,) int64 gives the working vertex of
+    each of the file's vertices (-1: none, e.g. a vertex no face uses; it stays where it was)."""
+
+    main: str
+    files: dict[str, bytes]
+    vertex_map: np.ndarray
+
+    @property
+    def suffix(self) -> str:
+        return PurePosixPath(self.main).suffix.lower()
+
+    @property
+    def n_vertices(self) -> int:
+        return int(len(self.vertex_map))
+
+
+@dataclass
 class Mesh:
     """A triangle mesh in the working frame (see the module docstring).
 
     vertices: (V, 3) float64, working frame; faces: (F, 3) int64 indices into ``vertices``.
     name: file stem (or the name given to ``from_arrays``); source: the path it came from,
     ``""`` if built in memory; normalization: original frame -> working frame; asset: the file
-    as made (UVs, materials, vertex order: ``meshes.asset``), None for arrays or STL.
+    as made (UVs, materials, vertex order; read and written by ``meshes.asset``), None for
+    arrays or STL.
     """
 
     vertices: np.ndarray
@@ -148,6 +168,19 @@ class Mesh:
     @property
     def n_faces(self) -> int:
         return int(len(self.faces))
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (V, 3) of (V, 3) vertices and (F, 3) faces, unit length
+    (0 for a vertex no face with area uses)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for c in range(3):
+        np.add.at(n, f[:, c], fn)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
 def _count_components(n_vertices: int, faces: np.ndarray) -> int:

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from shapespace.errors import InputError
-from shapespace.meshes.mesh import Normalization
 from shapespace.meshes.asset import safe_name
+from shapespace.meshes.mesh import Normalization
 from shapespace.store.files import file_sha256
 
 

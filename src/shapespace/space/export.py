@@ -26,8 +26,8 @@ from tqdm.auto import tqdm
 from shapespace.deform.paths import Deformation, Layer, WalkSegment, blend_layers
 from shapespace.errors import InputError
 from shapespace.meshes import Mesh, mesh_bytes
-from shapespace.meshes.asset import asset_files
 from shapespace.meshes.animation import morph_glb
+from shapespace.meshes.asset import asset_files
 from shapespace.render import Camera, default_camera, filmstrip, fit_camera, render_mesh, save_png, space_map
 from shapespace.render.video import check_video, write_video
 from shapespace.space.space import Space, resample_path
