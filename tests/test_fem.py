@@ -4,6 +4,7 @@ from scipy.spatial import Delaunay
 
 from shapespace.errors import InputError
 from shapespace.space.fem import FEMConfig, dirichlet_energy, harmonic_extension, triangulate
+from shapespace.space.mesher import mesh_convex_polygon, min_angles
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +51,7 @@ def test_facets_are_unions_of_elements(fem, landmarks):
 def test_size_quality_and_node_roles(fem, landmarks):
     pos, tri = landmarks
     assert 500 <= len(fem.elements) <= 1200
-    # quality elements except next to small input angles (where Triangle cannot do better)
+    # quality elements except next to small input angles (where no mesher without boundary nodes can do better)
     small = _angles(fem).min(axis=1)
     assert (small < 29.9).mean() < 0.03 and small.min() > 0.5 * _tri_angles(pos[tri]).min()
     np.testing.assert_array_equal(fem.nodes[:len(pos)], pos)
@@ -130,3 +131,45 @@ def test_a_facet_meshes_the_same_whatever_else_changes(landmarks):
     for k in kept:
         assert fa[k] == fb[k]
     assert fa == fc
+
+
+def _ring(corners, counts):
+    """A counter-clockwise ring of nodes: corners (3, 2), counts[k] segments on side k."""
+    out = []
+    for k in range(3):
+        a, b = corners[k], corners[(k + 1) % 3]
+        t = np.arange(counts[k]) / counts[k]
+        out.append(a + t[:, None] * (b - a))
+    return np.concatenate(out)
+
+
+def test_polygon_mesher_keeps_the_ring_and_tiles_the_polygon():
+    corners = np.array([[0.1, 0.2], [1.3, 0.35], [0.5, 1.1]])
+    ring = _ring(corners, (12, 10, 9))
+    area = 0.5 * abs(_cross(corners[1] - corners[0], corners[2] - corners[0]))
+    v, el = mesh_convex_polygon(ring, area / 150)
+    np.testing.assert_array_equal(v[:len(ring)], ring)  # the boundary first, bit for bit
+    p = v[el]
+    a = 0.5 * _cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    assert (a > 0).all() and np.isclose(a.sum(), area, rtol=1e-12)  # counter-clockwise, no overlap or gap
+    assert 100 <= len(el) <= 250
+    # every boundary segment is an element edge, in the ring's direction, and no node is added on it
+    edges = {tuple(e) for t in el for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))}
+    R = len(ring)
+    assert all((k, (k + 1) % R) in edges for k in range(R))
+    tri = Delaunay(corners)
+    inner = v[R:]
+    assert (tri.find_simplex(inner) == 0).all()
+    d = np.min([np.abs(_cross(corners[(k + 1) % 3] - corners[k], inner - corners[k]))
+                / np.linalg.norm(corners[(k + 1) % 3] - corners[k]) for k in range(3)], axis=0)
+    assert d.min() > 0.1 * np.sqrt(area / 150)
+    ang = min_angles(p)
+    assert ang.min() > 20 and (ang < 29.9).mean() < 0.03  # no corner sharper than 30 degrees here
+    # deterministic, and at least min_elements for a small polygon
+    v2, el2 = mesh_convex_polygon(ring.copy(), area / 150)
+    np.testing.assert_array_equal(v, v2)
+    np.testing.assert_array_equal(el, el2)
+    _, few = mesh_convex_polygon(_ring(corners, (1, 1, 1)), area / 6, min_elements=6)
+    assert len(few) >= 6
+    with pytest.raises(ValueError, match="counter-clockwise"):
+        mesh_convex_polygon(ring[::-1], area / 150)

@@ -181,7 +181,9 @@ def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
     plain_glb = read_glb_json((tmp_path / "w" / "walk.glb").read_bytes())
     blend_glb = read_glb_json((tmp_path / "b" / "walk.glb").read_bytes())
     plain = np.load(tmp_path / "w" / "walk.npz", allow_pickle=False)
-    assert len(plain_glb["nodes"]) == len(plain["landmark"])  # one mesh per run of one landmark's frames
+    picks = [0, 10, 20, 24]  # every 10th of 25 frames, and the last
+    shown = [s for s, (a, b) in enumerate(zip(plain["start"], plain["stop"])) if any(a <= t < b for t in picks)]
+    assert len(plain_glb["nodes"]) == len(shown)  # one mesh per run of one landmark's chosen frames
     # every 10th of 25 frames, and the last: each run's first chosen frame the base, the others targets
     assert sum(len(m["primitives"][0].get("targets", [])) + 1 for m in plain_glb["meshes"]) == 4
     assert len(blend_glb["nodes"]) >= len(plain_glb["nodes"]) and "animations" in blend_glb

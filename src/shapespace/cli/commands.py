@@ -194,7 +194,7 @@ def cmd_deform(args: argparse.Namespace) -> int:
         write_video(args.video, bar, args.fps)
         video = f", {args.video}"
     print(f"deformed {Path(args.source).name} towards {Path(args.target).name} in {args.steps} steps: "
-          f"{len(frames)} {args.format.upper()} frames in {out / 'frames'}, {out / 'filmstrip.png'}, "
+          f"{text.frames_phrase(len(frames), args.format)} in {out / 'frames'}, {out / 'filmstrip.png'}, "
           f"{out / 'deformation.npz'}{video}")
     return 0
 

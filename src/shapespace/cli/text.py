@@ -9,11 +9,16 @@ from shapespace.space.export import Export
 from shapespace.space.space import Space
 
 
+def frames_phrase(n: int, fmt: str) -> str:
+    """'12 OBJ frames', or for the asset format '12 frame files (each mesh's own file format)'."""
+    return f"{n} frame files (each mesh's own file format)" if fmt == "asset" else f"{n} {fmt.upper()} frames"
+
+
 def export_text(ex: Export, what: str, fmt: str) -> str:
     """One line: what an export wrote."""
     files = ", ".join(str(p) for k, p in ex.files.items() if k != "walk")
     folder = ex.frames[0].parent if ex.frames else "(none)"
-    text = f"{what} in {ex.steps} steps: {len(ex.frames)} {fmt.upper()} frames in {folder}, {files}"
+    text = f"{what} in {ex.steps} steps: {frames_phrase(len(ex.frames), fmt)} in {folder}, {files}"
     if "walk" in ex.files:
         text += f"; replay with {ex.files['walk']}"
     return text
@@ -127,7 +132,7 @@ def demo_lines(r: dict) -> list[str]:
     return lines
 
 
-__all__ = ["deformation_text", "demo_lines", "export_text", "partial_text", "space_text", "summary_lines",
+__all__ = ["deformation_text", "demo_lines", "export_text", "frames_phrase", "partial_text", "space_text", "summary_lines",
            "walk_text"]
 
 

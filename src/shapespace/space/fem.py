@@ -4,8 +4,9 @@ The convex region spanned by the landmark Delaunay triangulation is triangulated
 by facet: each Delaunay facet is exactly a union of elements, and the nodes on an edge (evenly
 spaced, shared by its two facets) carry that edge's geodesic as a boundary value. Elements are
 of one size everywhere (a facet gets a number of elements proportional to its area, at least
-``min_per_facet``), with no angle below ``min_angle`` inside a facet (Shewchuk's Triangle,
-``pq``, with no Steiner point on the facet's boundary). A facet's mesh depends on its corners
+``min_per_facet``), aiming at no angle below ``min_angle`` (``mesher``: a lattice of the
+element size, Delaunay, smoothing and refinement, with no node added on the facet's boundary;
+next to a sharp facet corner it cannot always be met). A facet's mesh depends on its corners
 and the nominal element area only, so adding or removing landmarks leaves the mesh of every
 facet they do not touch unchanged (``space.update``).
 
@@ -21,17 +22,20 @@ Shapes: n landmarks, T Delaunay facets, E Delaunay edges, V nodes, F elements.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 import torch
-import triangle as tr
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
 from shapespace.errors import InputError
 from shapespace.landmarks.embedding import triangle_edges
+from shapespace.space.mesher import mesh_convex_polygon, min_angles
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -39,7 +43,9 @@ class FEMConfig:
     # The paper uses 13k-18k elements for 25-100 landmarks (on a GPU); 2400 keeps Phi's
     # optimisation in minutes on a 2-core CPU (see docs/space.md for the measured trade-off).
     elements: int = 2400
-    min_angle: float = 30.0  # degrees; Triangle guarantees up to about 33
+    # degrees: the mesher's quality target (smoothing stops once met, elements below it are
+    # refined where a node fits; met by all but ~1-2% of elements, those at sharp facet corners)
+    min_angle: float = 30.0
     min_per_facet: int = 6
 
 
@@ -176,11 +182,11 @@ def triangulate(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig 
     then the nodes inside each edge (edge order, evenly spaced: the edge's length over the
     side of an equilateral element of ``area``), then each facet's interior nodes.
 
-    Every facet is meshed alone from its corners and its edges' nodes (Triangle with no
-    Steiner point on its boundary), its corners taken in an order fixed by their positions:
-    the mesh of a facet depends only on its three corner positions and ``area``, never on the
-    other facets or on the landmarks' numbering, so a facet kept when landmarks are added or
-    removed keeps its elements bit for bit."""
+    Every facet is meshed alone from its corners and its edges' nodes
+    (``mesher.mesh_convex_polygon``, no node added on its boundary), its corners taken in an
+    order fixed by their positions: the mesh of a facet depends only on its three corner
+    positions and ``area``, never on the other facets or on the landmarks' numbering, so a facet
+    kept when landmarks are added or removed keeps its elements bit for bit."""
     cfg = config or FEMConfig()
     pos = np.asarray(positions, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
@@ -222,13 +228,10 @@ def triangulate(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig 
             ring += [a, *inner.tolist()]
         ring = np.asarray(ring, dtype=np.int64)
         poly = bnodes[ring]
-        seg = np.column_stack([np.arange(len(ring)), np.roll(np.arange(len(ring)), -1)])
         max_area = min(h_area, facet_area[f] / max(cfg.min_per_facet, 1))
-        out = tr.triangulate({"vertices": poly, "segments": seg}, f"pq{cfg.min_angle:g}a{max_area:.17g}YQ")
-        v = np.asarray(out["vertices"], dtype=np.float64)
-        el = np.asarray(out["triangles"], dtype=np.int64)
+        v, el = mesh_convex_polygon(poly, max_area, min_elements=max(cfg.min_per_facet, 1), min_angle=cfg.min_angle)
         if len(v) < len(ring) or not np.array_equal(v[: len(ring)], poly):
-            raise RuntimeError("Triangle moved a facet's boundary nodes")
+            raise RuntimeError("the mesher moved a facet's boundary nodes")
         extra = v[len(ring):]
         glob = np.concatenate([ring, np.arange(start, start + len(extra))])
         nodes.append(extra)
@@ -245,6 +248,9 @@ def triangulate(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig 
     landmark = np.full(len(all_nodes), -1, dtype=np.int64)
     landmark[:n] = np.arange(n)
     area_, grad = element_gradients(all_nodes, elements)
+    ang = min_angles(all_nodes[elements])
+    log.info("FEM: %d nodes, %d elements; minimum angle %.1f deg, %.2f%% of elements below %g deg",
+             len(all_nodes), len(elements), ang.min(), 100 * (ang < cfg.min_angle).mean(), cfg.min_angle)
     return FEMesh(all_nodes, elements, np.concatenate(facet), landmark, np.concatenate(edge_of),
                   np.concatenate(t_of), edges, area_, grad)
 
