@@ -21,7 +21,7 @@
 # Python: $PYTHON or --python if given, else the README's `make venv` environment (.venv), else
 # python3 / python: the first whose torch sees CUDA (any torch for --dry-run). This checkout's
 # src/ is put first on PYTHONPATH, so the check runs this tree's code even where nothing is
-# installed (a machine without network: torch from its image, trimesh and triangle from --wheels;
+# installed (a machine without network: torch from its image, trimesh and imageio-ffmpeg from --wheels;
 # ./.whl is used when present).
 set -uo pipefail
 
@@ -48,7 +48,7 @@ done
 
 # the dependencies a machine with torch, numpy, scipy, pillow, scikit-image and tqdm may lack
 # (the GPU image of this workplace has those, and no network); versions as in this .venv
-WHEEL_PKGS=(trimesh triangle)
+WHEEL_PKGS=(trimesh imageio-ffmpeg)
 
 if [ -n "$FETCH" ]; then
   HOSTPY="$ROOT/.venv/bin/python"
@@ -102,7 +102,7 @@ WORK="$(cd "$WORK" && pwd)"
 
 export PYTHONPATH="$ROOT/src${PYTHONPATH:+:$PYTHONPATH}"
 [ -z "$WHEELS" ] && [ -d "$ROOT/.whl" ] && WHEELS="$ROOT/.whl"
-deps_ok() { "$PY" -c "import numpy, scipy, torch, tqdm, PIL, skimage, trimesh, triangle, pytest" >/dev/null 2>&1; }
+deps_ok() { "$PY" -c "import numpy, scipy, torch, tqdm, PIL, skimage, trimesh, imageio_ffmpeg, pytest" >/dev/null 2>&1; }
 if ! deps_ok && [ -n "$WHEELS" ]; then
   echo "device_check: installing the wheels of $WHEELS into $WORK/site"
   "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$WORK/site" \
@@ -110,7 +110,7 @@ if ! deps_ok && [ -n "$WHEELS" ]; then
   export PYTHONPATH="$PYTHONPATH:$WORK/site"
 fi
 if ! deps_ok; then
-  "$PY" -c "import numpy, scipy, torch, tqdm, PIL, skimage, trimesh, triangle, pytest" 2>&1 | tail -1 >&2
+  "$PY" -c "import numpy, scipy, torch, tqdm, PIL, skimage, trimesh, imageio_ffmpeg, pytest" 2>&1 | tail -1 >&2
   echo "device_check: $PY lacks a dependency: run \`make venv\` (README.md), or pass --wheels DIR" \
        "(made by \`bash scripts/device_check.sh --fetch-wheels DIR\` on a machine with network)" >&2
   exit 1
