@@ -215,7 +215,10 @@ def test_api_validates_everything(server, space):
     np.testing.assert_allclose(f0, space.meshes[0].vertices, atol=1e-5)
     assert np.abs(fl - f0).max() > 1e-3
     status, obj, h = call(base, f"/api/export/mesh?session={sid}&format=obj", headers=True)
-    assert status == 200 and obj.count(b"\nf ") + obj.startswith(b"f ") == space.meshes[0].n_faces
+    m0 = space.meshes[0]  # the landmark's own OBJ (its faces as written) where it came from one
+    own = m0.asset.files[m0.asset.main] if m0.asset is not None and m0.asset.suffix == ".obj" else None
+    assert status == 200 and obj.count(b"\nf ") + obj.startswith(b"f ") == (
+        own.count(b"\nf ") + own.startswith(b"f ") if own is not None else m0.n_faces)
     assert h["Content-Disposition"].startswith("attachment; filename=")
     status, glb = call(base, f"/api/export/mesh?session={sid}&format=glb")
     assert status == 200 and glb[:4] == b"glTF"

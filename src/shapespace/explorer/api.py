@@ -23,7 +23,7 @@ parameter ``token``):
   POST /api/blend   {"session", "width"}             -> binary (cross-fade band at switches, 0: off)
   POST /api/deform  {"session", "source", "target"}  -> JSON (frames precomputed)
   GET  /api/frame?session=&i=     binary: frame i of the session's deformation
-  GET  /api/export/mesh?session=&format=obj|glb      the current mesh (its file's frame)
+  GET  /api/export/mesh?session=&format=obj|glb      the current mesh (its file's frame; its own file if that format)
   POST /api/export/walk {"points", "steps", "blend"?} a zip: frames (each landmark file's format), walk.json, walk.glb
   POST /api/export/video {"points", "steps", "blend"?} video/mp4: every frame of the walk rendered (walk.mp4)
   POST /api/locate  {"name", "data"}                 -> JSON: where the mesh file (base64 ``data``,
@@ -56,6 +56,7 @@ from shapespace.explorer.app import _TYPES
 from shapespace.explorer.handler import ApiError, GuardedHandler, _split_path, content_disposition
 from shapespace.explorer.session import SessionConfig
 from shapespace.meshes import load_mesh, mesh_bytes
+from shapespace.meshes.asset import asset_files
 from shapespace.meshes.mesh import axes_of
 from shapespace.render.video import video_bytes
 from shapespace.space import Space
@@ -283,7 +284,12 @@ class ApiHandler(GuardedHandler):
                 m = app.space.meshes[s.landmark]
                 v = m.normalization.invert(s.vertices.numpy())
                 name = f"{app.space.names[s.landmark]}_at_{s.point[0]:.3f}_{s.point[1]:.3f}.{fmt}"
-            blob = mesh_bytes(v, m.faces, fmt, source="export")
+            if m.asset is not None and m.asset.suffix == "." + fmt:
+                # the landmark's own file with the positions moved (its materials and textures
+                # are referred to by name, as in the original)
+                blob = asset_files(m.asset, v, m.faces, main=name)[name]
+            else:
+                blob = mesh_bytes(v, m.faces, fmt, source="export")
         self._send(200, blob, "model/obj" if fmt == "obj" else "model/gltf-binary",
                    {"Content-Disposition": content_disposition(name)})
 
