@@ -114,6 +114,9 @@ def test_deformed_glb_is_the_users_file_with_positions_moved(textured, tmp_path)
                  "--out", str(tmp_path / "d")]) == 0
     frames = sorted((tmp_path / "d" / "frames").glob("frame_*.glb"))
     assert [p.name for p in frames] == ["frame_0000.glb", "frame_0006.glb", "frame_0012.glb"]
+    anim = read_glb_json((tmp_path / "d" / "deformation.glb").read_bytes())  # shape keys of one object
+    assert len(anim["nodes"]) == 1 and len(anim["meshes"][0]["primitives"][0]["targets"]) == 2
+    assert anim["meshes"][0]["extras"]["targetNames"] == ["frame_0006", "frame_0012"]
     orig = trimesh.load(src / f"{meshes[0].name}.glb", process=False)
     moved = 0.0
     for p in frames:

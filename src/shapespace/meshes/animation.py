@@ -86,14 +86,15 @@ def _glb(doc: dict, buf: _Buffer) -> bytes:
 
 def morph_glb(frames: Sequence[Sequence[AnimationLayer]], faces: dict[Hashable, np.ndarray], fps: float = 30.0,
               color: Sequence[float] = (0.75, 0.78, 0.85), names: dict[Hashable, str] | None = None,
-              runs: Sequence[Hashable] | None = None) -> bytes:
+              runs: Sequence[Hashable] | None = None, numbers: Sequence[int] | None = None) -> bytes:
     """The GLB bytes of an animation of ``len(frames)`` frames at ``fps``: frame t shows its
     layers (vertices (V, 3) float, run key, opacity). ``faces`` (F, 3) per run key, or per
     landmark with ``runs`` giving each run key's landmark (``runs[key]``: a key into ``faces``
     and ``names``); ``names``: the node name prefix of each landmark (default: the key).
 
     Each run becomes one mesh with ``n - 1`` morph targets for its ``n`` frames (see the module
-    docstring); its mesh's ``extras.targetNames`` name them ``frame_XXXX``."""
+    docstring); its mesh's ``extras.targetNames`` name them ``frame_XXXX``, XXXX the frame's entry
+    in ``numbers`` (its number in the walk when only every k-th is animated; default: t)."""
     if not frames or any(not layers for layers in frames):
         raise ValueError("every frame needs at least one mesh")
     landmark_of = (lambda k: runs[k]) if runs is not None else (lambda k: k)
@@ -157,7 +158,7 @@ def morph_glb(frames: Sequence[Sequence[AnimationLayer]], faces: dict[Hashable, 
             if targets:
                 prim["targets"] = targets
                 mesh["weights"] = [0.0] * len(targets)
-                mesh["extras"] = {"targetNames": [f"frame_{t:04d}" for t, _, _ in run[1:]]}
+                mesh["extras"] = {"targetNames": [f"frame_{(numbers[t] if numbers else t):04d}" for t, _, _ in run[1:]]}
             node = len(nodes)
             nodes.append({"name": prefix if alpha == 255 else f"{prefix}_fade{k:02d}", "mesh": len(meshes),
                           # hidden outside its frames; a viewer without animation shows the first frame

@@ -96,7 +96,15 @@ def walk_animation(space: Space, segments: list[WalkSegment], every: int = 1, fp
                for i, v, a in layers[t]] for t in picks]
     used = sorted({s.landmark for s in segments})
     return morph_glb(frames, {k: space.meshes[k].faces for k in used}, fps=fps / every,
-                     names={k: space.names[k] for k in used}, runs=[s.landmark for s in segments])
+                     names={k: space.names[k] for k in used}, runs=[s.landmark for s in segments], numbers=picks)
+
+
+def deformation_animation(d: Deformation, name: str, every: int = 1, fps: float = 30.0) -> bytes:
+    """A shape-to-shape deformation as an animated GLB (``meshes.animation.morph_glb``): one mesh
+    in its file's frame whose chosen frames are morph targets, played at ``fps`` / ``every``."""
+    picks = frame_indices(len(d.frames), every)
+    frames = [[(d.mesh.normalization.invert(d.frames[t].numpy()), 0, 1.0)] for t in picks]
+    return morph_glb(frames, {0: d.faces}, fps=fps / every, names={0: name}, numbers=picks)
 
 
 def blend_frames(space: Space, points: np.ndarray, steps: int, width: float) -> int:
@@ -238,7 +246,8 @@ def export_deformation(space: Space, source, target, out: str | Path, steps: int
                        fmt: str = "obj", n_film: int = 6, video: str | Path | None = None,
                        video_size: tuple[int, int] = VIDEO_SIZE, fps: float = 30.0, progress: bool = False) -> Export:
     """The source landmark's mesh along the straight path to ``target`` (landmark, "x,y" or
-    (2,) point): frames, ``deformation.npz``, ``walk.json``, ``filmstrip.png``, ``map.png``;
+    (2,) point): frames, ``deformation.npz``, ``walk.json``, ``deformation.glb`` (its chosen frames
+    as morph targets), ``filmstrip.png``, ``map.png``;
     with ``video`` (a .mp4 or .gif path) every frame rendered at ``video_size``, played at
     ``fps`` (``files["video"]``; ``progress``: a progress bar while it renders)."""
     out = Path(out)
@@ -253,6 +262,8 @@ def export_deformation(space: Space, source, target, out: str | Path, steps: int
     write_npz(ex.files["npz"], frames=d.frames.numpy(), faces=d.faces, points=d.points,
               clouds=d.clouds.numpy().astype(np.float32))
     ex.files["walk"] = write_walk(out / "walk.json", d.points[[0, -1]], steps, str(space.path), source=space.names[s])
+    ex.files["glb"] = out / "deformation.glb"
+    write_bytes(ex.files["glb"], deformation_animation(d, space.names[s], every))
     cam = space_camera(space)
     pick = _film_picks(len(d.frames), n_film)
     tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=cam, size=(240, 240)) for t in pick]
@@ -319,5 +330,5 @@ def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 
 
 
 __all__ = ["ASSET_FORMAT", "WALK_FORMAT", "Export", "Frame", "deformation_frames", "export_deformation", "export_walk",
-           "blend_frames", "frame_files", "frame_indices", "read_walk", "render_layers", "space_camera", "walk_animation", "walk_frames",
+           "blend_frames", "deformation_animation", "frame_files", "frame_indices", "read_walk", "render_layers", "space_camera", "walk_animation", "walk_frames",
            "walk_record", "write_frames", "write_walk", "VIDEO_SIZE", "deformation_video_frames", "walk_video_frames"]
