@@ -20,6 +20,7 @@ from shapespace.cli import main
 from shapespace.generators import load_generator
 from shapespace.meshes import load_meshes
 from shapespace.meshes.animation import read_glb_json
+from shapespace.meshes.asset import Asset, asset_files
 from shapespace.shapes import generate_family
 from shapespace.space import Space
 
@@ -106,6 +107,18 @@ def test_loaded_meshes_keep_their_files(textured):
     for a, b in zip(meshes, sp.meshes):  # stored in the space, byte for byte
         assert b.asset.files == a.asset.files
         np.testing.assert_array_equal(b.asset.vertex_map, a.asset.vertex_map)
+
+
+def test_an_obj_face_line_the_loader_skips_does_not_break_its_rewrite(textured, tmp_path):
+    """A malformed face token (the loader drops that face) must not turn an export into a
+    traceback: the frame is still the file with its positions moved, the bad line kept."""
+    src, out, meshes = textured
+    m = meshes[2]
+    text = m.asset.files[m.asset.main].decode() + "f 1/x/1 2/2/2 3/3/3\n"
+    bad = Asset(m.asset.main, {**m.asset.files, m.asset.main: text.encode()}, m.asset.vertex_map)
+    got = asset_files(bad, m.original_vertices() * 2.0, m.faces)[m.asset.main].decode()
+    assert got.splitlines()[-1] == "f 1/x/1 2/2/2 3/3/3"
+    assert sum(ln.startswith("v ") for ln in got.splitlines()) == m.asset.n_vertices
 
 
 def test_deformed_glb_is_the_users_file_with_positions_moved(textured, tmp_path):

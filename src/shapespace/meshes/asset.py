@@ -221,13 +221,16 @@ def _rewrite_obj(text: str, positions: np.ndarray) -> str:
                 nvn += 1
             elif ln.startswith("f "):
                 corners = []
-                for tok in ln.split()[1:]:
-                    parts = tok.split("/")
-                    vi = int(parts[0])
-                    vi = vi - 1 if vi > 0 else nv + vi
-                    ni = int(parts[2]) if len(parts) > 2 and parts[2] else 0
-                    ni = ni - 1 if ni > 0 else (nvn + ni if ni < 0 else -1)
-                    corners.append((vi, ni))
+                try:
+                    for tok in ln.split()[1:]:
+                        parts = tok.split("/")
+                        vi = int(parts[0])
+                        vi = vi - 1 if vi > 0 else nv + vi
+                        ni = int(parts[2]) if len(parts) > 2 and parts[2] else 0
+                        ni = ni - 1 if ni > 0 else (nvn + ni if ni < 0 else -1)
+                        corners.append((vi, ni))
+                except ValueError:  # a face the loader skipped too: it adds to no normal
+                    continue
                 for k in range(1, len(corners) - 1):
                     tri = (corners[0], corners[k], corners[k + 1])
                     if any(not 0 <= vi < len(positions) for vi, _ in tri):

@@ -243,7 +243,7 @@ def _write_video(path: str | Path, frames: Iterator[np.ndarray], n: int, fps: fl
 
 
 def export_deformation(space: Space, source, target, out: str | Path, steps: int = 180, every: int = 10,
-                       fmt: str = "obj", n_film: int = 6, video: str | Path | None = None,
+                       fmt: str = ASSET_FORMAT, n_film: int = 6, video: str | Path | None = None,
                        video_size: tuple[int, int] = VIDEO_SIZE, fps: float = 30.0, progress: bool = False) -> Export:
     """The source landmark's mesh along the straight path to ``target`` (landmark, "x,y" or
     (2,) point): frames, ``deformation.npz``, ``walk.json``, ``deformation.glb`` (its chosen frames
@@ -281,7 +281,7 @@ def export_deformation(space: Space, source, target, out: str | Path, steps: int
 
 
 def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 180, every: int = 10,
-                fmt: str = "obj", n_film: int = 6, blend: int = 0, video: str | Path | None = None,
+                fmt: str = ASSET_FORMAT, n_film: int = 6, blend: int = 0, video: str | Path | None = None,
                 video_size: tuple[int, int] = VIDEO_SIZE, fps: float = 30.0, progress: bool = False) -> Export:
     """A free-form walk through ``points`` (P, 2), frames showing the nearest landmark's mesh:
     frames, ``walk.npz``, ``walk.json``, ``walk.glb`` (animated), ``filmstrip.png``,
