@@ -3,10 +3,12 @@
 Builds (once, resumable) a small space whose landmark meshes are procedural chairs subdivided
 twice (about 20k vertices each), serves it, and drives Debian's Chromium with Playwright:
 - drag: the free-form point dragged along a path through several Voronoi cells; for every
-  pointer move the page records the time from the event to the new vertices drawn (median
-  target: at most 50 ms on the 2-core CPU);
-- playback: a shape-to-shape deformation (precomputed frames) played at 30 frames per second;
-- load: N clients x M moves over HTTP on loopback (no browser): errors and latency spread.
+  pointer move the page records the time from the event to the new vertices drawn (targets:
+  median at most 25 ms plain, 45 ms with keep detail, on the 2-core CPU);
+- playback: a shape-to-shape deformation, its frames sent over the socket as computed, played
+  one per display refresh (target at least 50 frames/s), and the server's own frame rate;
+- load: N clients x S seconds of drags, each over its own session socket (no browser): errors
+  and latency spread (target: 0 errors, p95 at most 150 ms).
 Prints one table; --json writes the numbers; --screenshot saves the page.
 
     python benchmarks/bench_explorer.py [--space runs/bench_explorer.space] [--screenshot F]
@@ -16,11 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import struct
-import sys
 import threading
 import time
-import urllib.request
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -28,16 +27,15 @@ import numpy as np
 import torch
 import trimesh
 
-from shapespace.explorer.server import TOKEN_HEADER, make_server
+from shapespace.explorer.server import make_server
 from shapespace.generators import load_generator
 from shapespace.landmarks.projection import quick_config
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate_family
 from shapespace.space import Space, SpaceConfig
 from shapespace.space.fem import FEMConfig
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from browser import launch, map_to_page, metrics, open_explorer  # noqa: E402  (the tests' page driver)
+from shapespace.testing.browser import launch, map_to_page, metrics, open_explorer
+from shapespace.testing.session_socket import Sock
 
 
 def big_chairs(n: int):
@@ -50,19 +48,12 @@ def big_chairs(n: int):
     return out
 
 
-def post(base, path, body, token):
-    req = urllib.request.Request(base + path, json.dumps(body).encode(),
-                                 {"Content-Type": "application/json", TOKEN_HEADER: token})
-    with urllib.request.urlopen(req, timeout=60) as r:
-        return r.read()
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--space", type=Path, default=Path("runs/bench_explorer.space"))
     ap.add_argument("--moves", type=int, default=120)
     ap.add_argument("--clients", type=int, default=8)
-    ap.add_argument("--client-moves", type=int, default=30)
+    ap.add_argument("--load-seconds", type=float, default=30.0, help="seconds each load client drags")
     ap.add_argument("--screenshot", type=Path)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--modes", default="plain,detail,blend",
@@ -76,7 +67,6 @@ def main() -> None:
     space = Space.build(meshes, load_generator("chair"), a.space, cfg, generator_id="chair", progress=False)
     srv = make_server(space, "127.0.0.1", 0)
     threading.Thread(target=srv.serve_forever, daemon=True).start()
-    base = f"http://127.0.0.1:{srv.server_address[1]}"
     nv = [m.n_vertices for m in space.meshes]
     print(f"space: {len(nv)} landmarks of {min(nv)}-{max(nv)} vertices, FEM {space.fem.n_nodes} nodes")
 
@@ -147,24 +137,28 @@ def main() -> None:
             pg.screenshot(path=str(a.screenshot))
         b.close()
 
-    # load: N clients x M moves on loopback
+    # the server's own frame rate: a deformation's frames over a socket, from the op to the last frame
+    with Sock(srv) as ws:
+        ws.op("deform", source=1, target=2)  # warm up (caches, allocator)
+        t0 = time.perf_counter()
+        meta, frames = ws.op("deform", source=1, target=2)
+        res["server_fps"] = float(len(frames) / (time.perf_counter() - t0))
+
+    # load: N clients dragging for a while, each over its own socket
     lo, hi = space.bounds
 
     def client(c):
-        blob = post(base, "/api/session", {"landmark": c % len(pos)}, srv.token)
-        n = struct.unpack("<I", blob[:4])[0]
-        sid = json.loads(blob[4:4 + n])["session"]
         rng = np.random.default_rng(c)
         times, errors = [], 0
-        q = pos[c % len(pos)].copy()
-        for _ in range(a.client_moves):  # a drag: small random steps, kept inside the box
-            q = np.clip(q + rng.normal(0, 0.012, 2) * (hi - lo).max(), lo, hi)
-            t = time.perf_counter()
-            try:
-                post(base, "/api/move", {"session": sid, "x": float(q[0]), "y": float(q[1])}, srv.token)
-            except Exception:
-                errors += 1
-            times.append(time.perf_counter() - t)
+        with Sock(srv, landmark=c % len(pos)) as ws:
+            q = pos[c % len(pos)].copy()
+            end = time.perf_counter() + a.load_seconds
+            while time.perf_counter() < end:  # a drag: small random steps, kept inside the box
+                q = np.clip(q + rng.normal(0, 0.012, 2) * (hi - lo).max(), lo, hi)
+                t = time.perf_counter()
+                out = ws.op("move", x=float(q[0]), y=float(q[1]))
+                errors += not (isinstance(out, tuple) and out[0]["type"] == "state")
+                times.append(time.perf_counter() - t)
         return times, errors
 
     t0 = time.perf_counter()
@@ -172,20 +166,24 @@ def main() -> None:
         out = list(ex.map(client, range(a.clients)))
     wall = time.perf_counter() - t0
     times = np.concatenate([o[0] for o in out]) * 1000
-    res["load"] = {"clients": a.clients, "moves_each": a.client_moves, "errors": int(sum(o[1] for o in out)),
-                   "median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90)),
-                   "max_ms": float(times.max()), "moves_per_s": float(len(times) / wall)}
+    res["load"] = {"clients": a.clients, "seconds": a.load_seconds, "moves": int(len(times)),
+                   "errors": int(sum(o[1] for o in out)), "median_ms": float(np.median(times)),
+                   "p95_ms": float(np.percentile(times, 95)), "max_ms": float(times.max()),
+                   "moves_per_s": float(len(times) / wall)}
     srv.shutdown()
 
     L, base_ms = res["load"], res["drags"][0]["median_ms"]
     for d in res["drags"]:
         print(f"browser drag, {d['mode']} ({d['moves']} pointer moves, ~{max(nv)}-vertex meshes, several Voronoi "
               f"switches): median {d['median_ms']:.1f} ms ({d['median_ms'] / base_ms:.2f}x {res['drags'][0]['mode']}), "
-              f"p90 {d['p90_ms']:.1f} ms, max {d['max_ms']:.1f} ms (target median <= 50 ms); of which server (flow) "
+              f"p90 {d['p90_ms']:.1f} ms, max {d['max_ms']:.1f} ms (targets: median <= 25 ms plain, <= 45 ms keep detail); of which server (flow) "
               f"median {d['server_median_ms']:.1f} ms, page normals + draw median {d['draw_median_ms']:.1f} ms")
-    print(f"playback of precomputed frames: {res['playback_fps']:.1f} frames/s (target 30)")
-    print(f"load: {L['clients']} clients x {L['moves_each']} moves: {L['errors']} errors, median {L['median_ms']:.1f} ms, "
-          f"p90 {L['p90_ms']:.1f} ms, max {L['max_ms']:.1f} ms, {L['moves_per_s']:.1f} moves/s overall")
+    print(f"playback in the page: {res['playback_fps']:.1f} frames/s (target >= 50; headless Chromium's software "
+          f"WebGL draws them); the server sends a deformation's frames at {res['server_fps']:.1f} frames/s "
+          "(op to last frame, over the socket)")
+    print(f"load: {L['clients']} clients x {L['seconds']:g} s of drags ({L['moves']} moves): {L['errors']} errors, "
+          f"median {L['median_ms']:.1f} ms, p95 {L['p95_ms']:.1f} ms (target <= 150), max {L['max_ms']:.1f} ms, "
+          f"{L['moves_per_s']:.1f} moves/s overall")
     if a.json:
         a.json.write_text(json.dumps(res, indent=2))
 

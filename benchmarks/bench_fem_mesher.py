@@ -119,10 +119,10 @@ def main() -> int:
     ap.add_argument("--json", help="also write the figures here")
     a = ap.parse_args()
     space = Space.load(a.space)
-    G = load_generator(a.generator or space.manifest["generator"]["id"])
+    G = load_generator(a.generator or space.manifest.generator.id)
     cfg = space.config.fem
     # the space's nominal element area, as its fem stage used it
-    area = float(space.store.arrays("fem").get("element_area", element_area(space.positions, space.triangles, cfg)))
+    area = float(space.arrays("fem").get("element_area", element_area(space.positions, space.triangles, cfg)))
     print(f"space {a.space}: {len(space.positions)} landmarks, {len(space.triangles)} facets; FEM settings "
           f"{cfg}; Phi {space.config.phi.method}; load average at start {os.getloadavg()[0]:.2f}", flush=True)
     try:

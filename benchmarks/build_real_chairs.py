@@ -59,13 +59,13 @@ def main() -> None:
     t0 = time.time()
     space = Space.build(meshes, G, args.out, SpaceConfig(), generator_id="chair")
     wall = time.time() - t0
-    st = space.manifest["stages"]
-    total = sum(v["seconds"] for v in st.values())
+    st = space.manifest.seconds()
+    total = sum(st.values())
     print(f"build of {len(meshes)} chairs ({wall:.0f} s in this run; stage times from the manifest):")
     for k, v in st.items():
-        print(f"  {k:<11} {v['seconds']:8.1f} s")
+        print(f"  {k:<11} {v:8.1f} s")
     print(f"  {'total':<11} {total:8.1f} s ({total / 60:.1f} min; target < 30 min)")
-    s = space.manifest["summary"]
+    s = space.manifest.summary
     c = s["cache"]
     print(f"FEM: {space.fem.n_nodes} nodes, {len(space.fem.elements)} elements, {int(space.fem.boundary.sum())} on "
           f"edges/landmarks; switch points at a range end on {s['switch']['at_range_end']} of {len(space.edges)} edges")

@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from shapespace.generators import load_generator
 from shapespace.meshes import load_meshes
 from shapespace.render import default_camera, image_grid, render_mesh, render_points, save_png, template_colors
-from shapespace.space import SpaceConfig, SpaceStore, build_space
+from shapespace.space import SpaceConfig, build_space, space_dir
 from shapespace.store.atomic import write_json
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
@@ -68,10 +68,10 @@ def main() -> None:
     t0 = time.time()
     man = build_space(meshes, G, a.out, SpaceConfig(), generator_id="chair", until="geodesics")
     wall = time.time() - t0
-    store = SpaceStore(a.out)
+    store = space_dir(a.out)
     fit, latents = store.arrays("projection")["fit"], torch.from_numpy(store.arrays("projection")["latents"])
     emb, geo = store.arrays("embedding"), store.arrays("geodesics")
-    steps = {k: round(v["seconds"], 1) for k, v in man["stages"].items() if k != "meshes"}
+    steps = {k: round(v, 1) for k, v in man.seconds().items() if k != "meshes"}
     print(f"# landmark stage: {len(meshes)} real chairs, shipped chair generator, "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"step seconds (as first computed): {steps}; total {sum(steps.values()):.0f} s "
@@ -80,7 +80,7 @@ def main() -> None:
           f"max {fit.max():.4f} of the bbox diagonal")
     for name, f in zip([m.name for m in meshes], fit):
         print(f"  {name:28s} fit {f:.4f}")
-    q = man["summary"]["embedding"]
+    q = man.summary["embedding"]
     print(f"embedding: {q['triangles']} triangles, min angle {q['min_angle_deg']:.1f} deg "
           f"(before regularisation {q['before_regularization']['min_angle_deg']:.1f}), mean min angle "
           f"{q['mean_min_angle_deg']:.1f} (before {q['before_regularization']['mean_min_angle_deg']:.1f}), "

@@ -38,7 +38,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(2)
     space = Space.load(args.space)
-    G = load_generator(args.generator or space.manifest["generator"]["id"])
+    G = load_generator(args.generator or space.manifest.generator.id)
     cfg = space.config.phi
     fit = lambda c: fit_phi(G, space.fem, space.positions, space.triangles, space.latents, space.edge_nodes, c,  # noqa: E731
                             space.config.fem, progress=False)

@@ -88,7 +88,7 @@ def main() -> None:
         space = Space.build(meshes, G, Path(tmp) / "b.space", SpaceConfig.quick(), generator_id="chair", progress=False)
         rows.append(("build end to end (8 procedural chairs, SpaceConfig.quick())", f"{time.time() - t0:.0f} s",
                      "run_all.py"))
-        st = {k: v["seconds"] for k, v in space.manifest["stages"].items()}
+        st = space.manifest.seconds()
         rows.append(("  of which projection / geodesics / switch / phi / cache",
                      f"{st['projection']:.0f} / {st['geodesics']:.0f} / {st['switch']:.0f} / {st['phi']:.0f} / "
                      f"{st['cache']:.0f} s", "run_all.py"))

@@ -20,7 +20,7 @@ import torch
 from shapespace.deform.switching import SwitchConfig, switch_points
 from shapespace.generators import load_generator
 from shapespace.meshes import load_meshes
-from shapespace.space import SpaceConfig, SpaceStore
+from shapespace.space import space_dir
 from shapespace.store.atomic import write_npz
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
@@ -30,12 +30,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--stage", type=Path, default=Path("runs/landmarks_chairs.space"))
     a = ap.parse_args()
-    store = SpaceStore(a.stage)
+    store = space_dir(a.stage)
     man = store.read_manifest()
     st = store.arrays("geodesics")
     meshes = load_meshes(REAL_CHAIRS, forward="+x")
-    assert [m.name for m in meshes] == [m["name"] for m in man["landmarks"]]
-    flow = SpaceConfig.from_dict(man["config"]).flow
+    assert [m.name for m in meshes] == man.names
+    flow = man.space_config().flow
     G = load_generator("chair")
     cfg = SwitchConfig()
     t0 = time.time()

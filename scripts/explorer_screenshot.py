@@ -8,15 +8,12 @@ from __future__ import annotations
 
 import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 
 from shapespace.explorer.server import make_server
 from shapespace.space import Space
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from browser import launch, map_to_page, open_explorer  # noqa: E402  (the tests' page driver)
+from shapespace.testing.browser import launch, map_to_page, open_explorer
 
 
 def main(space_path: str, out: str) -> None:

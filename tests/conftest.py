@@ -5,13 +5,7 @@ import os
 import pytest
 import torch
 
-from shapespace.deform.switching import SwitchConfig
-from shapespace.landmarks.geodesics import GeodesicConfig
-from shapespace.landmarks.projection import quick_config
 from shapespace.runtime import keep_freed_memory
-from shapespace.space import SpaceConfig
-from shapespace.space.fem import FEMConfig
-from shapespace.space.phi import PhiConfig
 
 keep_freed_memory()  # as the CLI does: the in-process builds reuse torch's buffers
 
@@ -21,14 +15,6 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     # cores and a test comparing its own process with a child compares the same arithmetic
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
     torch.set_num_threads(1)
-
-
-def tiny_space_config() -> SpaceConfig:
-    """A space in seconds: short fits, a coarse FEM (tests check behaviour, not quality)."""
-    return SpaceConfig(projection=quick_config(iterations=30, double_every=10, restarts=1, max_points=2048),
-                       geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=6, iterations=6),
-                       switch=SwitchConfig(steps=20, samples=512), fem=FEMConfig(elements=200),
-                       phi=PhiConfig(coarse_elements=0, iterations=4))
 
 
 #: set to 1 to run the ``cuda`` tests on the CPU instead of skipping them (they then compare

@@ -10,11 +10,11 @@ import shutil
 from collections.abc import Callable
 from pathlib import Path
 
-from conftest import tiny_space_config
 from shapespace.generators import load_generator
 from shapespace.meshes import Mesh, from_arrays, load_mesh
 from shapespace.shapes import generate_family
 from shapespace.space import Space
+from shapespace.testing import tiny_space_config
 
 CHAIRS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "chairs"
 #: small real chairs (300-1000 vertices, thin legs, several parts): what a user explores

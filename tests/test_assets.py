@@ -11,11 +11,11 @@ import subprocess
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 import trimesh
 from PIL import Image
 from scipy.sparse.csgraph import connected_components
 
-from conftest import tiny_space_config
 from shapespace.cli import main
 from shapespace.generators import load_generator
 from shapespace.meshes import load_meshes
@@ -23,6 +23,7 @@ from shapespace.meshes.animation import read_glb_json
 from shapespace.meshes.asset import Asset, asset_files
 from shapespace.shapes import generate_family
 from shapespace.space import Space
+from shapespace.testing import tiny_space_config
 
 BLENDER = shutil.which("blender")
 
@@ -43,8 +44,6 @@ def _seamed(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
 
 def _parts(v: np.ndarray, f: np.ndarray) -> list[np.ndarray]:
     """The faces (K, 3) of each connected part."""
-    import scipy.sparse as sp
-
     g = sp.coo_matrix((np.ones(f.size), (f.ravel(), f[:, [1, 2, 0]].ravel())), shape=(len(v), len(v)))
     _, lab = connected_components(g, directed=False)
     return [f[lab[f[:, 0]] == k] for k in np.unique(lab[f[:, 0]])]
@@ -192,9 +191,8 @@ def test_walk_writes_textured_obj_frames_and_morph_targets(textured, tmp_path):
         lines = p.read_text().splitlines()
         k = next(k for k in own if kept(own[k]) == kept(lines))  # the file of the landmark it shows
         assert len(lines) == len(own[k]) and sum(ln.startswith("v ") for ln in lines) == meshes[k].asset.n_vertices
-        for ln in lines:
-            if ln.startswith("mtllib"):
-                assert (fdir / ln.split(maxsplit=1)[1]).is_file()  # the material travels with the frames
+        libs = [ln.split(maxsplit=1)[1] for ln in lines if ln.startswith("mtllib")]
+        assert libs and all((fdir / lib).is_file() for lib in libs)  # the material travels with the frames
     mtl = sorted(fdir.glob("*.mtl"))
     assert mtl and all((fdir / ln.split()[-1]).is_file() for m in mtl for ln in m.read_text().splitlines()
                        if ln.startswith("map_Kd"))

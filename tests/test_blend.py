@@ -12,6 +12,7 @@ import trimesh
 
 from shapespace.deform import FlowConfig, blend_layers, walk_clouds
 from shapespace.geometry import chamfer_distance, sample_surface
+from shapespace.meshes import load_mesh
 from shapespace.meshes.animation import morph_glb, read_glb_json
 from shapespace.render import fit_camera
 from shapespace.space.export import render_layers
@@ -26,8 +27,6 @@ T, SWITCH = 40, 20  # frames 0..T; landmark 0 shown before SWITCH, landmark 1 fr
 @pytest.fixture(scope="module")
 def chairs():
     """Two real chairs with thin legs (ChairNoArms1: 738 vertices; ChairNoArms2: 753)."""
-    from shapespace.meshes import load_mesh
-
     return [load_mesh(CHAIRS / f"ChairNoArms{i}.obj", forward="+x") for i in (1, 2)]
 
 

@@ -1,10 +1,23 @@
 import json
 import subprocess
 import sys
+from dataclasses import asdict
 
+import pytest
 import trimesh
 
 from shapespace import __version__
+from shapespace.cli import build_parser, main
+from shapespace.cli.commands import eval_config
+from shapespace.cli.options import device, setting_flag, space_config, space_settings
+from shapespace.errors import InputError
+from shapespace.evaluation import EvalConfig
+from shapespace.render.video import read_video_info
+from shapespace.shapes import CATEGORIES, export_family
+from shapespace.space import SpaceConfig
+from shapespace.space.fem import FEMConfig
+from shapespace.store.schema import scalar_type, settings
+from spaces import chairs_space
 
 
 def run(*args, **kw):
@@ -51,17 +64,6 @@ def test_train_generator_refuses_to_clobber_a_training_state(tmp_path):
 
 # -- presets and options: every option changes its own field and keeps the preset's others ------
 
-from dataclasses import asdict  # noqa: E402
-
-import pytest  # noqa: E402
-
-from shapespace.cli import build_parser, main  # noqa: E402
-from shapespace.cli.commands import eval_config  # noqa: E402
-from shapespace.cli.options import space_config  # noqa: E402
-from shapespace.errors import InputError  # noqa: E402
-from shapespace.evaluation import EvalConfig  # noqa: E402
-from shapespace.space import SpaceConfig  # noqa: E402
-
 
 def _build_args(*opts):
     return build_parser().parse_args(["build", "m/", "--out", "x.space", *opts])
@@ -94,8 +96,6 @@ def test_every_build_option_keeps_the_rest_of_the_preset(preset, flag):
 
 
 def test_quick_with_restarts_keeps_the_quick_schedule_in_the_manifest(tmp_path):
-    from shapespace.shapes import export_family
-
     export_family("chair", 4, 3, tmp_path / "m")
     out = tmp_path / "q.space"
     assert main(["build", str(tmp_path / "m"), "--quick", "--restarts", "2", "--until", "meshes", "--out", str(out)]) == 0
@@ -133,13 +133,82 @@ def test_eval_options_keep_the_preset():
         build_parser().parse_args(["eval", "s.space", "--out", "r", "--shapeflow-steps", "-3"])
 
 
-def test_help_strings_read_the_defaults():
-    from shapespace.space.fem import FEMConfig
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+    return out
 
+
+def _other_value(s, current):
+    """A value of setting ``s`` other than ``current`` that its declaration allows."""
+    if scalar_type(s.type) is bool:
+        return not current
+    if s.decl.choices:
+        return next(c for c in s.decl.choices if c != current)
+    lo, hi = s.decl.lo or 0, s.decl.hi or 2 * current + 2
+    tries = [current + 1, current - 1] if isinstance(current, int) else [current * 1.5 or 0.5, current / 2, (lo + hi) / 2]
+    return next(v for v in tries if v != current and s.decl.problem(v) is None)
+
+
+def test_every_setting_of_a_space_is_a_build_option_of_its_own():
+    """Each declared setting is reachable from the command line and changes its own field only
+    (a new projection iteration count keeps the preset's schedule: double_every follows)."""
+    assert {s.path for s in space_settings()} == {s.path for s in settings(SpaceConfig)} - {"flow.device"}
+    assert len(space_settings()) > 60
+    base = _flat(SpaceConfig().to_dict())
+    for s in space_settings():
+        v = _other_value(s, base[s.path])
+        flag = setting_flag(s)
+        arg = ([flag] if v else ["--no-" + flag[2:]]) if isinstance(v, bool) else [flag, repr(v) if isinstance(v, float) else str(v)]
+        got = _flat(space_config(_build_args(*arg)).to_dict())
+        assert got[s.path] == v, (arg, got[s.path])
+        assert {k for k in got if got[k] != base[k]} <= {s.path, "projection.double_every"}, arg
+
+
+def test_build_help_shows_the_chosen_presets_values(capsys):
+    for preset, want in ((None, "(default 2400)"), ("--paper", "(with --paper: 15000)"),
+                         ("--quick", "(with --quick: 800)")):
+        assert main(["build", *([preset] if preset else []), "--help"]) == 0
+        text = " ".join(capsys.readouterr().out.split())
+        assert f"--elements N FEM elements over the space {want}" in text, preset
+    main(["build", "--paper", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "how Phi is optimized (with --paper: mlp)" in text and "(with --paper: 4000)" in text  # the paper's fits
+
+
+def test_the_explorers_check_reads_the_command_lines_declaration():
+    """``check_option`` (what the explorer calls on a request's values) accepts what the CLI
+    accepts and refuses the rest with one line naming where the value came from."""
+    from shapespace.space.options import check_option
+
+    assert check_option("steps", 180) == 180 and check_option("flow.smoothing", 30) == 30.0
+    for name, bad, msg in (("steps", 0, "from 1 to 10000"), ("steps", 10**9, "from 1 to 10000"),
+                           ("blend", True, "must be an integer"), ("port", 70000, "from 0 to 65535"),
+                           ("fem.elements", -5, "from 10 to 100000"), ("flow.smoothing", float("nan"), "finite")):
+        with pytest.raises(InputError, match=msg):
+            check_option(name, bad, "body.x")
+    with pytest.raises(InputError, match=r"^body.steps: must be from 1 to 10000, not 0$"):
+        check_option("steps", 0, "body.steps")
+
+
+def test_conflicting_presets_are_refused():
+    with pytest.raises(InputError, match="--quick or --paper, not both"):
+        space_config(_build_args("--quick", "--paper"))
+
+
+def test_help_strings_read_the_defaults():
     sub = build_parser()._subparsers._group_actions[0].choices["build"]
     helps = {a.dest: a.help for a in sub._actions}
     assert f"default {FEMConfig().elements}" in helps["elements"]
     assert f"default {SpaceConfig().flow.smoothing:g}" in helps["smoothing"]
+
+
+def test_deform_offers_every_family_as_a_camera_preset():
+    """``deform --category`` takes each procedural family (each has its own view: test_shapes.py)."""
+    for category in CATEGORIES:
+        args = build_parser().parse_args(["deform", "a.obj", "b.obj", "--out", "o", "--category", category])
+        assert args.category == category
 
 
 def test_bad_numbers_and_devices_are_one_line(tmp_path):
@@ -150,8 +219,6 @@ def test_bad_numbers_and_devices_are_one_line(tmp_path):
         assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr, args
     r = run("shapes", "chair", "-n", "0", "--out", str(tmp_path))
     assert r.returncode == 2 and "expected a whole number" in r.stderr
-    from shapespace.cli.options import device
-
     with pytest.raises(InputError, match="unknown device 'tpu'"):
         device("tpu")
 
@@ -159,15 +226,11 @@ def test_bad_numbers_and_devices_are_one_line(tmp_path):
 @pytest.fixture(scope="module")
 def chairs(tmp_path_factory):
     """The five-chair space the test files share (tests/spaces.py): (space, its folder)."""
-    from spaces import chairs_space
-
     space, _, _, out = chairs_space(tmp_path_factory)
     return space, out
 
 
 def test_deform_video_mp4_gif_and_a_bad_suffix(chairs, tmp_path, capsys):
-    from shapespace.render.video import read_video_info
-
     space, out = chairs
     a, b = space.names[0], space.names[1]
     mp4 = tmp_path / "walk.mp4"

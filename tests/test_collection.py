@@ -3,6 +3,7 @@ reason, the amortised projection, and resuming a killed ``select`` without redoi
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -13,8 +14,10 @@ import numpy as np
 import pytest
 import trimesh
 
+from shapespace.cli.options import collection_projection
 from shapespace.errors import InputError
 from shapespace.generators import load_generator
+from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.landmarks.collection import IngestConfig, collection_name, find_meshes, read_mesh
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder, project
 from shapespace.landmarks.selection import project_collection
@@ -144,11 +147,6 @@ def test_a_killed_select_resumes_without_redoing_a_finished_mesh(tmp_path):
 
 
 def test_the_amortised_path_needs_an_encoder_else_select_projects_fully(caplog):
-    import argparse
-
-    from shapespace.cli.options import collection_projection
-    from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
-
     args = argparse.Namespace(projection="amortised", refine_steps=7, iterations=None, restarts=None,
                               generator="tiny")
     assert collection_projection(args, load_generator("chair")) == ProjectionConfig.amortised(7)

@@ -23,15 +23,33 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import Delaunay
 
-from conftest import CUDA_TESTS_ON_CPU, tiny_space_config
+import shapespace.deform.switching as switching
+from conftest import CUDA_TESTS_ON_CPU
 from shapespace.deform import FlowConfig, advect, path_clouds
-from shapespace.generators import SPGANConfig, SPGANGenerator, import_spgan, load_generator
+from shapespace.explorer.channel import vertices_payload
+from shapespace.explorer.session import Session
+from shapespace.generators import (
+    SPGANConfig,
+    SPGANGenerator,
+    fibonacci_sphere,
+    import_spgan,
+    load_generator,
+    load_template_xyz,
+)
 from shapespace.generators.base import decode
+from shapespace.generators.train import TrainConfig, Trainer
 from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics
 from shapespace.landmarks.projection import project, quick_config
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate, generate_family
+from shapespace.space import STAGE_NAMES, Space
+from shapespace.space.build import generator_hash
+from shapespace.space.dirichlet import cloud_energy
+from shapespace.space.fem import FEMConfig, triangulate
+from shapespace.space.phi import PhiConfig, boundary_values, fit_phi
+from shapespace.testing import tiny_space_config
 
 pytestmark = pytest.mark.cuda
 
@@ -116,8 +134,6 @@ def test_spgan_forward_matches_cpu():
 
 
 def test_decode_and_hash_on_the_device(chair):
-    from shapespace.space.build import generator_hash
-
     G, Gd = chair
     z = G.sample_latent(10, seed=2)  # on the CPU: decode moves it
     with torch.no_grad():
@@ -129,8 +145,6 @@ def test_decode_and_hash_on_the_device(chair):
 
 def test_spgan_checkpoint_saved_from_the_device_imports(tmp_path):
     """The authors' checkpoints were saved from CUDA tensors; the import maps them to the CPU."""
-    from shapespace.generators import fibonacci_sphere, load_template_xyz
-
     tpl = tmp_path / "256.xyz"
     np.savetxt(tpl, fibonacci_sphere(256).numpy())
     torch.manual_seed(0)
@@ -148,8 +162,6 @@ def test_spgan_checkpoint_saved_from_the_device_imports(tmp_path):
 
 
 def test_training_steps_on_the_device(tmp_path):
-    from shapespace.generators.train import TrainConfig, Trainer
-
     rng = np.random.default_rng(0)
     pool = (rng.uniform(-1, 1, (6, 512, 3)) * rng.uniform(0.15, 0.5, (6, 1, 3))).astype(np.float32)
     arch = {"n_points": 128, "latent_dim": 8, "width": 32, "style_dim": 16, "global_dim": 32}
@@ -198,10 +210,6 @@ def test_geodesic_of_one_edge(chair):
 
 @pytest.fixture(scope="module")
 def tiny_fem(chair):
-    from scipy.spatial import Delaunay
-
-    from shapespace.space.fem import FEMConfig, triangulate
-
     G, _ = chair
     pos = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.45, 0.55]], float)
     tri = Delaunay(pos).simplices
@@ -212,15 +220,11 @@ def tiny_fem(chair):
 
 
 def _energy(G, fem, z):
-    from shapespace.space.dirichlet import cloud_energy
-
     with torch.no_grad():
         return float((cloud_energy(fem, decode(G, z.float()).numpy()) * fem.area).sum())
 
 
 def test_fit_phi_nodal_and_mlp(chair, tiny_fem):
-    from shapespace.space.phi import PhiConfig, boundary_values, fit_phi
-
     G, Gd = chair
     pos, tri, fem, z, nodes = tiny_fem
     cfg = PhiConfig(coarse_elements=0, iterations=5)
@@ -245,8 +249,6 @@ def test_fit_phi_nodal_and_mlp(chair, tiny_fem):
                                         "calls .numpy() on it: latents given on the device may fail (the build "
                                         "passes CPU latents); reported, phi.py is another change's file")
 def test_fit_phi_with_latents_on_the_device(chair, tiny_fem):
-    from shapespace.space.phi import PhiConfig, fit_phi
-
     _, Gd = chair
     pos, tri, fem, z, nodes = tiny_fem
     r = fit_phi(Gd, fem, pos, tri, z.to(DEVICE), nodes.to(DEVICE), PhiConfig(coarse_elements=0, iterations=2),
@@ -292,9 +294,6 @@ def test_advect_matches_cpu(mesh, clouds, which):
 
 @pytest.fixture(scope="module")
 def device_space(chair, tmp_path_factory):
-    import shapespace.deform.switching as switching
-    from shapespace.space import Space
-
     _, Gd = chair
     meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 7)]
     devices = []
@@ -314,14 +313,11 @@ def device_space(chair, tmp_path_factory):
 
 
 def test_space_build_with_the_generator_on_the_device(chair, device_space):
-    from shapespace.space import STAGE_NAMES, Space
-    from shapespace.space.build import generator_hash
-
     G, _ = chair
     space, out, devices = device_space
-    assert set(space.manifest["stages"]) == set(STAGE_NAMES)
-    assert space.manifest["generator"]["hash"] == generator_hash(G)
-    assert space.manifest["config"]["flow"]["device"] == "cpu"  # the device is no part of the space
+    assert set(space.manifest.stages) == set(STAGE_NAMES)
+    assert space.manifest.generator.hash == generator_hash(G)
+    assert space.manifest.config["flow"]["device"] == "cpu"  # the device is no part of the space
     assert devices and set(devices) == {torch.device(DEVICE).type}  # the switch points' flow ran there
     re = Space.load(out)
     assert torch.isfinite(re.clouds).all() and np.isfinite(re.fem.nodes).all()
@@ -332,9 +328,6 @@ def test_space_build_with_the_generator_on_the_device(chair, device_space):
 
 
 def test_explorer_session_moves_with_its_flow_on_the_device(device_space):
-    from shapespace.explorer.server import vertices_payload
-    from shapespace.explorer.session import Session
-
     space, _, _ = device_space
     s_cpu = Session(space)
     s_dev = Session(space, flow=replace(s_cpu.flow, device=DEVICE))

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
 from scipy.interpolate import RBFInterpolator
 
-from shapespace.deform import FlowConfig, advect, scipy_flow, tps_eval, tps_fit
+from shapespace.deform import TPS, FlowConfig, advect, scipy_flow, tps_eval, tps_fit, tps_fit_subset
+from shapespace.geometry import chamfer_distance, sample_surface
+from shapespace.meshes import load_mesh, save_mesh
+from shapespace.shapes import generate
 
 
 @pytest.mark.parametrize("smoothing", [0.0, 0.5, 15.0])
@@ -71,8 +77,6 @@ def test_bad_shapes_are_rejected():
 
 
 def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centers():
-    from shapespace.deform import tps_fit_subset
-
     rng = np.random.default_rng(5)
     pn = rng.uniform(-0.5, 0.5, (80, 3))
     p = torch.tensor(pn)
@@ -80,8 +84,6 @@ def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centers():
     x = torch.tensor(rng.uniform(-0.5, 0.5, (50, 3)))
     exact = tps_eval(tps_fit(p, f, 2.0), x)
     w, a = tps_fit_subset(p, p, f, 2.0)
-    from shapespace.deform import TPS
-
     torch.testing.assert_close(TPS(p, w, a)(x), exact, atol=1e-6, rtol=1e-5)
     # fewer centers: still close to the exact spline, since every value is fitted
     idx = torch.arange(0, 80, 2)
@@ -91,13 +93,6 @@ def test_subset_fit_is_the_exact_smoothing_spline_when_all_points_are_centers():
 
 def test_deform_command_moves_a_chair_towards_another(tmp_path):
     """End to end: project two chairs, geodesic, flow; frames in the file's own frame."""
-    import subprocess
-    import sys
-
-    from shapespace.geometry import chamfer_distance, sample_surface
-    from shapespace.meshes import load_mesh, save_mesh
-    from shapespace.shapes import generate
-
     a, b = generate("chair", 4_000_000), generate("chair", 4_000_004)
     # source written at another scale and offset: frames must come back in that frame
     save_mesh(tmp_path / "a.obj", a.vertices * 3.0 + 5.0, a.faces)

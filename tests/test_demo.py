@@ -1,8 +1,8 @@
 import json
 
-from conftest import tiny_space_config
 from shapespace.cli.text import demo_lines
 from shapespace.demo import run_demo
+from shapespace.testing import tiny_space_config
 
 
 def test_demo_builds_a_space_and_exports_a_deformation_and_a_walk(tmp_path):

@@ -11,9 +11,20 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from shapespace.cli import build_parser
+from shapespace.cli.options import space_config
 from shapespace.deform import FlowConfig, advect
-from shapespace.deform.detail import edge_strain, face_flips, face_stretch, prepare, solve
+from shapespace.deform.detail import (
+    edge_strain,
+    face_flips,
+    face_quality,
+    face_stretch,
+    polar_rotations,
+    prepare,
+    solve,
+)
 from shapespace.geometry import sample_surface
+from shapespace.meshes import load_mesh
 
 CHAIRS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "chairs"
 pytestmark = pytest.mark.skipif(not CHAIRS.is_dir(), reason=f"the real chairs are not here ({CHAIRS})")
@@ -24,8 +35,6 @@ DETAIL = FlowConfig(preserve_detail=True)
 @pytest.fixture(scope="module")
 def chair():
     """ChairNoArms1: 738 vertices, 11 parts (four thin legs)."""
-    from shapespace.meshes import load_mesh
-
     return load_mesh(CHAIRS / "ChairNoArms1.obj", forward="+x")
 
 
@@ -100,9 +109,6 @@ def test_default_is_plain_flow(chair, clouds):
 
 
 def test_cli_flag():
-    from shapespace.cli import build_parser
-    from shapespace.cli.options import space_config
-
     p = build_parser()
     on = p.parse_args(["build", "a.obj", "--out", "x.space", "--preserve-detail"])
     off = p.parse_args(["build", "a.obj", "--out", "x.space"])
@@ -124,8 +130,6 @@ def test_double_sided_mesh_solves_like_its_single_side(chair, clouds):
 def test_polar_rotations_match_the_svd_and_fix_reflections():
     """The fast polar step equals the SVD's nearest rotation on well-conditioned matrices,
     and still gives a proper rotation for reflections and rank-deficient ones."""
-    from shapespace.deform.detail import polar_rotations
-
     rng = np.random.default_rng(0)
     R0 = Rotation.random(200, random_state=1).as_matrix()
     S = rng.uniform(0.3, 3.0, (200, 3))
@@ -146,8 +150,6 @@ def test_needles_are_left_out_of_the_face_measures():
     """A needle (height 1e-6 of its length) flipped by a tiny move counts as a flip, and a
     tiny move away from its long edge as a huge stretch, over all faces; over faces of quality
     >= 1e-3 neither counts."""
-    from shapespace.deform.detail import face_quality
-
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.5, -1e-6, 0], [1, 1, 0]], float)
     f = np.array([[0, 1, 2], [0, 3, 1], [1, 4, 2]])
     q = face_quality(v, f)

@@ -4,6 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from scipy.linalg import sqrtm
 
 from shapespace.cli import main
 from shapespace.evaluation import EvalConfig, evaluate, mesh_cloud
@@ -12,6 +13,7 @@ from shapespace.evaluation.distribution import FoldSet, kernel_inception_distanc
 from shapespace.evaluation.shape_to_shape import SHAPE_TO_SHAPE_METHODS, fold_pairs, landmark_pairs
 from shapespace.evaluation.shapeflow import ShapeFlowConfig, shapeflow_path, train_shapeflow
 from shapespace.generators import load_generator
+from shapespace.generators.checkpoint import save_generator
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.geodesics import GeodesicConfig
 from shapespace.shapes import generate
@@ -41,8 +43,6 @@ def test_classifier_separates_categories_and_frechet_behaves():
 
 
 def test_frechet_distance_matches_the_matrix_square_root_and_takes_small_sets():
-    from scipy.linalg import sqrtm
-
     r = np.random.default_rng(0)
     a, b = r.normal(size=(400, 32)), 1.3 * r.normal(size=(400, 32)) + 0.2
     sa, sb = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
@@ -120,7 +120,7 @@ def test_energy_reports_phi_harmonic_and_barycentric(built, report):
     assert {"phi", "harmonic", "barycentric", "ratio"} <= set(en)
     assert en["ratio"] == pytest.approx(en["phi"] / en["barycentric"])
     # the stored cache says the same (the manifest's summary, what `info` prints)
-    c = space.manifest["summary"]["cache"]
+    c = space.manifest.summary["cache"]
     assert c["energy"] == pytest.approx(en["phi"]) and c["harmonic_energy"] == pytest.approx(en["harmonic"], rel=1e-5)
     # Phi starts at the harmonic extension and only lowers its energy
     assert en["phi"] <= en["harmonic"] * (1 + 1e-6)
@@ -250,7 +250,7 @@ def test_warp_control_reports_the_warped_space(built, report):
         assert {"mean", "max"} <= set(w["local_smoothness"][k])
     assert {"phi", "harmonic", "barycentric"} <= set(w["energy"])
     ws = Space.load(w["space"])
-    assert ws.manifest["generator"]["hash"] != space.manifest["generator"]["hash"]
+    assert ws.manifest.generator.hash != space.manifest.generator.hash
     assert "warp" in (report[1] / "index.md").read_text()
 
 
@@ -265,8 +265,6 @@ def test_lambda_sweep_converts_the_frame(report):
 def test_eval_cli_checks_the_generator(built, tmp_path, capsys):
     space, G = built
     other = tmp_path / "other.pt"
-    from shapespace.generators.checkpoint import save_generator
-
     G2 = load_generator("table")
     save_generator(G2, other)
     assert main(["eval", str(space.path), "--out", str(tmp_path / "r"), "--generator", str(other)]) == 2
@@ -275,7 +273,7 @@ def test_eval_cli_checks_the_generator(built, tmp_path, capsys):
 
 def test_phi_convergence_is_in_the_manifest_and_info_compares_the_maps(built, capsys):
     space, _ = built
-    ph = space.manifest["summary"]["phi"]
+    ph = space.manifest.summary["phi"]
     (lv,) = ph["levels"]  # the tiny config has no coarse level
     assert lv["stopped"] in ("converged", "budget") and lv["iterations"] <= lv["max_iterations"]
     assert {"relative_decrease", "tol", "patience", "energy_start", "energy_end", "seconds"} <= set(lv)

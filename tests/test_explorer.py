@@ -4,25 +4,34 @@ import base64
 import io
 import json
 import os
-import struct
+import re
+import socket
+import subprocess
+import sys
 import threading
 import time
 import urllib.error
 import urllib.request
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from browser import CHROMIUM, launch, map_to_page, metrics, open_explorer, state
 from shapespace.deform.detail import edge_strain
 from shapespace.errors import InputError
-from shapespace.explorer.server import TOKEN_HEADER, content_disposition, hex_colors, make_server
+from shapespace.explorer.app import Limits, hex_colors
+from shapespace.explorer.guard import TOKEN_HEADER, content_disposition
+from shapespace.explorer.server import make_server
 from shapespace.explorer.session import Session
 from shapespace.meshes import mesh_bytes
+from shapespace.meshes.animation import read_glb_json
 from shapespace.render import landmark_palette
+from shapespace.render.video import read_video_info
+from shapespace.testing.browser import CHROMIUM, launch, map_to_page, metrics, open_explorer, state
+from shapespace.testing.session_socket import Sock
 from spaces import chairs_space
 
 
@@ -60,13 +69,6 @@ def call(base, path, body=None, raw=None, headers=False):
     return out if headers else out[:2]
 
 
-def payload(blob):
-    n = struct.unpack("<I", blob[:4])[0]
-    meta = json.loads(blob[4:4 + n])
-    off = 4 + n + (-(4 + n)) % 4
-    return meta, np.frombuffer(blob[off:], dtype=np.float32).reshape(-1, 3)
-
-
 def test_session_follows_moves_and_switches_landmark(space):
     s = Session(space)
     v0 = s.vertices.clone()
@@ -78,8 +80,11 @@ def test_session_follows_moves_and_switches_landmark(space):
     assert st["landmark"] == far and len(s.vertices) == space.meshes[far].n_vertices
     # at its own landmark a landmark's mesh is itself (the lead-in has zero length)
     np.testing.assert_allclose(s.vertices.numpy(), space.meshes[far].vertices, atol=1e-5)
-    st = s.move([50.0, 50.0])  # clamped into the space
-    assert np.isfinite(st["point"]).all()
+    lo, hi = space.bounds
+    st = s.move(hi + 0.5 * (hi - lo))  # outside the space, within reach: clamped into it
+    assert np.isfinite(st["point"]).all() and space.fem.locate(np.array([st["point"]]))[0][0] >= 0
+    with pytest.raises(InputError, match="far outside"):
+        s.move([50.0, 50.0])
 
 
 def test_keep_detail_toggle_recomputes_the_mesh_with_less_strain(space):
@@ -152,41 +157,34 @@ def test_blend_band_cross_fades_the_switch(space):
 
 
 def test_api_validates_everything(server, space):
-    base, _ = server
-    status, blob = call(base, "/api/session", {})
-    assert status == 200
-    meta, v = payload(blob)
-    sid = meta["session"]
+    base, srv = server
+    ws = Sock(srv)
+    meta, v = ws.first
+    assert meta["type"] == "state" and meta["session"] in srv.app.sessions
     assert v.shape == (space.meshes[0].n_vertices, 3)
     np.testing.assert_allclose(v, space.meshes[0].vertices, atol=1e-5)
-    for body, code in [(None, 400), ({"session": sid}, 400), ({"session": sid, "x": "a", "y": 0}, 400),
-                       ({"session": sid, "x": float("nan"), "y": 0}, 400), ({"session": "nope", "x": 0, "y": 0}, 404),
-                       ({"session": sid, "x": 1e9, "y": 0}, 400), ({"session": sid, "x": True, "y": 0}, 400)]:
-        raw = b"{bad json" if body is None else json.dumps(body).encode()
-        status, blob = call(base, "/api/move", raw=raw)
-        assert status == code, (body, blob)
-        assert "error" in json.loads(blob)
-    for body, code in [({"session": sid}, 400), ({"session": sid, "on": "yes"}, 400), ({"session": sid, "on": 1}, 400),
-                       ({"session": "nope", "on": True}, 404)]:
-        status, blob = call(base, "/api/detail", body)
-        assert status == code, (body, blob)
-    status, blob = call(base, "/api/detail", {"session": sid, "on": False})
-    assert status == 200 and payload(blob)[0]["preserve_detail"] is False
-    for body, code in [({"session": sid}, 400), ({"session": sid, "width": "wide"}, 400),
-                       ({"session": sid, "width": -0.1}, 400), ({"session": sid, "width": 0.9}, 400),
-                       ({"session": sid, "width": True}, 400), ({"session": "nope", "width": 0.1}, 404)]:
-        assert call(base, "/api/blend", body)[0] == code, body
+    # every bad op is an error message on the socket, which stays open
+    for name, args in [("move", {}), ("move", {"x": "a", "y": 0}), ("move", {"x": 1e9, "y": 0}),
+                       ("move", {"x": True, "y": 0}), ("detail", {}), ("detail", {"on": "yes"}), ("detail", {"on": 1}),
+                       ("blend", {}), ("blend", {"width": "wide"}), ("blend", {"width": -0.1}), ("blend", {"width": 0.9}),
+                       ("blend", {"width": True}), ("reset", {"landmark": "nope"}), ("nope", {}),
+                       ("deform", {"source": 0, "target": [0, 1, 2]})]:
+        out = ws.op(name, **args)
+        assert isinstance(out, dict) and out["type"] == "error" and out["error"], (name, args, out)
+    ws.ws.send("{bad json")
+    assert ws.recv()["type"] == "error"
+    ws.ws.send(b"binary")
+    assert ws.recv()["type"] == "error"
+    meta, _ = ws.op("detail", on=False)
+    assert meta["preserve_detail"] is False
     _, near = _across(space)
-    status, blob = call(base, "/api/blend", {"session": sid, "width": 0.1})
-    assert status == 200 and payload(blob)[0]["blend"] == 0.1
-    meta, v = payload(call(base, "/api/move", {"session": sid, "x": float(near[0]), "y": float(near[1])})[1])
+    assert ws.op("blend", width=0.1)[0]["blend"] == 0.1
+    meta, v = ws.op("move", x=float(near[0]), y=float(near[1]))
     assert meta["ghost"] is not None and 0.4 < meta["ghost"]["opacity"] <= 0.5 and meta["landmark"] == 0
     assert len(v) == meta["n_vertices"] + meta["ghost"]["n_vertices"]  # the shown mesh, then the ghost
-    assert call(base, "/api/blend", {"session": sid, "width": 0})[0] == 200
-    call(base, "/api/reset", {"session": sid, "landmark": 0})
-    assert call(base, "/api/reset", {"session": sid, "landmark": "nope"})[0] == 400
-    assert call(base, "/api/deform", {"session": sid, "source": 0, "target": [0, 1, 2]})[0] == 400
-    assert call(base, "/api/frame?session=" + sid + "&i=0")[0] == 400  # no deformation yet
+    assert ws.op("blend", width=0)[0]["blend"] == 0
+    assert ws.op("reset", landmark=0)[0]["landmark"] == 0
+    sid = ws.sid
     assert call(base, "/api/export/walk", {"points": [[0, 0]], "steps": 10})[0] == 400
     assert call(base, "/api/export/walk", {"points": [[0, 0], [9, 9]], "steps": 10})[0] == 400  # outside
     # only the page's own files are served
@@ -208,10 +206,10 @@ def test_api_validates_everything(server, space):
     assert all(len(c) == 7 and c[0] == "#" for c in desc["colors"])
     np.testing.assert_allclose(desc["heat"]["phi"], np.log(np.maximum(space.energy_density()["phi"], 1e-30)),
                                atol=1e-3)
-    # deformation frames and exports
-    meta = json.loads(call(base, "/api/deform", {"session": sid, "source": 0, "target": 1})[1])
-    _, f0 = payload(call(base, f"/api/frame?session={sid}&i=0")[1])
-    _, fl = payload(call(base, f"/api/frame?session={sid}&i={meta['frames'] - 1}")[1])
+    # a deformation's frames come over the socket, then exports
+    meta, frames = ws.op("deform", source=0, target=1)
+    assert meta["frames"] == len(frames) == srv.app.config.frames + 1
+    f0, fl = frames[0], frames[-1]
     np.testing.assert_allclose(f0, space.meshes[0].vertices, atol=1e-5)
     assert np.abs(fl - f0).max() > 1e-3
     status, obj, h = call(base, f"/api/export/mesh?session={sid}&format=obj", headers=True)
@@ -241,11 +239,10 @@ def test_api_validates_everything(server, space):
     assert sum(ln.startswith(b"v ") for ln in last.splitlines()) == (m1.asset.n_vertices if own else m1.n_vertices)
     assert zf_glb(z)[:4] == b"glTF"  # and the walk as an animation
     assert call(base, "/api/export/walk", {"points": [[0, 0], [0, 0]], "steps": 6, "blend": 3})[0] == 400
+    ws.close()
 
 
 def test_export_video_renders_every_frame_of_the_walk(server, space, tmp_path):
-    from shapespace.render.video import read_video_info
-
     base, srv = server
     ends = [space.positions[0].tolist(), space.positions[1].tolist()]
     status, blob, h = call(base, "/api/export/video", {"points": ends, "steps": 8, "blend": 0.05}, headers=True)
@@ -279,20 +276,20 @@ def test_download_names_are_safe_headers():
 
 
 def test_load_many_clients(server, space):
-    """N clients x M moves on loopback: no errors, latency stays bounded."""
-    base, _ = server
+    """N clients x M moves over their sockets: no errors, latency stays bounded."""
+    base, srv = server
     lo, hi = space.bounds
     rng = np.random.default_rng(0)
 
     def client(c):
-        sid = payload(call(base, "/api/session", {"landmark": c % len(space.names)})[1])[0]["session"]
         times = []
-        for _ in range(15):
-            p = lo + rng.uniform(0.1, 0.9, 2) * (hi - lo)
-            t = time.perf_counter()
-            status, blob = call(base, "/api/move", {"session": sid, "x": float(p[0]), "y": float(p[1])})
-            times.append(time.perf_counter() - t)
-            assert status == 200, blob[:200]
+        with Sock(srv, landmark=c % len(space.names)) as ws:
+            for _ in range(15):
+                p = lo + rng.uniform(0.1, 0.9, 2) * (hi - lo)
+                t = time.perf_counter()
+                out = ws.op("move", x=float(p[0]), y=float(p[1]))
+                times.append(time.perf_counter() - t)
+                assert isinstance(out, tuple) and out[0]["type"] == "state", out
         return times
 
     with ThreadPoolExecutor(6) as ex:
@@ -300,6 +297,107 @@ def test_load_many_clients(server, space):
     assert len(times) == 90
     # no request starves: the slowest is within a generous factor of the median
     assert np.max(times) < 20 * np.median(times) + 1.0
+
+
+def test_moves_queued_behind_one_collapse_and_a_move_stops_a_deformation(server, space):
+    """Moves sent faster than they are computed: the ones overtaken are never computed (only
+    the latest waiting one is), and a move sent while a deformation's frames are on their way
+    stops them: the page gets no frames it would not show."""
+    _, srv = server
+    p = space.positions
+    with Sock(srv) as ws:
+        pts = [p[0] * (1 - t) + p[1] * t for t in np.linspace(0, 1, 40)]
+        seqs = [ws.send("move", x=float(q[0]), y=float(q[1])) for q in pts]
+        seen, skipped = [], []
+        while not seen or seen[-1] != seqs[-1]:
+            m = ws.recv()
+            if isinstance(m, dict):  # an overtaken move: answered, not computed
+                assert m["type"] == "cancelled" and m["op"] == "move", m
+                skipped.append(m["seq"])
+                continue
+            seen.append(m[0]["seq"])
+        assert seen == sorted(seen) and skipped and sorted(seen + skipped) == seqs  # every move answered once
+        assert m[0]["point"] == pytest.approx(pts[-1].tolist(), abs=1e-6)  # ... and the latest is shown
+        d = ws.send("deform", source=0, target=1)
+        mv = ws.send("move", x=float(p[2, 0]), y=float(p[2, 1]))
+        got = {"frame": 0}
+        while True:
+            m = ws.recv()
+            if isinstance(m, tuple) and m[0]["seq"] == mv:
+                break
+            if isinstance(m, tuple) and m[0]["type"] == "frame":
+                got["frame"] += 1
+            elif isinstance(m, dict) and m["seq"] == d and m["type"] == "cancelled":
+                got["cancelled"] = m
+        assert "cancelled" in got and got["frame"] < srv.app.config.frames + 1, got
+
+
+def test_a_reload_resumes_its_session_and_new_sessions_never_evict_a_live_one(space):
+    srv = make_server(space, "127.0.0.1", 0, limits=Limits(max_sessions=3, max_sessions_per_client=3))
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        a = Sock(srv)
+        p = space.positions
+        a.op("move", x=float(p[1, 0]), y=float(p[1, 1]))
+        sid = a.sid
+        a.close()  # the tab reloads: its session waits session_grace seconds
+        time.sleep(0.3)
+        a = Sock(srv, session=sid)
+        assert a.sid == sid and a.first[0]["resumed"] and a.first[0]["landmark"] == 1
+        others = [Sock(srv), Sock(srv)]
+        with pytest.raises(ConnectionRefusedError, match="busy|sessions"):
+            Sock(srv)  # full: refused, nobody's live session goes
+        assert all(s.sid in srv.app.sessions for s in [a, *others])
+        others[0].close()  # a closed tab's session makes room for the next one
+        time.sleep(0.3)
+        b = Sock(srv)
+        assert others[0].sid not in srv.app.sessions and b.sid in srv.app.sessions and a.sid in srv.app.sessions
+        for s in (a, others[1], b):
+            s.close()
+    finally:
+        srv.shutdown()
+
+
+def _zigzag(space, n=400):
+    """A long walk inside the space: to and fro between the landmarks, pulled to their centroid."""
+    p = space.positions
+    return np.array([p[i % len(p)] * 0.7 + p.mean(0) * 0.3 for i in range(n)])
+
+
+def test_an_export_stops_when_its_client_leaves_and_at_its_time_limit(space):
+    """A walk export under the cost limits runs off the event loop: when its client goes away
+    its work stops within a second (the next flow step or frame), and one that runs past the
+    time limit is stopped and answered 503; meanwhile the server answers others."""
+    srv = make_server(space, "127.0.0.1", 0, limits=Limits(heavy_time_limit=1.0))
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        pts, L = _zigzag(space), srv.app.limits
+        steps = next(n for n in range(2000, 10, -50) if (lambda c: c["vertices"] <= L.max_walk_vertices and c[
+            "flow_steps"] <= L.max_walk_flow_steps and c["work"] <= L.max_walk_work)(srv.app.walk_cost(pts, n)))
+        body = json.dumps({"points": pts.tolist(), "steps": steps}).encode()
+        base = f"http://127.0.0.1:{srv.port}"
+        TOKENS[base] = srv.token
+        t = time.perf_counter()
+        status, out = call(base, "/api/export/walk", raw=body)
+        assert status == 503 and "limit" in json.loads(out)["error"] and time.perf_counter() - t < 4
+        assert not srv.app.jobs
+        srv.app.limits = replace(srv.app.limits, heavy_time_limit=600.0)
+        head = (f"POST /api/export/walk HTTP/1.1\r\nHost: 127.0.0.1:{srv.port}\r\n{TOKEN_HEADER}: {srv.token}\r\n"
+                f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n").encode()
+        c = socket.create_connection(("127.0.0.1", srv.port), timeout=10)
+        c.sendall(head + body)
+        end = time.perf_counter() + 20
+        while not (srv.app.jobs and next(iter(srv.app.jobs)).progress > 0) and time.perf_counter() < end:
+            time.sleep(0.02)
+        assert srv.app.jobs, "the export did not start"
+        assert call(base, "/api/health")[0] == 200  # the loop is free while it computes
+        c.close()
+        t = time.perf_counter()
+        while srv.app.jobs and time.perf_counter() - t < 5:
+            time.sleep(0.02)
+        assert not srv.app.jobs and time.perf_counter() - t < 1.0
+    finally:
+        srv.shutdown()
 
 
 def _browser():
@@ -426,7 +524,6 @@ def test_drag_across_a_voronoi_boundary_switches_mesh(page, space, tmp_path):
     assert dl.value.suggested_filename == "walk.mp4" and dl.value.failure() is None
     assert sent[0]["points"] == state(pg, "trail") and sent[0]["steps"] == walk["steps"]
     dl.value.save_as(tmp_path / "walk.mp4")
-    from shapespace.render.video import read_video_info
 
     assert read_video_info(tmp_path / "walk.mp4")[0] == 7
 
@@ -459,10 +556,6 @@ def test_page_says_when_the_server_is_gone(space, tmp_path):
 def test_explore_command_serves_on_loopback(space):
     """`shapespace explore SPACE --port 0` prints its URL on 127.0.0.1 with the launch's token
     (like Jupyter), serves the page, and answers the API only with that token."""
-    import re
-    import subprocess
-    import sys
-
     proc = subprocess.Popen([sys.executable, "-m", "shapespace", "explore", str(space.path), "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -528,11 +621,9 @@ def test_switch_blend_in_the_page_and_the_walk_animation_plays_in_three(page, se
                                                  "steps": 30, "blend": 0.05})
     assert status == 200
     glb = zf_glb(z)
-    import base64
     got = pg.evaluate("async (b64) => { const s = atob(b64), u = new Uint8Array(s.length);"
                       " for (let i = 0; i < s.length; i++) u[i] = s.charCodeAt(i);"
                       " return await shapespace.checkGltf(u.buffer); }", base64.b64encode(glb).decode())
-    from shapespace.meshes.animation import read_glb_json
     doc = read_glb_json(glb)
     runs = {m["primitives"][0]["attributes"]["POSITION"] for m in doc["meshes"]}
     assert got["meshes"] == len(doc["nodes"]) > len(runs) >= 2  # a node per run, more for the fades

@@ -27,16 +27,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from shapespace.explorer.server import (
-    TOKEN_HEADER,
-    ApiError,
-    Limits,
-    check_header,
-    content_disposition,
-    make_server,
-    parse_json_body,
-)
+from shapespace.explorer.app import Limits
+from shapespace.explorer.guard import TOKEN_HEADER, ApiError, check_header, content_disposition, parse_json_body
+from shapespace.explorer.server import make_server
 from shapespace.space import Space
+from shapespace.testing.session_socket import Sock
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -105,15 +100,17 @@ def is_error(status, body, code=None) -> bool:
     return ok and isinstance(json.loads(body).get("error"), str)
 
 
-def new_session(srv, source=None, landmark=0) -> str:
-    status, _, blob = request(srv, "POST", "/api/session", {"landmark": landmark}, source=source)
-    assert status == 200, blob
-    n = int.from_bytes(blob[:4], "little")
-    return json.loads(blob[4:4 + n])["session"]
+def new_session(srv, source=None, landmark=0) -> Sock:
+    """A session, open as long as its socket (``.sid``, ``.close()``)."""
+    return Sock(srv, landmark=landmark, source=source)
 
 
-def known(srv, sid) -> bool:
-    return json.loads(request(srv, "GET", f"/api/health?session={sid}")[2])["session"]
+def known(srv, s) -> bool:
+    return (s.sid if isinstance(s, Sock) else s) in srv.app.sessions
+
+
+def walk_body(space, **extra) -> dict:
+    return {"points": space.positions[:2].tolist(), "steps": 2, **extra}
 
 
 # -- who may talk to it --------------------------------------------------------------------------
@@ -134,45 +131,46 @@ def test_foreign_host_is_refused(srv):
     # no Host at all, or two of them
     assert is_error(*raw(srv, b"GET / HTTP/1.0\r\n\r\n")[::2], 403)
     two = f"GET /api/space HTTP/1.0\r\nHost: {host(srv)}\r\nHost: evil.example\r\n{TOKEN_HEADER}: {srv.token}\r\n\r\n"
-    assert is_error(*raw(srv, two.encode())[::2], 403)
+    assert is_error(*raw(srv, two.encode())[::2])  # h11 refuses it (400) before the Host check could (403)
 
 
-def test_cross_origin_requests_are_refused(srv):
-    """Another site's page may send requests (no CORS needed for a 'simple' POST): refused,
-    and nothing changes."""
+def test_cross_origin_requests_are_refused(srv, space):
+    """Another site's page may send requests (no CORS needed for a 'simple' POST) or open a
+    WebSocket (browsers apply no same-origin rule to them): refused, and nothing changes."""
     port = srv.port
     before = len(srv.app.sessions)
     for origin in ("http://evil.example", "null", f"http://127.0.0.1:{port + 1}", f"https://127.0.0.1:{port}",
                    f"http://localhost:{port}", f"http://127.0.0.1:{port}.evil.example"):
-        status, _, body = request(srv, "POST", "/api/session", {}, headers={"Origin": origin})
+        status, _, body = request(srv, "POST", "/api/export/walk", walk_body(space), headers={"Origin": origin})
         assert is_error(status, body, 403), origin
         status, _, body = request(srv, "GET", "/api/space", headers={"Origin": origin})
         assert is_error(status, body, 403), origin
+        with pytest.raises(Exception, match="403"):
+            Sock(srv, origin=origin)
     for site in ("cross-site", "same-site"):
-        status, _, body = request(srv, "POST", "/api/session", {}, headers={"Sec-Fetch-Site": site})
+        status, _, body = request(srv, "POST", "/api/export/walk", walk_body(space), headers={"Sec-Fetch-Site": site})
         assert is_error(status, body, 403), site
     for method in ("PUT", "DELETE", "PATCH", "OPTIONS"):
-        status, _, body = request(srv, method, "/api/session", b"{}", headers={"Origin": "http://evil.example"})
+        status, _, body = request(srv, method, "/api/export/walk", b"{}", headers={"Origin": "http://evil.example"})
         assert is_error(status, body, 403), method
-        assert is_error(*request(srv, method, "/api/session", b"{}")[::2], 405), method
+        assert is_error(*request(srv, method, "/api/export/walk", b"{}")[::2], 405), method
     assert len(srv.app.sessions) == before
     # the page's own origin is fine
-    status, _, _ = request(srv, "POST", "/api/session", {},
+    status, _, _ = request(srv, "POST", "/api/export/walk", walk_body(space),
                            headers={"Origin": f"http://127.0.0.1:{port}", "Sec-Fetch-Site": "same-origin"})
-    assert status == 200 and len(srv.app.sessions) == before + 1
+    assert status == 200
+    with Sock(srv) as ws:
+        assert len(srv.app.sessions) == before + 1 and ws.sid in srv.app.sessions
 
 
 def test_every_api_route_needs_the_token(srv, space):
-    sid = new_session(srv)
-    assert request(srv, "POST", "/api/deform", {"session": sid, "source": 0, "target": 1})[0] == 200
+    ws = new_session(srv)
+    sid = ws.sid
     p = space.positions
     gets = ["/api/space", "/api/faces/0", "/api/thumb/0.png", "/api/cloud?x=0&y=0", "/api/health",
-            f"/api/frame?session={sid}&i=0", f"/api/export/mesh?session={sid}&format=obj", "/api/nope"]
-    posts = [("/api/session", {}), ("/api/reset", {"session": sid, "landmark": 1}),
-             ("/api/move", {"session": sid, "x": float(p[1, 0]), "y": float(p[1, 1])}),
-             ("/api/deform", {"session": sid, "source": 0, "target": 1}),
-             ("/api/export/walk", {"points": p[:2].tolist(), "steps": 4}), ("/api/nope", {}),
-             ("/api/close", {"session": sid})]
+            f"/api/export/mesh?session={sid}&format=obj", "/api/nope"]
+    posts = [("/api/export/walk", {"points": p[:2].tolist(), "steps": 4}),
+             ("/api/export/video", {"points": p[:2].tolist(), "steps": 2}), ("/api/nope", {})]
     wrong = [{}, {TOKEN_HEADER: ""}, {TOKEN_HEADER: srv.token + "x"}, {TOKEN_HEADER: srv.token[:-1]},
              {TOKEN_HEADER: srv.token.upper()}, {"Cookie": f"token={srv.token}"}]
     sessions = len(srv.app.sessions)
@@ -189,9 +187,13 @@ def test_every_api_route_needs_the_token(srv, space):
         for h in wrong:
             status, _, out = request(srv, "POST", path, body, headers=h, token=False)
             assert is_error(status, out, 403), (path, h)
+    for token in ("", "nope", srv.token + "x"):  # the session's socket too
+        with pytest.raises(Exception, match="403"):
+            Sock(srv, token=token)
     assert len(srv.app.sessions) == sessions and known(srv, sid)  # nothing happened
     for path, body in posts:
         assert request(srv, "POST", path, body)[0] == (404 if path == "/api/nope" else 200), path
+    ws.close()
     # the page and its modules need no token (they hold no data); the token is per launch
     for path in ("/", "/main.js", "/api.js", "/vendor/three.module.js"):
         assert request(srv, "GET", path, token=False)[0] == 200, path
@@ -237,62 +239,81 @@ def test_request_bodies_are_bounded_before_reading(space):
     with serving(space, max_body=1000) as s:
         h = f"Host: {host(s)}\r\n{TOKEN_HEADER}: {s.token}\r\nContent-Type: application/json\r\n"
         t = time.perf_counter()
-        status, _, body = raw(s, f"POST /api/session HTTP/1.0\r\n{h}Content-Length: 1000000000\r\n\r\n".encode())
+        status, _, body = raw(s, f"POST /api/export/walk HTTP/1.0\r\n{h}Content-Length: 1000000000\r\n\r\n".encode())
         assert is_error(status, body, 413) and time.perf_counter() - t < 5  # answered without the body
         # a body that is really sent still gets its answer (the server discards it, no reset)
-        status, _, body = request(s, "POST", "/api/session", b"{" + b" " * 5000 + b"}")
+        status, _, body = request(s, "POST", "/api/export/walk", b"{" + b" " * 5000 + b"}")
         assert is_error(status, body, 413)
-        chunked = f"POST /api/session HTTP/1.1\r\n{h}Transfer-Encoding: chunked\r\n\r\n2\r\n{{}}\r\n0\r\n\r\n"
+        chunked = f"POST /api/export/walk HTTP/1.1\r\n{h}Transfer-Encoding: chunked\r\n\r\n2\r\n{{}}\r\n0\r\n\r\n"
         assert is_error(*raw(s, chunked.encode())[::2], 411)
-        assert is_error(*raw(s, f"POST /api/session HTTP/1.0\r\n{h}\r\n".encode())[::2], 411)
+        assert is_error(*raw(s, f"POST /api/export/walk HTTP/1.0\r\n{h}\r\n".encode())[::2], 411)
         for cl in (b"abc", b"-1", b"+2", b"\xd9\xa5", b"2\r\nContent-Length: 3", b"1e3"):
-            data = f"POST /api/session HTTP/1.0\r\n{h}".encode() + b"Content-Length: " + cl + b"\r\n\r\n{}"
+            data = f"POST /api/export/walk HTTP/1.0\r\n{h}".encode() + b"Content-Length: " + cl + b"\r\n\r\n{}"
             assert is_error(*raw(s, data)[::2], 400), cl
-        status, _, body = request(s, "POST", "/api/session", b"{}", headers={"Content-Type": "text/plain"})
+        status, _, body = request(s, "POST", "/api/export/walk", b"{}", headers={"Content-Type": "text/plain"})
         assert is_error(status, body, 415)
-        assert request(s, "POST", "/api/session", json.dumps({"landmark": 0, "pad": "x" * 900}).encode())[0] == 200
+        good = json.dumps(walk_body(space, pad="x" * 800)).encode()
+        assert len(good) < 1000 and request(s, "POST", "/api/export/walk", good)[0] == 200
 
 
 def test_deeply_nested_json_is_a_400(srv):
     for body in (b"[" * 100_000 + b"]" * 100_000, b'{"a":' * 50_000 + b"1" + b"}" * 50_000,
                  b'{"points": ' + b"[" * 5000 + b"]" * 5000 + b', "steps": 3}'):
-        for path in ("/api/session", "/api/export/walk", "/api/move"):
+        for path in ("/api/export/walk", "/api/export/video", "/api/locate"):
             status, _, out = request(srv, "POST", path, body)
             assert is_error(status, out, 400), (path, out)
-    for body in (b'{"x": NaN, "y": 0}', b'{"x": Infinity, "y": 0}', b'{"x": 1e999, "y": 0}',
-                 b'{"x": ' + b"9" * 400 + b', "y": 0}', b'{"x": ' + b"9" * 5000 + b', "y": 0}', b"\xff\xfe{}"):
-        sid = new_session(srv)
-        status, _, out = request(srv, "POST", "/api/move", body.replace(b"{", b'{"session": "%s", ' % sid.encode(), 1))
-        assert is_error(status, out, 400), body[:30]
+    with new_session(srv) as ws:  # the socket's messages go through the same parser
+        for body in (b'{"x": NaN, "y": 0}', b'{"x": Infinity, "y": 0}', b'{"x": 1e999, "y": 0}',
+                     b'{"x": ' + b"9" * 400 + b', "y": 0}', b'{"x": ' + b"9" * 5000 + b', "y": 0}',
+                     b"[" * 20_000 + b"]" * 20_000):
+            ws.ws.send(body.replace(b"{", b'{"op": "move", "seq": 7, ', 1).decode())
+            out = ws.recv()
+            assert isinstance(out, dict) and out["type"] == "error", body[:30]
+        assert ws.op("move", x=0.0, y=0.0)[0]["type"] == "state"  # and the socket is still open
     with pytest.raises(ApiError) as e:
         parse_json_body(b"[" * 10_000)
     assert e.value.status == 400
 
 
-def test_idle_and_slow_connections_are_cut_and_connections_capped(space):
-    with serving(space, read_timeout=1.0, request_deadline=2.0, max_connections=4) as s:
+def test_idle_and_slow_connections_are_cut_and_cost_nobody_else(space):
+    """Silent connections (any local process can open them) neither deny service nor pin a
+    thread: while hundreds are held, requests and a session's moves are answered at once; the
+    server cuts each silent one after ``read_timeout``, a trickling sender at ``request_deadline``,
+    a body that stops half way gets a 408; past ``max_connections`` a connection gets 503."""
+    with serving(space, read_timeout=1.0, request_deadline=2.0, max_connections=300) as s:
+        ws = new_session(s)
+        for _ in range(3):  # the worker threads of moves exist
+            ws.op("move", x=0.0, y=0.0)
         threads = threading.active_count()
-        idle = [socket.create_connection(("127.0.0.1", s.port), timeout=5) for _ in range(4)]
-        time.sleep(0.15)
-        # every slot is taken: more connections are answered 503 at once, no thread each
-        for _ in range(8):
-            with socket.create_connection(("127.0.0.1", s.port), timeout=5) as c:
-                out = c.recv(4096)
-            assert out.startswith(b"HTTP/1.0 503") and b'"error"' in out
-        assert threading.active_count() <= threads + 4
+        idle = [socket.create_connection(("127.0.0.1", s.port), timeout=5) for _ in range(250)]
+        time.sleep(0.2)
+        t = time.perf_counter()
+        for _ in range(5):
+            assert request(s, "GET", "/api/space")[0] == 200
+            assert ws.op("move", x=0.0, y=0.0)[0]["type"] == "state"
+        assert time.perf_counter() - t < 3
+        assert threading.active_count() <= threads + 1  # no thread per connection
         t = time.perf_counter()
         for c in idle:  # the silent connections are closed by the server
             assert c.recv(4096) == b""
             c.close()
         assert time.perf_counter() - t < 3
+        # past max_connections: 503 (nobody else's connections are dropped for it)
+        more = [socket.create_connection(("127.0.0.1", s.port), timeout=5) for _ in range(300)]
+        status, _, body = request(s, "GET", "/api/space")
+        assert status == 503  # uvicorn's own refusal (plain text)
+        for c in more:
+            c.close()
+        ws.close()
+        time.sleep(0.3)
         assert request(s, "GET", "/api/space")[0] == 200
         # a body that stops half way: 408, not a thread pinned
         h = f"Host: {host(s)}\r\n{TOKEN_HEADER}: {s.token}\r\nContent-Type: application/json\r\n"
         with socket.create_connection(("127.0.0.1", s.port), timeout=5) as c:
-            c.sendall(f"POST /api/session HTTP/1.0\r\n{h}Content-Length: 100\r\n\r\n{{\"landm".encode())
+            c.sendall(f"POST /api/export/walk HTTP/1.0\r\n{h}Content-Length: 100\r\n\r\n{{\"poi".encode())
             t = time.perf_counter()
             out = c.recv(4096)
-            assert out.startswith(b"HTTP/1.0 408") and time.perf_counter() - t < 3
+            assert out.startswith(b"HTTP/1.1 408") and time.perf_counter() - t < 3, out
         # a sender that trickles headers, each byte within the read timeout, is cut at the deadline
         with socket.create_connection(("127.0.0.1", s.port), timeout=5) as c:
             t = time.perf_counter()
@@ -304,52 +325,62 @@ def test_idle_and_slow_connections_are_cut_and_connections_capped(space):
 
 
 def test_strangers_cannot_evict_a_users_sessions(space):
-    """At most max_sessions, max_sessions_per_client of them one client's: a client at its cap
-    replaces its own oldest; a full table of others' active sessions refuses (503); only a
-    session idle for session_idle seconds may go for another client's."""
+    """At most max_sessions, max_sessions_per_client of them one client's; a live session (its
+    socket open) is never evicted: past the bounds a new one is refused. A closed tab's session
+    waits ``session_grace`` seconds for a reload, and makes room for others meanwhile."""
     with serving(space, max_sessions=4, max_sessions_per_client=2) as s:
         a = [new_session(s), new_session(s)]  # the user (127.0.0.1)
         b = [new_session(s, "127.0.0.2"), new_session(s, "127.0.0.2")]  # a stranger fills the rest
-        b.append(new_session(s, "127.0.0.2"))  # ... and goes on: its own oldest goes
-        assert all(known(s, sid) for sid in a) and not known(s, b[0]) and known(s, b[2])
-        status, _, body = request(s, "POST", "/api/session", {}, source="127.0.0.3")
-        assert is_error(status, body, 503) and all(known(s, sid) for sid in a)
-        assert len(s.app.sessions) == 4
-        # a session unused for session_idle seconds may be evicted (least recently used first)
-        known(s, a[1]), known(s, b[2]), known(s, b[1])  # a[0] is now the least recently used
-        s.app.limits = replace(s.app.limits, session_idle=0.0)
+        with pytest.raises(ConnectionRefusedError, match="open sessions"):
+            new_session(s, "127.0.0.2")  # ... and goes on: refused, its own stay
+        with pytest.raises(ConnectionRefusedError, match="busy"):
+            new_session(s, "127.0.0.3")
+        assert all(known(s, x) for x in a + b) and len(s.app.sessions) == 4
+        b[0].close()  # a closed tab: its session goes for the next one that needs the room
+        time.sleep(0.3)
         c = new_session(s, "127.0.0.3")
-        assert known(s, c) and not known(s, a[0]) and len(s.app.sessions) == 4
-        # a closed tab frees its session
-        assert json.loads(request(s, "POST", "/api/close", {"session": c})[2])["closed"] is True
-        assert len(s.app.sessions) == 3
+        assert known(s, c) and not known(s, b[0]) and all(known(s, x) for x in a) and len(s.app.sessions) == 4
+        # past its grace a detached session is gone anyway
+        s.app.limits = s.app.registry.limits = replace(s.app.limits, session_grace=0.0)
+        c.close()
+        time.sleep(0.3)
+        assert request(s, "GET", "/api/health")[0] == 200
+        s.app.registry.get(a[0].sid)  # (the registry expires on use)
+        assert not known(s, c) and len(s.app.sessions) == 3
+        for x in a + b[1:]:
+            x.close()
 
 
 def test_session_memory_is_bounded(space):
     with serving(space) as s:
-        one = s.app.session_bytes  # a session's most: vertices, trail, centers
+        one = s.app.registry.session_bytes  # a session's most: vertices, a ghost, centers
         v = max(m.n_vertices for m in space.meshes)
-        s.app.limits = replace(s.app.limits, session_memory=3 * one + 20 * v * 12, deform_memory=11 * v * 12)
+        s.app.limits = s.app.registry.limits = replace(s.app.limits, session_memory=3 * one + 20 * v * 12,
+                                                       deform_memory=11 * v * 12)
         a = [new_session(s) for _ in range(3)]
         # a deformation keeps as many frames as deform_memory allows (fewer than configured)
-        meta = json.loads(request(s, "POST", "/api/deform", {"session": a[0], "source": 0, "target": 1})[2])
-        assert meta["frames"] == 11 < s.app.config.frames + 1
-        assert s.app.memory() <= s.app.limits.session_memory
-        assert s.app.sessions[a[0]].session.nbytes() <= one + 11 * v * 12
-        # full: a stranger is refused, the user's own oldest session makes room for the next
-        status, _, body = request(s, "POST", "/api/session", {}, source="127.0.0.2")
-        assert is_error(status, body, 503)
-        known(s, a[1]), known(s, a[2])  # a[0] (and its frames) is now the least recently used
+        meta, frames = a[0].op("deform", source=0, target=1)
+        assert meta["frames"] == len(frames) == 11 < s.app.config.frames + 1
+        assert s.app.registry.memory() <= s.app.limits.session_memory
+        assert s.app.sessions[a[0].sid].session.nbytes() <= one + 11 * v * 12
+        # full of live sessions: a new one is refused
+        with pytest.raises(ConnectionRefusedError, match="busy"):
+            new_session(s, "127.0.0.2")
+        a[0].close()  # ... until a tab closes: its session (and its frames) makes room
+        time.sleep(0.3)
         a.append(new_session(s))
-        assert not known(s, a[0]) and all(known(s, sid) for sid in a[1:])
-        assert s.app.memory() <= s.app.limits.session_memory
-        # frames that do not fit beside the other sessions: the client's own least recently used goes
-        s.app.limits = replace(s.app.limits, session_memory=3 * one + 5 * v * 12)
-        assert request(s, "POST", "/api/deform", {"session": a[3], "source": 0, "target": 1})[0] == 200
-        assert len(s.app.sessions) == 2 and not known(s, a[1]) and known(s, a[3])
-        assert s.app.memory() <= s.app.limits.session_memory
-        s.app.limits = replace(s.app.limits, deform_memory=v * 12)  # not even two frames
-        assert is_error(*request(s, "POST", "/api/deform", {"session": a[3], "source": 0, "target": 1})[::2], 413)
+        assert not known(s, a[0]) and all(known(s, x) for x in a[1:])
+        assert s.app.registry.memory() <= s.app.limits.session_memory
+        # frames that do not fit beside the other live sessions: refused, nobody evicted
+        s.app.limits = s.app.registry.limits = replace(s.app.limits, session_memory=3 * one + 5 * v * 12)
+        out = a[3].op("deform", source=0, target=1)
+        assert isinstance(out, dict) and out["type"] == "error" and "busy" in out["error"]
+        assert all(known(s, x) for x in a[1:])
+        s.app.limits = s.app.registry.limits = replace(s.app.limits, deform_memory=v * 12)  # not even two frames
+        out = a[3].op("deform", source=0, target=1)
+        assert out["type"] == "error" and "too large" in out["error"]
+        for x in a[1:]:
+            x.close()
 
 
 def test_walk_exports_and_heavy_work_are_bounded(srv, space):
@@ -371,19 +402,21 @@ def test_walk_exports_and_heavy_work_are_bounded(srv, space):
         status, _, body = request(s, "POST", "/api/export/walk", {"points": p[:2].tolist(), "steps": 200})
         assert is_error(status, body, 413)
         assert request(s, "POST", "/api/export/walk", {"points": p[:2].tolist(), "steps": 100})[0] == 200
-    # deformations and exports at once: beyond max_heavy, 503
-    sid = new_session(srv)
+    # deformations and exports at once: beyond max_heavy, 503 (on the socket: an error)
+    ws = new_session(srv)
     held = [srv.app.heavy.acquire(blocking=False) for _ in range(srv.app.limits.max_heavy)]
     try:
         assert all(held)
-        for method, path, body in (("POST", "/api/deform", {"session": sid, "source": 0, "target": 1}),
-                                   ("POST", "/api/export/walk", {"points": p[:2].tolist(), "steps": 4}),
-                                   ("GET", f"/api/export/mesh?session={sid}", None)):
+        out = ws.op("deform", source=0, target=1)
+        assert out["type"] == "error" and "busy" in out["error"]
+        for method, path, body in (("POST", "/api/export/walk", {"points": p[:2].tolist(), "steps": 4}),
+                                   ("GET", f"/api/export/mesh?session={ws.sid}", None)):
             assert is_error(*request(srv, method, path, body)[::2], 503), path
     finally:
         for _ in held:
             srv.app.heavy.release()
-    assert request(srv, "POST", "/api/deform", {"session": sid, "source": 0, "target": 1})[0] == 200
+    assert ws.op("deform", source=0, target=1)[0]["type"] == "deform"
+    ws.close()
 
 
 # -- safe response headers -----------------------------------------------------------------------
@@ -395,7 +428,8 @@ def test_landmark_names_cannot_break_headers(space, tmp_path):
                 "\ud800x"][:len(sp.names)] + sp.names[5:]
     with serving(sp) as s:
         for k in range(len(sp.names)):
-            sid = new_session(s, landmark=k)
+            ws = new_session(s, landmark=k)
+            sid = ws.sid
             for fmt in ("obj", "glb"):
                 data = (f"GET /api/export/mesh?session={sid}&format={fmt} HTTP/1.0\r\nHost: {host(s)}\r\n"
                         f"{TOKEN_HEADER}: {s.token}\r\n\r\n").encode()
@@ -407,6 +441,7 @@ def test_landmark_names_cannot_break_headers(space, tmp_path):
                 assert b"set-cookie" not in names and names.count(b"content-disposition") == 1
                 length = int(next(ln for ln in lines if ln.lower().startswith(b"content-length")).split(b":")[1])
                 assert length == len(body) > 0  # the whole answer, nothing after it
+            ws.close()
         assert json.loads(request(s, "GET", "/api/space")[2])["names"][:2] == sp.names[:2]
     for name in ("a\r\nb", "ü", "\ud800", ""):
         h = content_disposition(name)
@@ -425,7 +460,9 @@ def test_landmark_names_cannot_break_headers(space, tmp_path):
 def fuzz(space):
     """A server with small walk bounds (so that a valid random walk stays quick) and a session."""
     with serving(space, max_walk_steps=40, max_body=1 << 16) as s:
-        yield s, new_session(s)
+        ws = new_session(s)
+        yield s, ws.sid, ws
+        ws.close()
 
 
 def _answered(status, headers, body):
@@ -438,9 +475,9 @@ def _answered(status, headers, body):
     assert int(headers["Content-Length"]) == len(body)
 
 
-POSTS = ["/api/session", "/api/close", "/api/reset", "/api/move", "/api/deform", "/api/export/walk"]
-GETS = ["/api/space", "/api/faces/", "/api/thumb/", "/api/cloud", "/api/frame", "/api/export/mesh", "/api/health",
-        "/api/", "/"]
+POSTS = ["/api/export/walk", "/api/export/video", "/api/locate", "/api/nope"]
+GETS = ["/api/space", "/api/faces/", "/api/thumb/", "/api/cloud", "/api/export/mesh", "/api/health", "/api/", "/"]
+OPS = ["move", "reset", "detail", "blend", "cloud", "deform", "cancel", "nope"]
 #: examples per fuzz test (SHAPESPACE_FUZZ_EXAMPLES=600 for a longer hunt: about 20 s)
 FUZZ = settings(max_examples=int(os.environ.get("SHAPESPACE_FUZZ_EXAMPLES", "60")), deadline=None,
                 suppress_health_check=[HealthCheck.too_slow])
@@ -454,14 +491,14 @@ numbers = st.integers(-3, 3) | st.floats(-2, 2) | st.integers() | st.floats() | 
 @FUZZ
 @given(path=st.sampled_from(POSTS), body=st.binary(max_size=600))
 def test_fuzz_random_bytes_as_bodies(fuzz, path, body):
-    srv, _ = fuzz
+    srv, _, _ = fuzz
     _answered(*request(srv, "POST", path, body))
 
 
 @FUZZ
 @given(path=st.sampled_from(POSTS), data=st.data())
 def test_fuzz_random_json(fuzz, path, data):
-    srv, sid = fuzz
+    srv, sid, _ = fuzz
     keys = {"session": st.sampled_from([sid, "nope", ""]) | json_values, "landmark": numbers | json_values,
             "x": numbers, "y": numbers, "source": numbers | json_values,
             "target": st.lists(numbers, max_size=3) | numbers,
@@ -476,7 +513,7 @@ def test_fuzz_random_json(fuzz, path, data):
        pairs=st.lists(st.tuples(st.sampled_from(["x", "y", "i", "session", "format", "token"]) | st.text(max_size=5),
                                 numbers.map(str) | st.text(max_size=10)), max_size=6))
 def test_fuzz_random_query_strings(fuzz, path, tail, query, pairs):
-    srv, sid = fuzz
+    srv, sid, _ = fuzz
     pairs = [(k, sid if k == "session" and v == "0" else v) for k, v in pairs]
     qs = "&".join(f"{quote(k)}={quote(v)}" for k, v in pairs) + "&" + quote(query, safe="=&?/%+")
     target = path + quote(tail, safe="%/.") + ("?" + qs if qs else "")
@@ -487,10 +524,28 @@ def test_fuzz_random_query_strings(fuzz, path, tail, query, pairs):
 @given(target=st.binary(min_size=1, max_size=200).filter(lambda b: b"\r" not in b and b"\n" not in b),
        method=st.sampled_from([b"GET", b"POST", b"HEAD", b"PUT", b"BREW", b"get"]))
 def test_fuzz_raw_request_lines(fuzz, target, method):
-    srv, _ = fuzz
+    srv, _, _ = fuzz
     data = (method + b" " + target + f" HTTP/1.0\r\nHost: {host(srv)}\r\n{TOKEN_HEADER}: {srv.token}\r\n"
             "Content-Length: 2\r\nContent-Type: application/json\r\n\r\n{}".encode())
     status, head, body = raw(srv, data)
     assert status < 500, (status, head, body[:200])
     if method != b"HEAD" and body:
         assert isinstance(json.loads(body).get("error", ""), str) or status == 200
+
+
+@FUZZ
+@given(op=st.sampled_from(OPS) | st.text(max_size=6), data=st.data())
+def test_fuzz_socket_ops(fuzz, op, data):
+    """Any op with any arguments: an answer (a state, a cloud, a deformation, a cancellation or
+    an error message), never a closed socket."""
+    _, _, ws = fuzz
+    args = data.draw(st.fixed_dictionaries({}, optional={
+        "x": numbers, "y": numbers, "landmark": numbers | json_values, "on": st.booleans() | json_values,
+        "width": numbers, "source": numbers | json_values, "target": st.lists(numbers, max_size=3) | numbers}))
+    seq = ws.send(op, **args)
+    out = ws.answer(seq) if op != "cancel" else None
+    if isinstance(out, dict):
+        assert out["type"] in ("error", "cancelled") and isinstance(out.get("error", out.get("reason")), str)
+    elif out is not None:
+        assert out[0]["type"] in ("state", "cloud", "deform")
+    assert ws.op("move", x=0.0, y=0.0)[0]["type"] == "state"

@@ -14,16 +14,23 @@ from shapespace.generators import (
     SPGANGenerator,
     StyleSphereConfig,
     StyleSphereGenerator,
+    available_defaults,
     check_generator,
     fibonacci_sphere,
+    graph_latents,
     import_spgan,
     load_checkpoint,
     load_generator,
     load_template_xyz,
     save_generator,
 )
+from shapespace.generators.base import graph_bytes
+from shapespace.generators.data import fit_latent_prior
+from shapespace.generators.encoder import PointEncoder
 from shapespace.generators.train import TrainConfig, Trainer
-from shapespace.geometry import chamfer_distance
+from shapespace.geometry import chamfer_distance, sample_surface
+from shapespace.landmarks.projection import chamfer_fit
+from shapespace.shapes import generate
 
 SMALL_STYLE = StyleSphereConfig(n_points=256, latent_dim=16, width=32, style_dim=16, global_dim=32)
 SMALL_SPGAN = SPGANConfig(n_points=128, latent_dim=16)
@@ -98,6 +105,20 @@ def test_user_module_with_the_contract_is_accepted():
         check_generator(object())
 
 
+@pytest.mark.parametrize("make, small", [(StyleSphereGenerator, SMALL_STYLE), (SPGANGenerator, SMALL_SPGAN)])
+def test_a_generator_leaves_the_callers_config_as_given(make, small):
+    """A template of another size sets the generator's point count, not the caller's config's:
+    the next generator built from that config has the config's count; and editing the config
+    afterwards does not edit the generator's."""
+    cfg = replace(small)
+    g = make(cfg, template=fibonacci_sphere(small.n_points // 2))
+    assert g.n_points == g.config.n_points == small.n_points // 2
+    assert cfg == small
+    assert make(cfg).n_points == small.n_points
+    cfg.latent_std = 5.0
+    assert g.config.latent_std == small.latent_std
+
+
 def test_checkpoint_round_trip(gen, tmp_path):
     path = tmp_path / "g.pt"
     save_generator(gen, path, {"note": "hello"})
@@ -127,9 +148,6 @@ def test_fitted_latent_prior_is_sampled_and_saved(gen, tmp_path):
 
 
 def test_training_fits_the_prior_to_the_training_latents(tmp_path):
-    from shapespace.generators.data import fit_latent_prior
-    from shapespace.generators.encoder import PointEncoder
-
     torch.manual_seed(0)
     G = StyleSphereGenerator(StyleSphereConfig(**vars(SMALL_STYLE)))
     E = PointEncoder(G.latent_dim)
@@ -265,11 +283,6 @@ FIT_BOUND = {"chair": 0.025, "table": 0.025, "airplane": 0.018, "chair-gan": 0.0
 @pytest.mark.parametrize("category", ["chair", "table", "airplane", "chair-gan"])
 def test_shipped_defaults_load_by_name_and_fit_unseen_shapes(category):
     """The shipped weights load in one line and reproduce held-out procedural shapes."""
-    from shapespace.generators import available_defaults, load_generator
-    from shapespace.geometry import sample_surface
-    from shapespace.landmarks.projection import chamfer_fit
-    from shapespace.shapes import generate
-
     assert category in available_defaults()
     G = load_generator(category)
     with torch.no_grad():
@@ -436,9 +449,6 @@ def test_chamfer_anchor_needs_an_encoder(tmp_path):
 
 
 def test_graph_budget_sets_the_latents_per_backward_and_refuses_bad_values(monkeypatch):
-    from shapespace.errors import InputError
-    from shapespace.generators import graph_latents
-
     G = load_generator("chair")
     small, large = graph_latents(G, 32), graph_latents(G, 512)
     assert 1 <= small < large  # more memory, more latents per pass
@@ -454,8 +464,6 @@ def test_subset_graphs_of_a_pointwise_generator_are_budgeted_by_their_points():
     """A pointwise StyleSphere's subset decode keeps about its share of a full decode's graph,
     so the budget holds that many more latents; the legacy variant's subsets are budgeted as
     full decodes (their point statistics keep the full template's activations)."""
-    from shapespace.generators import graph_latents
-
     torch.manual_seed(0)
     for pointwise in (True, False):
         G = StyleSphereGenerator(StyleSphereConfig(**{**vars(SMALL_STYLE), "pointwise": pointwise})).eval()
@@ -477,8 +485,6 @@ def test_subset_graphs_of_a_pointwise_generator_are_budgeted_by_their_points():
                 with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
                     G(z, template_idx=idx)
                 sizes.append(sum(seen.values()))
-            from shapespace.generators.base import graph_bytes
-
             assert sizes[1] - sizes[0] <= 0.3 * graph_bytes(G)
         else:
             assert quarter == full

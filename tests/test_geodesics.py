@@ -8,6 +8,8 @@ from dataclasses import replace
 import torch
 from torch import nn
 
+from shapespace.generators import StyleSphereConfig, StyleSphereGenerator
+from shapespace.landmarks import geodesics
 from shapespace.landmarks.geodesics import (
     GeodesicConfig,
     linear_path,
@@ -77,8 +79,6 @@ def test_geodesic_goes_around_a_bump():
 
 
 def test_template_subsets_estimate_the_energy_of_a_sphere_generator():
-    from shapespace.generators import StyleSphereConfig, StyleSphereGenerator
-
     torch.manual_seed(0)
     G = StyleSphereGenerator(StyleSphereConfig(n_points=1024, width=32, style_dim=16, global_dim=32))
     z = linear_path(torch.randn(2, 128), torch.randn(2, 128), 6)
@@ -104,24 +104,22 @@ def test_template_subsets_estimate_the_energy_of_a_sphere_generator():
 def test_lbfgs_geodesics_match_the_papers_adam_with_far_fewer_decodes():
     """The default (batched L-BFGS, exact energy) goes around the bump as well as the paper's
     Adam does in 300 steps, decoding far fewer nodes, every edge stopping by itself."""
-    import shapespace.landmarks.geodesics as geo
-
     G = BumpG()
     a = torch.tensor([[-1.0, 0.05], [-1.0, -0.1]])
     b = torch.tensor([[1.0, -0.05], [1.0, 0.1]])
     runs = []
-    real = geo.minimize_groups
+    real = geodesics.minimize_groups
 
     def spy(*args, **kw):
         r = real(*args, **kw)
         runs.append(r)
         return r
 
-    geo.minimize_groups = spy
+    geodesics.minimize_groups = spy
     try:
         lb = optimize_geodesics(G, a, b, GeodesicConfig(max_nodes=16), progress=False)
     finally:
-        geo.minimize_groups = real
+        geodesics.minimize_groups = real
     adam = optimize_geodesics(G, a, b, GeodesicConfig(method="adam", iterations=300, max_nodes=16, lr=0.02),
                               progress=False)
     assert (lb.energy <= adam.energy * 1.02).all(), (lb.energy, adam.energy)
@@ -146,8 +144,6 @@ class ScaledG(nn.Module):
 
 
 def test_latent_metric_is_the_pull_back_and_is_kept_until_the_weights_change():
-    from shapespace.landmarks import geodesics
-
     G = ScaledG()
     z = torch.tensor([[0.2, -0.1], [0.5, 0.3], [0.2, -0.1]], dtype=torch.float64)
     want = (G.A.detach() @ G.A.detach().T / 4).expand(3, 2, 2)  # J = A^T, N = 4 points

@@ -11,7 +11,6 @@ import pytest
 import torch
 
 import shapespace.space.build as build
-from conftest import tiny_space_config
 from shapespace.cli import main
 from shapespace.errors import InputError
 from shapespace.generators import load_generator
@@ -20,7 +19,8 @@ from shapespace.landmarks.geodesics import GeodesicConfig
 from shapespace.landmarks.projection import ProjectionConfig
 from shapespace.meshes import from_arrays
 from shapespace.shapes import export_family, generate
-from shapespace.space import Space, SpaceConfig, SpaceStore, build_space
+from shapespace.space import Space, SpaceConfig, build_space, space_dir
+from shapespace.testing import tiny_space_config
 
 
 def _quick() -> SpaceConfig:
@@ -50,10 +50,10 @@ class Graph:
 
 
 def read_graph(out) -> Graph:
-    st = SpaceStore(out)
+    st = space_dir(out)
     man = st.read_manifest()
     p, e, g = st.arrays("projection"), st.arrays("embedding"), st.arrays("geodesics")
-    return Graph([m["name"] for m in man["landmarks"]], torch.from_numpy(p["latents"]), p["fit"],
+    return Graph(man.names, torch.from_numpy(p["latents"]), p["fit"],
                  st.arrays("distances")["distances"], e["positions"], e["triangles"], e["hull"], g["edges"],
                  torch.from_numpy(g["nodes"]), g["energy"], g["linear_energy"])
 
@@ -175,4 +175,4 @@ def test_a_partial_space_is_finished_by_build_without_redoing_a_stage(meshes, G,
     # what a build from files prints and stores (the CLI build of test_space's shared five chairs)
     text = capsys.readouterr().out
     assert "5 landmarks" in text and "Dirichlet energy: Phi" in text and "barycentric baseline" in text
-    assert Space.load(out).manifest["config"] == json.loads(cfg.read_text())
+    assert Space.load(out).manifest.config == json.loads(cfg.read_text())

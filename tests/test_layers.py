@@ -18,7 +18,7 @@ LAYERS = [
     ("landmarks",),
     ("deform",),
     ("space",),
-    ("evaluation", "explorer"),
+    ("evaluation", "explorer", "testing"),
     ("demo",),
     ("cli", "__main__"),
 ]

@@ -118,16 +118,16 @@ def test_space_to_trimesh_is_the_mesh_shown_at_the_point(notebook):
     for pts, tm in ((ns["near_a"], shown), (ns["mid"], halfway)):
         j = int(space.nearest_landmark(pts)[0])  # the Voronoi cell's mesh, its vertex for vertex
         assert len(tm.vertices) == len(space.meshes[j].vertices) and np.array_equal(tm.faces, space.meshes[j].faces)
-    if int(space.nearest_landmark(ns["near_a"])[0]) == k:  # same mesh: two points, two positions
-        scale = np.ptp(at_a.vertices, axis=0).max()
-        assert np.abs(shown.vertices - at_a.vertices).max() > 1e-3 * scale
+    assert int(space.nearest_landmark(ns["near_a"])[0]) == k  # a fifth of the way to b: still a's cell
+    scale = np.ptp(at_a.vertices, axis=0).max()
+    assert np.abs(shown.vertices - at_a.vertices).max() > 1e-3 * scale  # a's mesh at two points: two positions
     assert space.names[int(space.nearest_landmark(ns["near_a"])[0])] in cells[3][1]
 
 
 def test_a_point_outside_the_space_is_one_line(notebook):
     _, cells = notebook
     printed = cells[4][1].strip()
-    assert printed.endswith("is outside the exploration space") and "\n" not in printed
+    assert printed.endswith("outside the exploration space") and "\n" not in printed
 
 
 def test_the_export_cell_writes_what_it_lists(notebook):

@@ -12,6 +12,7 @@ import sysconfig
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,13 +50,11 @@ def test_installing_keeps_the_users_torch(tmp_path, user_torch):
 
 
 def test_the_exact_pin_lives_in_the_constraints_the_makefile_uses():
-    import tomllib
-
+    # the package supports Python 3.10, whose standard library has no tomllib
+    tomllib = pytest.importorskip("tomllib", reason="tomllib is in the standard library from Python 3.11")
     deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
-    torch = [d for d in deps if d.replace(" ", "").startswith("torch")]
-    assert len(torch) == 1 and "==" not in torch[0] and "<" in torch[0]
+    wanted = [d for d in deps if d.replace(" ", "").startswith("torch")]
+    assert len(wanted) == 1 and "==" not in wanted[0] and "<" in wanted[0]
     pins = [ln.strip() for ln in (ROOT / "constraints.txt").read_text().splitlines() if ln.startswith("torch")]
-    import torch as installed
-
-    assert pins == [f"torch=={installed.__version__.split('+')[0]}"]
+    assert pins == [f"torch=={torch.__version__.split('+')[0]}"]
     assert "-c constraints.txt" in (ROOT / "Makefile").read_text()

@@ -6,7 +6,7 @@ from scipy.spatial import Delaunay
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics
-from shapespace.space.dirichlet import cloud_energy
+from shapespace.space.dirichlet import NodalEnergy, cloud_energy
 from shapespace.space.fem import FEMConfig, harmonic_extension, triangulate
 from shapespace.space.phi import PhiConfig, barycentric_latents, boundary_values, fit_phi
 
@@ -130,8 +130,6 @@ def test_phi_with_a_fixed_template_subset_is_deterministic(setup):
 def test_nodal_energy_is_the_same_whatever_the_graph_memory_bound(setup):
     """A facet's free nodes beyond the kept-graph bound are decoded twice; the energies and
     gradients do not depend on where the bound falls, and match the energy of the clouds."""
-    from shapespace.space.dirichlet import NodalEnergy
-
     G, pos, tri, fem, z, nodes = setup
     z0 = torch.from_numpy(harmonic_extension(fem, boundary_values(fem, z, nodes).numpy()))
     en = NodalEnergy(G, fem, z0, None, chunk=3, fused_rows=10_000)

@@ -22,6 +22,7 @@ from shapespace.shapes import export_family, generate_family  # noqa: E402
 from shapespace.space.build import build_space  # noqa: E402
 from shapespace.store.executors import RayExecutor  # noqa: E402
 from shapespace.store.files import resumable_chunks  # noqa: E402
+from shapespace.testing import tiny_space_config  # noqa: E402
 
 # the workers unpickle this module's functions by value (tests/ is not on their path)
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
@@ -88,8 +89,6 @@ def test_a_killed_worker_loses_only_its_chunk(cluster, collection, tmp_path, one
 
 
 def test_build_stages_on_ray_equal_the_local_build(cluster, tmp_path, one_thread):
-    from conftest import tiny_space_config
-
     meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("table", 5, 4)]
     G = load_generator("table")
     cfg = tiny_space_config().with_options(projection_chunk=2, geodesic_chunk=3)

@@ -6,8 +6,13 @@ from __future__ import annotations
 import errno
 import json
 import shutil
+import signal
 import subprocess
 import sys
+import threading
+import time
+import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +20,16 @@ import pytest
 import torch
 import trimesh
 
+import shapespace.cli.commands as commands
 from shapespace.cli import main
 from shapespace.errors import InputError
 from shapespace.generators import load_generator, save_generator
 from shapespace.meshes import load_mesh
-from shapespace.space import Space, SpaceConfig, build_space
+from shapespace.shapes import export_family
+from shapespace.space import STAGES, Space, SpaceConfig, SpaceDir, build_space
+from shapespace.space.export import export_deformation, frame_indices
 from shapespace.store import atomic
+from shapespace.store.files import file_sha256
 from test_store import DATA, _v1_inputs
 
 
@@ -61,6 +70,16 @@ def files(tmp_path_factory, space_dir):
     for k, v in cfgs.items():
         (t / f"cfg_{k}.json").write_text(json.dumps(v))
     (t / "notjson.json").write_text("{nope")
+    # nested deeply enough to exhaust the JSON parser's recursion; a value the CLI refuses
+    deep = "[" * 100_000 + "]" * 100_000
+    (t / "cfg_deep.json").write_text('{"fem": ' + deep + "}")
+    (t / "cfg_negative.json").write_text(json.dumps({"fem": {"elements": -5}}))
+    # landmark names that read as an index, or break a label's line
+    for name, stems in (("digits", ["0", "1", "2", "3"]), ("crlf", ["a\r\nb", "c", "d", "e"])):
+        (t / name).mkdir()
+        for stem, ext in zip(stems, [(1, 1, 1), (1.6, 0.8, 1), (0.7, 1.5, 1.2), (1.2, 1.2, 0.6)]):
+            trimesh.creation.box(extents=ext).export(t / name / f"{stem}.obj")
+    shutil.copytree(space_dir, t / "finished.space")  # built from other meshes than t/meshes
     # damaged spaces, one fault each
     def damaged(name, edit):
         d = t / f"{name}.space"
@@ -86,7 +105,6 @@ def files(tmp_path_factory, space_dir):
         arrays["clouds"] = arrays["clouds"][:-3]  # fewer node clouds than FEM nodes
         atomic.write_npz(d / "cache.npz", **arrays)
         m = json.loads((d / "manifest.json").read_text())  # even with a matching hash it is refused
-        from shapespace.store.files import file_sha256
         m["stages"]["cache"]["sha256"] = file_sha256(d / "cache.npz")
         (d / "manifest.json").write_text(json.dumps(m))
 
@@ -100,6 +118,8 @@ def files(tmp_path_factory, space_dir):
 
     damaged("tampered", tamper)
     damaged("truncated", lambda d: (d / "meshes.npz").write_bytes((d / "meshes.npz").read_bytes()[:100]))
+    damaged("deep_manifest", lambda d: (d / "manifest.json").write_text(
+        '{"junk": ' + deep + ", " + (d / "manifest.json").read_text()[1:]))
     # generator checkpoints
     G, _ = _v1_inputs()
     save_generator(G, t / "g.pt")
@@ -147,6 +167,30 @@ def _cases(t: Path, space: Path) -> list[list[str]]:
         *[["generator", "info", str(t / f)] for f in ("nan.pt", "badmeta.pt", "garbage.pt", "none.pt")],
         ["generator", "import-spgan", str(t / "garbage.pt"), "--out", str(t / "x.pt")],
         ["select", m, "--start", "nope.obj", "--out", o],
+        # counts have upper bounds (unbounded, they crashed, allocated terabytes or never ended)
+        ["build", m, "--out", o, "--threads", "100000000"], ["build", m, "--out", o, "--elements", "1000000000"],
+        ["build", m, "--out", o, "--flow-centers", "1000000000"], ["build", m, "--out", o, "--switch-steps", "1000000000"],
+        ["deform", str(space), "--from", "box_0", "--to", "box_1", "--steps", "100000000", "--out", o],
+        ["deform", str(space), "--from", "box_0", "--to", "box_1", "--filmstrip", "1000000", "--out", o],
+        ["shapes", "chair", "-n", "1000000000", "--out", o], ["demo", "-n", "100000000", "--out", o + "demo"],
+        ["select", m, "--start", "b0.obj", "--n", "100000000", "--out", o],
+        ["train-generator", "chair", "--out", str(t / "g3.pt"), "--steps", "100000000000"],
+        # 2D points far outside the space
+        ["deform", str(space), "--from", "box_0", "--to", "1e300,0", "--out", o],
+        ["deform", str(space), "--path", "0,0", "1e308,1e308", "--out", o],
+        # a port out of range
+        ["explore", str(space), "--port", "70000"], ["demo", "--port", "-1", "--out", o + "demo"],
+        # JSON nested deeply enough to exhaust the parser's recursion: configs and manifests
+        ["build", m, "--out", o + "deep", "--config", str(t / "cfg_deep.json")], ["info", str(t / "deep_manifest.space")],
+        ["train-generator", "chair", "--out", str(t / "g4.pt"), "--config", str(t / "cfg_deep.json")],
+        # conflicting presets; a config file value the command line would refuse
+        ["build", m, "--out", o, "--quick", "--paper"], ["build", m, "--out", o + "neg", "--config", str(t / "cfg_negative.json")],
+        # --out empty, an input mesh folder, inside a space
+        ["build", m, "--out", ""], ["build", m, "--out", m], ["build", m, "--out", str(space / "inner.space")],
+        # a finished space rebuilt from other inputs
+        ["build", m, "--out", str(t / "finished.space")],
+        # landmark names that read as an index or break a label's line
+        ["build", str(t / "digits"), "--out", o + "digits"], ["build", str(t / "crlf"), "--out", o + "crlf"],
     ]
 
 
@@ -154,14 +198,17 @@ def test_bad_input_over_every_subcommand_is_one_line(files, space_dir, capsys):
     if torch.cuda.is_available():
         pytest.skip("the --device cuda case assumes a machine without CUDA")
     cases = _cases(files, space_dir) + [["build", str(files / "meshes"), "--out", str(files / "o"), "--device", "cuda"]]
-    commands = {c[0] for c in cases}
-    assert commands >= {"build", "landmarks", "deform", "info", "explore", "eval", "shapes", "generator",
+    subcommands = {c[0] for c in cases}
+    assert subcommands >= {"build", "landmarks", "deform", "info", "explore", "eval", "shapes", "generator",
                         "train-generator", "select", "demo"}
     for args in cases:
         rc = main(args)
         err = capsys.readouterr().err.strip()
         assert rc == 2, (args, rc, err)
         assert err.startswith("shapespace: error: ") and "\n" not in err and "Traceback" not in err, (args, err)
+    # refused before any work: nothing written into the space, the mesh folder or the finished space
+    assert not (space_dir / "inner.space").exists() and not (files / "meshes" / "manifest.json").exists()
+    Space.load(files / "finished.space")
 
 
 def test_damaged_artifacts_say_what_is_wrong(files):
@@ -191,8 +238,6 @@ def test_a_tampered_stage_reruns_on_build(files, tmp_path):
 
 
 def test_unexpected_errors_are_one_line_unless_debug(monkeypatch, capsys, tmp_path):
-    import shapespace.cli.commands as commands
-
     def boom(*a, **k):
         raise ZeroDivisionError("a bug")
 
@@ -218,8 +263,6 @@ def test_meshes_read_leniently_and_refuse_clearly(tmp_path):
 
 class _no_warnings:
     def __enter__(self):
-        import warnings
-
         self._c = warnings.catch_warnings()
         self._c.__enter__()
         warnings.simplefilter("error")
@@ -265,16 +308,51 @@ def test_disk_full_keeps_the_previous_files_and_says_so(space_dir, files, tmp_pa
 
 
 def test_two_builds_into_one_space_the_second_stops(space_dir, tmp_path):
-    from shapespace.space import SpaceStore
-
     d = tmp_path / "locked.space"
     shutil.copytree(space_dir, d)
     G, meshes = _v1_inputs()
     man = json.loads((d / "manifest.json").read_text())
-    with SpaceStore(d).lock():  # as a first build would hold it
+    with SpaceDir(d, STAGES).lock():  # as a first build would hold it
         with pytest.raises(InputError, match="another process is writing"):
             build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
     build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
+
+
+def test_two_derives_of_one_sibling_the_second_stops(space_dir, tmp_path):
+    """Deriving a sibling (the evaluation's controls) writes under the sibling's lock as a
+    build does: a second derive into it while the first runs stops at once with one line, and
+    the first finishes a whole space."""
+    space = Space.load(space_dir)
+    G, _ = _v1_inputs()
+    out = tmp_path / "s.other.space"
+    cfg = replace(space.config, remap=not space.config.remap)
+    keep = ("meshes", "projection", "distances", "embedding", "geodesics", "fem")
+    started, release, first = threading.Event(), threading.Event(), {}
+
+    def held_switch(run):  # the first derive waits here, inside its lock, until released
+        started.set()
+        release.wait(120)
+        return STAGES["switch"].run(run)
+
+    def derive_first():
+        try:
+            first["space"] = space.derive(G, out, cfg, keep, runs={"switch": held_switch}, progress=False)
+        except BaseException as e:  # noqa: BLE001 - said by the assertion below
+            first["error"] = e
+
+    t = threading.Thread(target=derive_first)
+    t.start()
+    try:
+        assert started.wait(120), first
+        with pytest.raises(InputError, match="another process is writing"):
+            space.derive(G, out, cfg, keep, progress=False)
+    finally:
+        release.set()
+        t.join(300)
+    assert "error" not in first, first
+    sib = Space.load(out)
+    assert sib.config.remap == cfg.remap and sib.names == space.names
+    np.testing.assert_array_equal(sib.positions, space.positions)  # the kept embedding, copied
 
 
 KILL_SCRIPT = r"""
@@ -320,8 +398,6 @@ def test_kill_9_at_several_moments_then_resume_gives_the_same_space(tmp_path):
 
 @pytest.mark.slow
 def test_kill_9_of_select_then_resume_gives_the_same_selection(tmp_path):
-    from shapespace.shapes import export_family
-
     export_family("chair", 5, 11, tmp_path / "col")
     args = ["select", str(tmp_path / "col"), "--start", "chair_0000.obj", "--n", "3", "--k", "4",
             "--refine-steps", "6", "--chunk", "1"]
@@ -344,8 +420,6 @@ def test_kill_9_of_select_then_resume_gives_the_same_selection(tmp_path):
 
 
 def test_exports_always_end_with_the_last_frame(space_dir, tmp_path):
-    from shapespace.space.export import export_deformation, frame_indices
-
     assert frame_indices(26, 10) == [0, 10, 20, 25] and frame_indices(21, 10) == [0, 10, 20]
     ex = export_deformation(Space.load(space_dir), "box_0", "box_1", tmp_path / "d", steps=25, every=10, n_film=2)
     assert [p.name for p in ex.frames] == ["frame_0000.obj", "frame_0010.obj", "frame_0020.obj", "frame_0025.obj"]
@@ -402,3 +476,28 @@ def test_kill_9_of_eval_then_rerun_gives_the_same_report(space_dir, files, tmp_p
     b = json.loads((tmp_path / "k" / "metrics.json").read_text())
     assert _without_timings(a) == _without_timings(b)
     assert (tmp_path / "k" / "index.md").stat().st_size > 500 and not list((tmp_path / "k").rglob(".*.tmp"))
+
+
+def test_points_far_outside_the_space_are_refused_not_indexed(space_dir):
+    """Point location (what `deform --to x,y`, `--path`, walk files and the explorer use) refuses
+    a point beyond the space's reach, clamped or not, instead of failing on an index or
+    overflowing into a wrong element."""
+    fem = Space.load(space_dir).fem
+    for p in ([1e300, 0.0], [np.inf, 0.0], [np.nan, 0.5], [-1e6, 1e6]):
+        for clamp in (False, True):
+            with pytest.raises(InputError, match="far outside the exploration space"):
+                fem.locate(np.array([p]), clamp=clamp)
+    el, _ = fem.locate(fem.nodes[:3])  # inside: located as before
+    assert len(el) == 3
+
+
+def test_ctrl_c_during_start_up_is_one_line(tmp_path):
+    """SIGINT while the package still imports (seconds, for torch) or once the command runs: one
+    line, exit 130, no KeyboardInterrupt traceback."""
+    p = subprocess.Popen([sys.executable, "-m", "shapespace", "shapes", "chair", "-n", "5000", "--out",
+                          str(tmp_path / "s")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)  # the interpreter is up, the imports are not done
+    p.send_signal(signal.SIGINT)
+    err = p.communicate(timeout=60)[1]
+    assert p.returncode == 130 and err.strip() == "shapespace: interrupted", (p.returncode, err)
+

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import colorsys
 import os
 
 import numpy as np
 import pytest
 from PIL import Image
 
+import shapespace.render.raster as raster
+from shapespace.errors import InputError
 from shapespace.render import (
     Camera,
     MapTransform,
@@ -21,6 +24,7 @@ from shapespace.render import (
     save_png,
     template_colors,
 )
+from shapespace.render.video import read_video_info, video_bytes, write_video
 
 
 def _box(lo, hi):
@@ -217,11 +221,9 @@ def test_save_png_round_trip(tmp_path):
 
 
 def test_chunking_and_banding_do_not_change_the_image(monkeypatch):
-    import shapespace.render.raster as render
-
     v, f = _box((-0.5,) * 3, (0.5,) * 3)
     ref = render_mesh(v, f, size=(64, 64))
-    monkeypatch.setattr(render, "_CHUNK_FRAGMENTS", 300)  # tiny: many chunks, banded triangles
+    monkeypatch.setattr(raster, "_CHUNK_FRAGMENTS", 300)  # tiny: many chunks, banded triangles
     np.testing.assert_array_equal(render_mesh(v, f, size=(64, 64)), ref)
 
 
@@ -250,8 +252,6 @@ def test_map_transform_frames_the_landmarks_and_inverts():
 
 
 def test_landmark_palette_hues_a_golden_angle_apart():
-    import colorsys
-
     c = landmark_palette(7)
     assert c.shape == (7, 3) and c.min() >= 0.0 and c.max() <= 1.0
     # hsl((i * 222.5) % 360, 55%, 82%): the explorer draws with these colors (test_explorer checks it)
@@ -261,9 +261,6 @@ def test_landmark_palette_hues_a_golden_angle_apart():
 
 
 def test_video_pads_odd_sizes_and_writes_atomically(tmp_path):
-    from shapespace.errors import InputError
-    from shapespace.render.video import read_video_info, video_bytes, write_video
-
     frames = np.zeros((5, 33, 45, 3), np.uint8)
     frames[:, :, :, 0] = np.arange(5)[:, None, None] * 50  # every frame differs
     assert write_video(tmp_path / "v.mp4", frames, fps=10) == 5

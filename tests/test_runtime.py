@@ -1,10 +1,17 @@
-"""The allocator setting: freed torch buffers are reused, not mapped and zeroed again."""
+"""The allocator setting (freed torch buffers are reused, not mapped and zeroed again) and the
+cooperative cancellation of long work (Job, checkpoint)."""
 
 import json
 import subprocess
 import sys
+import threading
+import time
 
 import pytest
+import torch
+
+from shapespace.deform.flow import FlowConfig, advect
+from shapespace.runtime import Cancelled, Job, checkpoint
 
 # Measured in a fresh interpreter, as the CLI sets it, and in the steady state: the heap first
 # grows over a few rounds (freed chunks split by small allocations in between) and only then
@@ -41,3 +48,25 @@ def test_a_freed_large_buffer_is_reused_without_page_faults():
     # without the setting every round faults in all its 4 KiB pages again (3 x 51,200 a round)
     assert off["faults"] > 0.5 * off["pages"]
     assert on["faults"] < 0.15 * on["pages"]  # at most 3 of the 24 buffers on new pages
+
+
+def test_a_cancelled_job_stops_at_its_next_checkpoint_and_counts_progress():
+    """Long work stops where it checks in: a flow (advect) under a cancelled Job raises
+    Cancelled at its next step; one past its time limit too; outside a job nothing happens."""
+    checkpoint()  # no job: a no-op
+    v = torch.rand(50, 3)
+    clouds = torch.rand(1, 64, 3) + torch.linspace(0, 1, 400)[:, None, None] * 0.01
+    job = Job()
+    with job:
+        advect(v, clouds[:20])
+    assert job.progress == len(range(0, 19, FlowConfig().group))  # one checkpoint per computed flow step
+    job = Job()
+    threading.Timer(0.05, job.cancel).start()
+    with job, pytest.raises(Cancelled) as e:
+        for _ in range(10_000):
+            advect(v, clouds)
+            time.sleep(0.001)
+    assert e.value.reason == "cancelled"
+    with Job(time_limit=0.0), pytest.raises(Cancelled) as e:
+        advect(v, clouds)
+    assert e.value.reason == "time limit"

@@ -7,9 +7,12 @@ import json
 import numpy as np
 import pytest
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from shapespace.errors import InputError
-from shapespace.shapes import CATEGORIES, ProceduralShape, export_family, generate, generate_family
+from shapespace.render import default_camera
+from shapespace.shapes import CATEGORIES, PART_LABELS, ProceduralShape, export_family, generate, generate_family
 
 N_SEEDS = 30
 
@@ -28,16 +31,17 @@ def shapes() -> dict[str, list[ProceduralShape]]:
 
 def _components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
     """(V,) connected-component label of each vertex."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     rows, cols = faces.ravel(), faces[:, [1, 2, 0]].ravel()
     g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vertices, n_vertices))
     return connected_components(g, directed=False)[1]
 
 
-def test_categories():
-    assert CATEGORIES == ("chair", "table", "airplane")
+def test_every_family_has_a_view_of_its_own():
+    """A family in CATEGORIES is framed by its own standard view, not the one for unknown
+    categories (``deform --category`` offers them all: test_cli.py)."""
+    fallback = default_camera(None).eye
+    for category in CATEGORIES:
+        assert not np.allclose(default_camera(category).eye, fallback), category
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
@@ -195,8 +199,6 @@ def test_bad_arguments_raise_input_error(tmp_path):
 
 
 def test_face_labels_name_the_semantic_parts(shapes):
-    from shapespace.shapes import PART_LABELS
-
     for cat, family in shapes.items():
         names = PART_LABELS[cat]
         for s in family:

@@ -4,16 +4,21 @@ import shutil
 import numpy as np
 import pytest
 import torch
+import trimesh
 
-from conftest import tiny_space_config
+import shapespace.space.build as space_mod
 from shapespace.cli import main
 from shapespace.errors import InputError
-from shapespace.generators import load_generator
+from shapespace.generators import check_generator, load_generator
 from shapespace.generators.base import decode
 from shapespace.meshes import from_arrays
-from shapespace.shapes import generate_family
+from shapespace.meshes.animation import read_glb_json
+from shapespace.shapes import export_family, generate_family
 from shapespace.space import STAGE_NAMES as STAGES
 from shapespace.space import Space, SpaceConfig, resample_path
+from shapespace.space.build import generator_hash, space_dir, space_generator
+from shapespace.space.manifest import GeneratorRecord
+from shapespace.testing import tiny_space_config
 from spaces import chairs_space
 
 
@@ -105,8 +110,6 @@ def test_a_space_built_before_the_lbfgs_solvers_loads_with_what_it_was_built_wit
     """A manifest written before the L-BFGS geodesics, restart pruning and the metric
     preconditioner (no such settings in its config) loads, and its config says what that
     build did (Adam, every restart, no metric), not today's defaults."""
-    from shapespace.space.build import stage_hashes
-
     space, meshes, G, out = built
     old = tmp_path / "old.space"
     shutil.copytree(out, old)
@@ -114,7 +117,8 @@ def test_a_space_built_before_the_lbfgs_solvers_loads_with_what_it_was_built_wit
     for sub, name in (("geodesics", "method"), ("geodesics", "metric_damping"), ("geodesics", "tol"),
                       ("projection", "prune_at"), ("phi", "metric_damping")):
         del man["config"][sub][name]
-    for name, h in stage_hashes(man).items():  # the hashes such a build recorded
+    d = space_dir(old)
+    for name, h in d.hashes(d.parse_manifest(man)).items():  # the hashes such a build recorded
         man["stages"][name]["hash"] = h
     (old / "manifest.json").write_text(json.dumps(man))
     loaded = Space.load(old)
@@ -174,10 +178,8 @@ def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
     # with a cross-fade: the fading frames in the npz, both meshes in the animated walk.glb
     assert main(["deform", str(out), "--path", *p, "--steps", "24", "--blend", "6", "--out", str(tmp_path / "b")]) == 0
     blended = np.load(tmp_path / "b" / "walk.npz", allow_pickle=False)
-    n_seg = len(blended["landmark"])
-    if n_seg > 1:
-        assert any(k.startswith("fade_in_") for k in blended.files) and any(k.startswith("fade_out_") for k in blended.files)
-    from shapespace.meshes.animation import read_glb_json
+    assert len(blended["landmark"]) > 1  # from landmark 0 to landmark 2: at least one switch, so a fade
+    assert any(k.startswith("fade_in_") for k in blended.files) and any(k.startswith("fade_out_") for k in blended.files)
     plain_glb = read_glb_json((tmp_path / "w" / "walk.glb").read_bytes())
     blend_glb = read_glb_json((tmp_path / "b" / "walk.glb").read_bytes())
     plain = np.load(tmp_path / "w" / "walk.npz", allow_pickle=False)
@@ -199,8 +201,6 @@ def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
 def test_cli_build_refuses_missing_meshes_and_a_file_as_the_space(tmp_path, capsys):
     """(A whole build from files through the CLI, its printout and its stored config are checked
     by test_landmarks' partial-space test, which `build` finishes.)"""
-    from shapespace.shapes import export_family
-
     export_family("chair", 4, 50, tmp_path / "meshes")
     cfg = tmp_path / "tiny.json"
     cfg.write_text(json.dumps(tiny_config().to_dict()))
@@ -212,8 +212,6 @@ def test_cli_build_refuses_missing_meshes_and_a_file_as_the_space(tmp_path, caps
 
 
 def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
-    import shapespace.space.build as space_mod
-
     meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", 5, 60)]
     G = load_generator("chair")
     cfg = tiny_config()
@@ -240,7 +238,7 @@ def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
     # the stages after the projection are not what this test is about: stop there
     man = space_mod.build_space(meshes, G, tmp_path / "k.space", cfg, progress=False, until="projection")
     assert calls == [2, 1]  # only the chunks not finished before the kill
-    assert "projection" in man["stages"] and not list((tmp_path / "k.space").glob("*.partial.*"))
+    assert "projection" in man.stages and not list((tmp_path / "k.space").glob("*.partial.*"))
     with np.load(tmp_path / "k.space" / "projection.npz", allow_pickle=False) as d:
         assert len(d["latents"]) == 5
 
@@ -270,10 +268,6 @@ class PlainGenerator(torch.nn.Module):
 
 
 def test_a_space_builds_with_a_generator_written_elsewhere(tmp_path):
-    import trimesh
-
-    from shapespace.generators import check_generator
-
     G = PlainGenerator()
     check_generator(G)
     meshes = []
@@ -294,20 +288,21 @@ def test_a_space_finds_the_generator_it_was_built_with(tmp_path):
     """A space built with a shipped default whose weights were retrained since still gets its
     own weights (the earlier defaults stay installed as NAME-v1); weights nobody ships, or a
     generator the user names with other weights, are refused with one line."""
-    from shapespace.space.build import generator_hash, space_generator
+    def recorded(gid: str, weights: str) -> GeneratorRecord:  # what a manifest says (sizes unused)
+        return GeneratorRecord(gid, weights, 1, (1,))
 
     for name in ("chair", "table"):
         old = load_generator(f"{name}-v1")
         assert generator_hash(old) != generator_hash(load_generator(name))  # retrained
-        G = space_generator({"generator": {"id": name, "hash": generator_hash(old)}}, "old.space")
+        G = space_generator(recorded(name, generator_hash(old)), "old.space")
         assert generator_hash(G) == generator_hash(old) and G.config.pointwise is False
     new = load_generator("chair")
     assert new.config.pointwise is True
-    man = {"generator": {"id": "chair", "hash": generator_hash(new)}}
+    man = recorded("chair", generator_hash(new))
     assert generator_hash(space_generator(man, "new.space")) == generator_hash(new)
     with pytest.raises(InputError, match="no longer ships"):
-        space_generator({"generator": {"id": "chair", "hash": "0" * 16}}, "lost.space")
+        space_generator(recorded("chair", "0" * 16), "lost.space")
     with pytest.raises(InputError, match="pass it with --generator"):
-        space_generator({"generator": {"id": "tiny", "hash": "0" * 16}}, "tests/data/space_v1.space")
+        space_generator(recorded("tiny", "0" * 16), "tests/data/space_v1.space")
     with pytest.raises(InputError, match="weights differ"):
         space_generator(man, "new.space", name="table")

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import torch
 
+from shapespace.errors import InputError
 from shapespace.generators import SPGANConfig, SPGANGenerator, fibonacci_sphere, import_spgan, load_generator
 
 
@@ -162,7 +163,5 @@ def test_import_spgan_refuses_leftover_and_missing_tensors(tmp_path, template):
     assert "Traceback" not in r.stderr and not (tmp_path / "x.pt").exists()
     del state["adain2.style.bias"]
     torch.save({"G_model": state}, tmp_path / "missing.pth")
-    from shapespace.errors import InputError
-
     with pytest.raises(InputError, match="lacks 1 tensors, e.g. adain2.style.bias"):
         import_spgan(tmp_path / "missing.pth", template=template)

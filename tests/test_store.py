@@ -18,7 +18,7 @@ from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.meshes import from_arrays
 from shapespace.space import Space, SpaceConfig, build_space, generator_hash
 from shapespace.store.executors import check_reachable
-from shapespace.store.stages import Stage, StageDir, StageTable, run_stages
+from shapespace.store.stages import Stage, StageDir, StageManifest, StageTable, run_stages
 
 DATA = Path(__file__).parent / "data"
 
@@ -60,7 +60,7 @@ def _run(tmp_path, counter, settings, until=None, **kw):
     d = StageDir(tmp_path / "d", "test-format", 1, "test directory")
     d.path.mkdir(exist_ok=True)
     table = _table(counter, **kw)
-    man = d.read_manifest() if d.exists() else {"format": "test-format", "version": 1, "stages": {}}
+    man = d.read_manifest() if d.exists() else StageManifest(format="test-format", version=1)
     cfg = {"a": settings.a, "b": settings.b, "size": settings.size}
     return run_stages(table, d, man, table.hashes(cfg, None, "inputs-1"), settings, None, until, progress=False), d
 
@@ -70,7 +70,7 @@ def test_hashes_follow_the_declarations_and_only_stale_stages_rerun(tmp_path):
     man, d = _run(tmp_path, c, Settings())
     assert c.calls == ["first", "second", "third"]
     np.testing.assert_array_equal(d.load("second")["y"], np.arange(4) + 2)
-    assert man["summary"]["first"] == {"n": 4}
+    assert man.summary["first"] == {"n": 4}
     c.calls.clear()
     _run(tmp_path, c, Settings())
     assert c.calls == []  # nothing changed
@@ -88,7 +88,7 @@ def test_hashes_follow_the_declarations_and_only_stale_stages_rerun(tmp_path):
 def test_until_stops_early_and_a_later_run_finishes(tmp_path):
     c = Counter()
     man, _ = _run(tmp_path, c, Settings(), until="second")
-    assert c.calls == ["first", "second"] and set(man["stages"]) == {"first", "second"}
+    assert c.calls == ["first", "second"] and set(man.stages) == {"first", "second"}
     c.calls.clear()
     _run(tmp_path, c, Settings())
     assert c.calls == ["third"]
@@ -149,10 +149,37 @@ def test_build_upgrades_a_version_1_space_in_place_without_rerunning(tmp_path, c
     with caplog.at_level("WARNING"):
         man = build_space(meshes, G, copy, cfg, generator_id="tiny", progress=False)
     assert "upgraded from manifest version 1" in caplog.text
-    assert man["version"] == 2 and man["upgraded_from"] == 1
-    assert {k: v["finished"] for k, v in man["stages"].items()} == {k: v["finished"] for k, v in old["stages"].items()}
-    assert "centres" not in man["config"]["flow"] and "flow" not in man["config"]["switch"]
+    assert man.version == 2 and man.upgraded_from == 1
+    assert {k: v.finished for k, v in man.stages.items()} == {k: v["finished"] for k, v in old["stages"].items()}
+    assert "centres" not in man.config["flow"] and "flow" not in man.config["switch"]
     assert Space.load(copy).fem.n_nodes == 43
+
+
+def test_preserve_detail_on_a_built_space_reruns_nothing_and_the_space_shows_it(tmp_path, caplog, monkeypatch):
+    """How a space is shown (the flow's detail settings) is no part of what it is: building a
+    finished space again with detail preserved keeps every stage file and record, and the space
+    then deforms with detail preserved; a setting that defines it (the smoothing lambda) is
+    said to rerun switch, phi and cache before they run."""
+    import shapespace.space.build as build_mod
+
+    copy = tmp_path / "v1.space"
+    shutil.copytree(DATA / "space_v1.space", copy)
+    G, meshes = _v1_inputs()
+    cfg = SpaceConfig.from_manifest(json.loads((copy / "manifest.json").read_text())["config"])
+    before = dict(build_space(meshes, G, copy, cfg, generator_id="tiny", progress=False).stages)  # the upgrade
+    files = {p.name: p.read_bytes() for p in copy.glob("*.npz")}
+    shown = cfg.with_options(flow={"preserve_detail": True, "detail_iterations": 2, "detail_scale": 0.2})
+    with caplog.at_level("WARNING"):
+        after = build_space(meshes, G, copy, shown, generator_id="tiny", progress=False)
+    assert after.stages == before and "rerunning" not in caplog.text
+    assert {p.name: p.read_bytes() for p in copy.glob("*.npz")} == files
+    space = Space.load(copy)
+    assert space.flow.preserve_detail is True and space.flow.detail_iterations == 2
+    assert space.config.identity() == cfg.identity()
+    monkeypatch.setattr(build_mod, "run_stages", lambda table, store, man, *a, **k: man)  # say it, run nothing
+    with caplog.at_level("WARNING"):
+        build_space(meshes, G, copy, shown.with_options(flow={"smoothing": 30.0}), generator_id="tiny", progress=False)
+    assert "flow.smoothing changed: rerunning switch, phi, cache" in caplog.text
 
 
 def test_config_files_are_checked_field_by_field():

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from shapespace.deform import FlowConfig, walk_latent_path
+from shapespace.deform import FlowConfig, advect, walk_latent_path
+from shapespace.deform.paths import path_clouds
 from shapespace.deform.switching import SwitchConfig, remap_polyline, switch_point
 from shapespace.generators import load_generator
 from shapespace.geometry import chamfer_distance, sample_surface
@@ -45,8 +46,6 @@ def test_switch_point_between_two_chairs(two_chairs):
     assert sp.d_star <= sp.d_half + 1e-12 and sp.d_star == sp.d.min()
     assert len(sp.t) == len(sp.d) == 9  # t = 11/30 .. 19/30
     # the two deforming meshes are closer to each other in the middle than the meshes are
-    from shapespace.geometry import chamfer_distance
-
     a = torch.tensor(sample_surface(meshes[0].vertices, meshes[0].faces, 1024, seed=0)).float()
     b = torch.tensor(sample_surface(meshes[1].vertices, meshes[1].faces, 1024, seed=1)).float()
     assert sp.d_star < chamfer_distance(a, b).item()
@@ -56,9 +55,6 @@ def test_switch_point_between_two_chairs(two_chairs):
 def test_switch_point_flows_only_as_far_as_the_range_and_finds_the_same_curve(two_chairs, steps, group):
     """Each mesh flows to the end of the search range, not along the whole edge: the Chamfer
     curve is the one of the whole edge's flows (step groups that straddle the range's end included)."""
-    from shapespace.deform import advect
-    from shapespace.deform.paths import path_clouds
-
     G, meshes, z = two_chairs
     nodes = linear_path(z[:1], z[1:], 5)[0]
     cfg, flow = SwitchConfig(steps=steps, samples=512), FlowConfig(centers=96, group=group)

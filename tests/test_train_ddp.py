@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 import torch
 
-from shapespace.generators import load_generator
+from shapespace.generators import distributed, load_generator
 from shapespace.generators.train import TrainConfig, Trainer, config_from_json, train_generator
 
 TINY = {"generator": {"n_points": 128, "latent_dim": 8, "width": 32, "style_dim": 16, "global_dim": 32},
@@ -189,8 +189,6 @@ def _one_step(name: str) -> dict:
 
 def _main(out: str) -> None:
     """Under torchrun: every process writes its ``_one_step`` results to OUT/NAME.RANK.pt."""
-    from shapespace.generators import distributed
-
     _, created = distributed.init("cpu")
     try:
         for name in STEP_CONFIGS:

@@ -16,9 +16,9 @@ from shapespace.errors import InputError
 from shapespace.evaluation.experiments import energy_totals, nodal_maps
 from shapespace.meshes import load_mesh, mesh_bytes
 from shapespace.shapes import generate_family
-from shapespace.space import Space
+from shapespace.space import Space, space_dir
 from shapespace.space import update as update_mod
-from shapespace.space.store import SpaceStore
+from shapespace.space.directory import SpaceDir
 from shapespace.space.update import add_landmarks, remove_landmarks
 from spaces import CHAIRS, chairs_space
 
@@ -80,8 +80,8 @@ def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(buil
     kept = [k for k in new_keys if k in old_keys]
     touched = [k for k in new_keys if k not in old_keys]
     assert kept and touched
-    rec = grown.manifest["history"][-1]
-    assert rec["facets_solved"] == len(touched) and rec["facets_kept"] == len(kept)
+    rec = grown.manifest.history[-1]
+    assert rec.facets_solved == len(touched) and rec.facets_kept == len(kept)
     assert solved == [len(touched)]  # Phi solved once, on the touched facets only
     for k in kept:  # every node of a kept facet: the same place, latent and cloud, bit for bit
         a, b = facet_arrays(space, old_keys[k]), facet_arrays(grown, new_keys[k])
@@ -116,7 +116,7 @@ def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(buil
     back = Space.load(out)
     assert back.names == space.names
     assert np.array_equal(back.positions, space.positions) and np.array_equal(back.triangles, space.triangles)
-    assert [h["op"] for h in back.manifest["history"]] == ["add", "remove"]
+    assert [h.op for h in back.manifest.history] == ["add", "remove"]
 
 
 def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(built, tmp_path, monkeypatch):
@@ -130,7 +130,7 @@ def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(built, tmp_path, mo
     with pytest.raises(KeyboardInterrupt):
         add_landmarks(out, [new_chair(tmp_path)], G, progress=False)
     assert Space.load(out).names == space.names  # untouched until the commit
-    store = SpaceStore(out)
+    store = space_dir(out)
     assert store.update_step("projection").exists() and store.update_step("embedding").exists()
     monkeypatch.undo()
     geodesic_calls = []
@@ -138,7 +138,7 @@ def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(built, tmp_path, mo
     monkeypatch.setattr(update_mod, "optimize_geodesics", lambda *a, **k: geodesic_calls.append(1) or real(*a, **k))
     monkeypatch.setattr(update_mod, "project", lambda *a, **k: pytest.fail("projected again after the kill"))
     # and this time killed right after the commit's marker, before a file moved
-    monkeypatch.setattr(SpaceStore, "finish_update", lambda self: None)
+    monkeypatch.setattr(SpaceDir, "finish_update", lambda self: None)
     add_landmarks(out, [new_chair(tmp_path)], G, progress=False)
     assert geodesic_calls == []  # the new edges' geodesics came from the checkpoint
     assert store.update_pending()

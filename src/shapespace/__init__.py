@@ -13,6 +13,7 @@ below it (``tests/test_layers.py`` checks it; ``docs/architecture.md`` draws it)
 - ``deform``                  the smoothing-TPS flow, latent paths and walks, switch points
 - ``space``                   config, the stage table, FEM, Phi, the ``.space`` store, ``Space``, exports
 - ``evaluation``, ``explorer``  the paper's experiments and report; the interactive web explorer
+- ``testing``                 what the tests share with the benchmarks and scripts
 - ``demo``, ``cli``           the main job on the embedded default; the command line
 """
 

@@ -73,7 +73,7 @@ def run_demo(out: str | Path, n: int = 12, seed: int = 0, progress: bool = True,
                         progress=progress)
     save_png(cdir / "space_map.png", space_map(space, size=640))
     summary["space"] = {"category": cat, "map": str(cdir / "space_map.png"),
-                        "build_seconds": sum(v["seconds"] for v in space.manifest["stages"].values()), **space.info()}
+                        "build_seconds": sum(t or 0.0 for t in space.manifest.seconds().values()), **space.info()}
     pos = space.positions
     far = int(np.argmax(((pos - pos[0]) ** 2).sum(axis=1)))
     deformation = export_deformation(space, 0, far, cdir / "deformation", every=30)

@@ -3,9 +3,9 @@
 Torch frees its large activation buffers after every step (a decode of a few dozen latents on
 the full template is hundreds of MB). glibc serves any allocation over its dynamic mmap
 threshold (at most 32 MB) by a fresh ``mmap`` and returns it with ``munmap`` when freed, so
-every step the kernel maps and zeroes those pages again. ``benchmarks/bench_allocator.py`` (a
-geodesic optimisation: 8 edges, 8 nodes, 20 steps, 2 threads) printed 21.5 s wall, 20.7 s of it
-system time, against 12.2 s and 0.6 s with the settings below (1.76x). ``keep_freed_memory`` raises the mmap threshold to
+every step the kernel maps and zeroes those pages again, in system time that can rival the
+computation's (``benchmarks/bench_allocator.py`` prints both allocators' times on a geodesic
+optimisation; docs/benchmarks.md has a run). ``keep_freed_memory`` raises the mmap threshold to
 1 GB and the trim threshold to 2 GB (``mallopt``), so freed buffers stay in the heap and the
 next step reuses them; the price is that a process's resident size stays near its peak. Reuse
 sets in after a few steps, not at once: until the heap has grown past the step's working set,
@@ -13,13 +13,18 @@ small allocations made in between split the freed chunks and a large one still t
 
 The CLI calls it first thing; library users call it once (a no-op where the C library is not
 glibc).
+
+Also here: :class:`Job` and :func:`checkpoint`, the cooperative cancellation of long work (the
+explorer stops an export whose client went away; the loops that take the time check in).
 """
 
 from __future__ import annotations
 
+import contextvars
 import ctypes
 import ctypes.util
 import logging
+import time
 
 log = logging.getLogger(__name__)
 
@@ -57,4 +62,61 @@ def release_freed_memory() -> bool:
         return False
 
 
-__all__ = ["keep_freed_memory", "release_freed_memory"]
+
+
+# -- cooperative cancellation of long work ----------------------------------------------------
+
+
+class Cancelled(Exception):
+    """Raised at a :func:`checkpoint` once the running :class:`Job` was cancelled or ran past
+    its time limit (``reason`` says which)."""
+
+    def __init__(self, reason: str = "cancelled"):
+        super().__init__(reason)
+        self.reason = reason
+
+
+class Job:
+    """A unit of long work that may be stopped from another thread: run it inside ``with job:``
+    (in the thread doing the work); every :func:`checkpoint` it passes counts one step of
+    ``progress`` and raises :class:`Cancelled` once ``cancel()`` was called or ``time_limit``
+    seconds have gone by. The loops that take the time (flow steps, frames written or rendered)
+    call ``checkpoint()``; outside a job it costs a context-variable lookup and does nothing."""
+
+    def __init__(self, time_limit: float | None = None):
+        self.deadline = None if time_limit is None else time.monotonic() + float(time_limit)
+        self.progress = 0
+        self.reason: str | None = None
+        self._token = None
+
+    def cancel(self, reason: str = "cancelled") -> None:
+        if self.reason is None:
+            self.reason = reason
+
+    def check(self) -> None:
+        self.progress += 1
+        if self.reason is None and self.deadline is not None and time.monotonic() > self.deadline:
+            self.reason = "time limit"
+        if self.reason is not None:
+            raise Cancelled(self.reason)
+
+    def __enter__(self) -> Job:
+        self._token = _JOB.set(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        _JOB.reset(self._token)
+
+
+_JOB: contextvars.ContextVar[Job | None] = contextvars.ContextVar("shapespace_job", default=None)
+
+
+def checkpoint() -> None:
+    """One step of the running :class:`Job` (if any): raises :class:`Cancelled` when it was
+    cancelled or is past its time limit."""
+    job = _JOB.get()
+    if job is not None:
+        job.check()
+
+
+__all__ = ["Cancelled", "Job", "checkpoint", "keep_freed_memory", "release_freed_memory"]

@@ -17,24 +17,26 @@ from shapespace import __version__
 from shapespace.cli import commands as c
 from shapespace.cli.commands import QUICK_SHAPEFLOW_STEPS
 from shapespace.cli.options import (
+    add_declared,
     collection_args,
     count,
     device_arg,
     fit_bound,
-    int_in,
     mesh_input_args,
-    positive_int,
+    out_path,
+    preset_of,
     projection_args,
     ray_arg,
+    run_option,
     space_args,
     threads,
 )
 from shapespace.errors import ShapespaceError
 from shapespace.evaluation.shapeflow import ShapeFlowConfig
-from shapespace.render.video import FPS_RANGE, SIZE_RANGE
+from shapespace.generators.train import TrainConfig
 from shapespace.runtime import keep_freed_memory
 from shapespace.space.build import STAGE_NAMES
-from shapespace.space.export import VIDEO_SIZE
+from shapespace.store.schema import settings
 
 
 class _Parser(argparse.ArgumentParser):
@@ -45,7 +47,9 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(preset: str = "default") -> argparse.ArgumentParser:
+    """The parser of every subcommand; ``build``'s help shows the settings of ``preset``
+    ("default", "quick" or "paper")."""
     p = _Parser(prog="shapespace",
                 description="Explorable 2D mesh deformation spaces from pre-trained point-cloud generators.")
     p.add_argument("--version", action="version", version=f"shapespace {__version__}")
@@ -55,9 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("shapes", help="export a procedural shape family (OBJ + meta.json)")
     s.add_argument("category", help="chair, table or airplane")
-    s.add_argument("-n", type=positive_int, default=50, help="number of shapes (default 50)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--out", required=True, help="output folder")
+    run_option(s, "shapes", "-n")
+    run_option(s, "seed")
+    s.add_argument("--out", type=out_path, required=True, help="output folder")
     s.set_defaults(func=c.cmd_shapes)
 
     g = sub.add_parser("generator", help="inspect or import generators")
@@ -68,19 +72,15 @@ def build_parser() -> argparse.ArgumentParser:
     gs = gsub.add_parser("import-spgan", help="convert the SP-GAN authors' generator weights")
     gs.add_argument("file", help="their .pth checkpoint (state dict, or dict with G_model)")
     gs.add_argument("--template", help="their template/balls/N.xyz sphere sampling")
-    gs.add_argument("--out", help="output checkpoint (default FILE.shapespace.pt)")
+    gs.add_argument("--out", type=out_path, help="output checkpoint (default FILE.shapespace.pt)")
     gs.set_defaults(func=c.cmd_import_spgan)
 
     t = sub.add_parser("train-generator", help="train a generator on meshes or a procedural family")
     t.add_argument("source", help="a mesh folder/file, or a category: chair, table, airplane")
-    t.add_argument("--out", required=True, help="output checkpoint (.pt)")
-    t.add_argument("--objective", choices=["vae", "gan"], help="training objective (default vae)")
-    t.add_argument("--architecture", choices=["stylesphere", "spgan"], help="generator (default stylesphere)")
-    t.add_argument("--steps", type=positive_int)
-    t.add_argument("--batch-size", type=positive_int)
-    t.add_argument("--n-shapes", type=positive_int, help="procedural families: training shapes to generate")
-    t.add_argument("--seed", type=int)
-    t.add_argument("--checkpoint-every", type=positive_int)
+    t.add_argument("--out", type=out_path, required=True, help="output checkpoint (.pt)")
+    for st in settings(TrainConfig):  # None: the --config file's value (or the default) stays
+        if st.path in ("objective", "architecture", "steps", "batch_size", "n_shapes", "seed", "checkpoint_every"):
+            add_declared(t, st, "--" + st.path.replace("_", "-"), default=None)
     t.add_argument("--config", help="JSON file of TrainConfig fields")
     t.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
     mesh_input_args(t)
@@ -89,17 +89,20 @@ def build_parser() -> argparse.ArgumentParser:
     def space_build_args(b: argparse.ArgumentParser) -> None:
         b.add_argument("meshes", nargs="+", help="mesh files and/or folders, searched recursively (>= 4 meshes)")
         b.add_argument("--generator", default="chair", help="a default name or a checkpoint file")
-        b.add_argument("--out", required=True, help="the .space directory (resumed / updated if it exists)")
-        space_args(b)
+        b.add_argument("--out", type=out_path, required=True,
+                       help="the .space directory (resumed, or updated to new settings, if it exists)")
+        space_args(b, preset)
         ray_arg(b)
         mesh_input_args(b)
 
-    bd = sub.add_parser("build", help="build an exploration space (.space) from landmark meshes")
+    settings_usage = ("%(prog)s MESHES... --out DIR [--quick | --paper | --config FILE] [--generator G] [SETTING ...] "
+                      "(--help lists every setting with its value under the preset given)")
+    bd = sub.add_parser("build", help="build an exploration space (.space) from landmark meshes", usage=settings_usage)
     space_build_args(bd)
     bd.add_argument("--until", choices=STAGE_NAMES, help="stop after this stage (a later build finishes it)")
     bd.set_defaults(func=c.cmd_build)
 
-    lm = sub.add_parser("landmarks", help="the landmark graph only: build --until geodesics")
+    lm = sub.add_parser("landmarks", help="the landmark graph only: build --until geodesics", usage=settings_usage)
     space_build_args(lm)
     lm.set_defaults(func=c.cmd_landmarks)
 
@@ -107,13 +110,13 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("collection", nargs="+",
                     help="folders (searched recursively, ShapeNet's layout included) or mesh files")
     se.add_argument("--start", required=True, help="comma-separated start shapes: file names, model ids or paths")
-    se.add_argument("--n", type=positive_int, default=50, help="landmarks to select (start shapes included)")
-    se.add_argument("--k", type=positive_int, default=200, help="retrieve among the k nearest of an anchor")
-    se.add_argument("--temperature", type=float, default=1.0, help="softmax temperature gamma")
-    se.add_argument("--seed", type=int, default=0)
+    run_option(se, "landmarks", "--n", help="landmarks to select (start shapes included)")
+    run_option(se, "neighbors", "--k")
+    run_option(se, "temperature")
+    run_option(se, "seed")
     collection_args(se)
     se.add_argument("--generator", default="chair")
-    se.add_argument("--out", required=True, help="output folder (its cache/ is resumed)")
+    se.add_argument("--out", type=out_path, required=True, help="output folder (its cache/ is resumed)")
     mesh_input_args(se)
     se.set_defaults(func=c.cmd_select)
 
@@ -155,32 +158,30 @@ def build_parser() -> argparse.ArgumentParser:
     df.add_argument("--to", help=".space: the target, a landmark or a point x,y")
     df.add_argument("--path", nargs="+", help=".space: a free-form walk through points x,y (or landmarks)")
     df.add_argument("--generator", default="chair")
-    df.add_argument("--out", required=True, help="output folder")
-    df.add_argument("--steps", type=positive_int, help="flow steps (default 180, or the walk file's)")
-    df.add_argument("--every", type=positive_int, default=10, help="write every k-th frame (and the last)")
+    df.add_argument("--out", type=out_path, required=True, help="output folder")
+    run_option(df, "steps", default=None, help="flow steps (default 180, or the walk file's)")
+    run_option(df, "every")
     df.add_argument("--format", choices=["asset", "obj", "ply", "off", "stl", "glb"], default="asset",
                     help="frame files; asset (default): each in its mesh file's own format, vertex order, UVs, "
                          "materials and textures (OBJ for meshes without a file, or read from STL)")
-    df.add_argument("--filmstrip", type=positive_int, default=6, help="frames in the filmstrip")
+    run_option(df, "filmstrip")
     df.add_argument("--category", choices=["chair", "table", "airplane"], help="camera preset")
-    df.add_argument("--blend", type=int, default=0, metavar="FRAMES",
-                    help=".space walks: cross-fade the two meshes over this many frames at each switch (in walk.glb, "
-                         "the filmstrip and walk.npz; default 0: the mesh switches at once)")
+    run_option(df, "blend", metavar="FRAMES",
+               help=".space walks: cross-fade the two meshes over this many frames at each switch (in walk.glb, "
+                    "the filmstrip and walk.npz; 0: the mesh switches at once)")
     df.add_argument("--preserve-detail", action="store_true",
                     help="mesh to mesh: keep the mesh's local shape while it follows the flow (slower)")
     df.add_argument("--video", metavar="FILE.mp4|FILE.gif",
                     help="also render every frame (not only every k-th) into a video: MP4 (H.264) or GIF, by suffix")
-    df.add_argument("--video-size", type=int_in(*SIZE_RANGE), default=VIDEO_SIZE[0], metavar="PIXELS",
-                    help=f"the video's width and height ({SIZE_RANGE[0]} to {SIZE_RANGE[1]}; default {VIDEO_SIZE[0]})")
-    df.add_argument("--fps", type=int_in(*FPS_RANGE), default=30,
-                    help=f"the video's frames per second ({FPS_RANGE[0]} to {FPS_RANGE[1]}; default 30)")
+    run_option(df, "video_size", metavar="PIXELS")
+    run_option(df, "fps")
     projection_args(df)
     mesh_input_args(df)
     df.set_defaults(func=c.cmd_deform)
 
     ex = sub.add_parser("explore", help="serve the interactive explorer of a .space (local web app)")
     ex.add_argument("space")
-    ex.add_argument("--port", type=int, default=8080, help="0 picks a free port")
+    run_option(ex, "port")
     ex.add_argument("--host", default="127.0.0.1",
                     help="address to bind (default loopback only; another one warns: the token is the only protection)")
     ex.add_argument("--open", action="store_true", help="open the page in the default browser")
@@ -188,9 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="the paper's evaluations on a .space: report/index.md + metrics.json")
     ev.add_argument("space")
-    ev.add_argument("--out", required=True, help="report folder")
+    ev.add_argument("--out", type=out_path, required=True, help="report folder")
     ev.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
-    ev.add_argument("--seed", type=int, default=0)
+    run_option(ev, "seed")
     ev.add_argument("--quick", action="store_true", help="fewer paths, pairs and walks (and ShapeFlow steps)")
     ev.add_argument("--shapeflow-steps", type=count,
                     help=f"training steps of the ShapeFlow baseline, cached beside the space (default "
@@ -202,11 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=c.cmd_eval)
 
     d = sub.add_parser("demo", help="run the main job on the embedded default")
-    d.add_argument("--out", default="out/demo")
-    d.add_argument("-n", type=positive_int, default=12, help="shapes per category")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", type=out_path, default="out/demo")
+    run_option(d, "landmarks", "-n", default=12, help="shapes per category")
+    run_option(d, "seed")
     d.add_argument("--explore", action="store_true", help="then serve the explorer of the demo space")
-    d.add_argument("--port", type=int, default=8080)
+    run_option(d, "port")
     d.add_argument("--host", default="127.0.0.1")
     d.set_defaults(func=c.cmd_demo)
     return p
@@ -216,9 +217,17 @@ _POINT = re.compile(r"^-[\d.]")
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C before or after the command ran
+        print("shapespace: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     keep_freed_memory()  # torch's large buffers are reused, not mapped and zeroed again every step
-    parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(preset_of(argv))
     # "x,y" points with a negative x ("-0.3,0.1") would read as options; a leading space keeps
     # them values (points are parsed with surrounding spaces stripped)
     argv = [" " + a if _POINT.match(a) and "," in a else a for a in argv]

@@ -13,7 +13,14 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from shapespace.cli import text
-from shapespace.cli.options import collection_projection, device, ingest_options, projection_options, space_config
+from shapespace.cli.options import (
+    check_out,
+    collection_projection,
+    device,
+    ingest_options,
+    projection_options,
+    space_config,
+)
 from shapespace.deform.flow import FlowConfig
 from shapespace.deform.paths import deform_between
 from shapespace.demo import run_demo
@@ -29,7 +36,7 @@ from shapespace.meshes import load_mesh, load_meshes
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
 from shapespace.render.video import check_video, write_video
 from shapespace.shapes import export_family
-from shapespace.space.build import STAGE_NAMES, build_space, space_generator
+from shapespace.space.build import STAGE_NAMES, build_space, check_space_out, space_dir, space_generator
 from shapespace.space.export import (
     deformation_frames,
     deformation_video_frames,
@@ -39,7 +46,6 @@ from shapespace.space.export import (
     write_frames,
 )
 from shapespace.space.space import Space
-from shapespace.space.store import SpaceStore
 from shapespace.space.update import add_landmarks, remove_landmarks
 from shapespace.store.atomic import write_npz
 from shapespace.store.executors import make_executor
@@ -50,6 +56,8 @@ from shapespace.store.files import prepare_output_dir, prepare_output_file
 
 def cmd_build(args: argparse.Namespace) -> int:
     cfg = space_config(args)
+    check_out(args.out, args.meshes)
+    check_space_out(args.out)
     prepare_output_dir(args.out)  # before any long work
     meshes = load_meshes(find_meshes(args.meshes), up=args.up, forward=args.forward)
     for m in meshes:  # ShapeNet's model files are all called model_normalized: name them by model
@@ -58,7 +66,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     executor = make_executor(getattr(args, "ray", None))
     try:
         man = build_space(meshes, G, args.out, cfg, generator_id=str(args.generator), until=args.until,
-                          executor=executor)
+                          executor=executor, other_inputs=False)
     finally:
         executor.close()
     if args.until is not None and args.until != "cache":
@@ -75,9 +83,8 @@ def cmd_landmarks(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    man = SpaceStore(args.space).read_manifest()
-    done = set(man.get("stages", {}))
-    if done and not set(STAGE_NAMES) <= done and not args.json:
+    man = space_dir(args.space).read_manifest()
+    if man.stages and not set(STAGE_NAMES) <= set(man.stages) and not args.json:
         print(text.partial_text(args.space, man))  # unfinished: say what is there and what is not
         return 0
     space = Space.load(args.space)  # finished: checked completely, every problem named
@@ -95,27 +102,27 @@ def _space_meshes(args: argparse.Namespace, paths: list[str]) -> list:
 def cmd_locate(args: argparse.Namespace) -> int:
     space = Space.load(args.space)
     mesh = load_mesh(args.mesh, up=args.up, forward=args.forward)
-    G = space_generator(space.manifest, args.space, args.generator, device=device(args.device))
+    G = space_generator(space.manifest.generator, args.space, args.generator, device=device(args.device))
     loc = space.locate(mesh, G)
     print(json.dumps(loc.to_dict(), indent=2) if args.json else text.location_text(args.mesh, loc))
     return 0
 
 
 def cmd_add(args: argparse.Namespace) -> int:
-    man = SpaceStore(args.space).read_manifest()
+    man = space_dir(args.space).read_manifest()
     meshes = _space_meshes(args, args.meshes)
-    G = space_generator(man, args.space, args.generator, device=device(args.device))
+    G = space_generator(man.generator, args.space, args.generator, device=device(args.device))
     man = add_landmarks(args.space, meshes, G, max_fit=args.max_fit)
-    print(text.update_text(args.space, man["history"][-1]))
+    print(text.update_text(args.space, man.history[-1]))
     print(text.space_text(Space.load(args.space)))
     return 0
 
 
 def cmd_remove(args: argparse.Namespace) -> int:
-    man = SpaceStore(args.space).read_manifest()
-    G = space_generator(man, args.space, args.generator, device=device(args.device))
+    man = space_dir(args.space).read_manifest()
+    G = space_generator(man.generator, args.space, args.generator, device=device(args.device))
     man = remove_landmarks(args.space, args.names, G)
-    print(text.update_text(args.space, man["history"][-1]))
+    print(text.update_text(args.space, man.history[-1]))
     print(text.space_text(Space.load(args.space)))
     return 0
 
@@ -165,7 +172,7 @@ def cmd_deform(args: argparse.Namespace) -> int:
     if args.video is not None:  # a bad name or option fails before any work
         check_video(args.video, args.fps, (args.video_size, args.video_size))
     prepare_output_dir(args.out)
-    if Path(args.source).is_dir() and SpaceStore(args.source).exists():
+    if Path(args.source).is_dir() and space_dir(args.source).exists():
         return _deform_space(args)
     if args.target is None:
         raise InputError(args.source, "mesh-to-mesh deformation needs a TARGET mesh (or pass a .space directory)")
@@ -276,7 +283,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     space = Space.load(args.space)
-    G = space_generator(space.manifest, args.space, args.generator, device=device(args.device))
+    G = space_generator(space.manifest.generator, args.space, args.generator, device=device(args.device))
     m = evaluate(space, G, args.out, eval_config(args), control=args.control)
     ls, s2, en, rm = m["local_smoothness"], m["shape_to_shape"], m["energy"], m["remapping"]
     print(f"evaluated {args.space} -> {Path(args.out) / 'index.md'}, {Path(args.out) / 'metrics.json'}")

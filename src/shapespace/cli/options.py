@@ -1,15 +1,21 @@
-"""Command-line options turned into library settings.
+"""Command-line options turned into library settings, derived from the settings' declarations.
 
-Every option is applied with ``dataclasses.replace`` on the preset the user chose (``--quick``,
-``--paper``, or a ``--config`` file), so an option changes its own field and nothing else.
-Help strings read their defaults from the dataclasses.
+Every setting of a space is an option of ``build``, generated from its field's declaration
+(``store.schema.option``: type, bounds, help, and its name where it is not ``--SECTION-FIELD``),
+so the command line, a ``--config`` file and the explorer accept the same values; the other
+commands' counts, sizes and ports are declared in ``space.options.RunOptions``. Every option is
+applied with ``dataclasses.replace`` on the preset the user chose (``--quick``, ``--paper``, or a
+``--config`` file), so an option changes its own field and nothing else. Help strings show the
+chosen preset's values (``shapespace build --paper --help``).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-from dataclasses import replace
+from dataclasses import MISSING, replace
+from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -17,10 +23,12 @@ from shapespace.errors import InputError
 from shapespace.landmarks.collection import IngestConfig
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
 from shapespace.space.config import SpaceConfig
-from shapespace.space.fem import FEMConfig
+from shapespace.space.options import declared
 from shapespace.store.files import read_json
+from shapespace.store.schema import Setting, parse_text, scalar_type, settings
 
 DEVICES = "cpu, cuda, cuda:N or auto"
+PRESETS = ("quick", "paper")
 
 log = logging.getLogger(__name__)
 
@@ -46,14 +54,6 @@ def device(name: str) -> str:
     raise InputError("--device", f"unknown device {name!r} (expected {DEVICES})")
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 written in ASCII digits."""
-    t = text.strip()
-    if not (t.isascii() and t.isdigit()) or int(t) < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return int(t)
-
-
 def count(text: str) -> int:
     """argparse type: an integer >= 0 written in ASCII digits, at most 10^6."""
     t = text.strip()
@@ -62,36 +62,108 @@ def count(text: str) -> int:
     return int(t)
 
 
-def int_in(lo: int, hi: int):
-    """argparse type: an integer from ``lo`` to ``hi`` written in ASCII digits."""
-
-    def parse(text: str) -> int:
-        t = text.strip()
-        if not (t.isascii() and t.isdigit()) or not lo <= int(t) <= hi:
-            raise argparse.ArgumentTypeError(f"expected a whole number from {lo} to {hi}, got {text!r}")
-        return int(t)
-
-    parse.__name__ = f"int from {lo} to {hi}"  # argparse names the type in its errors
-    return parse
-
-
-def finite_float(text: str) -> float:
-    """argparse type: a finite number."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if v != v or v in (float("inf"), float("-inf")):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
-
-
 def fit_bound(text: str) -> float:
     """argparse type: a projection fit bound, a fraction of the bounding-box diagonal in (0, 1]."""
-    v = finite_float(text)
+    try:
+        v = float(text) if text.isascii() else float("nan")
+    except ValueError:
+        v = float("nan")
     if not 0 < v <= 1:
         raise argparse.ArgumentTypeError(f"expected a fit above 0 and at most 1 (of the bbox diagonal), got {text!r}")
     return v
+
+
+def out_path(text: str) -> str:
+    """argparse type of ``--out``: a path, not an empty string (which would mean "here")."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a path, got an empty one")
+    return text
+
+
+# -- options from declarations ------------------------------------------------------------------
+
+
+def arg_type(s: Setting):
+    """argparse type of a declared setting: the text parsed and checked against its declaration."""
+
+    def parse(text: str) -> Any:
+        try:
+            return parse_text(s.type, s.decl, text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    parse.__name__ = s.path  # argparse names the type in some of its errors
+    return parse
+
+
+def _shown(value: Any) -> str:
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def add_declared(p, s: Setting, *flags: str, shown: Any = MISSING, label: str = "default", **kw) -> None:
+    """Add the declared setting ``s`` as ``flags`` to ``p`` (a parser or group): its type,
+    bounds, choices and help from the declaration, followed by ``(LABEL SHOWN)`` (default: the
+    declared default). ``kw`` goes to argparse (e.g. ``default``, ``dest``, ``metavar``)."""
+    value = s.default if shown is MISSING else shown
+    text = (kw.pop("help", None) or s.decl.help).replace("%", "%%")
+    if value is not None:
+        text += f" ({label} {_shown(value)})"
+    kind = scalar_type(s.type)
+    if kind is bool:
+        p.add_argument(*flags, action=argparse.BooleanOptionalAction, help=text, **kw)
+    elif s.decl.choices:
+        p.add_argument(*flags, choices=s.decl.choices, help=text, **kw)
+    else:
+        kw.setdefault("metavar", {int: "N", float: "X"}.get(kind))
+        p.add_argument(*flags, type=arg_type(s), help=text, **kw)
+
+
+def run_option(p, name: str, *flags: str, **kw) -> None:
+    """Add the run option ``name`` (``space.options.RunOptions``) as ``flags`` (default
+    ``--NAME``), with the declared default unless ``kw`` gives one."""
+    s = declared(name)
+    kw.setdefault("default", s.default)
+    add_declared(p, s, *(flags or (f"--{name.replace('_', '-')}",)), shown=kw["default"], **kw)
+
+
+def _setting(cls: type, path: str) -> Setting:
+    return next(s for s in settings(cls) if s.path == path)
+
+
+def setting_flag(s: Setting) -> str:
+    """The option of a space setting: its declared name, else ``--SECTION-FIELD``."""
+    return s.decl.flag or "--" + s.path.replace(".", "-").replace("_", "-")
+
+
+def space_settings() -> list[Setting]:
+    """The settings of a space the command line offers, in declaration order."""
+    return [s for s in settings(SpaceConfig) if s.decl.cli]
+
+
+def _dest(s: Setting) -> str:
+    return setting_flag(s)[2:].replace("-", "_")
+
+
+def _value(cfg: Any, path: str) -> Any:
+    for name in path.split("."):
+        cfg = getattr(cfg, name)
+    return cfg
+
+
+def preset_of(argv: list[str]) -> str:
+    """The preset an argument list names (for the help's values): "paper", "quick" or "default"."""
+    return next((p for p in PRESETS if f"--{p}" in argv), "default")
+
+
+# -- a space's settings -------------------------------------------------------------------------
+
+
+def _schedule(base: ProjectionConfig, iterations: int) -> int:
+    """``double_every`` for a new iteration count, keeping ``base``'s coarse-to-fine schedule in
+    proportion (the same number of point doublings)."""
+    return max(1, round(iterations * base.double_every / max(base.iterations, 1)))
 
 
 def projection_options(args: argparse.Namespace, base: ProjectionConfig) -> ProjectionConfig:
@@ -99,62 +171,90 @@ def projection_options(args: argparse.Namespace, base: ProjectionConfig) -> Proj
     preset's coarse-to-fine schedule in proportion (the same number of point doublings)."""
     kw: dict = {}
     if getattr(args, "iterations", None) is not None:
-        n = args.iterations
-        kw["iterations"] = n
-        kw["double_every"] = max(1, round(n * base.double_every / max(base.iterations, 1)))
+        kw.update(iterations=args.iterations, double_every=_schedule(base, args.iterations))
     if getattr(args, "restarts", None) is not None:
         kw["restarts"] = args.restarts
-    return replace(base, **kw)
+    try:
+        return replace(base, **kw)
+    except ValueError as e:
+        raise InputError("/".join(f"--{k}" for k in kw if k != "double_every"), str(e)) from None
 
 
 def space_config(args: argparse.Namespace) -> SpaceConfig:
     """The preset (``--paper`` / ``--quick`` / ``--config FILE`` / the default) with every
     option of ``build`` applied on top of it."""
+    chosen = [p for p in PRESETS if getattr(args, p, False)]
+    if args.config and chosen:
+        raise InputError("--config", "give either a config file or --paper/--quick, not both")
+    if len(chosen) > 1:
+        raise InputError("--paper", "give one preset, --quick or --paper, not both")
     if args.config:
-        if args.paper or args.quick:
-            raise InputError("--config", "give either a config file or --paper/--quick, not both")
         cfg = SpaceConfig.from_dict(read_json(args.config), args.config)
     else:
-        cfg = SpaceConfig.paper() if args.paper else SpaceConfig.quick() if args.quick else SpaceConfig()
-    opts: dict = {"projection": projection_options(args, cfg.projection)}
-    if args.phi:
-        opts["phi"] = {"method": args.phi}
-    if args.elements is not None:
-        if args.elements < 10:
-            raise InputError("--elements", "must be at least 10")
-        opts["fem"] = {"elements": args.elements}
-    if args.no_remap:
-        opts["remap"] = False
-    if args.smoothing is not None:
-        if args.smoothing < 0:
-            raise InputError("--smoothing", "must be >= 0")
-        opts["flow"] = {"smoothing": args.smoothing}
-    if getattr(args, "preserve_detail", False):
-        opts["flow"] = {**opts.get("flow", {}), "preserve_detail": True}
-    return cfg.with_options(**opts)
+        cfg = SpaceConfig.preset(chosen[0] if chosen else "default")
+    opts: dict[str, Any] = {}
+    given: dict[str, list[str]] = {}
+    for s in space_settings():
+        value = getattr(args, _dest(s), None)
+        if value is None:
+            continue
+        section, _, name = s.path.rpartition(".")
+        given.setdefault(section, []).append(setting_flag(s))
+        if section:
+            opts.setdefault(section, {})[name] = value
+        else:
+            opts[name] = value
+    proj = opts.get("projection", {})
+    if "iterations" in proj and "double_every" not in proj:
+        proj["double_every"] = _schedule(cfg.projection, proj["iterations"])
+    for section, value in opts.items():  # a section at a time: an error names its options
+        try:
+            cfg = cfg.with_options(**{section: value})
+        except ValueError as e:
+            raise InputError("/".join(given.get(section, given.get("", []))), str(e)) from None
+    return cfg
+
+
+def space_args(p: argparse.ArgumentParser, preset: str = "default") -> None:
+    """The options of ``build`` (and ``landmarks``) that choose a space's settings: the presets,
+    a config file and every declared setting of ``SpaceConfig``, its help showing ``preset``'s
+    value."""
+    p.add_argument("--quick", action="store_true", help="short fits and a coarse FEM (the demo's settings)")
+    p.add_argument("--paper", action="store_true", help="the paper's (slow) settings")
+    p.add_argument("--config", help="JSON file of a full SpaceConfig (as in a manifest's config)")
+    shown = SpaceConfig.preset(preset)
+    label = "default" if preset == "default" else f"with --{preset}:"
+    groups: dict[str, Any] = {}
+    for s in space_settings():
+        section = s.path.rpartition(".")[0]
+        if section not in groups:
+            groups[section] = p.add_argument_group(f"{section or 'space'} settings")
+        add_declared(groups[section], s, setting_flag(s), dest=_dest(s), default=None, shown=_value(shown, s.path),
+                     label=label)
 
 
 def projection_args(p: argparse.ArgumentParser) -> None:
-    d = ProjectionConfig()
-    p.add_argument("--iterations", type=positive_int,
-                   help=f"projection iterations (default {d.iterations}; the preset's schedule is kept)")
-    p.add_argument("--restarts", type=positive_int, help=f"projection restarts (default {d.restarts})")
+    """--iterations and --restarts of a projection outside a build (deform, select)."""
+    for path in ("iterations", "restarts"):
+        s = _setting(ProjectionConfig, path)
+        add_declared(p, s, setting_flag(s), default=None)
+
+
+# -- collections, meshes and devices ------------------------------------------------------------
 
 
 def collection_args(p: argparse.ArgumentParser) -> None:
     """How ``select`` reads and projects a collection."""
-    i, a = IngestConfig(), ProjectionConfig.amortised()
+    a = ProjectionConfig.amortised()
     p.add_argument("--projection", choices=["amortised", "full"], default="amortised",
                    help="collection projection: the generator's encoder + a few refinement steps (fast; needs a "
                         "generator with an encoder, else the full projection is used), or the full projection")
-    p.add_argument("--refine-steps", type=int, default=a.iterations,
-                   help=f"refinement steps after the encoder (default {a.iterations}; 0: the encoder alone)")
+    run_option(p, "refine_steps", default=a.iterations)
     projection_args(p)  # the full path's
-    p.add_argument("--max-faces", type=positive_int, default=i.max_faces,
-                   help=f"skip meshes with more faces (default {i.max_faces})")
-    p.add_argument("--max-file-mb", type=finite_float, default=i.max_file_mb,
-                   help=f"skip files larger than this, unread (default {i.max_file_mb:g} MB)")
-    p.add_argument("--chunk", type=positive_int, default=32, help="meshes per resumable chunk (default 32)")
+    for name in ("max_faces", "max_file_mb"):
+        s = _setting(IngestConfig, name)
+        add_declared(p, s, "--" + name.replace("_", "-"), default=s.default)
+    run_option(p, "chunk")
     ray_arg(p)
 
 
@@ -168,8 +268,6 @@ def ray_arg(p: argparse.ArgumentParser) -> None:
 def collection_projection(args: argparse.Namespace, generator) -> ProjectionConfig:
     """--projection / --refine-steps (or --iterations / --restarts for the full path)."""
     if args.projection == "amortised" and has_encoder(generator):
-        if args.refine_steps < 0:
-            raise InputError("--refine-steps", "must be >= 0")
         for opt in ("iterations", "restarts"):
             if getattr(args, opt, None) is not None:
                 raise InputError(f"--{opt}", "is a setting of the full projection (add --projection full); the "
@@ -184,37 +282,31 @@ def ingest_options(args: argparse.Namespace) -> IngestConfig:
     return IngestConfig(max_file_mb=args.max_file_mb, max_faces=args.max_faces, up=args.up, forward=args.forward)
 
 
-def space_args(p: argparse.ArgumentParser) -> None:
-    """The options of ``build`` (and ``landmarks``) that choose a space's settings."""
-    c = SpaceConfig()
-    p.add_argument("--quick", action="store_true", help="short fits and a coarse FEM (the demo's settings)")
-    p.add_argument("--paper", action="store_true", help="the paper's (slow) settings")
-    p.add_argument("--config", help="JSON file of a full SpaceConfig (as in a manifest's config)")
-    p.add_argument("--phi", choices=["nodal", "mlp"], help=f"how Phi is optimized (default {c.phi.method})")
-    p.add_argument("--elements", type=int, help=f"FEM elements over the space (default {FEMConfig().elements})")
-    p.add_argument("--no-remap", action="store_true", help="keep the geodesics' own parametrization")
-    p.add_argument("--smoothing", type=finite_float,
-                   help=f"RBF smoothing lambda of the flow (default {c.flow.smoothing:g})")
-    p.add_argument("--preserve-detail", action="store_true",
-                   help="keep the mesh's local shape (thin parts, detail) while it follows the flow: an "
-                        "as-rigid-as-possible solve with the flow's positions as soft targets (slower)")
-    projection_args(p)
-
-
 def mesh_input_args(p: argparse.ArgumentParser) -> None:
     """--up, --forward (how input meshes are oriented) and --device, shared by the subcommands."""
-    p.add_argument("--up", choices=["y", "z"], default="y", help="up axis of the input meshes")
-    p.add_argument("--forward", choices=["-z", "+z", "+x", "-x"], default="-z",
-                   help="the way the input meshes face once y is up (turned to -z)")
+    for name in ("up", "forward"):
+        s = _setting(IngestConfig, name)
+        add_declared(p, s, f"--{name}", default=s.default)
     device_arg(p)
 
 
 def device_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help=DEVICES)
-    p.add_argument("--threads", type=positive_int,
-                   help=f"CPU threads for torch (default {torch.get_num_threads()} here; results are "
-                        "reproducible bit for bit for the same thread count)")
+    run_option(p, "threads", help=f"CPU threads for torch (default {torch.get_num_threads()} here; results are "
+                                  "reproducible bit for bit for the same thread count)")
 
 
-__all__ = ["device", "device_arg", "finite_float", "fit_bound", "mesh_input_args", "positive_int", "projection_args",
-           "projection_options", "space_args", "space_config"]
+def check_out(out: str | Path, inputs: list[str]) -> None:
+    """A build's ``--out`` is not one of its input folders, nor a folder that holds one (the
+    space's files would be written among the meshes); InputError naming it."""
+    o = Path(out).resolve()
+    for i in inputs:
+        q = Path(i).resolve()
+        if q == o or o in q.parents:
+            raise InputError("--out", f"{out} holds the input meshes ({i}): give the space a folder of its own")
+
+
+__all__ = ["add_declared", "arg_type", "check_out", "collection_args", "collection_projection", "count", "device",
+           "device_arg", "fit_bound", "ingest_options", "mesh_input_args", "out_path", "preset_of", "projection_args",
+           "projection_options", "run_option", "setting_flag", "space_args", "space_config", "space_settings",
+           "threads"]

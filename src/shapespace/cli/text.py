@@ -6,6 +6,7 @@ from pathlib import Path
 
 from shapespace.space.build import STAGE_NAMES
 from shapespace.space.export import Export
+from shapespace.space.manifest import Manifest, UpdateRecord
 from shapespace.space.space import Space
 
 
@@ -80,18 +81,18 @@ def space_text(space: Space) -> str:
     lines += summary_lines(i["summary"])
     secs = ", ".join(f"{k} {v:.0f}s" for k, v in i["stage_seconds"].items() if v is not None)
     lines.append(f"  stage times: {secs}")
-    for rec in space.manifest.get("history", []):  # landmarks added or removed since the build
-        lines.append(f"  {rec['at']}: {'added' if rec['op'] == 'add' else 'removed'} {', '.join(rec['names'])} "
-                     f"({rec['seconds']:.0f} s, {rec['facets_solved']} facets solved, {rec['facets_kept']} kept)")
+    for rec in space.manifest.history:  # landmarks added or removed since the build
+        lines.append(f"  {rec.at}: {'added' if rec.op == 'add' else 'removed'} {', '.join(rec.names)} "
+                     f"({rec.seconds:.0f} s, {rec.facets_solved} facets solved, {rec.facets_kept} kept)")
     return "\n".join(lines)
 
 
-def update_text(path: str | Path, rec: dict) -> str:
+def update_text(path: str | Path, rec: UpdateRecord) -> str:
     """One update of a space (an entry of its manifest's history)."""
-    verb = "added" if rec["op"] == "add" else "removed"
-    return (f"{path}: {verb} {', '.join(rec['names'])} in {rec['seconds']:.0f} s ({rec['landmarks']} landmarks now); "
-            f"{rec['edges_new']} new edges ({rec['edges_kept']} kept), {rec['facets_solved']} facets solved "
-            f"({rec['facets_kept']} kept as they were)")
+    verb = "added" if rec.op == "add" else "removed"
+    return (f"{path}: {verb} {', '.join(rec.names)} in {rec.seconds:.0f} s ({rec.landmarks} landmarks now); "
+            f"{rec.edges_new} new edges ({rec.edges_kept} kept), {rec.facets_solved} facets solved "
+            f"({rec.facets_kept} kept as they were)")
 
 
 def location_text(mesh: str | Path, loc) -> str:
@@ -102,14 +103,14 @@ def location_text(mesh: str | Path, loc) -> str:
             f"the bbox diagonal, {loc.ratio:.2f} x the landmarks' own ({loc.landmark_fit:.4f}): {where}{own}")
 
 
-def partial_text(path: str | Path, manifest: dict) -> str:
+def partial_text(path: str | Path, manifest: Manifest) -> str:
     """A space whose build stopped early (``--until``), from its manifest."""
-    done = [s for s in STAGE_NAMES if s in manifest.get("stages", {})]
+    done = [s for s in STAGE_NAMES if s in manifest.stages]
     todo = [s for s in STAGE_NAMES if s not in done]
-    lines = [f"{path}: {len(manifest.get('landmarks', []))} landmarks, generator "
-             f"{manifest.get('generator', {}).get('id')}; stages done: {', '.join(done) or 'none'}"
+    lines = [f"{path}: {len(manifest.landmarks)} landmarks, generator {manifest.generator.id}; "
+             f"stages done: {', '.join(done) or 'none'}"
              + (f"; to do: {', '.join(todo)} (run build to finish)" if todo else "")]
-    return "\n".join(lines + summary_lines(manifest.get("summary", {})))
+    return "\n".join(lines + summary_lines(manifest.summary))
 
 
 def demo_lines(r: dict) -> list[str]:

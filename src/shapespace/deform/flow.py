@@ -34,28 +34,42 @@ from tqdm.auto import tqdm
 from shapespace.deform.detail import cached_system
 from shapespace.deform.detail import solve as detail_solve
 from shapespace.geometry import farthest_point_sampling
+from shapespace.runtime import checkpoint
+from shapespace.store.schema import check_fields, option
 
 
 @dataclass
 class FlowConfig:
-    """Defaults: the fast flow, measured by benchmarks/bench_deform.py on a 2-core CPU at
-    124-253 steps/s (75-185x scipy; two runs) for 2048 points and 20 960 vertices over 180
-    steps, final vertices within 2.6e-4 of the bounding-box diagonal of the exact flow
-    (``FlowConfig.exact()``)."""
+    """Defaults: the fast flow (subset centers, grouped steps). ``benchmarks/bench_deform.py``
+    prints its steps per second beside scipy's and its distance from the exact flow
+    (``FlowConfig.exact()``); docs/benchmarks.md has a run."""
 
-    smoothing: float = 15.0  # lambda; the paper uses 15, 50 and 15 for its three spaces
-    centers: int = 256  # farthest-point subset of the cloud as spline centers (0: all N, exact)
-    group: int = 6  # steps sharing one set of centers and one evaluation (1: exact)
-    dtype: str = "float32"
-    # where the flow runs (results come back where the vertices came from). Stages given a
+    # What defines a space's deformations (the switch stage computes its switch points with
+    # them): the paper uses lambda = 15, 50 and 15 for its three spaces; beyond 10^6 the spline
+    # is affine to float precision. Centers: a dense (M+4)^2 system per step, 4096 is 134 MB.
+    smoothing: float = option(15.0, lo=0, hi=1e6, flag="--smoothing", help="RBF smoothing lambda of the flow")
+    centers: int = option(256, lo=0, hi=4096,
+                          help="farthest-point subset of the cloud as spline centers (0: all points, exact)")
+    group: int = option(6, lo=1, hi=1000, help="flow steps sharing one set of centers and one evaluation (1: exact)")
+    dtype: str = option("float32", choices=("float32", "float64"), help="precision of the flow's solves")
+    # How a space is shown (``display``: in no stage's hash, so changing them reruns nothing).
+    # Where the flow runs (results come back where the vertices came from). Stages given a
     # generator (switch points, ``deform_between``) run a "cpu" flow on the generator's CUDA
     # device instead (``flow_for``), so ``--device cuda`` reaches them.
-    device: str = "cpu"
+    device: str = option("cpu", display=True, cli=False, help="torch device of the flow")
     # detail-preserving flow (deform/detail.py, off by default): every computed step's positions
     # become soft targets of an as-rigid-as-possible solve on the mesh (needs ``advect(faces=)``)
-    preserve_detail: bool = False
-    detail_scale: float = 0.1  # detail kept below this fraction of the bounding-box diagonal
-    detail_iterations: int = 4  # local/global ARAP iterations per computed step
+    preserve_detail: bool = option(False, display=True, flag="--preserve-detail",
+                                   help="keep the mesh's local shape (thin parts, detail) while it follows the "
+                                        "flow: an as-rigid-as-possible solve with the flow's positions as soft "
+                                        "targets (slower)")
+    detail_scale: float = option(0.1, lo=0, hi=1, above=True, display=True,
+                                 help="detail kept below this fraction of the bounding-box diagonal")
+    detail_iterations: int = option(4, lo=0, hi=100, display=True,
+                                    help="local/global ARAP iterations per computed step")
+
+    def __post_init__(self):
+        check_fields(self)
 
     @classmethod
     def exact(cls, smoothing: float = 15.0) -> "FlowConfig":
@@ -146,8 +160,10 @@ def tps_fit(centers, values, smoothing: float = 0.0) -> TPS:
     return TPS(c, w, a)
 
 
-def tps_eval(tps: TPS, x, chunk: int = 8192) -> torch.Tensor:
-    """Evaluate a fitted spline at (P, 3) points -> (P, D); chunked over P (memory O(chunk * M))."""
+def tps_eval(tps: TPS, x, chunk: int = 2048) -> torch.Tensor:
+    """Evaluate a fitted spline at (P, 3) points -> (P, D); chunked over P (memory O(chunk * M)).
+    The chunk keeps a (chunk, M) kernel block in the CPU's cache through its four passes
+    (distances, log, scale, product); bench_explorer.py's server move time shows the effect."""
     x = torch.as_tensor(x, dtype=tps.centers.dtype, device=tps.centers.device)
     out = []
     for s in range(0, x.shape[0], chunk):
@@ -196,6 +212,7 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
     shown = v  # the last shown (detail-preserved) computed frame
     frames = [v.clone()] if return_frames else None
     for t in tqdm(range(0, T, g), desc="deforming", disable=not progress, leave=False):
+        checkpoint()  # a cancelled job (the explorer's client went away) stops here
         e = min(t + g, T)
         disp = S[e] - S[t]  # the g steps' flows summed
         if idx is None:

@@ -27,15 +27,21 @@ from shapespace.generators.base import Generator, decode
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.geodesics import polyline_at, resample_polyline
 from shapespace.meshes import Mesh
+from shapespace.store.schema import MAX_SEED, check_fields, option
 
 
 @dataclass
 class SwitchConfig:
-    steps: int = 120  # flow steps along the whole edge
-    t_min: float = 0.35
-    t_max: float = 0.65
-    samples: int = 2048  # surface samples per mesh for the Chamfer distance
-    seed: int = 0
+    # every edge's two meshes are advected over all steps and compared at each: 10 000 steps
+    # of 2 x 65 536 samples is already an hour an edge on a CPU
+    steps: int = option(120, lo=2, hi=10_000, help="flow steps along the whole edge")
+    t_min: float = option(0.35, lo=0, hi=0.5, help="the switch point is searched from this edge parameter")
+    t_max: float = option(0.65, lo=0.5, hi=1, help="... up to this one")
+    samples: int = option(2048, lo=16, hi=1 << 16, help="surface samples per mesh for the Chamfer distance")
+    seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the surface samples")
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 @dataclass

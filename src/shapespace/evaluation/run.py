@@ -64,7 +64,7 @@ WARP = {"couplings": 3, "alpha": 1.0, "beta": 3.0, "seed": 0}
 
 
 def _phi_summary(space: Space) -> dict:
-    s = space.manifest.get("summary", {}).get("phi", {})
+    s = space.manifest.summary_of("phi")
     return {"method": s.get("method"), "levels": s.get("levels", []), "seconds": s.get("seconds")}
 
 
@@ -85,7 +85,7 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
     cam = space_camera(space)
     seconds: dict[str, float] = {}
     metrics: dict = {"space": str(space.path), "landmarks": len(space.names), "config": asdict(cfg),
-                     "phi": _phi_summary(space), "geodesics": space.manifest.get("summary", {}).get("geodesics", {})}
+                     "phi": _phi_summary(space), "geodesics": space.manifest.summary_of("geodesics")}
 
     def timed(name: str, fn: Callable[[], R]) -> R:
         t0 = time.time()
@@ -125,7 +125,7 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
         wmaps = timed("warp_nodal_maps", lambda: nodal_maps(ws, gw))
         metrics["control"] = {"warp": {
             "space": str(ws.path), "warp": dict(WARP), "phi": _phi_summary(ws),
-            "geodesics": ws.manifest.get("summary", {}).get("geodesics", {}),
+            "geodesics": ws.manifest.summary_of("geodesics"),
             "local_smoothness": timed("warp_local_smoothness",
                                       lambda: local_smoothness(ws, gw, cfg, rng(0), wmaps, None, progress)),
             "energy": energy_totals(ws, wmaps)}}

@@ -42,17 +42,14 @@ class SessionConfig:
     step: float = 1.0 / 180  # longest flow step, in units of the space's diameter
     lead_steps: int = 24  # flow steps of the lead-in after a landmark switch
     max_steps: int = 30  # flow steps of one move at most (a jump takes longer Euler steps)
-    # spline centers of the interactive flow: on a 20k-vertex mesh 128 centers halve a step's
-    # cost against the default 256, for an error below the grouped flow's own (measured:
-    # 1.5e-4 vs 2.4e-4 of the box diagonal after 180 steps)
+    # spline centers of the interactive flow: fewer than the library's default make a step
+    # cheaper for an error below the grouped flow's own (benchmarks/bench_deform.py prints both)
     centers: int = 128
     # local/global iterations of the keep-detail solve while exploring: 1 (the Laplacian-coordinate
-    # variant) against the library's 4 costs a quarter of the solve for nearly the same distortion
-    # (bench_detail's sweep at scale 0.1: edge strain 0.0093 vs 0.0080); bench_explorer's drag on
-    # 20k vertices: 54.9 ms median with 1, 140.5 ms with 4 (plain flow about 33 ms)
+    # variant) for nearly the distortion of the library's 4 at a fraction of the cost
+    # (benchmarks/bench_detail.py's sweep; bench_explorer.py times the drag with it)
     detail_iterations: int = 1
     frames: int = 60  # frames of a precomputed shape-to-shape deformation
-    max_trail: int = 10_000  # points of the walk kept for export
     blend: float = 0.0  # half-width of the cross-fade band at Voronoi boundaries (of the diameter)
     max_blend: float = 0.25
 
@@ -92,7 +89,6 @@ class Session:
         self.landmark = k
         self.point = self.space.positions[k].copy()
         self.vertices = torch.as_tensor(self.space.meshes[k].vertices, dtype=torch.float32).clone()
-        self.trail = [self.point.tolist()]
         self.ghost = None
         self._update_ghost(self.point, None)
         return self.state()
@@ -125,8 +121,6 @@ class Session:
         self.landmark = k
         self._update_ghost(x, seg, was, (l, dist))
         self.point = x
-        if len(self.trail) < self.cfg.max_trail:
-            self.trail.append(x.tolist())
         return self.state()
 
     def _carry(self, k: int, x: np.ndarray, was: dict, seg: torch.Tensor | None) -> torch.Tensor:
@@ -223,14 +217,13 @@ class Session:
         return f.element_size() * f.nelement()
 
     def nbytes(self) -> int:
-        """Bytes this session holds, about: vertices, frames, trail (~120 bytes a point as a
-        Python list) and spline centers."""
+        """Bytes this session holds, about: vertices, its ghost's, frames and spline centers."""
         n = self.vertices.element_size() * self.vertices.nelement() + self.deformation_bytes()
         if self.ghost is not None:
             n += self.ghost["vertices"].element_size() * self.ghost["vertices"].nelement()
         if self.center_idx is not None:
             n += self.center_idx.element_size() * self.center_idx.nelement()
-        return n + 120 * len(self.trail)
+        return n
 
     def frame(self, i: int) -> torch.Tensor:
         if self.deformation is None:

@@ -195,8 +195,8 @@ def template_subset(generator: Generator, k: int, gen: torch.Generator | None = 
     Subsets are decoded exactly (``G(z, idx) == G(z)[:, idx]``), so a mean over a random subset
     is an unbiased estimate of the mean over all points. It costs the subset's share of a full
     decode for a generator that decodes its points independently (``decodes_pointwise``: the
-    pointwise StyleSphere), most of a full decode otherwise (the legacy StyleSphere: 0.89x at 256
-    of 2048 points, its point statistics need every point)."""
+    pointwise StyleSphere), most of a full decode otherwise (the legacy StyleSphere, whose point
+    statistics need every point); ``benchmarks/subset_decoding.py`` prints both."""
     n = generator.n_points
     subsets = isinstance(generator, SphereTemplateGenerator) or getattr(generator, "decodes_subsets", False)
     if k <= 0 or k >= n or not subsets:
@@ -207,8 +207,8 @@ def template_subset(generator: Generator, k: int, gen: torch.Generator | None = 
 #: memory (MB) for the activations that decodes keep for a backward pass: the stages that
 #: differentiate through G (projection, Phi) take as many latents at a time as fit in it
 #: (``graph_latents``: 30 of the shipped StyleSphere). The saved tensors are what is counted;
-#: a backward pass through them needs several times that at its peak (384 MB took a 22-chair
-#: build to 1.9-2.1 GB, docs/space.md). ``SHAPESPACE_GRAPH_MB`` overrides it, within GRAPH_MB_BOUNDS.
+#: a backward pass through them needs several times that at its peak (docs/space.md has a
+#: 22-chair build's peaks). ``SHAPESPACE_GRAPH_MB`` overrides it, within GRAPH_MB_BOUNDS.
 GRAPH_MB = 256
 GRAPH_MB_BOUNDS = (16, 1 << 20)
 _graph_bytes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -15,7 +15,7 @@ Data flow for B shapes, N template points, latent width C (all tensors channel-f
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -114,7 +114,9 @@ class SPGANGenerator(SphereTemplateGenerator):
         cfg = config or SPGANConfig()
         if template is None:
             template = fibonacci_sphere(cfg.n_points)
-        cfg.n_points = int(template.shape[0])
+        # a copy with the template's point count: the caller's config is left as given, and
+        # changing it later does not change this generator's
+        cfg = replace(cfg, n_points=int(template.shape[0]))
         super().__init__(template, cfg.latent_dim, cfg.latent_std, cfg.latent_mode)
         self.config = cfg
         d, neg = cfg.style_dim, cfg.neg_slope
@@ -252,9 +254,7 @@ def load_spgan_state_dict(state: dict, template: torch.Tensor | None = None, sou
         global_dim=int(state["global_conv.3.weight"].shape[0]),
         use_head="pc_head.0.weight" in state,
     )
-    if template is not None:
-        cfg.n_points = int(template.shape[0])
-    g = SPGANGenerator(cfg, template)
+    g = SPGANGenerator(cfg, template)  # its point count is the template's
     own = g.state_dict()
     missing = [k for k in own if k not in state and k != "template"]
     if missing:

@@ -2,9 +2,10 @@
 
 It keeps SP-GAN's structure -- a fixed sphere template, a style head on [template point,
 latent], adaptive normalization, a global feature and a tanh tail -- but replaces the two
-EdgeConv blocks (a kNN search over all points per layer, about 300 ms per shape on 2 CPU cores)
-with per-point layers on a positional encoding of the template. About 0.3 M parameters, a few
-ms per shape in a batch: later stages evaluate G tens of thousands of times.
+EdgeConv blocks (a kNN search over all points per layer, the slow part on a CPU) with per-point
+layers on a positional encoding of the template. About 0.3 M parameters, and tens of times
+faster per shape (``benchmarks/bench_generators.py`` prints both): later stages evaluate G tens
+of thousands of times.
 
 Two variants, chosen by ``StyleSphereConfig.pointwise``:
 
@@ -35,7 +36,7 @@ Shapes (B shapes, N template points, W width, S style width, C latent width, G g
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -98,7 +99,9 @@ class StyleSphereGenerator(SphereTemplateGenerator):
         cfg = config or StyleSphereConfig()
         if template is None:
             template = fibonacci_sphere(cfg.n_points)
-        cfg.n_points = int(template.shape[0])
+        # a copy with the template's point count: the caller's config is left as given, and
+        # changing it later does not change this generator's
+        cfg = replace(cfg, n_points=int(template.shape[0]))
         super().__init__(template, cfg.latent_dim, cfg.latent_std, cfg.latent_mode)
         self.config = cfg
         W, S, G = cfg.width, cfg.style_dim, cfg.global_dim

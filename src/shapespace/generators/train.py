@@ -49,7 +49,8 @@ from shapespace.generators.spgan import SPGANConfig, SPGANGenerator
 from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.geometry import chamfer_distance
 from shapespace.store.atomic import write_bytes, write_npz
-from shapespace.store.schema import dataclass_from_dict
+from shapespace.store.files import loads_json
+from shapespace.store.schema import MAX_SEED, dataclass_from_dict, option
 
 log = logging.getLogger(__name__)
 
@@ -64,23 +65,25 @@ DISCRIMINATORS = ("spgan", "sn", "plain")
 class TrainConfig:
     """Training settings. Defaults are those the shipped weights were trained with."""
 
-    objective: str = "vae"
-    architecture: str = "stylesphere"
+    # choices are checked by the Trainer (InputErrors naming the option); the bounds here by the
+    # command line and by config files (``store.schema``): a step is a batch's decode and loss
+    objective: str = option("vae", choices=OBJECTIVES, help="training objective")
+    architecture: str = option("stylesphere", choices=ARCHITECTURES, help="generator architecture")
     generator: dict = field(default_factory=dict)  # overrides of the architecture's config
-    steps: int = 3000
-    batch_size: int = 12
+    steps: int = option(3000, lo=1, hi=10_000_000, help="training steps")
+    batch_size: int = option(12, lo=1, hi=4096, help="shapes per batch")
     lr: float = 1e-3  # VAE (generator + encoder); cosine-decayed to lr_min
     lr_min: float = 5e-5
     lr_g: float = 1e-4  # GAN, as SP-GAN: Adam(0.5, 0.99)
     lr_d: float = 1e-4
     kl_weight: float = 1e-4  # on the per-dimension mean KL: ~10% of a good Chamfer, so fits stay sharp
-    n_shapes: int = 1024  # procedural families: how many training shapes to generate
-    data_seed: int = 0
+    n_shapes: int = option(1024, lo=1, hi=100_000, help="procedural families: training shapes to generate")
+    data_seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the generated training shapes")
     points: int = 2048  # points per training target (resampled from the pool each step)
     template_points: int = 1024  # random template subset decoded per step (0: all)
     pool_points: int = 8192  # surface samples kept per shape
-    seed: int = 0
-    checkpoint_every: int = 100
+    seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the training")
+    checkpoint_every: int = option(100, lo=1, hi=10_000_000, help="steps between checkpoints")
     device: str = "cpu"
     # GAN only
     gan_loss: str = "ls"  # "ls" (SP-GAN's least squares), "hinge", "ns" (non-saturating logistic)
@@ -424,7 +427,7 @@ def train_generator(source: str | Path, out: str | Path, cfg: TrainConfig | None
 def config_from_json(text: str, source: str = "--config") -> TrainConfig:
     """A TrainConfig from JSON text; every field checked (InputError naming ``source`` and the field)."""
     try:
-        d = json.loads(text)
+        d = loads_json(text)
     except ValueError as e:
         raise InputError(source, f"not JSON ({e})") from None
     return dataclass_from_dict(TrainConfig, d, source)

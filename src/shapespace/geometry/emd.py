@@ -32,7 +32,7 @@ def _np_batch(a, name: str) -> tuple[np.ndarray, bool]:
 
 def _emd_plans(x, y):
     """Yield (cost (N, N), plan (N, N)) per batch element of equal-size point sets (float64)."""
-    import ot  # POT takes ~2.4 s to import and only EMD needs it: imported on first use
+    import ot  # POT takes seconds to import and only EMD needs it: imported on first use
 
     xa, ux = _np_batch(x, "x")
     ya, uy = _np_batch(y, "y")
@@ -104,8 +104,8 @@ def emd_approx(x, y, *, eps: float = 1e-3, n_iter: int = 50, scaling: float = 0.
     so the backward pass needs no unrolled iterations.
 
     The plan is rounded to exact marginals, so the result is an upper bound on the exact
-    ``emd`` that tightens with more iterations. Measured on 512 vs 512 random points in a unit
-    box: defaults about 14-19% above the exact value; ``eps=3e-3, n_iter=500`` about 3% above.
+    ``emd`` that tightens with more iterations (``tests/test_geometry.py`` bounds the defaults'
+    excess on 512 vs 512 random points in a unit box, and checks that finer settings come closer).
     On a CPU the exact ``emd`` is faster at that size; this is for batches on a GPU, and
     for a differentiable EMD-like loss. Memory: a few (B, N, M) matrices.
     """

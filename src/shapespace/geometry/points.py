@@ -213,7 +213,7 @@ def _nn_rows(p: Tensor, q: Tensor, chunk_size: int) -> Tensor:
         for s in range(0, N, chunk_size):
             out[:, s:s + chunk_size] = torch.baddbmm(qq[:, None], p[:, s:s + chunk_size], qt, alpha=-2.0).argmin(2)
         return out
-    if N * q.shape[1] >= _KDTREE_PAIRS:  # a k-d tree beats the (N, M) block (3.3x at 1024 x 8192)
+    if N * q.shape[1] >= _KDTREE_PAIRS:  # from this size a k-d tree beats the (N, M) block
         qn, pn = q.detach().cpu().double().numpy(), p.detach().cpu().double().numpy()
         for b in range(B):
             out[b] = torch.from_numpy(cKDTree(qn[b]).query(pn[b], workers=1)[1].astype(np.int64))

@@ -21,6 +21,7 @@ from pathlib import Path
 from shapespace.errors import InputError
 from shapespace.meshes.io import MESH_SUFFIXES, load_mesh
 from shapespace.meshes.mesh import Mesh
+from shapespace.store.schema import check_fields, option
 
 __all__ = ["IngestConfig", "collection_name", "find_meshes", "read_mesh"]
 
@@ -34,11 +35,14 @@ class IngestConfig:
     read (a 2 GB scan would stall the run); meshes over ``max_faces`` after (their projection
     samples the surface, so more faces only cost reading time)."""
 
-    max_file_mb: float = 256.0
-    max_faces: int = 2_000_000
-    min_vertices: int = 4
-    up: str = "y"
-    forward: str = "-z"
+    max_file_mb: float = option(256.0, lo=0, hi=1e6, above=True, help="skip files larger than this, unread (MB)")
+    max_faces: int = option(2_000_000, lo=1, hi=1_000_000_000, help="skip meshes with more faces")
+    min_vertices: int = option(4, lo=3, hi=1_000_000, help="skip meshes with fewer vertices")
+    up: str = option("y", choices=("y", "z"), help="up axis of the input meshes")
+    forward: str = option("-z", choices=("-z", "+z", "+x", "-x"), help="the way the input meshes face once y is up")
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 def find_meshes(paths, recursive: bool = True) -> list[Path]:

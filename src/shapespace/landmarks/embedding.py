@@ -26,6 +26,8 @@ import torch
 from scipy.spatial import ConvexHull, Delaunay, Voronoi
 from tqdm.auto import tqdm
 
+from shapespace.store.schema import MAX_ITERATIONS, MAX_SEED, check_fields, option
+
 log = logging.getLogger(__name__)
 
 STAGE1_METHODS = ("triplet", "mds", "tsne", "umap")
@@ -33,18 +35,22 @@ STAGE1_METHODS = ("triplet", "mds", "tsne", "umap")
 
 @dataclass
 class EmbeddingConfig:
-    k: int = 5  # kNN graph
-    method: str = "triplet"  # stage 1: triplet | mds | tsne | umap
-    margin: float = 0.1  # triplet margin alpha, on unit-scale squared distances
-    stage1_iterations: int = 600
-    stage1_lr: float = 0.1
-    stage2_iterations: int = 400
-    stage2_lr: float = 0.005
-    area_weight: float = 1.0
-    angle_weight: float = 1.0
-    target_angle_deg: float = 45.0  # minimum angles below this are penalised
-    snap_fraction: float = 0.05  # snap to the hull within this fraction of the hull's diameter
-    seed: int = 0
+    k: int = option(5, lo=1, hi=100, help="neighbours of each landmark in the kNN graph (at most n - 1 are used)")
+    method: str = option("triplet", choices=STAGE1_METHODS, help="stage 1 of the 2D embedding")
+    margin: float = option(0.1, lo=0, hi=10, help="triplet margin alpha, on unit-scale squared distances")
+    stage1_iterations: int = option(600, lo=0, hi=MAX_ITERATIONS, help="stage 1 (triplet) iterations")
+    stage1_lr: float = option(0.1, lo=0, hi=10, above=True, help="stage 1 (triplet) step")
+    stage2_iterations: int = option(400, lo=0, hi=MAX_ITERATIONS, help="stage 2 (triangle quality) iterations")
+    stage2_lr: float = option(0.005, lo=0, hi=10, above=True, help="stage 2 (triangle quality) step")
+    area_weight: float = option(1.0, lo=0, hi=1e6, help="stage 2: weight of the facet-area term")
+    angle_weight: float = option(1.0, lo=0, hi=1e6, help="stage 2: weight of the facet-angle term")
+    target_angle_deg: float = option(45.0, lo=0, hi=60, help="stage 2: facet angles below this are penalised")
+    snap_fraction: float = option(0.05, lo=0, hi=1,
+                                  help="snap landmarks to the hull within this fraction of its diameter")
+    seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the embedding")
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 @dataclass

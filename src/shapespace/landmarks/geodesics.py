@@ -36,6 +36,7 @@ from tqdm.auto import tqdm
 
 from shapespace.generators.base import Generator, decode, template_subset
 from shapespace.optim import LBFGSConfig, minimize_groups
+from shapespace.store.schema import MAX_ITERATIONS, MAX_POINTS, MAX_SEED, check_fields, option
 
 GEODESIC_METHODS = ("lbfgs", "adam")
 
@@ -44,34 +45,34 @@ GEODESIC_METHODS = ("lbfgs", "adam")
 class GeodesicConfig:
     # CPU defaults: 8 -> 16 nodes (the paper: 8 -> 64 by Adam in 500 steps); measured on the
     # real chairs, see docs/landmarks.md
-    method: str = "lbfgs"  # or "adam", the paper's
-    init_nodes: int = 8
-    max_nodes: int = 16  # paper: 64
+    method: str = option("lbfgs", choices=GEODESIC_METHODS, help="geodesic optimizer (adam: the paper's)")
+    # a polyline's nodes are optimised together, each a latent: 1024 is 16 times the paper's 64
+    init_nodes: int = option(8, lo=2, hi=1024, help="polyline nodes of every edge's geodesic at first")
+    max_nodes: int = option(16, lo=2, hi=1024, help="polyline nodes at the end")
     # lbfgs: the iteration budget of each level (every edge stops by itself before, see tol);
     # adam: the steps in all, the polyline doubling every `subdivide_every` steps
-    iterations: int = 40
-    tol: float = 2e-3  # lbfgs: an edge stops when its energy fell by less than this over `patience` iterations
-    patience: int = 3
-    chunk: int = 32  # lbfgs: latents decoded with a graph at once (bounds the memory)
+    iterations: int = option(40, lo=0, hi=MAX_ITERATIONS, help="geodesic iterations (lbfgs: per level)")
+    tol: float = option(2e-3, lo=0, hi=1, help="lbfgs: an edge stops when its energy fell by less than this (relative)")
+    patience: int = option(3, lo=1, hi=1000, help="lbfgs: ... over this many iterations")
+    chunk: int = option(32, lo=1, hi=4096, help="lbfgs: latents decoded with a graph at once (bounds the memory)")
     # lbfgs: precondition by the generator's latent metric at the edge's ends, damped by this
     # share of its mean eigenvalue (0: the second-difference matrix alone)
-    metric_damping: float = 1e-2
-    subdivide_every: int = 100  # adam (paper: 100)
-    lr: float = 0.01  # adam
-    # adam: template points decoded per step (a fresh random subset each time; 0: all). Subsets
-    # are exact (G(z, idx) == G(z)[:, idx]); the returned energies always use every point.
-    template_points: int = 256
-    # lbfgs: the energy is optimised over one fixed random subset of this many template points
-    # (a deterministic objective, as L-BFGS needs; 0: all). A pointwise generator decodes 512 of
-    # 2048 at about a quarter of the cost; the returned energies use every point.
-    fixed_points: int = 512
-    seed: int = 0
+    metric_damping: float = option(1e-2, lo=0, hi=1e6, help="lbfgs: damping of the latent-metric preconditioner")
+    subdivide_every: int = option(100, lo=1, hi=MAX_ITERATIONS, help="adam: steps between polyline doublings")
+    lr: float = option(0.01, lo=0, hi=10, above=True, help="adam: step")
+    # adam: a fresh random subset each time (0: all). Subsets are exact (G(z, idx) ==
+    # G(z)[:, idx]); the returned energies always use every point.
+    template_points: int = option(256, lo=0, hi=MAX_POINTS, help="adam: template points decoded per step (0: all)")
+    # lbfgs: one fixed random subset of the template (a deterministic objective, as L-BFGS
+    # needs; 0: all). A pointwise generator decodes 512 of 2048 at about a quarter of the cost;
+    # the returned energies use every point.
+    fixed_points: int = option(512, lo=0, hi=MAX_POINTS, help="lbfgs: template points the energy is optimised over")
+    seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the template subsets")
 
     def __post_init__(self):
-        if self.method not in GEODESIC_METHODS:
-            raise ValueError(f"geodesic method must be one of {GEODESIC_METHODS}, not {self.method!r}")
-        if not (self.tol >= 0 and self.patience >= 1 and self.chunk >= 1 and self.metric_damping >= 0):
-            raise ValueError("tol and metric_damping must be >= 0, patience and chunk >= 1")
+        check_fields(self)
+        if self.init_nodes > self.max_nodes:
+            raise ValueError(f"Geodesic init_nodes ({self.init_nodes}) must be at most max_nodes ({self.max_nodes})")
 
     @classmethod
     def paper(cls) -> "GeodesicConfig":

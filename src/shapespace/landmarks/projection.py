@@ -17,32 +17,37 @@ from tqdm.auto import tqdm
 
 from shapespace.generators.base import Generator, decode, graph_latents, template_subset
 from shapespace.geometry import chamfer_distance, chamfer_terms, sample_surface
+from shapespace.store.schema import MAX_ITERATIONS, MAX_POINTS, MAX_SEED, check_fields, option
 
 
 @dataclass
 class ProjectionConfig:
-    iterations: int = 300
-    start_points: int = 2048  # 2^11
-    max_points: int = 8192  # paper: 2^15
-    double_every: int = 100  # paper: 800
-    restarts: int = 4
-    lr: float = 0.03
-    latent_mode: str = "global"  # or "per_point": refine a latent matrix after the global fit
-    per_point_iterations: int = 0  # extra iterations in per-point mode
-    use_encoder: bool = True  # start one restart from the generator's encoder, if it ships one
-    # generator points decoded per iteration (a fresh random template subset each time; 0: all);
-    # the final fit is always measured with every point
-    template_points: int = 1024
-    # surface points of the final fit measurement (0: max_points)
-    fit_points: int = 0
-    # after this many iterations only the best restart of each mesh (by its Chamfer distance
-    # then, every template point) goes on; the others keep the latent they reached (0: never)
-    prune_at: int = 25
-    seed: int = 0
+    iterations: int = option(300, lo=0, hi=MAX_ITERATIONS, flag="--iterations",
+                             help="projection iterations (0: the start latents as they are, the encoder's alone; on the "
+                                  "command line a new count keeps the preset's coarse-to-fine schedule in proportion)")
+    start_points: int = option(2048, lo=16, hi=MAX_POINTS, help="surface samples of the first target")
+    max_points: int = option(8192, lo=16, hi=MAX_POINTS, help="surface samples of the last target")
+    double_every: int = option(100, lo=1, hi=1 << 30, help="iterations between doublings of the target")
+    restarts: int = option(4, lo=1, hi=64, flag="--restarts", help="projection restarts (random starts) per mesh")
+    lr: float = option(0.03, lo=0, hi=10, above=True, help="Adam step of the projection")
+    latent_mode: str = option("global", choices=("global", "per_point"),
+                              help="per_point: refine a latent matrix after the global fit")
+    per_point_iterations: int = option(0, lo=0, hi=MAX_ITERATIONS, help="extra iterations in per-point mode")
+    use_encoder: bool = option(True, help="start one restart from the generator's encoder, if it ships one")
+    # a fresh random template subset each iteration; the final fit is always measured with every point
+    template_points: int = option(1024, lo=0, hi=MAX_POINTS, help="generator points decoded per iteration (0: all)")
+    fit_points: int = option(0, lo=0, hi=MAX_POINTS, help="surface points of the final fit measurement (0: max_points)")
+    # the others keep the latent they reached
+    prune_at: int = option(25, lo=0, hi=MAX_ITERATIONS,
+                           help="after this many iterations only the best restart of each mesh (by its Chamfer "
+                                "distance then, every template point) goes on (0: never)")
+    seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the restarts and the surface samples")
 
     def __post_init__(self):
-        if self.prune_at < 0:
-            raise ValueError(f"prune_at must be >= 0, not {self.prune_at}")
+        check_fields(self)
+        if self.iterations == 0 and not (self.use_encoder and self.restarts == 1):
+            raise ValueError("Projection iterations 0 keeps the start latents: it needs restarts 1 and use_encoder "
+                             "(the encoder's latent alone)")
 
     @classmethod
     def paper(cls) -> "ProjectionConfig":

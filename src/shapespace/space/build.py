@@ -15,19 +15,24 @@
 
 (paper sections 4-5, supplement A). ``build_space(..., until="geodesics")`` stops after the
 landmark graph; a later build finishes the directory without redoing a finished stage.
-Projection and geodesics run in chunks that survive a kill.
+Projection and geodesics run in chunks that survive a kill. ``derive_space`` writes a sibling:
+the same landmarks under other settings or another generator, reusing the stages that stay valid.
+Both hold the directory's lock while they write.
 
 Shapes: n landmarks, E edges, K+1 polyline nodes, V FEM nodes, N generator points, S latent shape.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import platform
+import shutil
 import sys
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -45,14 +50,15 @@ from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
 from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
 from shapespace.meshes.asset import asset_arrays
-from shapespace.space.config import SpaceConfig, migrate_config
+from shapespace.space.config import SpaceConfig, identity_config
+from shapespace.space.directory import SpaceDir
 from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
+from shapespace.space.manifest import FORMAT, VERSION, GeneratorRecord, LandmarkRecord, Manifest
 from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
-from shapespace.space.store import VERSION, SpaceStore, input_hash
 from shapespace.store.executors import Executor
-from shapespace.store.files import file_sha256
-from shapespace.store.stages import Stage, StageResult, StageRun, StageTable, json_hash, run_stages
+from shapespace.store.files import read_manifest
+from shapespace.store.stages import MANIFEST, Stage, StageResult, StageRun, StageTable, due_stages, run_stages
 
 log = logging.getLogger(__name__)
 
@@ -75,9 +81,15 @@ def generator_hash(generator: Generator) -> str:
     return h.hexdigest()[:16]
 
 
-def space_generator(manifest: dict, source: str | Path, name: str | None = None,
+def generator_record(generator: Generator, generator_id: str) -> GeneratorRecord:
+    """What a manifest records of ``generator``, under the id ``generator_id``."""
+    return GeneratorRecord(generator_id, generator_hash(generator), int(generator.n_points),
+                           tuple(int(s) for s in generator.latent_shape))
+
+
+def space_generator(recorded: GeneratorRecord, source: str | Path, name: str | None = None,
                     device: str | torch.device | None = None) -> Generator:
-    """The generator a space was built with, by the id and weights hash in its manifest.
+    """The generator a space was built with (``recorded``: its manifest's), by id and weights hash.
 
     name: the user's choice (a default name or a checkpoint file), which must have those weights.
     Without it, the manifest's id is loaded if it is a shipped name; when the shipped weights
@@ -85,7 +97,7 @@ def space_generator(manifest: dict, source: str | Path, name: str | None = None,
     recorded hash is used instead (the earlier defaults stay installed as ``NAME-v1``). Anything
     else: an InputError naming ``source`` (the space) or the generator and what to pass.
     """
-    want, gid = manifest["generator"]["hash"], str(manifest["generator"]["id"])
+    want, gid = recorded.hash, recorded.id
     if name is not None:
         G = load_generator(name, device=device)
         if generator_hash(G) != want:
@@ -119,13 +131,10 @@ def mesh_arrays(meshes: list[Mesh]) -> dict[str, np.ndarray]:
     return arrays
 
 
-def landmark_record(m: Mesh) -> dict:
+def landmark_record(m: Mesh) -> LandmarkRecord:
     """A landmark's manifest entry (its asset's file names where it has one)."""
-    rec = {"name": m.name, "source": m.source, "hash": mesh_hash(m), "n_vertices": m.n_vertices,
-           "n_faces": m.n_faces, "normalization": m.normalization.to_dict()}
-    if m.asset is not None:
-        rec["asset"] = asset_arrays(m.asset, "")[1]
-    return rec
+    return LandmarkRecord(m.name, m.source, mesh_hash(m), m.n_vertices, m.n_faces, m.normalization,
+                          None if m.asset is None else asset_arrays(m.asset, "")[1])
 
 
 def _meshes(run: StageRun) -> StageResult:
@@ -258,10 +267,17 @@ STAGE_NAMES = STAGES.names
 
 
 def check_meshes(meshes: list[Mesh], at_least: int = 4) -> None:
-    """The landmark meshes of a space: at least ``at_least``, unique names, no shape twice
-    (InputError naming the mesh)."""
+    """The landmark meshes of a space: at least ``at_least``, unique names that print on one line
+    and do not read as an index, no shape twice (InputError naming the mesh)."""
     if len(meshes) < at_least:
         raise InputError("meshes", f"need at least 4 landmark meshes for a 2D space, got {len(meshes)}")
+    for m in meshes:  # names label the map and the reports, and `--from NAME` reads them back
+        if not m.name.strip() or any(ord(c) < 32 or ord(c) == 127 for c in m.name):
+            raise InputError(m.source or repr(m.name), f"landmark name {m.name!r} is empty or has control "
+                                                       "characters (line breaks, tabs): rename the file")
+        if m.name.isascii() and m.name.isdigit():
+            raise InputError(m.source or m.name, f"landmark name {m.name!r} would read as a landmark index: "
+                                                 "rename the file")
     names = [m.name for m in meshes]
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
@@ -276,56 +292,110 @@ def check_meshes(meshes: list[Mesh], at_least: int = 4) -> None:
         seen[key] = m.source or m.name
 
 
-def stage_hashes(man: dict) -> dict[str, str]:
-    """Each stage's hash from a (current-version) manifest: its stored config, generator hash
-    and landmark hashes, through the stage table's declarations."""
-    return STAGES.hashes(man["config"], man["generator"]["hash"], input_hash(man["landmarks"]))
+def space_dir(path: str | Path) -> SpaceDir:
+    """The ``.space`` directory at ``path``, of the build's stage table."""
+    return SpaceDir(path, STAGES)
+
+
+@contextlib.contextmanager
+def _writing(out: str | Path, table: StageTable) -> Iterator[tuple[SpaceDir, Manifest | None]]:
+    """The directory ``out`` made and locked (a second writer stops with a clear message), an
+    update killed after its commit began finished (``space.update``), a killed writer's
+    temporary files removed: the directory and its manifest (None if it has none yet)."""
+    store = SpaceDir(out, table)
+    if store.path.exists() and not store.path.is_dir():
+        raise InputError(store.path, "exists and is not a directory")
+    store.path.mkdir(parents=True, exist_ok=True)
+    with store.lock():
+        store.finish_update()
+        man = store.read_manifest() if store.exists() else None
+        store.clean()
+        yield store, man
 
 
 def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, config: SpaceConfig | None = None,
                 generator_id: str | None = None, progress: bool = True, provenance: dict | None = None,
-                until: str | None = None, executor: Executor | None = None) -> dict:
+                until: str | None = None, executor: Executor | None = None, other_inputs: bool = True) -> Manifest:
     """Run the stages of ``out`` that are missing or out of date, up to ``until`` (a stage
     name; default: all); returns the manifest. An existing space in an older format is upgraded
     in place (its finished stages are kept). ``executor``: where the chunks of the projection
     and geodesics stages run (``store.executors``, e.g. a ``RayExecutor``; default here); the
-    results are the same, only this process writes."""
+    results are the same, only this process writes. On a finished space, the stages new settings
+    rerun are logged (a warning) before they run; ``other_inputs=False`` (the command line's)
+    refuses to rebuild a finished space from other landmark meshes or another generator."""
     cfg = config or SpaceConfig()
     if until is not None and until not in STAGE_NAMES:
         raise InputError("--until", f"unknown stage {until!r} (stages: {', '.join(STAGE_NAMES)})")
     check_meshes(meshes)
-    store = SpaceStore(out)
-    if store.path.exists() and not store.path.is_dir():
-        raise InputError(store.path, "exists and is not a directory")
-    store.path.mkdir(parents=True, exist_ok=True)
-    with store.lock():  # a second build into the same directory stops with a clear message
-        store.finish_update()  # an update killed after its commit began (``space.update``)
-        man = store.read_manifest() if store.exists() else None
-        if man is not None and man["version"] < store.version:
-            man = upgrade_manifest(man)
-            for name, rec in man["stages"].items():  # version 1 recorded no file hashes: from now on
-                if store.file(name).exists():
-                    rec.setdefault("sha256", file_sha256(store.file(name)))
+    check_space_out(out)
+    with _writing(out, STAGES) as (store, man):
+        if man is not None and man.upgraded:
             log.warning("%s: upgraded from manifest version %s to %s (finished stages kept)", store.path,
-                        man["upgraded_from"], store.version)
-        store.clean()
+                        man.upgraded_from, VERSION)
         return _build_locked(store, man, BuildInputs(meshes, generator, executor), cfg, generator_id, progress,
-                             provenance, until)
+                             provenance, until, other_inputs)
 
 
-def _build_locked(store: SpaceStore, man: dict | None, inputs: BuildInputs, cfg: SpaceConfig,
-                  generator_id: str | None, progress: bool, provenance: dict | None, until: str | None) -> dict:
+def check_space_out(out: str | Path) -> None:
+    """A new space's folder does not lie inside another ``.space`` (whose updates replace and
+    delete its files): InputError naming it."""
+    for q in Path(out).resolve().parents:
+        f = q / MANIFEST
+        if not f.is_file():
+            continue
+        try:
+            found = read_manifest(f, FORMAT, VERSION, "space") is not None
+        except InputError:  # another directory's manifest (another format), or a damaged one
+            found = False
+        if found:
+            raise InputError(out, f"lies inside the space {q}: give the new space a folder of its own")
+
+
+def _settings_changed(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """The settings (dotted paths) that differ between two stored configs, as the stage hashes
+    see them (``identity_config``)."""
+    if prefix == "":
+        old, new = identity_config(old), identity_config(new)
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _settings_changed(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(prefix + k)
+    return out
+
+
+def _before_rebuild(store: SpaceDir, old: Manifest, new: Manifest, hashes: Mapping[str, str], until: str | None,
+                    other_inputs: bool) -> None:
+    """On a finished space: refuse other inputs unless ``other_inputs``, and say which stages
+    the new settings rerun before they run (until they have, the space does not load)."""
+    if not set(STAGE_NAMES) <= set(old.stages):
+        return
+    other = [what for what, same in (("landmark meshes", old.input_hash == new.input_hash),
+                                     ("generator", old.generator.hash == new.generator.hash)) if not same]
+    if other and not other_inputs:
+        raise InputError(store.path, f"is a finished space of other {' and '.join(other)}: build into another "
+                                     "--out (landmarks are added or removed by `shapespace add` / `remove`)")
+    rerun = due_stages(STAGES, [n for n in STAGE_NAMES if old.stages[n].hash != hashes[n]], until)
+    if rerun:
+        why = other or _settings_changed(old.config, new.config) or ["the stage definitions"]
+        log.warning("%s: %s changed: rerunning %s (the space loads again once they are done)", store.path,
+                    ", ".join(why[:6]) + (", ..." if len(why) > 6 else ""), ", ".join(rerun))
+
+
+def _build_locked(store: SpaceDir, man: Manifest | None, inputs: BuildInputs, cfg: SpaceConfig,
+                  generator_id: str | None, progress: bool, provenance: dict | None, until: str | None,
+                  other_inputs: bool = True) -> Manifest:
     meshes, generator = inputs.meshes, inputs.generator
-    man = man or {"format": store.fmt, "version": store.version, "stages": {}}
-    before = (man.get("provenance") or {}).get("threads")
-    if man.get("stages") and before not in (None, torch.get_num_threads()):
+    before = man.provenance.get("threads") if man is not None else None
+    if man is not None and man.stages and before not in (None, torch.get_num_threads()):
         log.warning("%s: earlier stages ran with %s torch threads, this build with %s: stages that rerun may "
                     "differ in the last digits (pass --threads %s to match)", store.path, before,
                     torch.get_num_threads(), before)
-    man.update({
-        "version": store.version,
-        "generator": {"id": generator_id or getattr(generator, "kind", "generator"), "hash": generator_hash(generator),
-                      "n_points": int(generator.n_points), "latent_shape": list(generator.latent_shape)},
+    now = {
+        "version": VERSION,
+        "generator": generator_record(generator, generator_id or getattr(generator, "kind", "generator")),
         "config": cfg.to_dict(),
         "landmarks": [landmark_record(m) for m in meshes],
         "provenance": {"shapespace": __version__, "python": platform.python_version(), "torch": torch.__version__,
@@ -334,55 +404,57 @@ def _build_locked(store: SpaceStore, man: dict | None, inputs: BuildInputs, cfg:
                        # (torch's reductions are split by thread): recorded so a rerun can match it
                        "threads": torch.get_num_threads(),
                        "updated": datetime.now(timezone.utc).isoformat(timespec="seconds"), **(provenance or {})},
-    })
+    }
+    new = replace(man, **now) if man is not None else Manifest(format=FORMAT, **now)
+    hashes = store.hashes(new)
+    if man is not None:
+        _before_rebuild(store, man, new, hashes, until, other_inputs)
+    man = new
     store.write_manifest(man)
     for p in generator.parameters():  # only latents are optimised from here on
         p.requires_grad_(False)
-    return run_stages(STAGES, store, man, stage_hashes(man), cfg, inputs, until, progress)
+    # the stages see the display settings at their defaults, as their hashes do
+    return run_stages(STAGES, store, man, hashes, cfg.identity(), inputs, until, progress)
 
 
-def _v1_hashes(man: dict) -> dict[str, str]:
-    """Stage hashes as version 1 listed them by hand (to recognise its finished stages)."""
-    c, g = man["config"], man["generator"]["hash"]
-    h = {"meshes": json_hash([m["hash"] for m in man["landmarks"]])}
-    h["projection"] = json_hash([h["meshes"], g, c["projection"], c["projection_chunk"]])
-    h["distances"] = json_hash([h["projection"]])
-    h["embedding"] = json_hash([h["distances"], c["embedding"]])
-    h["geodesics"] = json_hash([h["embedding"], h["projection"], c["geodesics"], c["geodesic_chunk"]])
-    h["switch"] = json_hash([h["geodesics"], h["meshes"], c["switch"], c["remap"]])
-    h["fem"] = json_hash([h["embedding"], c["fem"]])
-    h["phi"] = json_hash([h["fem"], h["switch"], c["phi"]])
-    h["cache"] = json_hash([h["phi"], g])
-    return h
-
-
-def upgrade_manifest(man: dict) -> dict:
-    """A version-1 manifest as version 2: the config under today's names, and every stage that
-    was up to date under version 1 recorded with its version-2 hash (files are unchanged).
-
-    The switch points were computed with the switch settings' own flow; when that flow
-    differed from the space's flow (possible only through a hand-written config), the switch
-    stage and those after it are left to rerun."""
-    if man.get("version") != 1:
-        return man
-    try:
-        old = _v1_hashes(man)
-        cfg = man["config"]
-        new_cfg = SpaceConfig.from_manifest(cfg, "manifest.json").to_dict()
-        same_flow = migrate_config({"flow": cfg["switch"].get("flow", cfg["flow"])})["flow"] == \
-            migrate_config({"flow": cfg["flow"]})["flow"]
-    except (KeyError, TypeError, AttributeError) as e:
-        raise InputError("manifest.json", f"damaged version-1 manifest ({type(e).__name__}: {e})") from None
-    up = {**man, "version": VERSION, "config": new_cfg, "upgraded_from": 1}
-    new = stage_hashes(up)
-    stages = {}
-    for name in STAGE_NAMES:
-        rec = man.get("stages", {}).get(name)
-        if not isinstance(rec, dict) or rec.get("hash") != old[name] or (name == "switch" and not same_flow):
-            break  # this stage and everything after it reruns
-        stages[name] = {**rec, "hash": new[name]}
-    up["stages"] = stages
-    return up
+def derive_space(source: SpaceDir, man: Manifest, meshes: list[Mesh], generator: Generator, out: str | Path,
+                 config: SpaceConfig, keep: tuple[str, ...],
+                 runs: Mapping[str, Callable[[StageRun], StageResult]] | None = None,
+                 generator_id: str | None = None, progress: bool = True) -> Manifest:
+    """A sibling of the space in ``source`` (``man`` its manifest, ``meshes`` its landmark
+    meshes): the same landmarks under ``generator`` and ``config``, written into ``out`` under
+    its lock as a build writes. The stages in ``keep`` are copied from ``source`` (they must be
+    up to date under the new settings: checked through their hashes); the others run where
+    missing or stale, ``runs`` replacing the functions of some (their rows, hence their hashes,
+    stay the build's, so ``Space.load`` checks the sibling as any space). A sibling already in
+    ``out`` with the same landmarks is resumed. Returns its manifest; ``generator_id``: its
+    generator's (default ``man``'s)."""
+    unknown = sorted(set(runs or {}) - set(STAGE_NAMES))
+    if unknown:
+        raise ValueError(f"derive_space: no stages {unknown}")
+    table = StageTable(tuple(replace(s, run=(runs or {}).get(s.name, s.run)) for s in STAGES.stages))
+    new = man.derive(config, generator_record(generator, generator_id or man.generator.id), str(source.path), keep)
+    want = new.stage_hashes(table)
+    invalid = [k for k in keep if man.stages[k].hash != want[k]]
+    if invalid:
+        raise ValueError(f"derive_space: stages {invalid} of {source.path} are not valid under the new settings")
+    with _writing(out, table) as (store, old):
+        copy = list(keep)
+        if old is not None and old.input_hash == new.input_hash:  # the same landmarks: resume it
+            copy = list(store.problems(keep, old, want))
+            stages, summary = dict(old.stages), dict(old.summary)
+            for name in copy:
+                stages[name] = new.stages[name]
+                summary.pop(name, None)
+                if name in new.summary:
+                    summary[name] = new.summary[name]
+            new.stages, new.summary = stages, summary
+        for name in copy:
+            shutil.copyfile(source.file(name), store.file(name))
+        store.write_manifest(new)
+        for p in generator.parameters():
+            p.requires_grad_(False)
+        return run_stages(table, store, new, want, config.identity(), BuildInputs(meshes, generator), progress=progress)
 
 
 def mesh_hash(mesh: Mesh) -> str:
@@ -393,5 +465,5 @@ def mesh_hash(mesh: Mesh) -> str:
     return h.hexdigest()[:16]
 
 
-__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "check_meshes", "generator_hash", "landmark_record", "mesh_arrays", "mesh_hash", "space_generator", "stage_hashes",
-           "upgrade_manifest"]
+__all__ = ["STAGES", "STAGE_NAMES", "BuildInputs", "build_space", "check_meshes", "check_space_out", "derive_space", "generator_hash",
+           "generator_record", "landmark_record", "mesh_arrays", "mesh_hash", "space_dir", "space_generator"]

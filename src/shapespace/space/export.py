@@ -30,6 +30,7 @@ from shapespace.meshes.animation import morph_glb
 from shapespace.meshes.asset import asset_files
 from shapespace.render import Camera, default_camera, filmstrip, fit_camera, render_mesh, save_png, space_map
 from shapespace.render.video import check_video, write_video
+from shapespace.runtime import checkpoint
 from shapespace.space.space import Space, resample_path
 from shapespace.store.atomic import write_bytes, write_json, write_npz
 from shapespace.store.files import read_json
@@ -136,6 +137,7 @@ def frame_files(frames: Iterable[Frame], fmt: str) -> Iterator[tuple[str, bytes]
     (materials, textures) come once, under their own names, before its first frame."""
     sent: set[str] = set()
     for t, v, m in frames:
+        checkpoint()
         own = m.asset is not None and fmt.lower() in (ASSET_FORMAT, m.asset.suffix[1:])
         ext = m.asset.suffix[1:] if own else ("obj" if fmt.lower() == ASSET_FORMAT else fmt)
         name = f"frame_{t:04d}.{ext}"
@@ -205,7 +207,7 @@ def read_walk(path: str | Path) -> dict:
 def space_camera(space: Space) -> Camera:
     """The category's standard camera when the space's generator is a shipped default
     (chair, table, airplane), else one framing all the landmark meshes."""
-    gid = Path(str(space.manifest["generator"]["id"])).stem
+    gid = Path(space.manifest.generator.id).stem
     if gid in ("chair", "table", "airplane"):
         return default_camera(gid)
     return fit_camera(np.concatenate([m.vertices for m in space.meshes]))
@@ -233,6 +235,7 @@ def walk_video_frames(space: Space, segments: list[WalkSegment], camera: Camera 
     blend window's dissolve (``render_layers``); ``camera``: ``space_camera`` unless given."""
     cam = space_camera(space) if camera is None else camera
     for layers in blend_layers(segments):
+        checkpoint()
         yield render_layers(space.meshes, segments, layers, cam, size=size)
 
 

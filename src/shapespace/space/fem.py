@@ -34,19 +34,29 @@ from scipy.spatial import cKDTree
 from shapespace.errors import InputError
 from shapespace.landmarks.embedding import triangle_edges
 from shapespace.space.mesher import mesh_convex_polygon, min_angles
+from shapespace.store.schema import check_fields, option
 
 log = logging.getLogger(__name__)
+
+
+#: the most FEM elements: the cache stores a generated cloud per node, and 100 000 elements
+#: (about 50 000 nodes) already hold 1.2 GB of 2048-point clouds; the paper uses 13k-18k
+MAX_ELEMENTS = 100_000
 
 
 @dataclass
 class FEMConfig:
     # The paper uses 13k-18k elements for 25-100 landmarks (on a GPU); 2400 keeps Phi's
     # optimisation in minutes on a 2-core CPU (see docs/space.md for the measured trade-off).
-    elements: int = 2400
+    elements: int = option(2400, lo=10, hi=MAX_ELEMENTS, flag="--elements", help="FEM elements over the space")
     # degrees: the mesher's quality target (smoothing stops once met, elements below it are
-    # refined where a node fits; met by all but ~1-2% of elements, those at sharp facet corners)
-    min_angle: float = 30.0
-    min_per_facet: int = 6
+    # refined where a node fits; met by all but ~1-2% of elements, those at sharp facet corners;
+    # no triangle has all its angles above 60)
+    min_angle: float = option(30.0, lo=0, hi=60, help="the mesher's smallest-angle target, in degrees")
+    min_per_facet: int = option(6, lo=1, hi=1000, help="elements of the smallest Delaunay facet at least")
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 @dataclass
@@ -87,8 +97,27 @@ class FEMesh:
         """Elements (P,) containing points x (P, 2) and barycentric coordinates (P, 3).
 
         A point outside the space is an error, or with ``clamp`` moved to the nearest
-        point of the nearest element (barycentrics clipped to the triangle)."""
+        point of the nearest element (barycentrics clipped to the triangle); a point beyond
+        the space's reach (``check_reach``) is an error either way."""
         return locate(self, x, clamp)
+
+    def check_reach(self, x, where: str = "point") -> np.ndarray:
+        """Points x (P, 2) as float64 if each is finite and within one span of the space's
+        bounding box; else an InputError naming ``where`` and the first other point. Farther
+        points are no query of this space: clamped, they would all land on the same hull
+        point, and at 1e300 their distances overflow."""
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        box = getattr(self, "_box", None)
+        if box is None:
+            lo, hi = self.nodes.min(axis=0), self.nodes.max(axis=0)
+            span = float((hi - lo).max())
+            box = self._box = (lo - span, hi + span)  # cached: the explorer checks every move
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(x).all(axis=-1) | (x < box[0]).any(axis=-1) | (x > box[1]).any(axis=-1)
+        if bad.any():
+            p = x.reshape(-1, 2)[int(np.flatnonzero(bad.reshape(-1))[0])]
+            raise InputError(where, f"({p[0]:.4g}, {p[1]:.4g}) is far outside the exploration space")
+        return x
 
     def interpolate(self, values, x, clamp: bool = False):
         """P1 interpolation of nodal values (V, ...) at points x (P, 2) -> (P, ...)."""
@@ -279,6 +308,7 @@ def locate(fem: FEMesh, x, clamp: bool = False, candidates: int = 10) -> tuple[n
     x = np.atleast_2d(np.asarray(x, dtype=np.float64))
     if x.shape[-1] != 2:
         raise ValueError(f"need points (P, 2), got {x.shape}")
+    fem.check_reach(x)
     tree = getattr(fem, "_tree", None)
     if tree is None:
         tree = cKDTree(fem.nodes[fem.elements].mean(axis=1))

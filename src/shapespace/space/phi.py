@@ -45,7 +45,8 @@ from shapespace.generators.base import Generator, template_subset
 from shapespace.landmarks.geodesics import latent_metric, metric_inverse, polyline_at
 from shapespace.optim import LBFGSConfig, minimize_groups
 from shapespace.space.dirichlet import ElementEnergy, NodalEnergy, active_elements, decode_nodes, submesh
-from shapespace.space.fem import FEMConfig, FEMesh, harmonic_extension, triangulate
+from shapespace.space.fem import MAX_ELEMENTS, FEMConfig, FEMesh, harmonic_extension, triangulate
+from shapespace.store.schema import MAX_ITERATIONS, MAX_POINTS, MAX_SEED, check_fields, option
 
 log = logging.getLogger(__name__)
 
@@ -54,48 +55,45 @@ PHI_METHODS = ("nodal", "mlp")
 
 @dataclass
 class PhiConfig:
-    method: str = "nodal"  # nodal | mlp
-    # template points the energy is a mean over (0: all N, the exact energy). nodal: one fixed
-    # random subset for the whole run (a deterministic estimate); mlp: a fresh subset per step.
-    # Subsets are decoded exactly (G(z, idx) == G(z)[:, idx]); for a pointwise generator 512 of
-    # 2048 cost about a quarter of a full decode. 8 real chairs: Phi 91 s instead of 312 s, the
-    # final (all-point) energy 0.08% higher (docs/space.md). The cache stage's energies are exact.
-    template_points: int = 512
-    seed: int = 0
-    # nodal: a coarse level first (0 elements: fine level only), then the final FEM; each level
-    # runs L-BFGS until the relative-decrease test stops it or its iteration budget is spent
-    coarse_elements: int = 600
-    coarse_iterations: int = 200
-    iterations: int = 100
-    lr: float = 0.01  # the former nodal Adam step: unused since the solver is L-BFGS (kept: stored configs load)
-    step: float = 1.0  # L-BFGS step tried first (after the first iteration)
-    tol: float = 5e-4  # stop when E fell by less than tol (relative) over the last `patience` iterations
-    patience: int = 3
-    history: int = 10  # L-BFGS curvature pairs
-    first_step: float = 0.05  # rms size (latent units) of the first step, before L-BFGS has a scale
+    method: str = option("nodal", choices=PHI_METHODS, flag="--phi", help="how Phi is optimized")
+    # nodal: one fixed random subset for the whole run (a deterministic estimate); mlp: a fresh
+    # subset per step. Subsets are decoded exactly (G(z, idx) == G(z)[:, idx]); for a pointwise
+    # generator 512 of 2048 cost about a quarter of a full decode, for a final (all-point)
+    # energy barely higher (docs/space.md has a run). The cache stage's energies are exact.
+    template_points: int = option(512, lo=0, hi=MAX_POINTS,
+                                  help="template points the energy is a mean over (0: all, the exact energy)")
+    seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the template subsets (and the MLP's start)")
+    # nodal: a coarse level first, then the final FEM; each level runs L-BFGS until the
+    # relative-decrease test stops it or its iteration budget is spent
+    coarse_elements: int = option(600, lo=0, hi=MAX_ELEMENTS,
+                                  help="nodal: elements of the coarse level solved first (0: fine level only)")
+    coarse_iterations: int = option(200, lo=0, hi=MAX_ITERATIONS, help="nodal: iteration budget of the coarse level")
+    iterations: int = option(100, lo=0, hi=MAX_ITERATIONS, help="nodal: iteration budget of the final level")
+    step: float = option(1.0, lo=0, hi=1e3, above=True, help="nodal: L-BFGS step tried first (after the first iteration)")
+    tol: float = option(5e-4, lo=0, hi=1,
+                        help="nodal: stop when E fell by less than this (relative) over the last patience iterations")
+    patience: int = option(3, lo=1, hi=1000, help="nodal: iterations the decrease test looks back")
+    history: int = option(10, lo=1, hi=1000, help="nodal: L-BFGS curvature pairs")
+    first_step: float = option(0.05, lo=0, hi=10, above=True,
+                               help="nodal: rms size (latent units) of the first step, before L-BFGS has a scale")
     # precondition each facet by the mean latent metric of its three landmarks, damped by this
     # share of its mean eigenvalue (0: the stiffness matrix alone)
-    metric_damping: float = 1e-2
+    metric_damping: float = option(1e-2, lo=0, hi=1e6, help="nodal: damping of the latent-metric preconditioner")
     # mlp: the paper's settings; its 12-24 h of GPU training are not a CPU default
-    mlp_iterations: int = 600
-    mlp_lr: float = 3e-4
-    mlp_width: int = 256
-    mlp_layers: int = 4
-    frequencies: int = 5  # L of the positional encoding
-    batch_elements: int = 256
-    mlp_template_points: int = 128  # mlp: template subset per step (0: all)
+    mlp_iterations: int = option(600, lo=0, hi=MAX_ITERATIONS, help="mlp: training steps")
+    mlp_lr: float = option(3e-4, lo=0, hi=10, above=True, help="mlp: Adam step")
+    mlp_width: int = option(256, lo=1, hi=4096, help="mlp: hidden width")
+    mlp_layers: int = option(4, lo=1, hi=64, help="mlp: layers")
+    frequencies: int = option(5, lo=0, hi=32, help="mlp: L of the positional encoding")
+    batch_elements: int = option(256, lo=1, hi=MAX_ELEMENTS, help="mlp: elements per minibatch")
+    mlp_template_points: int = option(128, lo=0, hi=MAX_POINTS, help="mlp: template subset per step (0: all)")
     # "random": the paper's cold start; "harmonic": first regress the MLP onto the harmonic
     # extension of the boundary latents (no generator involved, seconds), then minimise E
-    mlp_init: str = "random"
-    mlp_init_steps: int = 500
+    mlp_init: str = option("random", choices=("random", "harmonic"), help="mlp: start")
+    mlp_init_steps: int = option(500, lo=0, hi=MAX_ITERATIONS, help="mlp: regression steps of the harmonic start")
 
     def __post_init__(self):
-        if self.method not in PHI_METHODS:
-            raise ValueError(f"Phi method must be one of {PHI_METHODS}, not {self.method!r}")
-        if not (self.metric_damping >= 0 and self.patience >= 1 and self.tol >= 0):
-            raise ValueError("metric_damping and tol must be >= 0, patience >= 1")
-        if self.mlp_init not in ("random", "harmonic"):
-            raise ValueError(f"mlp_init must be 'random' or 'harmonic', not {self.mlp_init!r}")
+        check_fields(self)
 
 
 @dataclass

@@ -12,6 +12,7 @@ T+1 frames.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,13 +26,15 @@ from shapespace.errors import InputError
 from shapespace.generators.base import Generator
 from shapespace.meshes import Mesh
 from shapespace.render import html_figure, png_bytes, space_map
-from shapespace.space.build import STAGE_NAMES, build_space, stage_hashes, upgrade_manifest
-from shapespace.space.checks import check_arrays, check_files, check_manifest
+from shapespace.space.build import build_space, derive_space, space_dir
+from shapespace.space.checks import check_arrays
 from shapespace.space.config import SpaceConfig
+from shapespace.space.directory import SpaceDir
 from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMesh
 from shapespace.space.locate import Location, locate_mesh
-from shapespace.space.store import SpaceStore
+from shapespace.space.manifest import Manifest
+from shapespace.store.stages import StageResult, StageRun
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +75,8 @@ class Space:
     names (n,); meshes (n,) ``Mesh`` in the working frame; positions (n, 2); triangles (T, 3);
     edges (E, 2); latents (n, *S); edge_nodes (E, K+1, *S) the (remapped) edge polylines;
     fem; phi (V, *S) nodal latents; clouds (V, N, 3) G at the nodes; config (the settings it
-    was built with); manifest; store (its directory, the only code that knows its files).
+    was built with); manifest (``space.manifest.Manifest``: its generator, landmarks, stage
+    records and summaries, history); directory (the only code that knows its files).
     """
 
     names: list[str]
@@ -86,8 +90,8 @@ class Space:
     phi: torch.Tensor
     clouds: torch.Tensor
     config: SpaceConfig
-    manifest: dict
-    store: SpaceStore | None = None
+    manifest: Manifest
+    directory: SpaceDir | None = None
 
     # -- building and loading -------------------------------------------------------------------
 
@@ -102,39 +106,38 @@ class Space:
 
     @classmethod
     def load(cls, path: str | Path) -> Space:
-        store = SpaceStore(path)
-        if store.update_pending():  # an add or remove was killed while committing: finish it
-            with store.lock():
-                store.finish_update()
-        man = store.read_manifest()
-        if man["version"] < store.version:
-            man = upgrade_manifest(man)  # in memory; ``build`` writes the upgrade
-        check_manifest(man, store.manifest_path)
-        missing = [s for s in STAGE_NAMES if s not in man.get("stages", {})]
-        if missing:
-            raise InputError(store.path, f"unfinished space ({', '.join(missing)} missing); "
-                                         "run build to finish it")
-        try:
-            want = stage_hashes(man)
-            config = SpaceConfig.from_manifest(man["config"], str(store.manifest_path))
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
-            raise InputError(store.manifest_path, f"damaged manifest ({type(e).__name__}: {e})") from None
-        stale = [s for s in STAGE_NAMES if man["stages"][s].get("hash") != want[s]]
-        if stale:
-            raise InputError(store.path, f"stages out of date with the manifest's settings ({', '.join(stale)}); "
-                                         "rerun build to update")
-        check_files(man, store.path, STAGE_NAMES)
-        arrays = {s: store.arrays(s) for s in ("meshes", "projection", "embedding", "switch", "fem", "phi", "cache")}
-        check_arrays(man, store.path, arrays)
+        """The space at ``path``, checked completely: its manifest (``SpaceDir.read_manifest``;
+        an older version is read as today's), every stage finished, up to date and its file the
+        one recorded, every array against the manifest; InputError naming what is wrong."""
+        d = space_dir(path)
+        if d.update_pending():  # an add or remove was killed while committing: finish it
+            with d.lock():
+                d.finish_update()
+        man = d.read_manifest()
+        d.check_finished(man)
+        arrays = {s: d.arrays(s) for s in ("meshes", "projection", "embedding", "switch", "fem", "phi", "cache")}
+        check_arrays(man, d, arrays)
         emb, fem = arrays["embedding"], FEMesh.from_arrays(arrays["fem"])
-        return cls([m["name"] for m in man["landmarks"]], store.meshes(man["landmarks"], arrays["meshes"]), emb["positions"],
+        return cls(man.names, d.meshes(man.landmarks, arrays["meshes"]), emb["positions"],
                    emb["triangles"], emb["edges"], torch.from_numpy(arrays["projection"]["latents"]),
                    torch.from_numpy(arrays["switch"]["nodes"]), fem, torch.from_numpy(arrays["phi"]["latents"]),
-                   torch.from_numpy(arrays["cache"]["clouds"]), config, man, store)
+                   torch.from_numpy(arrays["cache"]["clouds"]), man.space_config(str(d.manifest_path)), man, d)
+
+    def derive(self, generator: Generator, out: str | Path, config: SpaceConfig, keep: tuple[str, ...],
+               runs: dict[str, Callable[[StageRun], StageResult]] | None = None, generator_id: str | None = None,
+               progress: bool = True) -> Space:
+        """A sibling of this space in ``out``: its landmarks under ``generator`` and ``config``,
+        the stages ``keep`` copied, the rest computed (``runs``: functions replacing some
+        stages'), under ``out``'s lock as a build (``space.build.derive_space``)."""
+        if self.directory is None:
+            raise InputError("space", "this space was not loaded from a directory")
+        derive_space(self.directory, self.manifest, self.meshes, generator, out, config, keep, runs, generator_id,
+                     progress)
+        return Space.load(out)
 
     @property
     def path(self) -> Path | None:
-        return self.store.path if self.store is not None else None
+        return self.directory.path if self.directory is not None else None
 
     @property
     def flow(self) -> FlowConfig:
@@ -145,26 +148,27 @@ class Space:
 
     def geodesics(self) -> dict[str, np.ndarray]:
         """The edges' geodesics before remapping: nodes (E, K+1, *S), energy and linear_energy (E,)."""
-        return self._stored("geodesics")
+        return self.arrays("geodesics")
 
     def switch_points(self) -> dict[str, np.ndarray]:
         """t_star (E,) where each edge's shown mesh switches (0.5 without remapping), nodes."""
-        return self._stored("switch")
+        return self.arrays("switch")
 
     def energy_density(self) -> dict[str, np.ndarray]:
         """Per-element Dirichlet energy density (n_elements,) of G(Phi) ("phi") and of the
         barycentric-latent baseline ("baseline"), those the cache stored."""
-        c = self._stored("cache")
+        c = self.arrays("cache")
         return {k: c[f] for k, f in (("phi", "density"), ("baseline", "baseline_density")) if f in c}
 
     def baseline_latents(self) -> torch.Tensor:
         """(V, *S) the barycentric-latent baseline at the FEM nodes."""
-        return torch.from_numpy(self._stored("phi")["baseline"])
+        return torch.from_numpy(self.arrays("phi")["baseline"])
 
-    def _stored(self, stage: str) -> dict[str, np.ndarray]:
-        if self.store is None:
+    def arrays(self, stage: str) -> dict[str, np.ndarray]:
+        """Every array a stage stored, by stage name (``space.build``'s table says what each holds)."""
+        if self.directory is None:
             raise InputError("space", "this space was not loaded from a directory")
-        return self.store.arrays(stage)
+        return self.directory.arrays(stage)
 
     # -- queries --------------------------------------------------------------------------------
 
@@ -285,7 +289,7 @@ class Space:
             more = len(self.names) - 12  # a long list of names would push the map out of view
             names = ", ".join(self.names[:12]) + (f", ... ({more} more)" if more > 0 else "")
             rows = [("path", self.path), ("landmarks", f"{len(self.names)}: {names}"),
-                    ("generator", self.manifest.get("generator", {}).get("id", "?")),
+                    ("generator", self.manifest.generator.id),
                     ("FEM", f"{self.fem.n_nodes} nodes, {len(self.fem.elements)} elements"),
                     ("bounds", f"x {lo[0]:.3f}..{hi[0]:.3f}, y {lo[1]:.3f}..{hi[1]:.3f}")]
             return html_figure("Space", rows, self._repr_png_())
@@ -321,13 +325,13 @@ class Space:
         return walk_clouds(self.meshes, clouds, self.nearest_landmark(x), lead, flow or self.flow, blend=blend)
 
     def info(self) -> dict:
+        """The space in JSON (what ``shapespace info --json`` prints)."""
         m = self.manifest
         return {"path": str(self.path), "landmarks": len(self.names), "names": self.names,
-                "generator": m["generator"], "triangles": int(len(self.triangles)), "edges": int(len(self.edges)),
-                "fem_nodes": self.fem.n_nodes, "fem_elements": int(len(self.fem.elements)),
-                "bounds": [b.tolist() for b in self.bounds], "summary": m.get("summary", {}),
-                "stage_seconds": {k: v.get("seconds") for k, v in m["stages"].items()},
-                "history": m.get("history", [])}
+                "generator": m.generator.to_dict(), "triangles": int(len(self.triangles)),
+                "edges": int(len(self.edges)), "fem_nodes": self.fem.n_nodes, "fem_elements": int(len(self.fem.elements)),
+                "bounds": [b.tolist() for b in self.bounds], "summary": m.summary, "stage_seconds": m.seconds(),
+                "history": [h.to_dict() for h in m.history]}
 
 
 __all__ = ["Space", "resample_path"]

@@ -21,7 +21,7 @@ as stored:
 
 (The MLP Phi is one network over the whole space: with it every facet is solved again.)
 The work goes in steps checkpointed under ``.update/`` and is committed at once
-(``SpaceStore.commit_update``): a kill at any point resumes, and before the commit the space
+(``SpaceDir.commit_update``): a kill at any point resumes, and before the commit the space
 is the old one. The manifest's ``history`` records each update.
 
 Shapes: n landmarks after the update, m added, E edges, V FEM nodes, N generator points,
@@ -64,16 +64,17 @@ from shapespace.space.build import (
     landmark_record,
     mesh_arrays,
     mesh_hash,
-    stage_hashes,
+    space_dir,
 )
+from shapespace.space.directory import SpaceDir
 from shapespace.space.dirichlet import cloud_energy, submesh
 from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
+from shapespace.space.manifest import LandmarkRecord, Manifest, UpdateRecord
 from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
 from shapespace.space.space import Space
-from shapespace.space.store import SpaceStore
 from shapespace.store.atomic import write_json, write_npz
 from shapespace.store.files import file_sha256, load_npz, read_json, resumable_chunks
-from shapespace.store.stages import json_hash
+from shapespace.store.stages import StageRecord, json_hash
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +83,7 @@ FIT_FACTOR = 2.0
 
 
 def add_landmarks(path: str | Path, meshes: list[Mesh], generator: Generator, progress: bool = True,
-                  max_fit: float | None = None) -> dict:
+                  max_fit: float | None = None) -> Manifest:
     """Add ``meshes`` (working frame, as ``load_meshes`` gives them) to the built space at
     ``path`` as landmarks; returns the new manifest. ``generator``: the one the space was built
     with (``space_generator``). A mesh already in the space (or given twice), a name the space
@@ -90,7 +91,7 @@ def add_landmarks(path: str | Path, meshes: list[Mesh], generator: Generator, pr
     space's worst landmark fit) is refused with an InputError naming it."""
     if not meshes:
         raise InputError("meshes", "give at least one mesh to add")
-    store = SpaceStore(path)
+    store = space_dir(path)
     with store.lock():
         store.finish_update()
         sp = _load(store, generator)
@@ -100,7 +101,7 @@ def add_landmarks(path: str | Path, meshes: list[Mesh], generator: Generator, pr
             if m.name in have:
                 raise InputError(m.source or m.name, f"its name {m.name!r} is already a landmark of {store.path}")
         check_meshes(old_meshes + list(meshes), at_least=4)
-        key = json_hash({"op": "add", "base": stage_hashes(sp.manifest), "meshes": [mesh_hash(m) for m in meshes],
+        key = json_hash({"op": "add", "base": store.hashes(sp.manifest), "meshes": [mesh_hash(m) for m in meshes],
                          "names": [m.name for m in meshes]})
         _begin(store, key)
         cfg = sp.config
@@ -140,17 +141,17 @@ def add_landmarks(path: str | Path, meshes: list[Mesh], generator: Generator, pr
             write_json(store.update_dir / "embedding.json", quality)
             write_npz(f, distances=dist, **e)
         seconds["embedding"] = time.time() - t0  # with the distances
-        landmarks = sp.manifest["landmarks"] + [landmark_record(m) for m in meshes]
-        record = {"op": "add", "names": [m.name for m in meshes],
-                  "sources": [m.source for m in meshes], "fit": [float(v) for v in pr["fit"]]}
+        landmarks = sp.manifest.landmarks + [landmark_record(m) for m in meshes]
+        record = {"op": "add", "names": tuple(m.name for m in meshes), "sources": tuple(m.source for m in meshes),
+                  "fit": tuple(float(v) for v in pr["fit"])}
         return _apply(store, sp, generator, landmarks, all_meshes, origin, proj, dist, e, quality, record, progress,
                       seconds)
 
 
-def remove_landmarks(path: str | Path, names: list[str], generator: Generator, progress: bool = True) -> dict:
+def remove_landmarks(path: str | Path, names: list[str], generator: Generator, progress: bool = True) -> Manifest:
     """Remove the landmarks ``names`` (names, file names or indices) from the built space at
     ``path``; the others keep their positions. Returns the new manifest."""
-    store = SpaceStore(path)
+    store = space_dir(path)
     with store.lock():
         store.finish_update()
         sp = _load(store, generator)
@@ -161,7 +162,7 @@ def remove_landmarks(path: str | Path, names: list[str], generator: Generator, p
         if len(keep) < 4:
             raise InputError(store.path, f"removing {len(drop)} of {len(sp.names)} landmarks would leave "
                                          f"{len(keep)}; a 2D space needs at least 4")
-        key = json_hash({"op": "remove", "base": stage_hashes(sp.manifest), "drop": [sp.names[i] for i in drop]})
+        key = json_hash({"op": "remove", "base": store.hashes(sp.manifest), "drop": [sp.names[i] for i in drop]})
         _begin(store, key)
         old_proj = store.arrays("projection")
         proj = {k: old_proj[k][keep] for k in ("latents", "chamfer", "fit")}
@@ -172,8 +173,8 @@ def remove_landmarks(path: str | Path, names: list[str], generator: Generator, p
         e = {"positions": x, "triangles": tri, "hull": ConvexHull(x).vertices.astype(np.int64), "knn": knn,
              "edges": triangle_edges(tri)}
         quality = {**triangle_quality(x, tri), "knn_preserved": knn_preservation(x, knn)}
-        landmarks = [sp.manifest["landmarks"][i] for i in keep]
-        record = {"op": "remove", "names": [sp.names[i] for i in drop]}
+        landmarks = [sp.manifest.landmarks[i] for i in keep]
+        record = {"op": "remove", "names": tuple(sp.names[i] for i in drop)}
         return _apply(store, sp, generator, landmarks, [sp.meshes[i] for i in keep], keep, proj, dist, e, quality,
                       record, progress, {})
 
@@ -181,14 +182,14 @@ def remove_landmarks(path: str | Path, names: list[str], generator: Generator, p
 # -- the shared part ----------------------------------------------------------------------------
 
 
-def _load(store: SpaceStore, generator: Generator) -> Space:
+def _load(store: SpaceDir, generator: Generator) -> Space:
     sp = Space.load(store.path)  # finished and consistent, or an InputError saying what is wrong
-    if generator_hash(generator) != sp.manifest["generator"]["hash"]:
+    if generator_hash(generator) != sp.manifest.generator.hash:
         raise InputError("--generator", f"is not the generator {store.path} was built with (weights differ)")
     return sp
 
 
-def _begin(store: SpaceStore, key: str) -> None:
+def _begin(store: SpaceDir, key: str) -> None:
     """Start (or resume) the update ``key``: an unfinished update of another request is dropped."""
     req = store.update_dir / "request.json"
     if req.exists() and (read_json(req) or {}).get("key") != key:
@@ -203,14 +204,15 @@ def _node_index(nodes: np.ndarray) -> dict[bytes, int]:
     return {p.tobytes(): i for i, p in enumerate(np.ascontiguousarray(nodes, dtype=np.float64))}
 
 
-def _apply(store: SpaceStore, sp: Space, G: Generator, landmarks: list[dict], meshes: list[Mesh], origin: np.ndarray,
-           proj: dict, dist: np.ndarray, emb: dict, quality: dict, record: dict, progress: bool,
-           seconds: dict[str, float]) -> dict:
+def _apply(store: SpaceDir, sp: Space, G: Generator, landmarks: list[LandmarkRecord], meshes: list[Mesh],
+           origin: np.ndarray, proj: dict, dist: np.ndarray, emb: dict, quality: dict, record: dict, progress: bool,
+           seconds: dict[str, float]) -> Manifest:
     """Compute what the new landmark set needs beyond what ``sp`` stored, and commit it.
+    record: the fields of its ``UpdateRecord`` the caller knows (op, names; an add's sources, fit);
     origin (n,): each new landmark's index in ``sp`` (-1: added); increasing where >= 0;
     seconds: what the caller spent on stages already (projection, embedding), filled in here."""
     t_start = time.time() - sum(seconds.values())
-    cfg = sp.config
+    cfg = sp.config.identity()  # as a build's stages see it: display settings at their defaults
     old = {s: store.arrays(s) for s in STAGE_NAMES}
     new_of_old = {int(o): i for i, o in enumerate(origin) if o >= 0}
     edges = emb["edges"]
@@ -368,10 +370,10 @@ def _apply(store: SpaceStore, sp: Space, G: Generator, landmarks: list[dict], me
         "phi": {"latents": phi.numpy(), "history": hist, "baseline": base.numpy(), "harmonic": harm.numpy()},
         "cache": cache,
     }
-    summary = copy.deepcopy(sp.manifest.get("summary", {}))
+    summary = copy.deepcopy(sp.manifest.summary)
     summary.update({
         "projection": {"fit_mean": float(proj["fit"].mean()), "fit_max": float(proj["fit"].max()),
-                       "fit": {lm["name"]: float(v) for lm, v in zip(landmarks, proj["fit"])}},
+                       "fit": {lm.name: float(v) for lm, v in zip(landmarks, proj["fit"])}},
         "embedding": quality,
         "geodesics": {"edges": int(len(edges)), "ratio_mean": float(ratio.mean()), "ratio_min": float(ratio.min()),
                       "ratio_max": float(ratio.max())},
@@ -381,23 +383,20 @@ def _apply(store: SpaceStore, sp: Space, G: Generator, landmarks: list[dict], me
         "phi": phi_summary,
         "cache": cache_summary,
     })
-    man = copy.deepcopy(sp.manifest)
-    man["landmarks"] = landmarks
-    man["summary"] = summary
-    man.setdefault("provenance", {})["updated"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    hashes = stage_hashes(man)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    rec = UpdateRecord(**record, at=now, seconds=round(time.time() - t_start, 2), landmarks=len(landmarks),
+                       edges_new=int(len(fresh)), edges_kept=int(len(edges) - len(fresh)),
+                       facets_solved=int(len(touched)), facets_kept=int(len(triangles) - len(touched)))
+    man = replace(sp.manifest, landmarks=landmarks, summary=summary, provenance={**sp.manifest.provenance, "updated": now},
+                  stages={}, history=[*sp.manifest.history, rec])
+    hashes = store.hashes(man)
     peak = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     for name in STAGE_NAMES:
         write_npz(store.final_file(name), **arrays[name])
-        man["stages"][name] = {"hash": hashes[name], "seconds": round(seconds.get(name, 0.0), 2), "finished": now,
-                               "sha256": file_sha256(store.final_file(name)), "peak_rss_mb": peak, "update": True}
-    record.update({"at": now, "seconds": round(time.time() - t_start, 2), "landmarks": len(landmarks),
-                   "edges_new": int(len(fresh)), "edges_kept": int(len(edges) - len(fresh)),
-                   "facets_solved": int(len(touched)), "facets_kept": int(len(triangles) - len(touched))})
-    man.setdefault("history", []).append(record)
+        man.stages[name] = StageRecord(hashes[name], round(seconds.get(name, 0.0), 2), now,
+                                       file_sha256(store.final_file(name)), peak, update=True)
     store.commit_update(man)
-    log.info("%s: %s %s; %d of %d facets solved, %d new edges", store.path, record["op"], ", ".join(record["names"]),
+    log.info("%s: %s %s; %d of %d facets solved, %d new edges", store.path, rec.op, ", ".join(rec.names),
              len(touched), len(triangles), len(fresh))
     return man
 

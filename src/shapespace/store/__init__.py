@@ -13,9 +13,20 @@ from shapespace.store.files import (
                                     prepare_output_dir,
                                     prepare_output_file,
                                     read_json,
+                                    read_manifest,
                                     resumable_chunks,
 )
-from shapespace.store.stages import Stage, StageDir, StageRun, StageTable, json_hash, run_stages, stale_stages
+from shapespace.store.stages import (
+                                     Stage,
+                                     StageDir,
+                                     StageManifest,
+                                     StageRecord,
+                                     StageRun,
+                                     StageTable,
+                                     json_hash,
+                                     run_stages,
+)
 
-__all__ = ["Stage", "StageDir", "StageRun", "StageTable", "atomic_open", "json_hash", "load_npz", "open_manifest",
-           "prepare_output_dir", "prepare_output_file", "read_json", "resumable_chunks", "run_stages", "stale_stages", "write_bytes", "write_json", "write_npz"]
+__all__ = ["Stage", "StageDir", "StageManifest", "StageRecord", "StageRun", "StageTable", "atomic_open", "json_hash",
+           "load_npz", "open_manifest", "prepare_output_dir", "prepare_output_file", "read_json", "read_manifest",
+           "resumable_chunks", "run_stages", "write_bytes", "write_json", "write_npz"]

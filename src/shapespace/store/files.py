@@ -71,30 +71,70 @@ def prepare_output_file(path: str | os.PathLike) -> Path:
     return p
 
 
+#: the deepest nesting a JSON file of ours may have (a manifest nests 5 deep): much deeper,
+#: Python's json parser raises RecursionError, and so would the code that walks the document
+MAX_JSON_DEPTH = 64
+
+
+class NestingError(ValueError):
+    """JSON nested deeper than ``MAX_JSON_DEPTH``."""
+
+
+def loads_json(text: str | bytes) -> object:
+    """JSON text parsed; ValueError if it is not JSON, NestingError if it nests too deeply."""
+    try:
+        doc = json.loads(text)
+    except RecursionError:
+        raise NestingError(f"nested deeper than {MAX_JSON_DEPTH} levels") from None
+    stack = [(doc, 1)]
+    while stack:  # iteratively: a recursive walk would hit the limit it checks for
+        v, depth = stack.pop()
+        if isinstance(v, (dict, list)):
+            if depth > MAX_JSON_DEPTH:
+                raise NestingError(f"nested deeper than {MAX_JSON_DEPTH} levels")
+            stack.extend((c, depth + 1) for c in (v.values() if isinstance(v, dict) else v))
+    return doc
+
+
+def _why(e: Exception) -> str:
+    return str(e) if isinstance(e, NestingError) else type(e).__name__
+
+
 def read_json(path: str | Path) -> object:
     """A JSON file's content; InputError naming the file if it is unreadable or not JSON."""
     try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
+        return loads_json(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise InputError(path, f"unreadable JSON ({type(e).__name__})") from None
+        raise InputError(path, f"unreadable JSON ({_why(e)})") from None
+
+
+def read_manifest(path: Path, fmt: str, version: int, what: str) -> dict | None:
+    """The JSON manifest at ``path`` checked for format ``fmt`` and a version up to ``version``;
+    None if there is none. The one reader of manifests: a stage directory's
+    (``StageDir.read_manifest``) and the collection cache's (``open_manifest``). InputError
+    naming the file if it is unreadable, of another format, of a damaged or newer version
+    (``what`` names the directory kind in the message)."""
+    if not path.is_file():
+        return None
+    try:
+        man = loads_json(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise InputError(path, f"unreadable manifest ({_why(e)})") from None
+    if not isinstance(man, dict) or man.get("format") != fmt:
+        raise InputError(path, f"not a shapespace {what} manifest")
+    v = man.get("version")
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise InputError(path, f"damaged manifest (version {v!r} is not an integer)")
+    if v > version:
+        raise InputError(path, f"made by a newer shapespace (version {v} > {version})")
+    return man
 
 
 def open_manifest(path: Path, fmt: str, version: int, ident: dict, what: str) -> dict | None:
-    """The manifest at ``path`` if it matches ``ident`` on every key, None if there is none.
-
-    InputError if it is unreadable, of another format, newer, or made from different inputs
-    (``what`` names the directory kind in the message)."""
-    if not path.exists():
-        return None
-    try:
-        man = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise InputError(path, f"unreadable manifest ({type(e).__name__})") from None
-    if not isinstance(man, dict) or man.get("format") != fmt:
-        raise InputError(path, f"not a shapespace {what}")
-    if int(man.get("version", 0)) > version:
-        raise InputError(path, f"made by a newer shapespace (version {man['version']} > {version})")
-    for key, value in ident.items():
+    """The manifest at ``path`` (``read_manifest``) if it matches ``ident`` on every key, None if
+    there is none; InputError if it was made from different inputs."""
+    man = read_manifest(path, fmt, version, what)
+    for key, value in ident.items() if man is not None else ():
         if json.dumps(man.get(key), sort_keys=True) != json.dumps(value, sort_keys=True):
             raise InputError(path, f"this {what} was made with a different {key}; use another --out or delete it")
     return man

@@ -1,17 +1,168 @@
-"""Typed settings from JSON: a dataclass built from a dict with every key and value checked,
-so a config file with a wrong field gives one line naming the field and what it should be.
+"""Settings declared once, and typed settings from JSON.
+
+Each field of a settings dataclass carries its whole declaration in its metadata (``option``):
+default, help, bounds or choices, its command-line name where it is not the generated one, and
+whether it only says how a space is shown (``display``: no stage depends on it). Everything
+that checks a setting reads that one declaration: the command line (``cli.options`` derives
+its arguments and their help), JSON configs (``dataclass_from_dict``: one line naming the file
+and the field), the dataclass itself (``check_fields``, from ``__post_init__``) and the
+explorer's request checks (``space.options.check_option``). As scikit-learn's
+``_parameter_constraints``: one declaration per parameter, several readers.
+
+    elements: int = option(2400, lo=10, hi=MAX_ELEMENTS, flag="--elements", help="FEM elements over the space")
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import numbers
+import re
 import types
 import typing
-from dataclasses import fields, is_dataclass
+from collections.abc import Iterator
+from dataclasses import MISSING, dataclass, fields, is_dataclass
 from typing import Any
 
 from shapespace.errors import InputError
+
+#: Bounds several settings share. Seeds: what numpy's and torch's generators take (numpy
+#: refuses a negative or larger one). Iterations: the longest fits the paper runs are 4000
+#: (its projection); 100 000 is hours at the fastest. Points of a surface sample or a decoded
+#: subset: twice the paper's 2^15 (a Chamfer distance compares every point with every point).
+MAX_SEED = 2**32 - 1
+MAX_ITERATIONS = 100_000
+MAX_POINTS = 1 << 16
+
+
+@dataclass(frozen=True)
+class Option:
+    """One setting's declaration (kept in its field's metadata by ``option``).
+
+    lo / hi: inclusive bounds (``above``: lo itself excluded); choices: the values allowed;
+    flag: the command-line name where not generated from the field's path; display: how a
+    space is shown, not what it is (no stage reads or hashes it); cli: offered on the command
+    line."""
+
+    help: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    above: bool = False
+    choices: tuple = ()
+    flag: str | None = None
+    display: bool = False
+    cli: bool = True
+
+    def bounds_text(self) -> str:
+        """The constraint in words: "from 10 to 200000", ">= 0", "one of nodal, mlp"; "" if none."""
+        if self.choices:
+            return "one of " + ", ".join(map(str, self.choices))
+        lo, hi = _num(self.lo), _num(self.hi)
+        if self.lo is not None and self.hi is not None:
+            return f"above {lo} and at most {hi}" if self.above else f"from {lo} to {hi}"
+        if self.lo is not None:
+            return f"above {lo}" if self.above else f">= {lo}"
+        return f"<= {hi}" if self.hi is not None else ""
+
+    def problem(self, value: object) -> str | None:
+        """What is wrong with a value of the right type ("must be from 10 to 200000"), or None."""
+        if self.choices:
+            return None if value in self.choices else f"must be {self.bounds_text()}"
+        if self.lo is None and self.hi is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            return "must be a number"
+        v = float(value)
+        ok = math.isfinite(v) and (self.lo is None or (v > self.lo if self.above else v >= self.lo)) \
+            and (self.hi is None or v <= self.hi)
+        return None if ok else f"must be {self.bounds_text()}"
+
+
+def _num(x: float | None) -> str:
+    if x is None:
+        return ""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
+
+
+def option(default: Any = MISSING, *, factory: Any = MISSING, help: str = "", lo: float | None = None,
+           hi: float | None = None, above: bool = False, choices: tuple = (), flag: str | None = None,
+           display: bool = False, cli: bool = True) -> Any:
+    """A dataclass field with its declaration (see ``Option``)."""
+    decl = Option(help, lo, hi, above, tuple(choices), flag, display, cli)
+    return dataclasses.field(default=default, default_factory=factory, metadata={"option": decl})
+
+
+def declaration(f: dataclasses.Field) -> Option:
+    """A field's declaration (an empty one for a field declared without ``option``)."""
+    return f.metadata.get("option", Option())
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+@dataclass(frozen=True)
+class Setting:
+    """A leaf setting of a nested settings dataclass: its dotted path ("fem.elements"), the
+    dataclass declaring it, its field, type, declaration and default."""
+
+    path: str
+    owner: type
+    name: str
+    type: Any
+    decl: Option
+    default: Any
+
+
+def field_default(f: dataclasses.Field) -> Any:
+    return f.default_factory() if f.default_factory is not MISSING else f.default
+
+
+def settings(cls: type, prefix: str = "") -> Iterator[Setting]:
+    """Every leaf setting of ``cls``, sub-configs (fields whose default is a dataclass) flattened
+    into dotted paths, in declaration order."""
+    hints = _hints(cls)
+    for f in fields(cls):
+        default = field_default(f)
+        if is_dataclass(default):
+            yield from settings(type(default), f"{prefix}{f.name}.")
+        else:
+            yield Setting(prefix + f.name, cls, f.name, hints[f.name], declaration(f), default)
+
+
+def check_fields(obj: object) -> None:
+    """Every declared constraint of a settings dataclass instance (from its ``__post_init__``):
+    ValueError naming the setting ("Phi method must be one of nodal, mlp, not 'spline'")."""
+    cls = type(obj)
+    for f in fields(cls):
+        value = getattr(obj, f.name)
+        problem = None if value is None else declaration(f).problem(value)
+        if problem:
+            raise ValueError(f"{_label(cls, f.name)} {problem}, not {value!r}")
+
+
+def _label(cls: type, name: str) -> str:
+    """A setting as its messages name it: "Phi method", "FEM elements"."""
+    return f"{cls.__name__.removesuffix('Config')} {name}"
+
+
+def display_defaults(cls: type) -> dict[str, Any]:
+    """The display fields of ``cls`` (``Option.display``) and their defaults."""
+    return {f.name: field_default(f) for f in fields(cls) if declaration(f).display}
+
+
+def identity(obj: Any) -> Any:
+    """A settings dataclass with every display field (and its sub-configs') at its default:
+    what defines the result, the part stages may read."""
+    if not is_dataclass(obj):
+        return obj
+    subs = {f.name: identity(getattr(obj, f.name)) for f in fields(obj) if is_dataclass(getattr(obj, f.name))}
+    return dataclasses.replace(obj, **display_defaults(type(obj)), **subs)
+
+
+# -- values: from JSON and from command-line text ------------------------------------------------
 
 
 def _type_ok(value: object, tp: object) -> bool:
@@ -38,11 +189,54 @@ def _type_name(tp: object) -> str:
             type(None): "null"}.get(tp, str(tp))  # type: ignore[call-overload]
 
 
+def value_problem(tp: object, decl: Option, value: object) -> str | None:
+    """What is wrong with ``value`` for a setting of type ``tp`` declared ``decl`` ("must be an
+    integer", "must be from 10 to 200000"), or None."""
+    if not _type_ok(value, tp):
+        return f"must be {_type_name(tp)}"
+    return None if value is None else decl.problem(value)
+
+
+def scalar_type(tp: object) -> type:
+    """int, float, bool or str: the type of a setting's non-null values."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return next(a for a in typing.get_args(tp) if a is not type(None))
+    return tp  # type: ignore[return-value]
+
+
+_INTEGER = re.compile(r"[+-]?[0-9]{1,30}")  # ASCII digits only: "²" or "٣" are not numbers here
+
+
+def parse_text(tp: object, decl: Option, text: str) -> Any:
+    """A command-line value for a setting of type ``tp``; ValueError("expected a whole number
+    from 10 to 200000, got '5'") if it is not one the declaration allows."""
+    kind, t = scalar_type(tp), text.strip()
+    bounds = decl.bounds_text()
+    if kind is int:
+        want = "a whole number" + (f" {bounds}" if bounds else "")
+        if not _INTEGER.fullmatch(t) or decl.problem(int(t)):
+            raise ValueError(f"expected {want}, got {text!r}")
+        return int(t)
+    if kind is float:
+        want = "a finite number" + (f" {bounds}" if bounds else "")
+        try:
+            v = float(t) if t.isascii() else math.nan
+        except ValueError:
+            v = math.nan
+        if not math.isfinite(v) or decl.problem(v):
+            raise ValueError(f"expected {want}, got {text!r}")
+        return v
+    if decl.choices and t not in decl.choices:
+        raise ValueError(f"expected {bounds}, got {text!r}")
+    return t
+
+
 def dataclass_from_dict(cls: type, d: object, source: str, where: str = "") -> Any:
-    """``cls(**d)`` recursively, with every key and value checked against the dataclass."""
+    """``cls(**d)`` recursively, with every key and value checked against the dataclass and its
+    declarations; InputError naming ``source`` and the setting ("fem.elements must be ...")."""
     if not isinstance(d, dict):
         raise InputError(source, f"{where or 'the config'} must be a JSON object, not {type(d).__name__}")
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     names = {f.name: f for f in fields(cls)}
     unknown = sorted(set(d) - set(names))
     if unknown:
@@ -51,12 +245,15 @@ def dataclass_from_dict(cls: type, d: object, source: str, where: str = "") -> A
     kw = {}
     for name, value in d.items():
         f, tp, path = names[name], hints[name], f"{where}.{name}" if where else name
-        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        default = field_default(f)
         if is_dataclass(default):
             kw[name] = dataclass_from_dict(type(default), value, source, path)
             continue
         if not _type_ok(value, tp):
             raise InputError(source, f"{path} must be {_type_name(tp)}, not {value!r}")
+        problem = None if value is None else declaration(f).problem(value)
+        if problem:  # worded as the dataclass's own check words it
+            raise InputError(source, f"{where + ': ' if where else ''}{_label(cls, name)} {problem}, not {value!r}")
         kw[name] = float(value) if tp is float else value
     try:
         return cls(**kw)
@@ -64,4 +261,5 @@ def dataclass_from_dict(cls: type, d: object, source: str, where: str = "") -> A
         raise InputError(source, f"{where or 'config'}: {e}") from None
 
 
-__all__ = ["dataclass_from_dict"]
+__all__ = ["MAX_ITERATIONS", "MAX_POINTS", "MAX_SEED", "Option", "Setting", "check_fields", "dataclass_from_dict", "declaration", "display_defaults",
+           "field_default", "identity", "option", "parse_text", "scalar_type", "settings", "value_problem"]

@@ -13,6 +13,12 @@ is a programming error), and runs chunked loops whose finished chunks survive a 
 (``run.chunks``). The runner writes each stage's arrays as ``<name>.npz`` atomically, records
 it in ``manifest.json`` and deletes the partial files of chunked stages once they are done.
 
+The manifest is typed: a :class:`StageManifest` (format, version, a :class:`StageRecord` and a
+summary per finished stage); a directory kind with more to record subclasses it and
+``StageDir.parse_manifest`` (the ``.space``'s ``space.manifest.Manifest``). Whether a stage's
+result can be used as recorded is decided in one place, ``StageDir.problems``: by the runner
+(what to rerun) and by readers (what to refuse).
+
 Directory layout (``StageDir``):
   manifest.json            format, version, what the directory was made from, stage records
   <stage>.npz              the arrays of each finished stage (no pickle)
@@ -29,8 +35,8 @@ import logging
 import os
 import resource
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -40,7 +46,7 @@ import numpy as np
 from shapespace.errors import InputError
 from shapespace.runtime import release_freed_memory
 from shapespace.store.atomic import write_json, write_npz
-from shapespace.store.files import file_sha256, load_npz, resumable_chunks
+from shapespace.store.files import file_sha256, load_npz, read_manifest, resumable_chunks
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +54,9 @@ MANIFEST = "manifest.json"
 
 #: what a stage function returns: its arrays, and a JSON summary for the manifest
 StageResult = tuple[dict[str, np.ndarray], dict[str, Any]]
+
+#: why a stage's result cannot be used as recorded (``StageDir.problems``)
+UNFINISHED, STALE, MISSING, CHANGED = "unfinished", "stale", "missing", "changed"
 
 
 def json_hash(obj: Any) -> str:
@@ -113,6 +122,64 @@ class StageTable:
         return self.names[: self.names.index(name) + 1]
 
 
+@dataclass(frozen=True)
+class StageRecord:
+    """A finished stage in the manifest: the hash it was computed under, when and how long it
+    took, the sha256 of its file when written (None: written before file hashes were recorded,
+    not checked), the process's peak resident memory by then (MB), whether an update wrote it
+    (``space.update``) rather than the runner."""
+
+    hash: str
+    seconds: float | None = None
+    finished: str | None = None
+    sha256: str | None = None
+    peak_rss_mb: float | None = None
+    update: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in asdict(self).items() if v is not None and not (k == "update" and not v)}
+
+    @classmethod
+    def from_dict(cls, d: object, where: object, name: str) -> StageRecord:
+        """A stored record; InputError at ``where`` if it is not one."""
+        ok = isinstance(d, dict) and isinstance(d.get("hash"), str) and set(d) <= set(cls.__dataclass_fields__) \
+            and all(isinstance(d.get(k), (str, type(None))) for k in ("finished", "sha256")) \
+            and all(isinstance(d.get(k), (int, float, type(None))) for k in ("seconds", "peak_rss_mb"))
+        if not ok:
+            raise InputError(where, f"damaged manifest (stage record {name!r})")
+        return cls(**d)
+
+
+@dataclass(kw_only=True)
+class StageManifest:
+    """What every stage directory's manifest holds: its format and version, and per finished
+    stage its record and its summary (the stage function's JSON)."""
+
+    format: str
+    version: int
+    stages: dict[str, StageRecord] = field(default_factory=dict)
+    summary: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": self.format, "version": self.version,
+                "stages": {k: r.to_dict() for k, r in self.stages.items()}, "summary": self.summary}
+
+    @staticmethod
+    def parse_stages(man: dict, where: object) -> dict[str, Any]:
+        """The keyword arguments of the fields above from a stored manifest (checked)."""
+        recs, summ = man.get("stages", {}), man.get("summary", {})
+        if not isinstance(recs, dict):
+            raise InputError(where, "damaged manifest (stages is not an object)")
+        if not isinstance(summ, dict) or not all(isinstance(v, dict) for v in summ.values()):
+            raise InputError(where, "damaged manifest (summary is not an object of objects)")
+        return {"format": man["format"], "version": man["version"], "summary": summ,
+                "stages": {k: StageRecord.from_dict(r, where, k) for k, r in recs.items()}}
+
+    def seconds(self) -> dict[str, float | None]:
+        """Seconds each finished stage took (None where not recorded)."""
+        return {k: r.seconds for k, r in self.stages.items()}
+
+
 class StageDir:
     """A directory of stage results with its manifest (format ``fmt``, version ``version``)."""
 
@@ -133,28 +200,37 @@ class StageDir:
     def exists(self) -> bool:
         return self.manifest_path.exists()
 
-    def read_manifest(self) -> dict:
-        """The manifest, checked for format and version (InputError naming the file)."""
-        f = self.manifest_path
-        if not f.is_file():
+    def read_manifest(self) -> StageManifest:
+        """The manifest, checked for format and version and parsed (``parse_manifest``);
+        InputError naming the file."""
+        man = read_manifest(self.manifest_path, self.fmt, self.version, self.what)
+        if man is None:
             raise InputError(self.path, f"not a {self.what} (no {MANIFEST})")
-        try:
-            man = json.loads(f.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as e:
-            raise InputError(f, f"unreadable manifest ({type(e).__name__})") from None
-        if not isinstance(man, dict) or man.get("format") != self.fmt:
-            raise InputError(f, f"not a shapespace {self.what} manifest")
-        v = man.get("version")
-        if not isinstance(v, int) or isinstance(v, bool):
-            raise InputError(f, f"damaged manifest (version {v!r} is not an integer)")
-        if v > self.version:
-            raise InputError(f, f"made by a newer shapespace (version {v} > {self.version})")
-        if not isinstance(man.get("stages", {}), dict):
-            raise InputError(f, "damaged manifest (stages is not an object)")
-        return man
+        return self.parse_manifest(man)
 
-    def write_manifest(self, man: dict) -> None:
-        write_json(self.manifest_path, man)
+    def parse_manifest(self, man: dict) -> StageManifest:
+        """The typed manifest of a stored one (format and version already checked)."""
+        return StageManifest(**StageManifest.parse_stages(man, self.manifest_path))
+
+    def write_manifest(self, man: StageManifest) -> None:
+        write_json(self.manifest_path, man.to_dict())
+
+    def problems(self, names: Sequence[str], man: StageManifest, hashes: Mapping[str, str]) -> dict[str, str]:
+        """Why each stage of ``names`` whose result cannot be used as recorded cannot, in the order
+        given: UNFINISHED (no record), STALE (recorded under another hash than ``hashes``),
+        MISSING (no file) or CHANGED (its file is not the one recorded); usable stages are absent."""
+        out = {}
+        for name in names:
+            rec, f = man.stages.get(name), self.file(name)
+            if rec is None:
+                out[name] = UNFINISHED
+            elif rec.hash != hashes[name]:
+                out[name] = STALE
+            elif not f.is_file():
+                out[name] = MISSING
+            elif rec.sha256 is not None and file_sha256(f) != rec.sha256:  # changed since it was written
+                out[name] = CHANGED
+        return out
 
     def load(self, stage: str) -> dict[str, np.ndarray]:
         return load_npz(self.file(stage))
@@ -215,34 +291,33 @@ class StageRun:
                                 desc, self.progress, executor=getattr(self.inputs, "executor", None), unit=unit)
 
 
-def stale_stages(table: StageTable, man: dict, hashes: Mapping[str, str], directory: StageDir) -> list[str]:
-    """Stages that are missing, out of date, or whose file is gone, in table order."""
-    recs = man.get("stages", {})
-
-    def stale(name: str) -> bool:
-        rec, f = recs.get(name), directory.file(name)
-        if not isinstance(rec, dict) or rec.get("hash") != hashes[name] or not f.exists():
-            return True
-        return "sha256" in rec and file_sha256(f) != rec["sha256"]  # changed since it was written
-
-    return [s.name for s in table.stages if stale(s.name)]
+def due_stages(table: StageTable, stale: Collection[str], until: str | None = None) -> list[str]:
+    """The stages a run does, in table order, up to and including ``until`` (default all): the
+    ``stale`` ones (``StageDir.problems``) and every stage that reads one that runs, whatever
+    its own record says."""
+    wanted, todo = table.until(until) if until else table.names, set(stale)
+    for stage in table.stages:
+        if stage.name in todo or any(r in todo for r in stage.reads):
+            todo.add(stage.name)
+    return [n for n in table.names if n in todo and n in wanted]
 
 
-def run_stages(table: StageTable, directory: StageDir, man: dict, hashes: Mapping[str, str], settings: Any,
-               inputs: Any, until: str | None = None, progress: bool = True,
-               on_stage: Callable[[str], None] | None = None) -> dict:
+def run_stages(table: StageTable, directory: StageDir, man: StageManifest, hashes: Mapping[str, str],
+               settings: Any, inputs: Any, until: str | None = None, progress: bool = True,
+               on_stage: Callable[[str], None] | None = None) -> StageManifest:
     """Run the stages of ``table`` that are stale, up to and including ``until`` (default all);
     ``man`` is updated and rewritten after every stage. Returns the manifest."""
-    wanted: Sequence[str] = table.until(until) if until else table.names
-    recs = man.setdefault("stages", {})
-    summary = man.setdefault("summary", {})
-    todo = set(stale_stages(table, man, hashes, directory))
+    recs, summary = man.stages, man.summary
+    stale = set(directory.problems(table.names, man, hashes))
+    unhashed = [n for n in table.names if n not in stale and recs[n].sha256 is None]
+    for name in unhashed:  # written before file hashes were recorded: checked from now on
+        recs[name] = replace(recs[name], sha256=file_sha256(directory.file(name)))
+    if unhashed:
+        directory.write_manifest(man)
+    due = due_stages(table, stale, until)
     for stage in table.stages:
-        if stage.name not in wanted:
+        if stage.name not in due:
             continue
-        if stage.name not in todo and not any(r in todo for r in stage.reads):
-            continue
-        todo.add(stage.name)  # its readers rerun too, whatever their own record says
         if on_stage is not None:
             on_stage(stage.name)
         t0 = time.time()
@@ -251,21 +326,21 @@ def run_stages(table: StageTable, directory: StageDir, man: dict, hashes: Mappin
         write_npz(directory.file(stage.name), **arrays)
         for p in directory.path.glob(f"{stage.name}.partial.*.npz"):
             p.unlink(missing_ok=True)
-        recs[stage.name] = {"hash": hashes[stage.name], "seconds": round(time.time() - t0, 2),
-                            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                            "sha256": file_sha256(directory.file(stage.name)),  # checked when opened
-                            # the process's peak resident memory so far (Linux: KiB): the stage
-                            # where it rises is the one that sets a build's memory
-                            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+        recs[stage.name] = StageRecord(hashes[stage.name], round(time.time() - t0, 2),
+                                       datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                                       file_sha256(directory.file(stage.name)),  # checked when opened
+                                       # the process's peak resident memory so far (Linux: KiB): the
+                                       # stage where it rises is the one that sets a build's memory
+                                       round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1))
         if summ:
             summary[stage.name] = summ
         else:
             summary.pop(stage.name, None)
         directory.write_manifest(man)
-        log.info("stage %s: %.1f s, peak resident %.0f MB", stage.name, recs[stage.name]["seconds"],
-                 recs[stage.name]["peak_rss_mb"])
+        log.info("stage %s: %.1f s, peak resident %.0f MB", stage.name, recs[stage.name].seconds,
+                 recs[stage.name].peak_rss_mb)
     return man
 
 
-__all__ = ["MANIFEST", "Stage", "StageDir", "StageResult", "StageRun", "StageTable", "json_hash", "run_stages",
-           "stale_stages"]
+__all__ = ["CHANGED", "MANIFEST", "MISSING", "STALE", "UNFINISHED", "Stage", "StageDir", "StageManifest",
+           "StageRecord", "StageResult", "StageRun", "StageTable", "due_stages", "json_hash", "run_stages"]

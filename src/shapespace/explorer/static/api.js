@@ -1,7 +1,10 @@
-// The server's API (see api.py): requests, errors, and the binary vertex payloads.
+// The server's API (see web.py): the session's socket, HTTP requests, errors, and the binary
+// vertex payloads.
 //
-// A failed request is reported to the status listener (main.js shows it in the banner) and
-// rejects; a successful one reports "ok" (the banner goes).
+// The session lives on one WebSocket (moves, resets, settings, deformations and their frames);
+// files, thumbnails and exports are HTTP requests. A failed request is reported to the status
+// listener (main.js shows it in the banner) and rejects; a successful one reports "ok" (the
+// banner goes); a closed socket reports the server unreachable at once (no polling).
 //
 // Every API request carries the launch's token, read from this page's address (the one
 // `shapespace explore` prints, ending in ?token=...): as a header on fetches, as a query
@@ -23,9 +26,10 @@ export const token = (() => {
 const withToken = (path) => `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(token)}`;
 const HEADERS = { "X-Shapespace-Token": token };
 
-let listener = { error: () => {}, ok: () => {} };
+let listener = { error: () => {}, ok: () => {}, progress: () => {} };
 
-/** Set who hears about failed ({error(message)}) and successful ({ok()}) requests. */
+/** Set who hears about failed ({error(message)}) and successful ({ok()}) requests, and the
+ * progress of long work ({progress(op, done, total)}). */
 export function onStatus(l) { listener = l; }
 
 async function request(path, body) {
@@ -48,7 +52,7 @@ async function request(path, body) {
   return r;
 }
 
-/** Binary replies: uint32 n (little endian) | n bytes of JSON | padding to 4 | float32 vertices. */
+/** Binary messages: uint32 n (little endian) | n bytes of JSON | padding to 4 | float32 vertices. */
 export function parsePayload(buf) {
   const n = new DataView(buf).getUint32(0, true);
   const meta = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
@@ -60,9 +64,78 @@ export function parsePayload(buf) {
   return { meta, vertices: all.subarray(0, k), ghost: all.subarray(k) };
 }
 
-async function payload(path, body) {
-  return parsePayload(await (await request(path, body)).arrayBuffer());
+/** A request the server dropped because a newer one made it pointless (not an error). */
+export class Cancelled extends Error {}
+
+const SESSION_KEY = "shapespace-session";
+
+/** The session's socket: ``send(op, args)`` resolves with the answer to that op (a parsed
+ * payload, or for a deformation {meta, frames}); ``session`` is its id once open. */
+class Socket {
+  constructor() { this.seq = 0; this.waiting = new Map(); this.ws = null; this.session = null; }
+
+  /** Open the socket (resuming this tab's session after a reload); resolves with its first state. */
+  open(landmark) {
+    let resume = "";
+    try { resume = sessionStorage.getItem(SESSION_KEY) || ""; } catch (e) { /* storage disabled */ }
+    const q = new URLSearchParams({ token, landmark: String(landmark) });
+    if (resume) q.set("session", resume);
+    const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/ws?${q}`);
+    ws.binaryType = "arraybuffer";
+    this.ws = ws;
+    const first = new Promise((resolve, reject) => this.waiting.set(0, { resolve, reject, frames: null }));
+    ws.onmessage = (e) => this.receive(e.data);
+    ws.onclose = () => {
+      listener.error(UNREACHABLE);
+      for (const w of this.waiting.values()) w.reject(new Error(UNREACHABLE));
+      this.waiting.clear();
+    };
+    return first.then((p) => {
+      this.session = p.meta.session;
+      try { sessionStorage.setItem(SESSION_KEY, this.session); } catch (e) { /* storage disabled */ }
+      return p;
+    });
+  }
+
+  send(op, args = {}) {
+    const seq = ++this.seq;
+    const p = new Promise((resolve, reject) => this.waiting.set(seq, { resolve, reject, frames: null }));
+    if (!this.ws || this.ws.readyState !== WebSocket.OPEN) {
+      this.waiting.delete(seq);
+      listener.error(UNREACHABLE);
+      return Promise.reject(new Error(UNREACHABLE));
+    }
+    this.ws.send(JSON.stringify({ op, seq, ...args }));
+    return p;
+  }
+
+  receive(data) {
+    if (typeof data !== "string") {
+      const p = parsePayload(data);
+      const w = this.waiting.get(p.meta.seq);
+      if (!w) return;
+      if (p.meta.type === "frame") {
+        w.frames[p.meta.i] = p.vertices;
+        if (++w.got === w.frames.length) { this.waiting.delete(p.meta.seq); listener.ok(); w.resolve({ meta: w.meta, frames: w.frames }); }
+        return;
+      }
+      this.waiting.delete(p.meta.seq);
+      listener.ok();
+      w.resolve(p);
+      return;
+    }
+    const m = JSON.parse(data);
+    const w = this.waiting.get(m.seq);
+    if (m.type === "progress") { listener.progress(m.op, m.done, m.total); return; }
+    if (m.type === "deform" && w) { w.meta = m; w.frames = new Array(m.frames); w.got = 0; return; }
+    if (m.type === "error") listener.error(`Request failed: ${m.error}`);
+    if (!w) return;
+    this.waiting.delete(m.seq);
+    w.reject(m.type === "cancelled" ? new Cancelled(m.reason || "cancelled") : new Error(m.error));
+  }
 }
+
+const sock = new Socket();
 
 const faceCache = new Map();
 
@@ -79,28 +152,29 @@ export function faces(k) {
   return faceCache.get(k);
 }
 
-/** A new session at a landmark: {meta: {session, landmark, point, ...}, vertices}. */
-export function newSession(landmark) { return payload("/api/session", { landmark }); }
-export function reset(session, landmark) { return payload("/api/reset", { session, landmark }); }
+/** Open this tab's session (at a landmark): {meta: {session, landmark, point, ...}, vertices}. */
+export function openSession(landmark) { return sock.open(landmark); }
+export const session = () => sock.session;
+export function reset(landmark) { return sock.send("reset", { landmark }); }
 /** Move the session's point to p = [x, y]: meta has landmark, point, server_ms. */
-export function move(session, p) { return payload("/api/move", { session, x: p[0], y: p[1] }); }
+export function move(p) { return sock.send("move", { x: p[0], y: p[1] }); }
 /** Switch the session's detail-preserving flow on or off: the current mesh, recomputed. */
-export function detail(session, on) { return payload("/api/detail", { session, on }); }
+export function detail(on) { return sock.send("detail", { on }); }
 /** Set the half-width of the session's cross-fade band at Voronoi boundaries (0: off). */
-export function blend(session, width) { return payload("/api/blend", { session, width }); }
-/** Precompute the deformation of landmark source towards target (a landmark or [x, y]). */
-export async function deform(session, source, target) {
-  return (await request("/api/deform", { session, source, target })).json();
-}
-export async function frame(session, i) { return (await payload(`/api/frame?session=${session}&i=${i}`)).vertices; }
-export async function cloud(p) { return (await payload(`/api/cloud?x=${p[0]}&y=${p[1]}`)).vertices; }
+export function blend(width) { return sock.send("blend", { width }); }
+/** The deformation of landmark source towards target (a landmark or [x, y]): {meta, frames},
+ * the frames sent over the socket as soon as they are computed. */
+export function deform(source, target) { return sock.send("deform", { source, target }); }
+export async function cloud(p) { return (await sock.send("cloud", { x: p[0], y: p[1] })).vertices; }
+/** Stop this session's long work (a deformation computing, an export). */
+export function cancel() { if (sock.ws && sock.ws.readyState === WebSocket.OPEN) sock.ws.send(JSON.stringify({ op: "cancel" })); }
 /** A Blob: the zip of the walk's OBJ frames and its walk.json. */
 export async function walkZip(points, steps, blend = 0) {
-  return (await request("/api/export/walk", { points, steps, blend })).blob();
+  return (await request("/api/export/walk", { points, steps, blend, session: sock.session })).blob();
 }
 /** A Blob: the walk's video (MP4), every frame rendered by the server. */
 export async function walkVideo(points, steps, blend = 0) {
-  return (await request("/api/export/video", { points, steps, blend })).blob();
+  return (await request("/api/export/video", { points, steps, blend, session: sock.session })).blob();
 }
 /** Where a mesh file (a File or Blob named name) sits in the space: {location, name, mesh}. */
 export async function locate(name, file) {
@@ -111,18 +185,3 @@ export async function locate(name, file) {
 }
 export const meshUrl = (session, format) => withToken(`/api/export/mesh?session=${session}&format=${format}`);
 export const thumbUrl = (k) => withToken(`/api/thumb/${k}.png`);
-
-/** Whether the server answers OK (and keeps the session alive); rejects when it is unreachable
- * (no banner: the caller decides). */
-export async function health(session) {
-  const q = session ? `?session=${encodeURIComponent(session)}` : "";
-  return (await fetch(`/api/health${q}`, { headers: HEADERS })).ok;
-}
-
-/** Let the server drop the session now (the tab goes away): survives the page's unloading. */
-export function close(session) {
-  fetch("/api/close", {
-    method: "POST", keepalive: true, headers: { ...HEADERS, "Content-Type": "application/json" },
-    body: JSON.stringify({ session }),
-  }).catch(() => { /* the server is gone too */ });
-}

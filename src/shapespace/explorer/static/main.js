@@ -8,6 +8,7 @@ import { View3D } from "./view3d.js";
 
 const $ = (id) => document.getElementById(id);
 const WALK_STEPS = 180;
+const PLAY_FPS = 60; // a deformation's frames, one per display refresh
 
 const state = {
   space: null, session: null,
@@ -45,7 +46,12 @@ function showError(msg) {
   metrics.errors.push(msg);
 }
 function clearError() { $("banner").classList.add("hidden"); }
-api.onStatus({ error: showError, ok: clearError });
+api.onStatus({
+  error: showError, ok: clearError,
+  progress: (op, done, total) => {
+    $("status").textContent = `${op === "export" ? "exporting" : "deforming"}… ${total ? Math.min(99, Math.round((100 * done) / total)) + "%" : done}`;
+  },
+});
 
 // -- views -----------------------------------------------------------------------------------
 const view = new View3D($("view"));
@@ -88,7 +94,7 @@ async function moveTo(p, t0) {
   if (state.inflight) { state.pending = [p, t0]; return; }
   state.inflight = true;
   try {
-    const meta = await apply(await api.move(state.session, p), t0);
+    const meta = await apply(await api.move(p), t0);
     state.trail.push(meta.point);
     updateWalkJson();
   } catch (e) { /* shown in the banner */ }
@@ -98,7 +104,7 @@ async function moveTo(p, t0) {
 
 async function resetTo(k) {
   stopPlay();
-  await apply(await api.reset(state.session, k));
+  await apply(await api.reset(k));
   state.trail = [state.point];
   updateWalkJson();
 }
@@ -106,13 +112,12 @@ async function resetTo(k) {
 // -- shape to shape --------------------------------------------------------------------------
 async function deformTo(target) {
   stopPlay();
-  const meta = await api.deform(state.session, state.source, target);
-  state.target = meta.target;
   state.frames = []; state.normals = [];
+  // the frames come over the socket as soon as they are computed; their normals are computed
+  // up front, so playback only uploads two arrays a frame
+  const { meta, frames } = await api.deform(state.source, target);
+  state.target = meta.target;
   map.draw();
-  // fetch every frame and compute its normals up front: playback then only uploads two arrays
-  const frames = [];
-  for (let i = 0; i < meta.frames; i++) frames.push(await api.frame(state.session, i));
   state.normals = View3D.normals(frames, await api.faces(state.source));
   state.frames = frames;
   $("scrub").max = meta.frames - 1; $("scrub").disabled = false; $("play").disabled = false;
@@ -131,15 +136,15 @@ function stopPlay() { state.playing = false; $("play").textContent = "play"; }
 function play() {
   if (!state.frames.length) return;
   state.playing = true; $("play").textContent = "pause";
-  // frame index from the clock at 30 frames per second (a late tick catches up, never drifts),
-  // started by the first tick (its timestamp, the frame's start, may precede this call), half a
-  // 60 Hz tick early so that frame boundaries fall between ticks, not on them
+  // frame index from the clock at PLAY_FPS (a late tick catches up, never drifts), started by
+  // the first tick (its timestamp, the frame's start, may precede this call), half a 60 Hz tick
+  // early so that frame boundaries fall between ticks, not on them
   const n = state.frames.length;
   let start = null, shownIdx = -1, shown = 0, first = null, last = null;
   const tick = (now) => {
     if (!state.playing) return;
     if (start === null) start = now - 1000 / 120;
-    const i = Math.min(Math.floor(((now - start) * 30) / 1000), n - 1);
+    const i = Math.min(Math.floor(((now - start) * PLAY_FPS) / 1000), n - 1);
     if (i !== shownIdx) {
       showFrame(i); shownIdx = i; shown += 1;
       if (first === null) first = now;
@@ -175,7 +180,7 @@ async function locateFile(file) {
   state.located = { name: r.name, point: loc.point, landmark: loc.landmark, ratio: loc.ratio, inside: loc.inside };
   await resetTo(loc.landmark);
   state.trail = [state.point];
-  await apply(await api.move(state.session, loc.point)); // the space's mesh where the file's sits
+  await apply(await api.move(loc.point)); // the space's mesh where the file's sits
   state.trail.push(state.point);
   updateWalkJson();
   view.setCompare(Float32Array.from(r.mesh.vertices), Uint32Array.from(r.mesh.faces));
@@ -205,7 +210,7 @@ function wireControls() {
     const box = $("detail");
     box.disabled = true;
     try {
-      const meta = await apply(await api.detail(state.session, box.checked));
+      const meta = await apply(await api.detail(box.checked));
       state.detail = meta.preserve_detail;
     } catch (e) { box.checked = state.detail; /* shown in the banner */ }
     box.disabled = false;
@@ -215,7 +220,7 @@ function wireControls() {
     const box = $("blend");
     box.disabled = true;
     try {
-      const meta = await apply(await api.blend(state.session, Number(box.value)));
+      const meta = await apply(await api.blend(Number(box.value)));
       state.blend = meta.blend;
     } catch (e) { box.value = state.blend; /* shown in the banner */ }
     box.disabled = false;
@@ -267,7 +272,7 @@ async function start() {
     const o = document.createElement("option"); o.value = k; o.textContent = n; $("resetSel").appendChild(o);
   });
   if (!sp.heat.phi) $("heat").disabled = true;
-  const first = await api.newSession(0);
+  const first = await api.openSession(0); // this tab's session again after a reload
   state.session = first.meta.session;
   state.detail = Boolean(first.meta.preserve_detail);
   $("detail").checked = state.detail; // not a reload's remembered box: the session's own flow
@@ -284,13 +289,7 @@ async function start() {
   await apply(first);
   state.trail = [state.point];
   updateWalkJson();
-  // the server going away is noticed within seconds, not at the next click
-  setInterval(async () => {
-    try { if (await api.health(state.session) && metrics.errors.length) clearError(); }
-    catch (e) { showError(api.UNREACHABLE); }
-  }, 3000);
-  // a closed tab frees its session on the server (one kept for the back/forward cache stays)
-  addEventListener("pagehide", (e) => { if (!e.persisted && state.session) api.close(state.session); });
+  // the session lives with the socket: a closed tab frees it, a server gone is noticed at once
 }
 if (!api.token) showError(api.NO_TOKEN);
 else start().catch((e) => showError(`Could not start: ${e.message}`));

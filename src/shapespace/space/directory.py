@@ -1,20 +1,15 @@
-"""The ``.space`` directory: the only code that knows its file names and manifest layout.
+"""The ``.space`` directory: the only code that knows its file names.
 
-A ``.space`` is a stage directory (``store.stages``): ``manifest.json`` and one ``<stage>.npz``
-per stage of ``space.build``. The manifest holds the format and version, the generator (id,
-weight hash, point count, latent shape), the full config, the landmarks (name, source file,
-mesh hash, sizes, normalization), provenance, a record per finished stage (hash, seconds,
-time) and per-stage summaries (fit, embedding quality, geodesic ratios, energies).
+A ``.space`` is a stage directory (``store.stages``) of the build's stage table: ``manifest.json``
+(a ``space.manifest.Manifest``: ``SpaceDir.read_manifest`` reads, checks and upgrades it) and one
+``<stage>.npz`` per stage of ``space.build``. The table is handed in (``space.build.space_dir``)
+because ``space.build`` writes through this class.
 
 An update (landmarks added or removed without a rebuild, ``space.update``) works in
 ``.update/`` inside the space: its finished steps (resumable), then the new stage files and
 manifest under ``.update/final/``; the marker ``.update/COMMIT`` makes them the space's, one
 rename at a time with the manifest last. A kill after the marker is finished by the next
 writer or reader (``finish_update``); before it, the space is unchanged.
-
-Version history: 1 (shapespace 0.1, stage hashes listed by hand, the flow's ``centres`` and a
-second flow inside the switch settings); 2 (hashes derived from the stage table). Version-1
-spaces load unchanged and ``build`` upgrades them in place (``space.build.upgrade_manifest``).
 """
 
 from __future__ import annotations
@@ -26,41 +21,57 @@ from pathlib import Path
 import numpy as np
 
 from shapespace.errors import InputError
-from shapespace.meshes import Mesh, Normalization
+from shapespace.meshes import Mesh
 from shapespace.meshes.asset import asset_from_arrays
+from shapespace.space.manifest import FORMAT, VERSION, LandmarkRecord, Manifest
 from shapespace.store.atomic import write_bytes, write_json
-from shapespace.store.stages import MANIFEST, StageDir, json_hash
-
-FORMAT = "shapespace-space"
-VERSION = 2
+from shapespace.store.stages import MANIFEST, MISSING, STALE, UNFINISHED, StageDir, StageTable
 
 
-def input_hash(landmarks: list[dict]) -> str:
-    """The hash of a space's inputs: its landmark meshes' hashes, in order."""
-    return json_hash([m["hash"] for m in landmarks])
+class SpaceDir(StageDir):
+    """A ``.space`` directory of the stage table ``table`` (see the module docstring);
+    ``read_manifest`` gives its ``Manifest``."""
 
-
-class SpaceStore(StageDir):
-    """A ``.space`` directory (see the module docstring)."""
-
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, table: StageTable):
         super().__init__(path, FORMAT, VERSION, ".space directory")
+        self.table = table
 
-    def meshes(self, landmarks: list[dict], arrays: dict[str, np.ndarray] | None = None) -> list[Mesh]:
+    def parse_manifest(self, man: dict) -> Manifest:
+        return Manifest.parse(man, self.manifest_path, self.table)
+
+    def hashes(self, man: Manifest) -> dict[str, str]:
+        """Each stage's hash under ``man``'s settings, generator and landmarks."""
+        return man.stage_hashes(self.table)
+
+    def check_finished(self, man: Manifest) -> None:
+        """InputError unless every stage is finished, up to date with ``man``'s settings and
+        its file the one recorded (``StageDir.problems``; a build would rerun what it names)."""
+        problems = self.problems(self.table.names, man, self.hashes(man))
+        for kind, say in ((UNFINISHED, "unfinished space ({} missing); run build to finish it"),
+                          (STALE, "stages out of date with the manifest's settings ({}); rerun build to update")):
+            names = [s for s, p in problems.items() if p == kind]
+            if names:
+                raise InputError(self.path, say.format(", ".join(names)))
+        for name, p in problems.items():
+            raise InputError(self.file(name), "missing; rerun build to recompute it" if p == MISSING else
+                             "does not match the manifest (changed or damaged since it was written); rerun build "
+                             "to recompute it")
+
+    def meshes(self, landmarks: list[LandmarkRecord], arrays: dict[str, np.ndarray] | None = None) -> list[Mesh]:
         """The landmark meshes in the working frame, from their stored file-frame vertices
         (``arrays``: the meshes stage's arrays, if already loaded)."""
         ms = arrays if arrays is not None else self.load("meshes")
         out = []
         for i, info in enumerate(landmarks):
-            norm = Normalization.from_dict(info["normalization"])
             try:
                 v, f = ms[f"vertices_{i}"], ms[f"faces_{i}"]
             except KeyError:
-                raise InputError(self.file("meshes"), f"no mesh for landmark {i} ({info['name']})") from None
+                raise InputError(self.file("meshes"), f"no mesh for landmark {i} ({info.name})") from None
             asset = None
-            if isinstance(info.get("asset"), dict) and f"asset_{i}_map" in ms:
-                asset = asset_from_arrays(ms, f"asset_{i}", info["asset"])
-            out.append(Mesh(norm.apply(v), f, info["name"], info["source"], norm, asset=asset))
+            if info.asset is not None and f"asset_{i}_map" in ms:
+                asset = asset_from_arrays(ms, f"asset_{i}", info.asset)
+            norm = info.normalization
+            out.append(Mesh(norm.apply(v), f, info.name, info.source, norm, asset=asset))
         return out
 
     def arrays(self, stage: str) -> dict[str, np.ndarray]:
@@ -81,11 +92,11 @@ class SpaceStore(StageDir):
         """Where an update writes a stage's new file before its commit."""
         return self.update_dir / "final" / f"{stage}.npz"
 
-    def commit_update(self, man: dict) -> None:
+    def commit_update(self, man: Manifest) -> None:
         """Make the files under ``.update/final/`` and ``man`` the space's (see the module
         docstring); the caller holds the lock."""
         (self.update_dir / "final").mkdir(parents=True, exist_ok=True)
-        write_json(self.update_dir / "final" / MANIFEST, man)
+        write_json(self.update_dir / "final" / MANIFEST, man.to_dict())
         write_bytes(self.update_dir / "COMMIT", b"commit\n")
         self.finish_update()
 
@@ -111,4 +122,4 @@ class SpaceStore(StageDir):
             shutil.rmtree(self.update_dir, ignore_errors=True)
 
 
-__all__ = ["FORMAT", "VERSION", "SpaceStore", "input_hash"]
+__all__ = ["SpaceDir"]

@@ -1,6 +1,6 @@
-"""Driving the explorer page from Python with Playwright and Debian's Chromium (the explorer
-tests, benchmarks/bench_explorer.py, scripts/explorer_screenshot.py; the latter two put
-``tests/`` on ``sys.path``). Playwright is a test dependency: imported by the callers.
+"""Driving the explorer page from Python with Playwright and Debian's Chromium: the explorer
+tests, ``benchmarks/bench_explorer.py`` and ``scripts/explorer_screenshot.py`` share it.
+Playwright is a test dependency (the ``test`` extra): the callers import it, not this module.
 
 Playwright's own browser download cannot work offline, so this uses /usr/bin/chromium,
 headless, with software WebGL.

@@ -1,0 +1,179 @@
+"""The explorer's sessions: one per browser tab, owned by its socket, bounded in number and memory.
+
+A session lives while a socket is attached to it, and for ``Limits.session_grace`` seconds after
+the last one left (a reload attaches again, with the session id the page kept); then it goes.
+Room for a new session or for a deformation's frames is made only by dropping sessions nobody is
+attached to (oldest first): a live session is never evicted, so a process that opens many
+sessions cannot push out a user's; past the bounds a new session is refused.
+
+No HTTP here: a refusal is a :class:`Refused` whose ``kind`` the web layer turns into a status.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from shapespace.explorer.session import Session, SessionConfig
+from shapespace.space import Space
+
+log = logging.getLogger(__name__)
+
+
+class Refused(Exception):
+    """A request the explorer will not serve. ``kind``: ``"bad"`` (malformed or out of bounds),
+    ``"unknown"`` (no such session), ``"busy"`` (try again later), ``"too_large"`` (beyond a
+    size bound), ``"unsupported"`` (a kind of file it does not read), ``"forbidden"``."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+@dataclass
+class _Entry:
+    session: Session
+    client: str
+    sockets: int = 0  # sockets attached now
+    left: float = 0.0  # time.monotonic() when the last socket left (when sockets == 0)
+    frames_bytes: int = 0  # of its precomputed deformation
+
+
+class SessionRegistry:
+    """The sessions of one space. ``session_bytes``: what a session holds at most, apart from
+    its deformation's frames (accounted for as they are made)."""
+
+    def __init__(self, space: Space, config: SessionConfig, limits):
+        self.space, self.config, self.limits = space, config, limits
+        self.sessions: OrderedDict[str, _Entry] = OrderedDict()  # least recently attached first
+        self.lock = threading.Lock()
+        self._pending = 0  # sessions being made: their slots and bytes are reserved
+        self._reserved = 0  # bytes reserved for sessions being made and deformations running
+        # at most: the largest mesh's vertices, a ghost of that size, and the spline centers
+        self.session_bytes = 2 * 4 * 3 * max(m.n_vertices for m in space.meshes) + 8 * max(0, config.centers)
+
+    def __len__(self) -> int:
+        return len(self.sessions)
+
+    def memory(self) -> int:
+        """Bytes the sessions hold or have reserved (the bound: ``limits.session_memory``)."""
+        with self.lock:
+            return self._used()
+
+    def _used(self) -> int:
+        return ((len(self.sessions) + self._pending) * self.session_bytes + self._reserved
+                + sum(e.frames_bytes for e in self.sessions.values()))
+
+    def _expire(self, now: float) -> None:
+        for sid in [s for s, e in self.sessions.items() if e.sockets == 0 and now - e.left > self.limits.session_grace]:
+            del self.sessions[sid]
+            log.info("session %s.. closed", sid[:6])
+
+    def _make_room(self, client: str, slots: int, nbytes: int, keep: str | None = None) -> None:
+        """Drop detached sessions (holding ``self.lock``; the client's own first, then anyone's,
+        oldest first) until ``slots`` more sessions and ``nbytes`` more bytes fit; else refuse."""
+        L = self.limits
+        if nbytes > L.session_memory:
+            raise Refused("busy", "the explorer's session memory is too small for this request")
+        self._expire(time.monotonic())
+
+        def drop(pred) -> bool:
+            for sid, e in self.sessions.items():
+                if sid != keep and e.sockets == 0 and pred(e):
+                    del self.sessions[sid]
+                    log.info("detached session %s.. dropped for room", sid[:6])
+                    return True
+            return False
+
+        if slots:
+            mine = sum(e.client == client for e in self.sessions.values())
+            while mine >= L.max_sessions_per_client and drop(lambda e: e.client == client):
+                mine -= 1
+            if mine >= L.max_sessions_per_client:
+                raise Refused("busy", f"this client has {mine} open sessions already (at most "
+                                      f"{L.max_sessions_per_client}); close a tab")
+
+        def full() -> bool:
+            n = len(self.sessions) + self._pending
+            return n + slots > L.max_sessions or self._used() + nbytes > L.session_memory
+
+        while full() and (drop(lambda e: e.client == client) or drop(lambda e: True)):
+            pass
+        if full():
+            raise Refused("busy", "the explorer is busy: too many sessions or too much session memory "
+                                  "in use; retry later")
+
+    def attach(self, client: str = "", landmark: int = 0, resume: str | None = None) -> tuple[str, Session, bool]:
+        """(id, session, resumed): the detached session ``resume`` if it is still kept (a reload),
+        else a new one at ``landmark``. The caller calls :meth:`detach` when its socket goes."""
+        with self.lock:
+            self._expire(time.monotonic())
+            e = self.sessions.get(resume) if isinstance(resume, str) else None
+            if e is not None and e.sockets == 0 and e.client == client:
+                e.sockets = 1
+                self.sessions.move_to_end(resume)
+                return resume, e.session, True
+            self._make_room(client, 1, self.session_bytes)
+            self._pending += 1
+        try:
+            sess = Session(self.space, self.config)
+            sess.reset(landmark)
+        finally:
+            with self.lock:
+                self._pending -= 1
+        sid = secrets.token_hex(16)
+        with self.lock:
+            self.sessions[sid] = _Entry(sess, client, sockets=1)
+        return sid, sess, False
+
+    def detach(self, sid: str) -> None:
+        with self.lock:
+            e = self.sessions.get(sid)
+            if e is not None and e.sockets > 0:
+                e.sockets -= 1
+                e.left = time.monotonic()
+
+    def get(self, sid) -> Session:
+        """The session ``sid`` (attached, or detached within its grace), or Refused("unknown")."""
+        if not isinstance(sid, str):
+            raise Refused("bad", "missing session id")
+        with self.lock:
+            self._expire(time.monotonic())
+            e = self.sessions.get(sid)
+        if e is None:
+            raise Refused("unknown", "unknown or expired session; reload the page")
+        return e.session
+
+    def deform(self, sid: str, source: int, target) -> dict:
+        """The session's deformation, with as many frames as ``deform_memory`` and the free
+        session memory allow (at most the configured count)."""
+        L = self.limits
+        per_frame = 4 * 3 * self.space.meshes[source].n_vertices
+        frames = min(self.config.frames, L.deform_memory // per_frame - 1)
+        if frames < 1:
+            raise Refused("too_large", f"landmark {source}'s mesh is too large to precompute a deformation "
+                                       f"(deform_memory {L.deform_memory} bytes)")
+        need = (frames + 1) * per_frame
+        with self.lock:
+            e = self.sessions.get(sid)
+            if e is None:
+                raise Refused("unknown", "unknown or expired session; reload the page")
+        with e.session.lock:  # lock order: a session's, then the table's
+            with self.lock:
+                e.session.deformation = None  # the old frames go first
+                e.frames_bytes = 0
+                self._make_room(e.client, 0, need, keep=sid)
+                self._reserved += need
+            try:
+                return e.session.deform(source, target, frames=frames)
+            finally:
+                with self.lock:
+                    self._reserved -= need
+                    e.frames_bytes = e.session.deformation_bytes()
+
+
+__all__ = ["Refused", "SessionRegistry"]
