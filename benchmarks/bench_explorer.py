@@ -59,7 +59,7 @@ def main() -> None:
     ap.add_argument("--modes", default="plain,detail,blend",
                     help="drags to time, in this order: plain, detail (keep detail on), blend (switch blend 0.05)")
     a = ap.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(max(1, torch.get_num_threads() - 1))  # as `shapespace explore`: a core for the browser
     meshes = big_chairs(6)
     cfg = SpaceConfig.quick()
     cfg.projection = quick_config(iterations=60, double_every=20, restarts=1)

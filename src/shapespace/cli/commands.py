@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm.auto import tqdm
 
 from shapespace.cli import text
@@ -247,6 +248,10 @@ def _point_name(p) -> str:
 
 
 def cmd_explore(args: argparse.Namespace) -> int:
+    if not getattr(args, "threads", None):
+        # the browser drawing the page shares this machine: torch leaves it a core (on 2 cores a
+        # drag's server time is lower with 1 thread than with 2 fighting the browser's)
+        torch.set_num_threads(max(1, torch.get_num_threads() - 1))
     space = Space.load(args.space)
     try:
         srv = make_server(space, args.host, args.port)

@@ -92,9 +92,11 @@ class TPS:
 def tps_kernel(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """phi(|x_i - y_j|) = r^2 log r for (P, 3), (M, 3) -> (P, M); 0 at r = 0."""
     # |x|^2 + |y|^2 - 2 x.y in one fused pass (memory-bound: the (P, M) matrix is the cost)
-    d2 = torch.addmm(x.square().sum(-1)[:, None] + y.square().sum(-1)[None, :], x, y.T, alpha=-2.0).clamp_min_(0.0)
-    # r^2 log r = 0.5 d2 log d2; xlogy is 0 where d2 = 0
-    return torch.xlogy(d2, d2).mul_(0.5)
+    # (clamped to the smallest normal number, not 0: there d2 log d2 is ~1e-36, not 0 * -inf)
+    d2 = torch.addmm(x.square().sum(-1)[:, None] + y.square().sum(-1)[None, :], x, y.T,
+                     alpha=-2.0).clamp_min_(torch.finfo(x.dtype).tiny)
+    # r^2 log r = 0.5 d2 log d2, as log then multiply (a fraction of xlogy's cost on a CPU)
+    return d2.log().mul_(d2).mul_(0.5)
 
 
 def _poly(x: torch.Tensor) -> torch.Tensor:
