@@ -45,9 +45,9 @@ from shapespace.landmarks.projection import project, quick_config
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate, generate_family
 from shapespace.space import STAGE_NAMES, Space
-from shapespace.space.build import generator_hash
 from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMConfig, triangulate
+from shapespace.space.inputs import generator_hash
 from shapespace.space.phi import PhiConfig, boundary_values, fit_phi
 from shapespace.testing import tiny_space_config
 

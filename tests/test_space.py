@@ -16,7 +16,8 @@ from shapespace.meshes.animation import read_glb_json
 from shapespace.shapes import export_family, generate_family
 from shapespace.space import STAGE_NAMES as STAGES
 from shapespace.space import Space, SpaceConfig, resample_path
-from shapespace.space.build import generator_hash, space_dir, space_generator
+from shapespace.space.build import space_dir
+from shapespace.space.inputs import generator_hash, space_generator
 from shapespace.space.manifest import GeneratorRecord
 from shapespace.testing import tiny_space_config
 from spaces import chairs_space

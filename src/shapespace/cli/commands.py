@@ -37,7 +37,7 @@ from shapespace.meshes import load_mesh, load_meshes
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
 from shapespace.render.video import check_video, write_video
 from shapespace.shapes import export_family
-from shapespace.space.build import STAGE_NAMES, build_space, check_space_out, space_dir, space_generator
+from shapespace.space.build import STAGE_NAMES, build_space, check_space_out, space_dir
 from shapespace.space.export import (
     deformation_frames,
     deformation_video_frames,
@@ -46,6 +46,7 @@ from shapespace.space.export import (
     read_walk,
     write_frames,
 )
+from shapespace.space.inputs import space_generator
 from shapespace.space.space import Space
 from shapespace.space.update import add_landmarks, remove_landmarks
 from shapespace.store.atomic import write_npz

@@ -130,7 +130,9 @@ class Channel:
             await self.ws.send_text(json.dumps(obj))
 
     async def send_payload(self, meta: dict, vertices) -> None:
-        blob = vertices_payload(meta, vertices)
+        await self.send_bytes(vertices_payload(meta, vertices))
+
+    async def send_bytes(self, blob: bytes) -> None:
         async with self.send_lock:
             await self.ws.send_bytes(blob)
 
@@ -209,17 +211,15 @@ class Channel:
                                           "error": f"internal error ({type(e).__name__})"})
 
     async def _state(self, op: str, seq, fn, timed: bool = False) -> None:
-        def run():
+        def run() -> bytes:  # the message made in the worker too: the loop only sends it
             t0 = time.perf_counter()
             with self.s.lock:
                 st = fn()
-                v = self.s.shown_vertices().clone()
-            if timed:
-                st["server_ms"] = round(1000 * (time.perf_counter() - t0), 2)
-            return st, v
+                if timed:
+                    st["server_ms"] = round(1000 * (time.perf_counter() - t0), 2)
+                return vertices_payload({"type": "state", "op": op, "seq": seq, **st}, self.s.shown_vertices())
 
-        st, v = await self.runner.light_call(run)
-        await self.send_payload({"type": "state", "op": op, "seq": seq, **st}, v)
+        await self.send_bytes(await self.runner.light_call(run))
 
     async def _move(self, msg, seq):
         x = self.ex.point(msg)

@@ -29,7 +29,7 @@ from shapespace.generators.template import fibonacci_sphere, load_template_xyz
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_NAMES = ("chair", "table", "airplane", "chair-gan")  # chair-gan: adversarial fine-tune of chair
 #: the defaults shipped before the pointwise StyleSphere (2026-12-18), kept under their own names
-#: so that spaces built with them still evaluate (``space.build.space_generator`` finds them)
+#: so that spaces built with them still evaluate (``space.inputs.space_generator`` finds them)
 LEGACY_NAMES = ("chair-v1", "table-v1", "airplane-v1", "chair-gan-v1")
 
 

@@ -12,11 +12,12 @@ loaded ``Space`` and its exports.
 - ``export``      frames, arrays, walk files and pictures of deformations and walks
 """
 
-from shapespace.space.build import STAGE_NAMES, STAGES, build_space, derive_space, generator_hash, mesh_hash, space_dir
+from shapespace.space.build import STAGE_NAMES, STAGES, build_space, derive_space, space_dir
 from shapespace.space.config import SpaceConfig
 from shapespace.space.directory import SpaceDir
 from shapespace.space.export import Export, export_deformation, export_walk, read_walk, write_walk
 from shapespace.space.fem import FEMConfig, FEMesh, triangulate
+from shapespace.space.inputs import generator_hash, mesh_hash
 from shapespace.space.manifest import FORMAT, VERSION, GeneratorRecord, LandmarkRecord, Manifest, UpdateRecord
 from shapespace.space.phi import PhiConfig, fit_phi
 from shapespace.space.space import Space, resample_path

@@ -53,7 +53,7 @@ def is_int(v: object) -> bool:
 @dataclass(frozen=True)
 class GeneratorRecord:
     """The generator a space was built with: its id (a shipped name or a file), the hash of
-    its weights (``space.build.generator_hash``), its point count N and latent shape S."""
+    its weights (``space.inputs.generator_hash``), its point count N and latent shape S."""
 
     id: str
     hash: str
@@ -77,7 +77,7 @@ class GeneratorRecord:
 
 @dataclass(frozen=True, eq=False)  # eq=False: a Normalization holds arrays
 class LandmarkRecord:
-    """A landmark: its name, source file, mesh hash (``space.build.mesh_hash``), vertex and
+    """A landmark: its name, source file, mesh hash (``space.inputs.mesh_hash``), vertex and
     face counts, the transform from its file's frame to the working frame, and where it has one
     the record of its file's asset ({"main", "files"}: ``meshes.asset.asset_arrays``)."""
 

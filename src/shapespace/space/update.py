@@ -57,18 +57,11 @@ from shapespace.landmarks.embedding import (
 from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
 from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
-from shapespace.space.build import (
-    STAGE_NAMES,
-    check_meshes,
-    generator_hash,
-    landmark_record,
-    mesh_arrays,
-    mesh_hash,
-    space_dir,
-)
+from shapespace.space.build import STAGE_NAMES, space_dir
 from shapespace.space.directory import SpaceDir
 from shapespace.space.dirichlet import cloud_energy, submesh
 from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
+from shapespace.space.inputs import check_meshes, generator_hash, landmark_record, mesh_arrays, mesh_hash
 from shapespace.space.manifest import LandmarkRecord, Manifest, UpdateRecord
 from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
 from shapespace.space.space import Space
