@@ -56,6 +56,8 @@ class Sock:
         while True:
             m = self.recv()
             if isinstance(m, dict):
+                if m.get("type") == "error" and m.get("seq") is None:
+                    return m  # the server could not read the message (bad JSON, NaN): no seq to repeat
                 if m.get("type") == "progress" or m.get("seq") != seq:
                     continue
                 if m["type"] == "deform":
