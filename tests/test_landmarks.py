@@ -132,7 +132,9 @@ def test_killed_run_resumes_to_the_same_result(meshes, G, built, tmp_path, monke
 
 
 def finished(out):
-    return {k: v["finished"] + str(v["seconds"]) for k, v in json.loads((out / "manifest.json").read_text())["stages"].items()}
+    # the hash too: a rerun within the timestamp's resolution (a fast stage) still shows
+    return {k: v["hash"] + v["finished"] + str(v["seconds"])
+            for k, v in json.loads((out / "manifest.json").read_text())["stages"].items()}
 
 
 def test_other_settings_in_an_existing_stage_rerun_only_what_they_change(meshes, G, tmp_path):
