@@ -24,7 +24,7 @@ def main(space_path: str, out: str) -> None:
     threading.Thread(target=srv.serve_forever, daemon=True).start()
     with sync_playwright() as p:
         b = launch(p)
-        pg = b.new_page(viewport={"width": 1200, "height": 740})
+        pg = b.new_page(viewport={"width": 1366, "height": 768})  # a common laptop screen
         open_explorer(pg, srv, timeout=60000)
         def screen(q):
             return map_to_page(pg, q)

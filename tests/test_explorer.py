@@ -689,8 +689,78 @@ def test_page_locates_a_mesh_file_and_shows_it_beside(page, space, tmp_path):
                          " && d[i + 2] < 60) n++; return n; }",
                          pg.evaluate("(p) => { const r = document.getElementById('map').getBoundingClientRect();"
                                      " const [x, y] = shapespace.mapToClient(p);"
-                                     " return [Math.round((x - r.left) * 560 / r.width),"
-                                     " Math.round((y - r.top) * 560 / r.height)]; }", loc["point"]))
+                                     " const c = document.getElementById('map');"
+                                     " return [Math.round((x - r.left) * c.width / r.width),"
+                                     " Math.round((y - r.top) * c.height / r.height)]; }", loc["point"]))
     assert pixels > 30  # the orange ring round the point where it sits
     pg.screenshot(path=str(tmp_path / "locate.png"))
     pg.locator("#view").screenshot(path=str(tmp_path / "locate_view.png"))
+
+
+#: the boxes (viewport CSS pixels) of the two canvases, the sizes of their pixels, the page's
+#: scroll extent, once both canvases' pixels follow their displayed size
+LAYOUT = """() => {
+  const m = document.getElementById('map'), v = document.querySelector('#view canvas');
+  const box = (e) => { const {left, top, right, bottom, width, height} = e.getBoundingClientRect();
+                       return {left, top, right, bottom, width, height}; };
+  return {map: box(m), view: box(v), mapPixels: [m.width, m.height], viewPixels: [v.width, v.height],
+          scroll: [document.documentElement.scrollWidth, window.scrollX, window.scrollY]};
+}"""
+SETTLED = """() => {
+  const m = document.getElementById('map'), v = document.querySelector('#view canvas');
+  return m.width === m.clientWidth && m.height === m.clientHeight
+      && v.width === v.parentElement.clientWidth && v.height === v.parentElement.clientHeight;
+}"""
+
+
+def test_layout_map_and_mesh_side_by_side_on_laptop_screens(page, space, tmp_path):
+    """Issue 38: from 1024 px wide both canvases are side by side (the 3D view right of the
+    map), at least 360 px each way, and wholly inside the window without scrolling; narrow or
+    portrait windows stack them. After every resize the canvases' pixels follow their size and
+    the map's pointer mapping still hits: hovering a landmark shows its thumbnail, and a drag of
+    the point ends where the pointer let go."""
+    pg = page
+    mid = space.positions[space.triangles[0]].mean(axis=0)
+    sizes = [(1024, 640), (1280, 720), (1366, 768), (1920, 1080), (600, 900)]
+    for i, (w, h) in enumerate(sizes):
+        pg.set_viewport_size({"width": w, "height": h})
+        pg.wait_for_function(f"window.innerWidth === {w} && ({SETTLED})()", timeout=10000)
+        lay = pg.evaluate(LAYOUT)
+        m, v = lay["map"], lay["view"]
+        assert lay["scroll"] == [w, 0, 0], (w, h, lay)  # no sideways scroll, nothing scrolled
+        for name, b in (("map", m), ("view", v)):
+            assert b["width"] >= 360 and b["height"] >= 360, (w, h, name, b)
+        # the pixels are the displayed size (no stretched drawing)
+        assert lay["mapPixels"] == [round(m["width"]), round(m["height"])], (w, h, lay)
+        assert lay["viewPixels"] == [round(v["width"]), round(v["height"])], (w, h, lay)
+        if w >= 1024 and w > h:
+            for name, b in (("map", m), ("view", v)):
+                assert b["left"] >= 0 and b["top"] >= 0 and b["right"] <= w and b["bottom"] <= h, (w, h, name, b)
+            assert v["left"] >= m["right"] and abs(v["top"] - m["top"]) < 1, (w, h, lay)  # side by side
+        else:  # stacked: the 3D view under the map, each the window's width at most
+            assert v["top"] >= m["bottom"] and max(m["right"], v["right"]) <= w, (w, h, lay)
+            assert m["left"] >= 0 and m["top"] >= 0 and m["bottom"] <= h, (w, h, lay)
+        # the map's pointer mapping at this size: hover a landmark, its thumbnail shows
+        k = 1 + i % (len(space.names) - 1)
+        pg.mouse.move(*map_to_page(pg, space.positions[k]))
+        pg.wait_for_function(f"document.getElementById('thumb').src.includes('/api/thumb/{k}.png')"
+                             " && !document.getElementById('thumb').classList.contains('hidden')", timeout=10000)
+        pg.screenshot(path=str(tmp_path / f"layout_{w}x{h}.png"))
+        # the 3D view is drawn at this size (not blank)
+        shot = np.asarray(Image.open(io.BytesIO(pg.locator("#view canvas").screenshot())).convert("RGB")).astype(int)
+        assert abs(shot.shape[0] - v["height"]) <= 1 and abs(shot.shape[1] - v["width"]) <= 1
+        assert (shot.sum(-1) < 600).sum() > 500
+        pg.evaluate("window.scrollTo(0, 0)")  # the element's screenshot may have scrolled to it
+    # a drag of the point after all the resizes ends where the pointer let go
+    pg.set_viewport_size({"width": 1366, "height": 768})
+    pg.wait_for_function(f"window.innerWidth === 1366 && ({SETTLED})()", timeout=10000)
+    a, q = np.asarray(state(pg, "point")), space.positions[0] * 0.5 + mid * 0.5
+    pg.mouse.move(*map_to_page(pg, a))
+    pg.mouse.down()
+    for t in np.linspace(0, 1, 6)[1:]:
+        pg.mouse.move(*map_to_page(pg, a * (1 - t) + q * t))
+        pg.wait_for_timeout(30)
+    pg.mouse.up()
+    pg.wait_for_function("!shapespace.state().inflight", timeout=30000)
+    end = np.asarray(map_to_page(pg, state(pg, "point")))
+    assert np.abs(end - np.asarray(map_to_page(pg, q))).max() < 1.5, (end, map_to_page(pg, q))

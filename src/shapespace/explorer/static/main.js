@@ -57,6 +57,15 @@ api.onStatus({
 const view = new View3D($("view"));
 let map = null; // made once the space is known
 
+// the canvases' sizes come from the layout (style.css): their pixels follow it
+function resized() {
+  view.resize();
+  if (map && map.resize()) map.draw();
+}
+new ResizeObserver(resized).observe($("view"));
+new ResizeObserver(resized).observe($("map"));
+window.addEventListener("resize", resized);
+
 async function show(vertices, landmark, ghost = null) {
   const faces = await api.faces(landmark);
   const g = ghost && { ...ghost, faces: await api.faces(ghost.landmark) };

@@ -19,6 +19,21 @@ function heatColor(u) { // viridis-like, u in [0, 1]
   return `rgb(${s[i].map((c, k) => Math.round(c * (1 - w) + s[i + 1][k] * w)).join(",")})`;
 }
 
+/** The part of the convex polygon poly (points [x, y]) where n . p <= c0. */
+function clipHalfPlane(poly, n, c0) {
+  const out = [];
+  poly.forEach((a, i) => {
+    const b = poly[(i + 1) % poly.length];
+    const da = n[0] * a[0] + n[1] * a[1] - c0, db = n[0] * b[0] + n[1] * b[1] - c0;
+    if (da <= 0) out.push(a);
+    if ((da < 0 && db > 0) || (da > 0 && db < 0)) {
+      const t = da / (da - db);
+      out.push([a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]);
+    }
+  });
+  return out;
+}
+
 export class SpaceMap {
   constructor(canvas, thumb, space, { marks, onWalk, onClick, thumbUrl }) {
     this.canvas = canvas;
@@ -36,10 +51,31 @@ export class SpaceMap {
     this.cells = null; // the cells (or heat) layer, redrawn when the view or the mode changes
     this.cellsKey = "";
     this.drag = null;
+    this.resize();
     this.listen();
   }
 
+  /** Match the canvas's pixels to its displayed size (CSS pixels, set by the page's layout),
+   * keeping the part of the space it shows; true when the size changed (then draw). */
+  resize() {
+    const c = this.canvas;
+    const w = Math.max(1, c.clientWidth), h = Math.max(1, c.clientHeight);
+    if (w === c.width && h === c.height) return false;
+    this.view.scale *= Math.min(w, h) / Math.min(c.width, c.height);
+    c.width = w; c.height = h;
+    this.cells = null; // the cells layer has the canvas's size
+    return true;
+  }
+
   // -- coordinates ------------------------------------------------------------------------------
+  // canvas pixels (the drawing's) from here on; pointer events come in CSS pixels: at(ev)
+
+  /** The canvas point (canvas pixels) of a pointer or wheel event on the canvas. */
+  at(ev) {
+    const c = this.canvas;
+    return [(ev.offsetX * c.width) / (c.clientWidth || c.width), (ev.offsetY * c.height) / (c.clientHeight || c.height)];
+  }
+
   toScreen(p) {
     const v = this.view, c = this.canvas;
     return [c.width / 2 + (p[0] - v.cx) * v.scale, c.height / 2 - (p[1] - v.cy) * v.scale];
@@ -72,15 +108,6 @@ export class SpaceMap {
   setHeat(on) { this.heat = on && !!this.space.heat.phi; this.draw(); }
 
   // -- drawing ----------------------------------------------------------------------------------
-  insideHull(p) {
-    const H = this.hull;
-    for (let i = 0; i < H.length; i++) {
-      const a = H[i], b = H[(i + 1) % H.length];
-      if ((b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) < -1e-12) return false;
-    }
-    return true;
-  }
-
   buildCells() {
     const key = JSON.stringify(this.view) + this.heat;
     if (this.cells && key === this.cellsKey) return;
@@ -100,22 +127,22 @@ export class SpaceMap {
       });
       return;
     }
-    const img = c.createImageData(width, height);
+    // each landmark's Voronoi cell within the hull, as a polygon: the hull clipped by the
+    // bisectors with every other landmark (exact, and its cost does not grow with the canvas)
     const P = sp.positions;
-    for (let y = 0; y < height; y++) {
-      for (let x = 0; x < width; x++) {
-        const p = this.toSpace(x + 0.5, y + 0.5);
-        if (!this.insideHull(p)) continue;
-        let best = 0, bd = Infinity;
-        for (let k = 0; k < P.length; k++) {
-          const d = (P[k][0] - p[0]) ** 2 + (P[k][1] - p[1]) ** 2;
-          if (d < bd) { bd = d; best = k; }
-        }
-        const o = 4 * (y * width + x), rgb = this.rgb[best];
-        img.data[o] = rgb[0]; img.data[o + 1] = rgb[1]; img.data[o + 2] = rgb[2]; img.data[o + 3] = 255;
+    c.lineWidth = 1; c.lineJoin = "round";
+    P.forEach((a, k) => {
+      let cell = this.hull;
+      for (let j = 0; j < P.length && cell.length; j++) {
+        const b = P[j];
+        if (j !== k) cell = clipHalfPlane(cell, [b[0] - a[0], b[1] - a[1]], (b[0] ** 2 + b[1] ** 2 - a[0] ** 2 - a[1] ** 2) / 2);
       }
-    }
-    c.putImageData(img, 0, 0);
+      if (cell.length < 3) return;
+      c.fillStyle = c.strokeStyle = `rgb(${this.rgb[k].join(",")})`;
+      c.beginPath();
+      cell.forEach((p, i) => { const [x, y] = this.toScreen(p); i ? c.lineTo(x, y) : c.moveTo(x, y); });
+      c.closePath(); c.fill(); c.stroke(); // the stroke closes the seams the edges' antialiasing leaves
+    });
   }
 
   dot(p, r, fill, stroke) {
@@ -142,11 +169,19 @@ export class SpaceMap {
       ctx.stroke();
     }
     ctx.font = "11px system-ui";
+    const placed = []; // the names' boxes so far: [left, baseline, width]
+    const H = 11, overlaps = ([x, y], w) => placed.some(([bx, by, bw]) => x < bx + bw + 2 && x + w + 2 > bx && y - H < by && y > by - H);
     sp.positions.forEach((p, k) => {
       this.dot(p, 4, "#222");
       const [x, y] = this.toScreen(p);
-      const w = ctx.measureText(sp.names[k]).width; // names stay inside the canvas
-      ctx.fillStyle = "#111"; ctx.fillText(sp.names[k], x + 6 + w < width - 2 ? x + 6 : x - 6 - w, y - 6);
+      const w = ctx.measureText(sp.names[k]).width;
+      // above right of the point, else above left, below right, below left: the first place
+      // inside the canvas that no name drawn before covers (names stay inside the canvas)
+      const spots = [[x + 6, y - 6], [x - 6 - w, y - 6], [x + 6, y + 6 + H], [x - 6 - w, y + 6 + H]];
+      const fits = spots.filter(([sx]) => sx >= 2 && sx + w <= width - 2);
+      const at = fits.find((s) => !overlaps(s, w)) || fits[0] || spots[0];
+      placed.push([at[0], at[1], w]);
+      ctx.fillStyle = "#111"; ctx.fillText(sp.names[k], at[0], at[1]);
     });
     if (m.source !== null) this.dot(sp.positions[m.source], 7, "#2c5be6", "#000");
     if (m.target !== null) this.dot(m.target, 7, "#e02a2a", "#000");
@@ -160,47 +195,49 @@ export class SpaceMap {
   listen() {
     const c = this.canvas;
     c.addEventListener("pointerdown", (ev) => {
-      const [px, py] = this.toScreen(this.marks().point);
-      const onPoint = (px - ev.offsetX) ** 2 + (py - ev.offsetY) ** 2 < 12 * 12;
-      this.drag = { x: ev.offsetX, y: ev.offsetY, moved: false, mode: onPoint ? "walk" : "pan", view: { ...this.view } };
+      const [x, y] = this.at(ev), [px, py] = this.toScreen(this.marks().point);
+      const onPoint = (px - x) ** 2 + (py - y) ** 2 < 12 * 12;
+      this.drag = { x, y, moved: false, mode: onPoint ? "walk" : "pan", view: { ...this.view } };
       this.thumb.classList.add("hidden");
       c.setPointerCapture(ev.pointerId);
     });
     c.addEventListener("pointermove", (ev) => {
       const t0 = performance.now();
-      const d = this.drag;
-      if (!d) { this.hover(ev.offsetX, ev.offsetY); return; }
-      if (Math.abs(ev.offsetX - d.x) + Math.abs(ev.offsetY - d.y) > 3) d.moved = true;
+      const d = this.drag, [x, y] = this.at(ev);
+      if (!d) { this.hover(x, y, ev); return; }
+      if (Math.abs(x - d.x) + Math.abs(y - d.y) > 3) d.moved = true;
       if (!d.moved) return;
       if (d.mode === "walk") {
-        this.onWalk(this.toSpace(ev.offsetX, ev.offsetY), t0);
+        this.onWalk(this.toSpace(x, y), t0);
       } else {
-        this.view.cx = d.view.cx - (ev.offsetX - d.x) / this.view.scale;
-        this.view.cy = d.view.cy + (ev.offsetY - d.y) / this.view.scale;
+        this.view.cx = d.view.cx - (x - d.x) / this.view.scale;
+        this.view.cy = d.view.cy + (y - d.y) / this.view.scale;
         this.draw();
       }
     });
     c.addEventListener("pointerup", (ev) => {
-      const d = this.drag;
+      const d = this.drag, [x, y] = this.at(ev);
       this.drag = null;
       if (!d || d.moved) return;
-      this.onClick(this.landmarkAt(ev.offsetX, ev.offsetY), this.toSpace(ev.offsetX, ev.offsetY));
+      this.onClick(this.landmarkAt(x, y), this.toSpace(x, y));
     });
     c.addEventListener("wheel", (ev) => {
       ev.preventDefault();
-      const before = this.toSpace(ev.offsetX, ev.offsetY);
+      const [x, y] = this.at(ev), before = this.toSpace(x, y);
       this.view.scale *= Math.exp(-ev.deltaY * 0.001);
-      const after = this.toSpace(ev.offsetX, ev.offsetY);
+      const after = this.toSpace(x, y);
       this.view.cx += before[0] - after[0]; this.view.cy += before[1] - after[1];
       this.draw();
     }, { passive: false });
   }
 
-  hover(x, y) { // a landmark's thumbnail beside the pointer
-    const k = this.landmarkAt(x, y), th = this.thumb;
+  hover(x, y, ev) { // a landmark's thumbnail beside the pointer (placed in CSS pixels)
+    const k = this.landmarkAt(x, y), th = this.thumb, c = this.canvas;
     if (k === null) { th.classList.add("hidden"); return; }
     th.src = this.thumbUrl(k);
-    th.style.left = `${x + 20}px`; th.style.top = `${y + 10}px`;
+    const x0 = c.offsetLeft + ev.offsetX, y0 = c.offsetTop + ev.offsetY, pane = c.offsetParent || c.parentElement;
+    const left = x0 + 20 + 98 > pane.clientWidth ? x0 - 20 - 98 : x0 + 20; // stays in the map's panel
+    th.style.left = `${left}px`; th.style.top = `${y0 + 10}px`;
     th.classList.remove("hidden");
   }
 }

@@ -9,11 +9,11 @@ export class View3D {
     // no MSAA: on software WebGL (headless, remote boxes) it multiplies the cost of every frame
     this.renderer = new THREE.WebGLRenderer({ antialias: false });
     this.renderer.setPixelRatio(1);
-    this.renderer.setSize(el.clientWidth, el.clientHeight);
+    this.renderer.setSize(Math.max(1, el.clientWidth), Math.max(1, el.clientHeight));
     el.appendChild(this.renderer.domElement);
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0xffffff);
-    this.camera = new THREE.PerspectiveCamera(30, el.clientWidth / el.clientHeight, 0.01, 50);
+    this.camera = new THREE.PerspectiveCamera(30, Math.max(1, el.clientWidth) / Math.max(1, el.clientHeight), 0.01, 50);
     this.camera.position.set(-1.4, 1.0, -2.0);
     this.controls = new OrbitControls(this.camera, this.renderer.domElement);
     this.controls.addEventListener("change", () => this.render());
@@ -45,6 +45,20 @@ export class View3D {
   }
 
   render() { this.renderer.render(this.scene, this.camera); }
+
+  /** Follow the element's displayed size (the page's layout): the drawing buffer, the camera's
+   * aspect, a new frame. True when the size changed. */
+  resize() {
+    const el = this.renderer.domElement.parentElement;
+    const w = Math.max(1, el.clientWidth), h = Math.max(1, el.clientHeight);
+    const size = this.renderer.getSize(new THREE.Vector2());
+    if (size.x === w && size.y === h) return false;
+    this.renderer.setSize(w, h);
+    this.camera.aspect = w / h;
+    this.camera.updateProjectionMatrix();
+    this.render();
+    return true;
+  }
 
   /** Show vertices (Float32Array, V * 3) of landmark's mesh with faces (Uint32Array, F * 3),
    * and, when ghost is {vertices, landmark, faces, opacity}, the neighbouring cell's mesh at
