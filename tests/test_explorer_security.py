@@ -351,6 +351,29 @@ def test_strangers_cannot_evict_a_users_sessions(space):
             x.close()
 
 
+def test_idle_sockets_from_other_addresses_cannot_keep_the_page_out(space):
+    """Sockets opened from other addresses and left idle (they answer pings, send nothing) hold
+    every session slot: within ``session_idle`` a new page is refused, after it the longest idle
+    session is closed for the page (told why), and a session in use is kept."""
+    with serving(space, max_sessions=3, max_sessions_per_client=3, session_idle=1.0) as s:
+        idle = [new_session(s, f"127.0.0.{i}") for i in (2, 3, 4)]
+        with pytest.raises(ConnectionRefusedError, match="busy"):
+            new_session(s)  # none idle for long yet: a live session is never evicted
+        time.sleep(1.3)
+        p = space.positions
+        assert idle[2].op("move", x=float(p[1, 0]), y=float(p[1, 1]))[0]["type"] == "state"  # in use again
+        page = new_session(s)  # the user's page gets in: the longest idle session made room
+        assert known(s, page) and not known(s, idle[0]) and known(s, idle[1]) and known(s, idle[2])
+        told = idle[0].recv()
+        assert told["type"] == "error" and "idle" in told["error"]
+        second = new_session(s)  # the other idle one goes too, the one in use stays
+        assert not known(s, idle[1]) and known(s, idle[2]) and known(s, second)
+        with pytest.raises(ConnectionRefusedError, match="busy"):
+            new_session(s)
+        for x in (page, second, *idle):
+            x.close()
+
+
 def test_session_memory_is_bounded(space):
     with serving(space) as s:
         one = s.app.registry.session_bytes  # a session's most: vertices, a ghost, centers

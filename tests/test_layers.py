@@ -12,7 +12,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "shapespace"
 
 #: lowest first; a module may import its own layer and the ones below it
 LAYERS = [
-    ("errors", "store", "runtime", "optim"),
+    ("errors", "store", "runtime", "devices", "optim"),
     ("geometry", "meshes"),
     ("shapes", "render", "generators"),
     ("landmarks",),

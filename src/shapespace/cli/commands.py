@@ -51,13 +51,14 @@ from shapespace.space.space import Space
 from shapespace.space.update import add_landmarks, remove_landmarks
 from shapespace.store.atomic import write_npz
 from shapespace.store.executors import make_executor
-from shapespace.store.files import prepare_output_dir, prepare_output_file
+from shapespace.store.files import prepare_output_dir, prepare_output_file, read_text_file
 
 # -- landmarks and spaces ----------------------------------------------------------------------
 
 
 def cmd_build(args: argparse.Namespace) -> int:
     cfg = space_config(args)
+    device(cfg.flow.device, f"{args.config}: flow.device")  # a config file's device: this machine has it
     check_out(args.out, args.meshes)
     check_space_out(args.out)
     prepare_output_dir(args.out)  # before any long work
@@ -130,6 +131,7 @@ def cmd_remove(args: argparse.Namespace) -> int:
 
 
 def cmd_select(args: argparse.Namespace) -> int:
+    check_out(args.out, args.collection, "the selection", inside=True)
     prepare_output_dir(args.out)
     files = find_meshes(args.collection)
     keys = [{f.name, f.stem, collection_name(f), str(f), f.as_posix()} for f in files]
@@ -168,6 +170,7 @@ def cmd_select(args: argparse.Namespace) -> int:
 
 
 def cmd_deform(args: argparse.Namespace) -> int:
+    device(args.device)  # a bad device is refused before any work, with a space or two meshes
     args.steps_given = args.steps is not None
     if args.steps is None:
         args.steps = 180
@@ -210,6 +213,8 @@ def cmd_deform(args: argparse.Namespace) -> int:
 
 def _deform_space(args: argparse.Namespace) -> int:
     space = Space.load(args.source)
+    if args.device is not None:  # where the flow runs (how the space is shown, not what it is)
+        space.config = space.config.with_options(flow={"device": device(args.device)})
     kw = {"every": args.every, "fmt": args.format, "n_film": args.filmstrip, "video": args.video,
           "video_size": (args.video_size, args.video_size), "fps": args.fps, "progress": True}
     if args.path and len(args.path) == 1 and args.path[0].endswith(".json"):  # a walk file: replay it exactly
@@ -351,15 +356,14 @@ def cmd_import_spgan(args: argparse.Namespace) -> int:
 
 def cmd_train_generator(args: argparse.Namespace) -> int:
     if args.config:
-        try:
-            cfg = config_from_json(Path(args.config).read_text(encoding="utf-8"), args.config)
-        except (OSError, UnicodeDecodeError) as e:
-            raise InputError(args.config, f"unreadable training config ({type(e).__name__})") from None
+        cfg = config_from_json(read_text_file(args.config, what="training config"), args.config)
     else:
         cfg = TrainConfig()
     opts = {k: getattr(args, k) for k in ("objective", "architecture", "steps", "batch_size", "n_shapes", "seed",
                                           "checkpoint_every") if getattr(args, k) is not None}
-    cfg = replace(cfg, **opts, device=device(args.device))
+    # --device if given, else the config file's (checked by the same rule)
+    dev = device(args.device) if args.device is not None else device(cfg.device, f"{args.config}: device")
+    cfg = replace(cfg, **opts, device=dev)
     prepare_output_file(args.out)
     command = "shapespace " + " ".join(sys.argv[1:])
     trainer = train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up, forward=args.forward,

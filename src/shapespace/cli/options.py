@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from shapespace.devices import DEVICES, resolve_device
 from shapespace.errors import InputError
 from shapespace.landmarks.collection import IngestConfig
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
@@ -27,7 +28,6 @@ from shapespace.space.options import declared
 from shapespace.store.files import read_json
 from shapespace.store.schema import Setting, parse_text, scalar_type, settings
 
-DEVICES = "cpu, cuda, cuda:N or auto"
 PRESETS = ("quick", "paper")
 
 log = logging.getLogger(__name__)
@@ -39,19 +39,10 @@ def threads(args: argparse.Namespace) -> None:
         torch.set_num_threads(args.threads)
 
 
-def device(name: str) -> str:
-    """A torch device name that exists on this machine ('auto': CUDA if present, else CPU)."""
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cpu":
-        return name
-    if name == "cuda" or (name.startswith("cuda:") and name[5:].isascii() and name[5:].isdigit()):
-        if not torch.cuda.is_available():
-            raise InputError("--device", "CUDA is not available on this machine (use cpu or auto)")
-        if ":" in name and int(name[5:]) >= torch.cuda.device_count():
-            raise InputError("--device", f"no CUDA device {name[5:]} (this machine has {torch.cuda.device_count()})")
-        return name
-    raise InputError("--device", f"unknown device {name!r} (expected {DEVICES})")
+def device(name: str | None, source: str = "--device") -> str:
+    """A torch device name that exists on this machine (``devices.resolve_device``: the one
+    check, for flags and settings files alike; None: the CPU)."""
+    return resolve_device(name, source)
 
 
 def count(text: str) -> int:
@@ -189,7 +180,7 @@ def space_config(args: argparse.Namespace) -> SpaceConfig:
     if len(chosen) > 1:
         raise InputError("--paper", "give one preset, --quick or --paper, not both")
     if args.config:
-        cfg = SpaceConfig.from_dict(read_json(args.config), args.config)
+        cfg = SpaceConfig.from_dict(read_json(args.config, "config file"), args.config)
     else:
         cfg = SpaceConfig.preset(chosen[0] if chosen else "default")
     opts: dict[str, Any] = {}
@@ -291,19 +282,23 @@ def mesh_input_args(p: argparse.ArgumentParser) -> None:
 
 
 def device_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--device", default="cpu", help=DEVICES)
+    p.add_argument("--device", default=None, help=f"{DEVICES} (default: cpu, or a config file's device)")
     run_option(p, "threads", help=f"CPU threads for torch (default {torch.get_num_threads()} here; results are "
                                   "reproducible bit for bit for the same thread count)")
 
 
-def check_out(out: str | Path, inputs: list[str]) -> None:
-    """A build's ``--out`` is not one of its input folders, nor a folder that holds one (the
-    space's files would be written among the meshes); InputError naming it."""
+def check_out(out: str | Path, inputs: list[str], what: str = "the space", inside: bool = False) -> None:
+    """``--out`` is not one of the input folders, nor a folder that holds one (the output's
+    files would be written among the meshes), nor with ``inside`` a folder within one (the
+    mesh files ``select`` copies there would join the collection); InputError naming it."""
     o = Path(out).resolve()
     for i in inputs:
         q = Path(i).resolve()
         if q == o or o in q.parents:
-            raise InputError("--out", f"{out} holds the input meshes ({i}): give the space a folder of its own")
+            raise InputError("--out", f"{out} holds the input meshes ({i}): give {what} a folder of its own")
+        if inside and q in o.parents:
+            raise InputError("--out", f"{out} is inside the input folder {i}: its meshes would join the "
+                                      f"collection; give {what} a folder outside it")
 
 
 __all__ = ["add_declared", "arg_type", "check_out", "collection_args", "collection_projection", "count", "device",

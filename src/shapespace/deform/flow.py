@@ -34,6 +34,7 @@ from tqdm.auto import tqdm
 from shapespace.deform.detail import cached_system
 from shapespace.deform.detail import solve as detail_solve
 from shapespace.geometry import farthest_point_sampling
+from shapespace.devices import device_problem, usable_device
 from shapespace.runtime import checkpoint
 from shapespace.store.schema import check_fields, option
 
@@ -70,6 +71,9 @@ class FlowConfig:
 
     def __post_init__(self):
         check_fields(self)
+        problem = device_problem(self.device)  # spelling; whether it exists: where it is used
+        if problem:
+            raise ValueError(f"Flow device {problem}")
 
     @classmethod
     def exact(cls, smoothing: float = 15.0) -> "FlowConfig":
@@ -196,7 +200,7 @@ def advect(vertices, clouds, config: FlowConfig | None = None, return_frames: bo
     """
     cfg = config or FlowConfig()
     dtype = getattr(torch, cfg.dtype)
-    dev = torch.device(cfg.device)
+    dev = torch.device(usable_device(cfg.device))  # a space made on a GPU shows on a laptop's CPU
     out_dev = vertices.device if torch.is_tensor(vertices) else torch.device("cpu")
     v = torch.as_tensor(vertices).to(dev, dtype).clone()
     S = torch.as_tensor(clouds).to(dev, dtype)
@@ -264,7 +268,7 @@ def flow_for(generator, flow: FlowConfig | None = None) -> FlowConfig:
     opens on a laptop); any other device the flow names is kept."""
     flow = flow or FlowConfig()
     dev = getattr(generator, "device", None)
-    if dev is not None and torch.device(dev).type == "cuda" and torch.device(flow.device).type == "cpu":
+    if dev is not None and torch.device(dev).type == "cuda" and flow.device == "cpu":
         return replace(flow, device=str(dev))
     return flow
 

@@ -27,7 +27,7 @@ from shapespace.explorer.session import SessionConfig
 from shapespace.render import landmark_palette, render_mesh
 from shapespace.space import Space, resample_path
 from shapespace.space.export import blend_frames
-from shapespace.space.options import check_option
+from shapespace.space.options import MAX_WALK_POINTS, check_option
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +52,9 @@ class Limits:
     max_sessions: int = 64  # sessions at once
     max_sessions_per_client: int = 32  # of one client address
     session_grace: float = 10.0  # seconds a session outlives its socket (a reload attaches again)
+    # seconds without a message from its page after which an attached session may be closed
+    # when a new one needs its place (a tab left open is idle; pings do not count)
+    session_idle: float = 120.0
     session_memory: int = 1 << 30  # bytes all sessions may hold (vertices, deformation frames)
     deform_memory: int = 128 << 20  # bytes of frames one deformation keeps (fewer frames on a big mesh)
     # threads computing sessions' moves at once (the event loop never computes): the machine's
@@ -59,7 +62,7 @@ class Limits:
     max_workers: int = field(default_factory=lambda: os.cpu_count() or 2)
     max_heavy: int = 3  # deformations and exports computed at once; more get 503
     heavy_time_limit: float = 120.0  # seconds a deformation or an export may take; then it is stopped
-    max_walk_points: int = 10_000  # points of an exported walk
+    max_walk_points: int = MAX_WALK_POINTS  # points of an exported walk
     max_walk_steps: int = 2000  # its steps
     max_walk_vertices: int = 8_000_000  # frames x vertices an exported walk writes
     max_walk_flow_steps: int = 20_000  # flow steps it integrates (frames and lead-ins)

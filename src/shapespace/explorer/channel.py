@@ -125,6 +125,14 @@ class Channel:
         self.jobs: set = set()  # jobs of this session running now (its deformation, its exports)
         self.deforming: Job | None = None
 
+    async def evicted(self, why: str) -> None:
+        """Closed for room while idle: say why, then close (the page shows the message)."""
+        try:
+            await self.send_json({"type": "error", "op": "closed", "seq": None, "error": why})
+            await self.ws.close(code=1001)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+
     async def send_json(self, obj: dict) -> None:
         async with self.send_lock:
             await self.ws.send_text(json.dumps(obj))
@@ -158,6 +166,7 @@ class Channel:
             m = await self.ws.receive()
             if m["type"] == "websocket.disconnect":
                 return
+            self.ex.registry.touch(self.sid)
             text = m.get("text")
             try:
                 if text is None:
@@ -287,6 +296,8 @@ async def session_socket(ws: WebSocket) -> None:
         return
     chan = Channel(ws, ex, app.state.runner, sid, s)
     app.state.channels[sid] = chan
+    loop = asyncio.get_running_loop()
+    ex.registry.on_evict(sid, lambda why: loop.call_soon_threadsafe(lambda: asyncio.ensure_future(chan.evicted(why))))
     try:
         await chan.run(resumed)
     except (WebSocketDisconnect, RuntimeError):

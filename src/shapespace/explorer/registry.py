@@ -2,9 +2,13 @@
 
 A session lives while a socket is attached to it, and for ``Limits.session_grace`` seconds after
 the last one left (a reload attaches again, with the session id the page kept); then it goes.
-Room for a new session or for a deformation's frames is made only by dropping sessions nobody is
-attached to (oldest first): a live session is never evicted, so a process that opens many
-sessions cannot push out a user's; past the bounds a new session is refused.
+Room for a new session or for a deformation's frames is made by dropping sessions nobody is
+attached to (oldest first), then by closing attached sessions idle for ``Limits.session_idle``
+seconds (no message from their page: a socket that only answers pings is idle), those of the
+address holding the most sessions first, the longest idle first. A session in use is never
+evicted, and each address holds at most ``max_sessions_per_client``: sockets left open from
+other addresses cannot keep a user's page out for longer than the idle lifetime. Past the
+bounds a new session is refused.
 
 No HTTP here: a refusal is a :class:`Refused` whose ``kind`` the web layer turns into a status.
 """
@@ -16,7 +20,8 @@ import secrets
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 from shapespace.explorer.session import Session, SessionConfig
 from shapespace.space import Space
@@ -41,6 +46,8 @@ class _Entry:
     sockets: int = 0  # sockets attached now
     left: float = 0.0  # time.monotonic() when the last socket left (when sockets == 0)
     frames_bytes: int = 0  # of its precomputed deformation
+    active: float = field(default_factory=time.monotonic)  # its page's last message (or its attach)
+    evict: Callable[[str], None] | None = None  # closes its socket, saying why (set by the socket)
 
 
 class SessionRegistry:
@@ -75,7 +82,8 @@ class SessionRegistry:
 
     def _make_room(self, client: str, slots: int, nbytes: int, keep: str | None = None) -> None:
         """Drop detached sessions (holding ``self.lock``; the client's own first, then anyone's,
-        oldest first) until ``slots`` more sessions and ``nbytes`` more bytes fit; else refuse."""
+        oldest first), then close idle ones (``_close_idle``), until ``slots`` more sessions and
+        ``nbytes`` more bytes fit; else refuse."""
         L = self.limits
         if nbytes > L.session_memory:
             raise Refused("busy", "the explorer's session memory is too small for this request")
@@ -91,7 +99,8 @@ class SessionRegistry:
 
         if slots:
             mine = sum(e.client == client for e in self.sessions.values())
-            while mine >= L.max_sessions_per_client and drop(lambda e: e.client == client):
+            while mine >= L.max_sessions_per_client and (drop(lambda e: e.client == client)
+                                                          or self._close_idle(lambda e: e.client == client, keep)):
                 mine -= 1
             if mine >= L.max_sessions_per_client:
                 raise Refused("busy", f"this client has {mine} open sessions already (at most "
@@ -101,11 +110,44 @@ class SessionRegistry:
             n = len(self.sessions) + self._pending
             return n + slots > L.max_sessions or self._used() + nbytes > L.session_memory
 
-        while full() and (drop(lambda e: e.client == client) or drop(lambda e: True)):
+        while full() and (drop(lambda e: e.client == client) or drop(lambda e: True)
+                          or self._close_idle(lambda e: True, keep)):
             pass
         if full():
             raise Refused("busy", "the explorer is busy: too many sessions or too much session memory "
                                   "in use; retry later")
+
+    def _close_idle(self, pred, keep: str | None) -> bool:
+        """Close one attached session idle past ``limits.session_idle`` for which ``pred`` holds:
+        of the address holding the most sessions, the longest idle (holding ``self.lock``)."""
+        now = time.monotonic()
+        idle = [(sid, e) for sid, e in self.sessions.items()
+                if sid != keep and e.sockets > 0 and now - e.active > self.limits.session_idle and pred(e)]
+        if not idle:
+            return False
+        held: dict[str, int] = {}
+        for e in self.sessions.values():
+            held[e.client] = held.get(e.client, 0) + 1
+        sid, e = min(idle, key=lambda se: (-held[se[1].client], se[1].active))
+        del self.sessions[sid]
+        log.info("idle session %s.. (%s) closed for room", sid[:6], e.client)
+        if e.evict is not None:
+            e.evict(f"this session was idle for {now - e.active:.0f} s and its place was needed; reload the page")
+        return True
+
+    def touch(self, sid: str) -> None:
+        """The page of ``sid`` sent a message: the session is in use (not idle)."""
+        with self.lock:
+            e = self.sessions.get(sid)
+            if e is not None:
+                e.active = time.monotonic()
+
+    def on_evict(self, sid: str, fn: Callable[[str], None]) -> None:
+        """``fn(reason)`` closes ``sid``'s socket if the session is closed for room while idle."""
+        with self.lock:
+            e = self.sessions.get(sid)
+            if e is not None:
+                e.evict = fn
 
     def attach(self, client: str = "", landmark: int = 0, resume: str | None = None) -> tuple[str, Session, bool]:
         """(id, session, resumed): the detached session ``resume`` if it is still kept (a reload),
@@ -115,6 +157,7 @@ class SessionRegistry:
             e = self.sessions.get(resume) if isinstance(resume, str) else None
             if e is not None and e.sockets == 0 and e.client == client:
                 e.sockets = 1
+                e.active = time.monotonic()
                 self.sessions.move_to_end(resume)
                 return resume, e.session, True
             self._make_room(client, 1, self.session_bytes)

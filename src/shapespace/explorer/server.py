@@ -128,8 +128,8 @@ def make_server(space: Space, host: str = "127.0.0.1", port: int = 8080, config:
     """A server for ``space`` (not yet serving: call ``serve_forever``); port 0 picks a free one."""
     app = Explorer(space, config, limits)
     if "/vendor/three.module.js" not in app.files:
-        raise InputError(STATIC / "vendor", "the explorer's front-end modules are not installed "
-                                            "(run `make venv`, which runs `npm ci` in web/)")
+        raise InputError(STATIC / "vendor", "the explorer's front-end modules are missing from this install "
+                                            "(reinstall shapespace; in a checkout, `make vendor`)")
     return ExplorerServer(app, host, port, token)
 
 

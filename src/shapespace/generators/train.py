@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from shapespace.devices import device_problem
 from shapespace.errors import InputError
 from shapespace.generators import distributed, load_generator
 from shapespace.generators.adversarial import gan_losses, generator_loss, make_discriminator, warm_start
@@ -50,7 +51,7 @@ from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.geometry import chamfer_distance
 from shapespace.store.atomic import write_bytes, write_npz
 from shapespace.store.files import loads_json
-from shapespace.store.schema import MAX_SEED, dataclass_from_dict, option
+from shapespace.store.schema import MAX_POINTS, MAX_SEED, check_fields, dataclass_from_dict, option
 
 log = logging.getLogger(__name__)
 
@@ -72,29 +73,40 @@ class TrainConfig:
     generator: dict = field(default_factory=dict)  # overrides of the architecture's config
     steps: int = option(3000, lo=1, hi=10_000_000, help="training steps")
     batch_size: int = option(12, lo=1, hi=4096, help="shapes per batch")
-    lr: float = 1e-3  # VAE (generator + encoder); cosine-decayed to lr_min
-    lr_min: float = 5e-5
-    lr_g: float = 1e-4  # GAN, as SP-GAN: Adam(0.5, 0.99)
-    lr_d: float = 1e-4
-    kl_weight: float = 1e-4  # on the per-dimension mean KL: ~10% of a good Chamfer, so fits stay sharp
+    # learning rates: Adam's steps past 1 diverge at once
+    lr: float = option(1e-3, lo=0, hi=1, above=True, help="VAE learning rate (generator + encoder); cosine-decayed "
+                                                          "to lr_min")
+    lr_min: float = option(5e-5, lo=0, hi=1, help="the VAE's final learning rate")
+    lr_g: float = option(1e-4, lo=0, hi=1, above=True, help="GAN generator learning rate (SP-GAN: Adam(0.5, 0.99))")
+    lr_d: float = option(1e-4, lo=0, hi=1, above=True, help="GAN discriminator learning rate")
+    # on the per-dimension mean KL: ~10% of a good Chamfer, so fits stay sharp
+    kl_weight: float = option(1e-4, lo=0, hi=1e6, help="weight of the VAE's KL term")
     n_shapes: int = option(1024, lo=1, hi=100_000, help="procedural families: training shapes to generate")
     data_seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the generated training shapes")
-    points: int = 2048  # points per training target (resampled from the pool each step)
-    template_points: int = 1024  # random template subset decoded per step (0: all)
-    pool_points: int = 8192  # surface samples kept per shape
+    points: int = option(2048, lo=1, hi=MAX_POINTS, help="points per training target (resampled from the pool "
+                                                         "each step)")
+    template_points: int = option(1024, lo=0, hi=MAX_POINTS, help="random template subset decoded per step (0: all)")
+    pool_points: int = option(8192, lo=1, hi=1 << 20, help="surface samples kept per shape")
     seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the training")
     checkpoint_every: int = option(100, lo=1, hi=10_000_000, help="steps between checkpoints")
-    device: str = "cpu"
+    device: str = option("cpu", cli=False, help="torch device (cpu, cuda, cuda:N or auto)")
     # GAN only
     gan_loss: str = "ls"  # "ls" (SP-GAN's least squares), "hinge", "ns" (non-saturating logistic)
     # "spgan" (PointNet with BatchNorm), "sn" (spectral norm, no BatchNorm), "plain" (neither)
     discriminator: str = "spgan"
-    r1_gamma: float = 0.0  # R1 penalty gamma/2 E|grad_x D(x)|^2 on real shapes (not with "spgan")
-    ema_decay: float = 0.0  # EMA of G's weights, saved instead of G (0: off)
+    r1_gamma: float = option(0.0, lo=0, hi=1e6, help='R1 penalty gamma/2 E|grad_x D(x)|^2 on real shapes (not with '
+                                                    '"spgan")')
+    ema_decay: float = option(0.0, lo=0, hi=1, help="EMA of G's weights, saved instead of G (0: off; below 1)")
     init_from: str = ""  # a generator file whose weights start G (same architecture)
     # Chamfer anchor beside the adversarial loss: recon_weight * CD(G(E(x)), x) on the real batch,
     # E the init_from VAE's encoder (frozen): keeps thin parts together and the latent meaningful
-    recon_weight: float = 0.0
+    recon_weight: float = option(0.0, lo=0, hi=1e6, help="weight of the Chamfer anchor on the real batch")
+
+    def __post_init__(self):
+        check_fields(self)
+        problem = device_problem(self.device)  # spelling; whether this machine has it: resolve_device
+        if problem:
+            raise ValueError(f"Train device {problem}")
 
 
 def make_generator(cfg: TrainConfig):

@@ -72,6 +72,70 @@ def _split_glb(blob: bytes) -> tuple[dict, bytes | None]:
     return doc, binary
 
 
+#: bounds of a glTF scene graph checked before any reader builds it. trimesh's transform
+#: lookup of a node drawing a mesh costs about its depth squared (5 us a unit here: 30 chains of
+#: 64 nodes each drawing a mesh took 13.5 s, a chain of 800 nodes a minute), while real files
+#: nest a few dozen deep; a flat scene of 5000 drawn nodes loads in half a second
+MAX_NODES = 10_000
+MAX_DEPTH = 64
+MAX_DRAWN_DEPTH2 = 200_000  # the sum of depth^2 over the nodes that draw a mesh: about a second
+
+
+def scene_graph_problem(doc: object) -> str | None:
+    """What makes a glTF document's node graph unsafe to load ("nodes nest 800 deep, at most
+    64"), or None: too many nodes, too deep, a cycle, a node with two parents or a child index
+    that does not exist. Walked iteratively, each node once."""
+    if not isinstance(doc, dict):
+        return "not a glTF document"
+    nodes = doc.get("nodes", [])
+    if not isinstance(nodes, list):
+        return "nodes is not a list"
+    if len(nodes) > MAX_NODES:
+        return f"{len(nodes)} scene nodes, at most {MAX_NODES}"
+    parent: dict[int, int] = {}
+    for i, node in enumerate(nodes):
+        children = node.get("children", []) if isinstance(node, dict) else None
+        if not isinstance(children, list):
+            return f"node {i} is malformed"
+        for c in children:
+            if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < len(nodes):
+                return f"node {i} has a child {c!r} that does not exist"
+            if c in parent or c == i:
+                return f"node {c} has two parents or is its own child (a node graph must be a tree)"
+            parent[c] = i
+    depth = [0] * len(nodes)
+    for i in range(len(nodes)):  # each node's depth by its parent chain, memoised
+        chain, j = [], i
+        while j in parent and depth[j] == 0 and len(chain) <= MAX_DEPTH:
+            chain.append(j)
+            j = parent[j]
+            if j == i:
+                return "the node graph has a cycle"
+        base = depth[j]
+        for k in reversed(chain):
+            base += 1
+            depth[k] = base
+        if len(chain) > MAX_DEPTH or base > MAX_DEPTH:
+            return f"scene nodes nest more than {MAX_DEPTH} deep"
+    cost = sum((depth[i] + 1) ** 2 for i, node in enumerate(nodes) if "mesh" in node)
+    if cost > MAX_DRAWN_DEPTH2:
+        return (f"its {sum('mesh' in n for n in nodes)} nodes drawing meshes nest too deep to load quickly "
+                f"(sum of depth^2 {cost}, at most {MAX_DRAWN_DEPTH2})")
+    return None
+
+
+def glb_document(head: bytes) -> dict:
+    """The JSON document of a GLB file from its first bytes (the header and the JSON chunk);
+    ValueError if they are not a glTF 2.0 binary's."""
+    if len(head) < 20:
+        raise ValueError("not a glTF 2.0 binary")
+    magic, version, _ = struct.unpack_from("<III", head, 0)
+    n, kind = struct.unpack_from("<II", head, 12)
+    if magic != _GLB_MAGIC or version != 2 or kind != _JSON or len(head) < 20 + n:
+        raise ValueError("not a glTF 2.0 binary")
+    return json.loads(head[20:20 + n])
+
+
 def read_gltf(files: dict[str, bytes], main: str) -> GltfFile | None:
     """Parse ``files[main]`` (GLB or .gltf; external buffers looked up in ``files`` by name);
     None where an exact in-place rewrite is not possible (see the module docstring)."""
@@ -100,7 +164,7 @@ def read_gltf(files: dict[str, bytes], main: str) -> GltfFile | None:
     normals: dict[int, list[int]] = {}
 
     def visit(i: int, parent: np.ndarray, depth: int) -> None:
-        if depth > 64:  # a cycle or an absurd hierarchy
+        if depth > MAX_DEPTH:  # a cycle or an absurd hierarchy
             raise ValueError("node hierarchy too deep")
         node = doc["nodes"][i]
         m = parent @ _node_matrix(node)

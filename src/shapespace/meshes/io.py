@@ -9,7 +9,9 @@ made: disconnected parts, holes and normals are left alone. Anything unusable ra
 
 from __future__ import annotations
 
+import json
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +19,7 @@ import trimesh
 
 from shapespace.errors import InputError
 from shapespace.meshes.asset import read_asset
+from shapespace.meshes.gltf import glb_document, scene_graph_problem
 from shapespace.meshes.mesh import Mesh, check_axes, normalize_vertices
 from shapespace.store.atomic import write_bytes
 
@@ -26,7 +29,10 @@ MESH_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
 # areas). Vertices closer than _MERGE_TOL are one vertex; a face with less area is degenerate.
 _MERGE_TOL = 1e-9
 _AREA_TOL = 1e-12
-_MAX_COORD = 1e100
+# |x| up to 1e18: exports write frames back in the file's own frame, as float32 where the format
+# stores floats (glTF positions), and square those coordinates for normals and areas; float32
+# squares stay finite below 1.8e19 (its largest value is 3.4e38). No real mesh comes near it.
+_MAX_COORD = 1e18
 
 
 def _one_line(text: object, limit: int = 160) -> str:
@@ -131,6 +137,24 @@ def _geometry_arrays(loaded: object, path: Path) -> tuple[np.ndarray, np.ndarray
     return np.concatenate(vs), np.concatenate(fs), had_geometry
 
 
+def _check_scene_graph(path: Path, suffix: str, size: int) -> None:
+    """Refuse a glTF whose node graph would stall the scene reader (``gltf.scene_graph_problem``),
+    reading only its JSON (a GLB's header and JSON chunk)."""
+    try:
+        with open(path, "rb") as fh:
+            if suffix == ".glb":
+                head = fh.read(20)
+                n = struct.unpack_from("<I", head, 12)[0] if len(head) == 20 else 0
+                doc = glb_document(head + fh.read(min(n, size)))
+            else:
+                doc = json.loads(fh.read())
+    except (OSError, ValueError, UnicodeDecodeError, RecursionError, struct.error):
+        return  # not readable as glTF: the reader below says why
+    problem = scene_graph_problem(doc)
+    if problem:
+        raise InputError(path, f"cannot load this {suffix[1:].upper()} scene: {problem}")
+
+
 def _read_arrays(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Raw (V, 3) float64 vertices and (F, 3) int64 faces of a mesh file, or InputError."""
     if not path.exists():
@@ -149,6 +173,8 @@ def _read_arrays(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise InputError(path, "file is empty")
 
     fmt = suffix[1:].upper()
+    if suffix in (".glb", ".gltf"):
+        _check_scene_graph(path, suffix, size)
     try:
         # process=False: no merging, no NaN removal, no normal fixing -- _clean decides.
         loaded = trimesh.load(str(path), force=None, process=False)
@@ -204,8 +230,7 @@ def _clean(vertices: np.ndarray, faces: np.ndarray, source: object, min_vertices
         raise InputError(source, f"{int(bad.sum())} of {len(v)} vertices have NaN or infinite "
                                  f"coordinates (first at index {int(np.argmax(bad))})")
 
-    # |x| up to 1e100 keeps every squared distance and area finite in float64; a file past that
-    # is broken or in units no mesh tool can handle
+    # past _MAX_COORD a file is broken or in units no mesh tool handles (see its comment)
     big = float(np.abs(v).max()) if v.size else 0.0
     if big > _MAX_COORD:
         raise InputError(source, f"coordinates too large to process (max |x| = {big:.3g}, limit {_MAX_COORD:.0e})")

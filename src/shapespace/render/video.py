@@ -20,13 +20,15 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from shapespace.errors import InputError
-from shapespace.store.atomic import atomic_path
+from shapespace.store.atomic import atomic_path, check_replaceable
 
 #: the video formats, by file suffix
 VIDEO_FORMATS = {".mp4": "mp4", ".gif": "gif"}
 #: bounds of a video's frame rate and of its frames' side in pixels (the CLI's --fps, --video-size)
 FPS_RANGE = (1, 60)
 SIZE_RANGE = (32, 1024)
+#: (width, height) of a video's frames unless asked otherwise
+VIDEO_SIZE = (320, 320)
 
 
 def video_format(path: str | Path) -> str:
@@ -48,6 +50,7 @@ def check_video(path: str | Path, fps: float, size: tuple[int, int]) -> str:
     """Check a video's file name, frame rate and frame size (``(width, height)``) before any
     work: the format ("mp4" or "gif"), or an InputError naming the file or option."""
     fmt = video_format(path)
+    check_replaceable(path)
     _check_fps(fps)
     lo, hi = SIZE_RANGE
     if len(size) != 2 or not all(lo <= int(s) <= hi for s in size):

@@ -29,8 +29,9 @@ from shapespace.meshes import Mesh, mesh_bytes
 from shapespace.meshes.animation import morph_glb
 from shapespace.meshes.asset import asset_files
 from shapespace.render import Camera, default_camera, filmstrip, fit_camera, render_mesh, save_png, space_map
-from shapespace.render.video import check_video, write_video
+from shapespace.render.video import VIDEO_SIZE, check_video, write_video
 from shapespace.runtime import checkpoint
+from shapespace.space.options import MAX_WALK_POINTS, check_option
 from shapespace.space.space import Space, resample_path
 from shapespace.store.atomic import write_bytes, write_json, write_npz
 from shapespace.store.files import read_json
@@ -154,14 +155,32 @@ def frame_files(frames: Iterable[Frame], fmt: str) -> Iterator[tuple[str, bytes]
 
 def write_frames(folder: str | Path, frames: Iterable[Frame], fmt: str) -> list[Path]:
     """Write every frame as ``folder/frame_XXXX.FMT`` (atomically), and the materials and
-    textures of assets beside them; returns the frames' paths."""
+    textures of assets beside them; returns the frames' paths. Frame files of an earlier run
+    in ``folder`` that this run did not write are removed once every new frame is written, so
+    the folder holds one run's frames, never a mix (files of other names are left alone)."""
     folder = Path(folder)
     written = []
     for name, blob in frame_files(frames, fmt):
         write_bytes(folder / name, blob)
         if _FRAME_NAME.fullmatch(name):
             written.append(folder / name)
+    _remove_stale(folder, {p.name for p in written})
     return written
+
+
+def _remove_stale(folder: Path, keep: set[str]) -> None:
+    for f in folder.iterdir() if folder.is_dir() else ():
+        if _FRAME_NAME.fullmatch(f.name) and f.name not in keep and f.is_file() and not f.is_symlink():
+            f.unlink()
+
+
+def _remove_outputs(out: Path, names: tuple[str, ...]) -> None:
+    """Remove another kind of export's files from ``out`` (a walk's beside a deformation's), so
+    the folder describes one export."""
+    for n in names:
+        f = out / n
+        if f.is_file() and not f.is_symlink():
+            f.unlink()
 
 
 # -- walk files -----------------------------------------------------------------------------------
@@ -186,19 +205,24 @@ def read_walk(path: str | Path) -> dict:
     """A walk file: {"points": (P, 2) array, "steps": int or None, "source": landmark name or
     None}. With a source it is a shape-to-shape deformation of that landmark's mesh towards the
     last point; without, a free-form walk."""
-    d = read_json(path)
+    d = read_json(path, "walk file")
+    if not isinstance(d, dict) or not isinstance(d.get("points"), list):
+        raise InputError(path, 'not a walk file; expected {"points": [[x, y], ...]}')
+    if not 2 <= len(d["points"]) <= MAX_WALK_POINTS:  # checked before any array is made
+        raise InputError(path, f"points must be 2 to {MAX_WALK_POINTS} [x, y] pairs, not {len(d['points'])}")
     try:
-        pts = np.asarray(d["points"], dtype=np.float64)  # type: ignore[index]
-        steps = d.get("steps")  # type: ignore[union-attr]
-        steps = None if steps is None else int(steps)
-        source = d.get("source")  # type: ignore[union-attr]
-    except (ValueError, KeyError, TypeError, AttributeError) as e:
-        raise InputError(path, f"not a walk file ({type(e).__name__}); expected {{\"points\": [[x, y], ...]}}") from None
-    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
-        raise InputError(path, "points must be at least two finite [x, y] pairs")
-    if steps is not None and steps < 1:
-        raise InputError(path, "steps must be at least 1")
-    return {"points": pts, "steps": steps, "source": None if source is None else str(source)}
+        pts = np.asarray(d["points"], dtype=np.float64)
+    except (ValueError, TypeError, OverflowError) as e:
+        raise InputError(path, f"points must be [x, y] number pairs ({type(e).__name__})") from None
+    if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
+        raise InputError(path, "points must be finite [x, y] pairs")
+    steps = d.get("steps")
+    if steps is not None:  # the bounds of --steps
+        steps = check_option("steps", steps, f"{path}: steps")
+    source = d.get("source")
+    if source is not None and not isinstance(source, str):
+        raise InputError(path, f"source must be a landmark name, not {type(source).__name__}")
+    return {"points": pts, "steps": steps, "source": source}
 
 
 # -- exports of a space ---------------------------------------------------------------------------
@@ -219,8 +243,6 @@ def _film_picks(n_frames: int, n_film: int) -> np.ndarray:
     return np.linspace(0, n_frames - 1, n_film).round().astype(int)
 
 
-#: (width, height) of a video's frames unless asked otherwise
-VIDEO_SIZE = (320, 320)
 
 
 def deformation_video_frames(d: Deformation, camera: Camera, size: tuple[int, int] = VIDEO_SIZE) -> Iterator[np.ndarray]:
@@ -278,6 +300,7 @@ def export_deformation(space: Space, source, target, out: str | Path, steps: int
     save_png(ex.files["filmstrip"], filmstrip(tiles, labels))
     ex.files["map"] = out / "map.png"
     save_png(ex.files["map"], space_map(space, path=d.points))
+    _remove_outputs(out, ("walk.npz", "walk.glb"))
     if video is not None:
         ex.files["video"] = _write_video(video, deformation_video_frames(d, cam, video_size), len(d.frames), fps, progress)
     return ex
@@ -327,6 +350,7 @@ def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 
     save_png(ex.files["filmstrip"], filmstrip(tiles, labels))
     ex.files["map"] = out / "map.png"
     save_png(ex.files["map"], space_map(space, path=x))
+    _remove_outputs(out, ("deformation.npz", "deformation.glb"))
     if video is not None:
         ex.files["video"] = _write_video(video, walk_video_frames(space, segs, cam, video_size), steps + 1, fps, progress)
     return ex

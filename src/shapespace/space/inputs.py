@@ -69,6 +69,18 @@ def space_generator(recorded: GeneratorRecord, source: str | Path, name: str | N
                              "pass them with --generator FILE")
 
 
+def parse_point(text: str) -> np.ndarray | None:
+    """The 2D point (2,) that ``text`` writes as "x,y" (numbers, maybe not finite), or None if
+    it is not one: how the command line tells a point from a landmark name."""
+    parts = text.strip().split(",")
+    if len(parts) != 2 or not text.isascii():
+        return None
+    try:
+        return np.array([float(parts[0]), float(parts[1])])
+    except ValueError:
+        return None
+
+
 def check_meshes(meshes: list[Mesh], at_least: int = 4) -> None:
     """The landmark meshes of a space: at least ``at_least``, unique names that print on one line
     and do not read as an index, no shape twice (InputError naming the mesh)."""
@@ -80,6 +92,9 @@ def check_meshes(meshes: list[Mesh], at_least: int = 4) -> None:
                                                        "characters (line breaks, tabs): rename the file")
         if m.name.isascii() and m.name.isdigit():
             raise InputError(m.source or m.name, f"landmark name {m.name!r} would read as a landmark index: "
+                                                 "rename the file")
+        if parse_point(m.name) is not None:
+            raise InputError(m.source or m.name, f"landmark name {m.name!r} would read as a point x,y: "
                                                  "rename the file")
     names = [m.name for m in meshes]
     if len(set(names)) != len(names):

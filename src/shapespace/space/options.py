@@ -15,9 +15,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from shapespace.errors import InputError
-from shapespace.render.video import FPS_RANGE, SIZE_RANGE
+from shapespace.render.video import FPS_RANGE, SIZE_RANGE, VIDEO_SIZE
 from shapespace.space.config import SpaceConfig
-from shapespace.space.export import VIDEO_SIZE
 from shapespace.store.schema import MAX_ITERATIONS, MAX_SEED, Setting, option, settings, value_problem
 
 #: Upper bounds of counts, each the largest that still fits in memory and ends in hours:
@@ -32,6 +31,9 @@ MAX_FILMSTRIP = 32
 MAX_THREADS = 256
 MAX_SHAPES = 10_000
 MAX_LANDMARKS = 1000
+#: points of a walk (a walk file's, an exported walk's): a minute of drawing at 60 moves a
+#: second is 3600; each point is located in the FEM and resampled along the path
+MAX_WALK_POINTS = 10_000
 
 
 @dataclass(frozen=True)
@@ -85,5 +87,5 @@ def check_option(name: str, value: object, where: str | None = None) -> Any:
     return float(value) if s.type is float and value is not None else value
 
 
-__all__ = ["MAX_FILMSTRIP", "MAX_LANDMARKS", "MAX_SHAPES", "MAX_STEPS", "MAX_THREADS", "RunOptions", "check_option",
+__all__ = ["MAX_FILMSTRIP", "MAX_LANDMARKS", "MAX_WALK_POINTS", "MAX_SHAPES", "MAX_STEPS", "MAX_THREADS", "RunOptions", "check_option",
            "declared"]

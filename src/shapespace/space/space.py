@@ -32,6 +32,7 @@ from shapespace.space.config import SpaceConfig
 from shapespace.space.directory import SpaceDir
 from shapespace.space.dirichlet import cloud_energy
 from shapespace.space.fem import FEMesh
+from shapespace.space.inputs import parse_point
 from shapespace.space.locate import Location, locate_mesh
 from shapespace.space.manifest import Manifest
 from shapespace.store.stages import StageResult, StageRun
@@ -58,14 +59,6 @@ def resample_path(points: np.ndarray, steps: int) -> np.ndarray:
         return np.repeat(p[:1], steps + 1, axis=0)
     u = np.linspace(0, s[-1], steps + 1)
     return np.column_stack([np.interp(u, s, p[:, 0]), np.interp(u, s, p[:, 1])])
-
-
-def _parse_point(text: str) -> np.ndarray:
-    try:
-        x, y = (float(v) for v in text.strip().split(","))
-    except ValueError:
-        raise InputError(text, "expected a 2D point as x,y") from None
-    return np.array([x, y])
 
 
 @dataclass
@@ -191,7 +184,10 @@ class Space:
         """A target given as a landmark (name, file name, index) or a point ("x,y" or (2,)) ->
         its 2D point (2,) inside the space, and the landmark index (None for a point)."""
         if isinstance(key, str) and "," in key:
-            key = _parse_point(key)
+            p = parse_point(key)
+            if p is None and key not in self.names:
+                raise InputError(key, "expected a 2D point as x,y or a landmark name")
+            key = key if p is None else p
         if isinstance(key, (str, int, np.integer)):
             k = self.landmark(key)
             return self.positions[k].copy(), k

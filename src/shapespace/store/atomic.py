@@ -9,26 +9,59 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import IO, Any, Iterator
 
 import numpy as np
 
+from shapespace.errors import InputError
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+def check_replaceable(path: str | os.PathLike) -> Path:
+    """``path`` if a file may be written there: it does not exist (a dangling link counts as
+    absent), or it is a regular file (or a link to one). InputError naming it otherwise: the
+    rename of an atomic write would put a regular file in place of a directory, a device
+    node, a FIFO or a socket (as root, even one under /dev)."""
+    p = Path(path)
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        return p
+    except OSError as e:
+        raise InputError(p, f"cannot be written ({e.strerror or type(e).__name__})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(p, "is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(p, f"exists and is not a regular file (a {_kind(st.st_mode)}): refusing to replace it")
+    return p
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device"), (stat.S_ISFIFO, "FIFO"),
+                       (stat.S_ISSOCK, "socket")):
+        if test(mode):
+            return name
+    return "special file"
 
 
 @contextlib.contextmanager
 def _replacing(path: Path, suffix: str) -> Iterator[tuple[int, str]]:
     """(fd, name) of a new temporary file beside ``path``, renamed over it when the block ends
-    without an exception; removed otherwise (``path`` untouched)."""
+    without an exception; removed otherwise (``path`` untouched). Refused before anything is
+    written if ``path`` is not a regular file (``check_replaceable``)."""
+    check_replaceable(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     try:
         # mkstemp makes 0600 files; give the result the permissions open() would have
         os.chmod(tmp, 0o666 & ~_UMASK)
         yield fd, tmp
+        check_replaceable(path)  # it may have appeared while the file was written
         os.replace(tmp, path)
     except BaseException as e:
         with contextlib.suppress(FileNotFoundError):

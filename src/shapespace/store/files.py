@@ -10,6 +10,7 @@ import errno
 import hashlib
 import json
 import os
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from shapespace.errors import InputError
-from shapespace.store.atomic import write_npz
+from shapespace.store.atomic import check_replaceable, write_npz
 from shapespace.store.executors import LocalExecutor
 
 
@@ -64,9 +65,7 @@ def prepare_output_dir(path: str | os.PathLike) -> Path:
 def prepare_output_file(path: str | os.PathLike) -> Path:
     """Check that the file ``path`` can be written (its folder is made and writable, and it is
     not a directory); InputError naming it if not."""
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(p, "is a directory, not a file")
+    p = check_replaceable(path)  # a directory, a device node, a FIFO or a socket is refused
     prepare_output_dir(p.parent if str(p.parent) else ".")
     return p
 
@@ -100,11 +99,47 @@ def _why(e: Exception) -> str:
     return str(e) if isinstance(e, NestingError) else type(e).__name__
 
 
-def read_json(path: str | Path) -> object:
-    """A JSON file's content; InputError naming the file if it is unreadable or not JSON."""
+#: the largest JSON file of ours read whole (a config, a walk file: a few KB; the manifest of a
+#: space of 1000 landmarks: about 1 MB); past it, a file is refused before it is read
+MAX_JSON_BYTES = 64 << 20
+
+
+def read_text_file(path: str | os.PathLike, max_bytes: int = MAX_JSON_BYTES, what: str = "file") -> str:
+    """The UTF-8 text of the regular file ``path``, read only if it is one and at most
+    ``max_bytes`` long: a device (``/dev/zero``), a FIFO or an endless file would otherwise be
+    read until memory runs out. InputError naming the file otherwise."""
+    p = Path(path)
     try:
-        return loads_json(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as e:
+        # opened without blocking (a FIFO's open waits for a writer), then the open file is
+        # checked: what is checked is what is read
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with open(fd, "rb") as f:
+            st = os.fstat(f.fileno())
+            if stat.S_ISDIR(st.st_mode):
+                raise InputError(p, f"is a directory, not a {what}")
+            if not stat.S_ISREG(st.st_mode):
+                raise InputError(p, f"is not a regular file: cannot read it as a {what}")
+            if st.st_size > max_bytes:
+                raise InputError(p, f"is {st.st_size / 2**20:.1f} MB, larger than any {what} "
+                                    f"({max_bytes / 2**20:.0f} MB at most)")
+            data = f.read(max_bytes + 1)
+    except OSError as e:
+        raise InputError(p, f"unreadable {what} ({_os_reason(e)})") from None
+    if len(data) > max_bytes:  # it grew while it was read
+        raise InputError(p, f"larger than any {what} ({max_bytes / 2**20:.0f} MB at most)")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(p, f"unreadable {what} (not UTF-8 text)") from None
+
+
+def read_json(path: str | Path, what: str = "JSON file") -> object:
+    """A JSON file's content (a regular file of at most ``MAX_JSON_BYTES``); InputError naming
+    the file if it is unreadable, too large or not JSON."""
+    text = read_text_file(path, MAX_JSON_BYTES, what)
+    try:
+        return loads_json(text)
+    except ValueError as e:
         raise InputError(path, f"unreadable JSON ({_why(e)})") from None
 
 
@@ -116,9 +151,10 @@ def read_manifest(path: Path, fmt: str, version: int, what: str) -> dict | None:
     (``what`` names the directory kind in the message)."""
     if not path.is_file():
         return None
+    text = read_text_file(path, MAX_JSON_BYTES, "manifest")
     try:
-        man = loads_json(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as e:
+        man = loads_json(text)
+    except ValueError as e:
         raise InputError(path, f"unreadable manifest ({_why(e)})") from None
     if not isinstance(man, dict) or man.get("format") != fmt:
         raise InputError(path, f"not a shapespace {what} manifest")

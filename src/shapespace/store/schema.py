@@ -73,10 +73,23 @@ class Option:
             return None
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             return "must be a number"
-        v = float(value)
+        v = _as_float(value)
         ok = math.isfinite(v) and (self.lo is None or (v > self.lo if self.above else v >= self.lo)) \
             and (self.hi is None or v <= self.hi)
         return None if ok else f"must be {self.bounds_text()}"
+
+
+def _as_float(value: numbers.Real) -> float:
+    """``float(value)``; inf for an integer past float's range (10**400 from a JSON file)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
+#: the largest integer a setting of ours takes, declared bounds or not (numpy's and torch's
+#: integers are 64-bit: past it a value ends in an OverflowError far from where it was read)
+MAX_INT = 2**63 - 1
 
 
 def _num(x: float | None) -> str:
@@ -175,8 +188,8 @@ def _type_ok(value: object, tp: object) -> bool:
         return isinstance(value, bool)
     if tp is int:
         return isinstance(value, int) and not isinstance(value, bool)
-    if tp is float:  # JSON numbers, finite (Python's json reads NaN and Infinity)
-        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if tp is float:  # JSON numbers, finite (Python's json reads NaN and Infinity; 10**400 is an int)
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(_as_float(value))
     if tp is str:
         return isinstance(value, str)
     return True  # anything richer is checked by the dataclass itself
@@ -194,7 +207,10 @@ def value_problem(tp: object, decl: Option, value: object) -> str | None:
     integer", "must be from 10 to 200000"), or None."""
     if not _type_ok(value, tp):
         return f"must be {_type_name(tp)}"
-    return None if value is None else decl.problem(value)
+    problem = None if value is None else decl.problem(value)
+    if problem is None and isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_INT:
+        return f"must be at most {MAX_INT} in magnitude"
+    return problem
 
 
 def scalar_type(tp: object) -> type:
@@ -214,7 +230,7 @@ def parse_text(tp: object, decl: Option, text: str) -> Any:
     bounds = decl.bounds_text()
     if kind is int:
         want = "a whole number" + (f" {bounds}" if bounds else "")
-        if not _INTEGER.fullmatch(t) or decl.problem(int(t)):
+        if not _INTEGER.fullmatch(t) or abs(int(t)) > MAX_INT or decl.problem(int(t)):
             raise ValueError(f"expected {want}, got {text!r}")
         return int(t)
     if kind is float:
@@ -229,6 +245,12 @@ def parse_text(tp: object, decl: Option, text: str) -> Any:
     if decl.choices and t not in decl.choices:
         raise ValueError(f"expected {bounds}, got {text!r}")
     return t
+
+
+def _shown_value(value: object) -> str:
+    """A value as a message shows it: its repr, cut to 40 characters (10**400 has 401 digits)."""
+    shown = repr(value)
+    return shown if len(shown) <= 40 else shown[:37] + "..."
 
 
 def dataclass_from_dict(cls: type, d: object, source: str, where: str = "") -> Any:
@@ -249,11 +271,12 @@ def dataclass_from_dict(cls: type, d: object, source: str, where: str = "") -> A
         if is_dataclass(default):
             kw[name] = dataclass_from_dict(type(default), value, source, path)
             continue
-        if not _type_ok(value, tp):
-            raise InputError(source, f"{path} must be {_type_name(tp)}, not {value!r}")
-        problem = None if value is None else declaration(f).problem(value)
+        problem = value_problem(tp, declaration(f), value)
+        if problem and not _type_ok(value, tp):
+            raise InputError(source, f"{path} {problem}, not {_shown_value(value)}")
         if problem:  # worded as the dataclass's own check words it
-            raise InputError(source, f"{where + ': ' if where else ''}{_label(cls, name)} {problem}, not {value!r}")
+            raise InputError(source, f"{where + ': ' if where else ''}{_label(cls, name)} {problem}, "
+                                     f"not {_shown_value(value)}")
         kw[name] = float(value) if tp is float else value
     try:
         return cls(**kw)
