@@ -6,12 +6,14 @@ Runs on the stored 5-landmark box space of tests/data (8 vertices a mesh): secon
 
 from __future__ import annotations
 
+import base64
 import http.client
 import json
 import os
 import re
 import select
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -32,6 +34,7 @@ from shapespace.explorer.guard import TOKEN_HEADER, ApiError, check_header, cont
 from shapespace.explorer.server import make_server
 from shapespace.space import Space
 from shapespace.testing.session_socket import Sock
+from test_reliability import chain_glb
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -230,6 +233,56 @@ def test_explore_command_prints_the_token_and_warns_off_loopback(space):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+_STUCK = """
+import sys, time
+import shapespace.explorer.web as web
+web.load_mesh = lambda *a, **k: time.sleep(60)  # a load no Job can stop (a C library's loop)
+from shapespace.__main__ import main
+sys.exit(main())
+"""
+
+
+def test_ctrl_c_stops_the_server_while_work_that_cannot_be_cancelled_runs(space):
+    """Heavy slots busy with calls that cannot be stopped: Ctrl-C answers them (503), prints one
+    line and ends the process within a second or two (no traceback, no wait for the threads)."""
+    proc = subprocess.Popen([sys.executable, "-c", _STUCK, "explore", str(space.path), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        m = re.search(r"http://127\.0\.0\.1:(\d+)/\?token=([A-Za-z0-9_-]{40,})", proc.stdout.readline())
+        assert m
+        fake = type("S", (), {"port": int(m.group(1)), "token": m.group(2)})
+        answers: list[int] = []
+        body = {"name": "x.obj", "data": "diAwIDAgMAo="}
+        threads = [threading.Thread(target=lambda: answers.append(request(fake, "POST", "/api/locate", body)[0]))
+                   for _ in range(2)]
+        for t in threads:
+            t.start()
+        time.sleep(1.5)  # both loads are running in their slots
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=30)
+        took = time.monotonic() - t0
+        for t in threads:
+            t.join(timeout=10)
+        err = proc.stderr.read()
+        assert rc == 130 and err == "shapespace: interrupted\n", err
+        assert took < 3.0, took
+        assert answers == [503, 503]
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_a_mesh_file_slow_by_construction_is_refused_at_once(srv):
+    """A 160 KB GLB whose 5000 nodes form a chain (the scene reader takes minutes over it) is
+    refused before it is read, a 400 in well under a second; a heavy slot is never held."""
+    blob = chain_glb(5000)
+    t0 = time.monotonic()
+    status, _, body = request(srv, "POST", "/api/locate", {"name": "chain.glb", "data": base64.b64encode(blob).decode()})
+    assert is_error(status, body, 400) and "nest" in json.loads(body)["error"], body
+    assert time.monotonic() - t0 < 2.0
 
 
 # -- bounded resources ---------------------------------------------------------------------------

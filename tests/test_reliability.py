@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import shutil
 import signal
+import socket
+import stat
+import struct
 import subprocess
 import sys
 import threading
@@ -130,7 +134,61 @@ def files(tmp_path_factory, space_dir):
     payload["metadata"] = "{not json"
     torch.save(payload, t / "badmeta.pt")
     (t / "garbage.pt").write_bytes(b"\x80\x03garbage")
+    # targets that exist and are not regular files: an atomic write's rename would replace them
+    os.mkfifo(t / "fifo.pt")
+    os.mkfifo(t / "fifo.mp4")
+    os.mkfifo(t / "fifo.json")
+    sock = socket.socket(socket.AF_UNIX)
+    sock.bind(str(t / "sock.pt"))
+    sock.close()  # the socket file stays
+    # walk and config files holding values past the flags' bounds; 10**400 overflows a float
+    big = "1" + "0" * 400
+    walk = {"points": [[0.0, 0.0], [0.01, 0.0]]}
+    (t / "walk_steps.json").write_text(json.dumps({**walk, "steps": 10**12}))
+    (t / "walk_points.json").write_text(json.dumps({"points": [[0.0, 0.0]] * 20_001}))
+    (t / "walk_big.json").write_text(json.dumps(walk)[:-1] + f', "steps": {big}}}')
+    (t / "walk_bigpoint.json").write_text('{"points": [[0, 0], [' + big + ", 0]]}")
+    (t / "cfg_bigint.json").write_text('{"fem": {"elements": ' + big + "}}")
+    (t / "cfg_bigfloat.json").write_text('{"flow": {"smoothing": ' + big + "}}")
+    (t / "train_bigint.json").write_text('{"steps": ' + big + "}")
+    (t / "train_bigfloat.json").write_text('{"lr": ' + big + "}")
+    (t / "cfg_tpu.json").write_text(json.dumps({"flow": {"device": "tpu"}}))
+    (t / "train_tpu.json").write_text(json.dumps({"device": "tpu"}))
+    # a landmark name that reads as a point; a folder holding the collection's output
+    (t / "pointname").mkdir()
+    for stem, ext in zip(["-0.3,0.1", "c", "d", "e"], [(1, 1, 1), (1.6, 0.8, 1), (0.7, 1.5, 1.2), (1.2, 1.2, 0.6)]):
+        trimesh.creation.box(extents=ext).export(t / "pointname" / f"{stem}.obj")
+    # a small GLB whose nodes form a chain: the scene graph reader takes minutes over it
+    (t / "chain").mkdir()
+    for i in range(3):
+        shutil.copy(t / "meshes" / f"b{i}.obj", t / "chain" / f"b{i}.obj")
+    (t / "chain" / "chain.glb").write_bytes(chain_glb(5000))
+    # coordinates under the old 1e100 bound that overflow on the way (numpy warnings)
+    (t / "bigcoords").mkdir()
+    for i in range(3):
+        shutil.copy(t / "meshes" / f"b{i}.obj", t / "bigcoords" / f"b{i}.obj")
+    (t / "bigcoords" / "far.obj").write_text("v 0 0 0\nv 1e90 0 0\nv 0 1e90 0\nv 0 0 1e90\n"
+                                             "f 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
     return t
+
+
+def chain_glb(n: int) -> bytes:
+    """A GLB of one tetrahedron drawn by the last of ``n`` nodes, each the child of the one before."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+    f = np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]], np.uint32)
+    blob = v.tobytes() + f.tobytes()
+    nodes = [{"translation": [0.001, 0, 0], "children": [i + 1]} for i in range(n - 1)] + [{"mesh": 0}]
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": nodes,
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+           "buffers": [{"byteLength": len(blob)}],
+           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48},
+                           {"buffer": 0, "byteOffset": 48, "byteLength": 48}],
+           "accessors": [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0, 0, 0],
+                          "max": [1, 1, 1]}, {"bufferView": 1, "componentType": 5125, "count": 12, "type": "SCALAR"}]}
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    return (struct.pack("<III", 0x46546C67, 2, 28 + len(js) + len(blob)) + struct.pack("<II", len(js), 0x4E4F534A)
+            + js + struct.pack("<II", len(blob), 0x004E4942) + blob)
 
 
 def _cases(t: Path, space: Path) -> list[list[str]]:
@@ -191,6 +249,30 @@ def _cases(t: Path, space: Path) -> list[list[str]]:
         ["build", m, "--out", str(t / "finished.space")],
         # landmark names that read as an index or break a label's line
         ["build", str(t / "digits"), "--out", o + "digits"], ["build", str(t / "crlf"), "--out", o + "crlf"],
+        # targets that exist and are not regular files (a FIFO, a socket): never replaced
+        ["train-generator", "chair", "--out", str(t / "fifo.pt"), "--steps", "1"],
+        ["train-generator", "chair", "--out", str(t / "sock.pt"), "--steps", "1"],
+        ["deform", str(space), "--from", "box_0", "--to", "box_1", "--out", o, "--video", str(t / "fifo.mp4")],
+        # files read only if regular and small enough; their values held to the flags' bounds
+        ["build", m, "--out", o, "--config", "/dev/zero"], ["build", m, "--out", o, "--config", str(t / "fifo.json")],
+        ["train-generator", "chair", "--out", str(t / "g5.pt"), "--config", "/dev/zero"],
+        *[["deform", str(space), "--path", str(t / f"walk_{k}.json"), "--out", o]
+          for k in ("steps", "points", "big", "bigpoint")],
+        ["deform", str(space), "--path", "/dev/zero", "--out", o],
+        *[["build", m, "--out", o + k, "--config", str(t / f"cfg_{k}.json")] for k in ("bigint", "bigfloat")],
+        *[["train-generator", "chair", "--out", str(t / f"g{k}.pt"), "--config", str(t / f"train_{k}.json")]
+          for k in ("bigint", "bigfloat")],
+        # devices: one check for flags and files
+        ["deform", str(space), "--from", "box_0", "--to", "box_1", "--out", o, "--device", "tpu"],
+        ["deform", str(space), "--from", "box_0", "--to", "box_1", "--out", o, "--device", "cuda:99"],
+        ["build", m, "--out", o + "tpu", "--config", str(t / "cfg_tpu.json")],
+        ["train-generator", "chair", "--out", str(t / "gtpu.pt"), "--config", str(t / "train_tpu.json"), "--steps", "1"],
+        # a name that reads as a point; a selection written into its own collection
+        ["build", str(t / "pointname"), "--out", o + "pointname"],
+        ["select", m, "--start", "b0.obj", "--n", "2", "--out", m],
+        ["select", m, "--start", "b0.obj", "--n", "2", "--out", str(t / "meshes" / "picked")],
+        # meshes that are slow or overflow by construction
+        ["build", str(t / "chain"), "--out", o + "chain"], ["build", str(t / "bigcoords"), "--out", o + "big"],
     ]
 
 
@@ -202,13 +284,22 @@ def test_bad_input_over_every_subcommand_is_one_line(files, space_dir, capsys):
     assert subcommands >= {"build", "landmarks", "deform", "info", "explore", "eval", "shapes", "generator",
                         "train-generator", "select", "demo"}
     for args in cases:
-        rc = main(args)
+        t0 = time.monotonic()
+        with warnings.catch_warnings():  # numpy's overflow warnings never reach the user
+            warnings.simplefilter("error", RuntimeWarning)
+            rc = main(args)
         err = capsys.readouterr().err.strip()
         assert rc == 2, (args, rc, err)
         assert err.startswith("shapespace: error: ") and "\n" not in err and "Traceback" not in err, (args, err)
+        assert time.monotonic() - t0 < 30, args  # refused, not worked through
     # refused before any work: nothing written into the space, the mesh folder or the finished space
     assert not (space_dir / "inner.space").exists() and not (files / "meshes" / "manifest.json").exists()
+    assert not (files / "meshes" / "cache").exists() and not (files / "meshes" / "picked").exists()
     Space.load(files / "finished.space")
+    for special in ("fifo.pt", "fifo.mp4", "fifo.json"):  # what was there is still there
+        assert stat.S_ISFIFO(os.stat(files / special).st_mode), special
+    assert stat.S_ISSOCK(os.stat(files / "sock.pt").st_mode)
+    assert not any((files / f"g{k}.pt").exists() for k in ("5", "bigint", "bigfloat", "tpu"))
 
 
 def test_damaged_artifacts_say_what_is_wrong(files):
@@ -417,6 +508,23 @@ def test_kill_9_of_select_then_resume_gives_the_same_selection(tmp_path):
         for k in x.files:
             np.testing.assert_array_equal(x[k], y[k])
     assert not list((tmp_path / "k").rglob(".*.tmp"))
+
+
+def test_deforming_again_into_a_folder_leaves_one_runs_outputs(space_dir, tmp_path, capsys):
+    """A second deformation into the same --out replaces the first one's frames (none left
+    over), and a walk there removes the deformation's own files."""
+    out, s = tmp_path / "d", str(space_dir)
+    base = ["deform", s, "--from", "box_0", "--to", "box_1", "--every", "1", "--out", str(out), "--format", "obj"]
+    assert main([*base, "--steps", "20"]) == 0
+    assert len(list((out / "frames").glob("frame_*"))) == 21
+    assert main([*base, "--steps", "4"]) == 0
+    assert sorted(p.name for p in (out / "frames").glob("frame_*")) == [f"frame_{i:04d}.obj" for i in range(5)]
+    assert "5 OBJ frames" in capsys.readouterr().out
+    assert main(["deform", s, "--path", "box_0", "box_2", "--steps", "3", "--every", "1", "--out", str(out),
+                 "--format", "obj"]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"walk.npz", "walk.glb", "walk.json"} <= names and not names & {"deformation.npz", "deformation.glb"}
+    assert len(list((out / "frames").glob("frame_*"))) == 4
 
 
 def test_exports_always_end_with_the_last_frame(space_dir, tmp_path):

@@ -24,7 +24,10 @@ import contextvars
 import ctypes
 import ctypes.util
 import logging
+import queue
+import threading
 import time
+from concurrent.futures import Executor, Future
 
 log = logging.getLogger(__name__)
 
@@ -119,4 +122,61 @@ def checkpoint() -> None:
         job.check()
 
 
-__all__ = ["Cancelled", "Job", "checkpoint", "keep_freed_memory", "release_freed_memory"]
+class DaemonPool(Executor):
+    """A thread pool whose workers never hold up the process's exit: ``ThreadPoolExecutor``'s
+    threads are joined when the interpreter ends, so one stuck in a call that cannot be
+    cancelled (a C library's loop) would keep a stopped server's process alive for as long as
+    that call runs. ``workers`` threads, started as work arrives."""
+
+    def __init__(self, workers: int, name: str = "pool"):
+        self._workers, self._name = max(1, int(workers)), name
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._threads: list[threading.Thread] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("cannot submit to a closed pool")
+            f: Future = Future()
+            self._queue.put((f, fn, args, kwargs))
+            if len(self._threads) < self._workers:
+                t = threading.Thread(target=self._work, name=f"{self._name}-{len(self._threads)}", daemon=True)
+                self._threads.append(t)
+                t.start()
+            return f
+
+    def _work(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            f, fn, args, kwargs = item
+            if not f.set_running_or_notify_cancel():
+                continue
+            try:
+                f.set_result(fn(*args, **kwargs))
+            except BaseException as e:  # noqa: BLE001 - handed to whoever waits on the future
+                f.set_exception(e)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        with self._lock:
+            self._closed = True
+            threads = list(self._threads)
+        if cancel_futures:
+            while True:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if item is not None:
+                    item[0].cancel()
+        for _ in threads:
+            self._queue.put(None)
+        if wait:
+            for t in threads:
+                t.join()
+
+
+__all__ = ["Cancelled", "DaemonPool", "Job", "checkpoint", "keep_freed_memory", "release_freed_memory"]

@@ -24,7 +24,6 @@ import logging
 import struct
 import time
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -34,7 +33,7 @@ from shapespace.errors import ShapespaceError
 from shapespace.explorer.app import Explorer
 from shapespace.explorer.guard import ApiError, parse_json_body
 from shapespace.explorer.registry import Refused
-from shapespace.runtime import Cancelled, Job
+from shapespace.runtime import Cancelled, DaemonPool, Job
 
 log = logging.getLogger(__name__)
 
@@ -52,8 +51,10 @@ class Runner:
 
     def __init__(self, ex: Explorer):
         self.ex = ex
-        self.light = ThreadPoolExecutor(max(1, ex.limits.max_workers), thread_name_prefix="explorer")
-        self.heavy = ThreadPoolExecutor(max(1, ex.limits.max_heavy), thread_name_prefix="explorer-heavy")
+        # daemon workers: a stopped server's process ends even while a call runs on
+        self.light = DaemonPool(ex.limits.max_workers, "explorer")
+        self.heavy = DaemonPool(ex.limits.max_heavy, "explorer-heavy")
+        self.stopping = lambda: False  # true once the server is shutting down (set by the server)
 
     async def light_call(self, fn, *args):
         return await asyncio.get_running_loop().run_in_executor(self.light, fn, *args)
@@ -88,6 +89,9 @@ class Runner:
                     break
                 if stop is not None and await stop():
                     job.cancel("client gone")
+                if self.stopping():  # answer now: the thread ends at its next checkpoint, or with the process
+                    job.cancel("server stopping")
+                    raise Refused("busy", "the explorer is stopping")
                 if progress is not None and time.monotonic() - last > 0.25:
                     last = time.monotonic()
                     await progress(job.progress, total)

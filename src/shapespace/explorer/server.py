@@ -79,6 +79,9 @@ class ExplorerServer:
             server_header=False, limit_concurrency=L.max_connections, timeout_keep_alive=5,
             timeout_graceful_shutdown=2, h11_max_incomplete_event_size=16 << 10)
         self._server = uvicorn.Server(self._config)
+        # heavy work answers at once when the server stops (Ctrl-C), before uvicorn's graceful
+        # shutdown would cancel its request (which uvicorn logs as a traceback)
+        web.state.runner.stopping = lambda: self._server.should_exit
         self._stopped = threading.Event()
         self._serving = threading.Event()
 
