@@ -18,7 +18,7 @@ LAYERS = [
     ("landmarks",),
     ("deform",),
     ("space",),
-    ("evaluation", "explorer", "testing"),
+    ("evaluation", "explorer", "portable", "testing"),
     ("demo",),
     ("cli", "__main__"),
 ]

@@ -35,6 +35,7 @@ from shapespace.errors import ShapespaceError
 from shapespace.evaluation.shapeflow import ShapeFlowConfig
 from shapespace.generators.train import TrainConfig
 from shapespace.runtime import keep_freed_memory
+from shapespace.space.bake import BakeConfig
 from shapespace.space.build import STAGE_NAMES
 from shapespace.store.schema import settings
 
@@ -186,6 +187,20 @@ def build_parser(preset: str = "default") -> argparse.ArgumentParser:
                     help="address to bind (default loopback only; another one warns: the token is the only protection)")
     ex.add_argument("--open", action="store_true", help="open the page in the default browser")
     ex.set_defaults(func=c.cmd_explore)
+
+    xp = sub.add_parser("export", help="a .space baked into a static web page (--web) or a Blender file (--blender)")
+    xp.add_argument("space")
+    xp.add_argument("--web", metavar="DIR", type=out_path,
+                    help="write a static web page exploring the space (no server: any static host, or python -m "
+                         "http.server)")
+    xp.add_argument("--blender", metavar="FILE.blend", type=out_path,
+                    help="write a Blender file: a 2D controller drives the landmarks' shape keys (needs Blender)")
+    xp.add_argument("--blender-bin", metavar="PATH", help="the Blender to run (default: blender on PATH)")
+    xp.add_argument("--walk", metavar="walk.json", help="--blender: keyframe the controller along this walk file")
+    for s in settings(BakeConfig):
+        add_declared(xp, s, "--bake-" + s.path.replace("_", "-"), dest="bake_" + s.path, default=None,
+                     shown=s.default)
+    xp.set_defaults(func=c.cmd_export)
 
     ev = sub.add_parser("eval", help="the paper's evaluations on a .space: report/index.md + metrics.json")
     ev.add_argument("space")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import webbrowser
 from dataclasses import replace
 from pathlib import Path
@@ -37,6 +38,9 @@ from shapespace.meshes import load_mesh, load_meshes
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
 from shapespace.render.video import check_video, write_video
 from shapespace.shapes import export_family
+from shapespace.portable.blender import export_blender, find_blender
+from shapespace.portable.web import write_page
+from shapespace.space.bake import BakeConfig, bake_space, write_bake
 from shapespace.space.build import STAGE_NAMES, build_space, check_space_out, space_dir
 from shapespace.space.export import (
     deformation_frames,
@@ -248,6 +252,52 @@ def _deform_space(args: argparse.Namespace) -> int:
 
 def _point_name(p) -> str:
     return f"({p[0]:.3f}, {p[1]:.3f})"
+
+
+# -- handing a space on -------------------------------------------------------------------------
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    if not (args.web or args.blender):
+        raise InputError("export", "give --web DIR and/or --blender FILE.blend")
+    if args.walk and not args.blender:
+        raise InputError("--walk", "keyframes the Blender file's controller: give --blender too")
+    blender = find_blender(args.blender_bin) if args.blender else None  # before any work
+    walk = read_walk(args.walk) if args.walk else None
+    if args.blender:
+        if not args.blender.endswith(".blend"):
+            raise InputError(args.blender, "a Blender file's name ends in .blend")
+        prepare_output_file(args.blender)
+    space = Space.load(args.space)
+    if walk is not None:
+        space.fem.locate(walk["points"])  # inside the space, or a clear error
+    if args.web:
+        web = Path(args.web)
+        check_space_out(web)  # not inside a space (its updates replace files)
+        if web.resolve() == Path(args.space).resolve():
+            raise InputError("--web", f"{web} is the space itself: give the page a folder of its own")
+        if web.is_dir() and any(web.iterdir()) and not (web / "space.json").is_file():
+            raise InputError("--web", f"{web} holds other files: give the page an empty folder (or an earlier page's)")
+    cfg = BakeConfig(**{k[5:]: v for k, v in vars(args).items() if k.startswith("bake_") and v is not None})
+    bake = bake_space(space, cfg)
+    with tempfile.TemporaryDirectory(prefix="shapespace-bake-") as tmp:
+        folder = Path(args.web) if args.web else Path(tmp) / "bake"
+        write_bake(space, bake, folder)
+        e = bake.error_summary()
+        budget = "within" if bake.within_budget() else "OVER"
+        print(f"baked {args.space} in {bake.seconds:.0f} s (grid step {bake.step / space.diameter:.4f} of the "
+              f"diameter): vertex error median {100 * e['median']:.3f}%, 99th percentile {100 * e['p99']:.3f}%, "
+              f"max {100 * e['max']:.3f}% of the bounding-box diagonal at {e['points']} points ({budget} the "
+              f"budget {100 * cfg.median:g}% / {100 * cfg.p99:g}% / {100 * cfg.max:g}%)")
+        if args.web:
+            write_page(folder)
+            size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+            print(f"web page: {folder / 'index.html'} ({size / 2**20:.1f} MB; serve the folder with any static "
+                  f"host, e.g. python -m http.server -d {folder})")
+        if args.blender:
+            out = export_blender(folder, args.blender, blender, walk=walk)
+            print(f"Blender file: {out} (move the controller empty over the map)")
+    return 0
 
 
 # -- the explorer and the evaluation -----------------------------------------------------------

@@ -1,0 +1,223 @@
+// The 2D map of the baked space (a canvas), drawn from space.json as the explorer's map.js
+// draws it: each landmark's Voronoi cell clipped to the space's outline, in the landmarks'
+// colors, the Delaunay edges, the landmarks with their names, a thumbnail on hover, the trail
+// and the marks (the current point, a shape to shape's source and target); pan (drag) and
+// zoom (wheel). Pointer gestures become calls to the handlers: onWalk(p, t0) while the current
+// point is dragged, onClick(landmark or null, p) for a click.
+
+/** The part of the convex polygon poly (points [x, y]) where n . p <= c0. */
+function clipHalfPlane(poly, n, c0) {
+  const out = [];
+  poly.forEach((a, i) => {
+    const b = poly[(i + 1) % poly.length];
+    const da = n[0] * a[0] + n[1] * a[1] - c0, db = n[0] * b[0] + n[1] * b[1] - c0;
+    if (da <= 0) out.push(a);
+    if ((da < 0 && db > 0) || (da > 0 && db < 0)) {
+      const t = da / (da - db);
+      out.push([a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]);
+    }
+  });
+  return out;
+}
+
+export class SpaceMap {
+  constructor(canvas, thumb, space, colors, { marks, onWalk, onClick }) {
+    this.canvas = canvas;
+    this.ctx = canvas.getContext("2d");
+    this.thumb = thumb;
+    this.space = space;
+    this.rgb = colors;
+    this.marks = marks;
+    this.onWalk = onWalk;
+    this.onClick = onClick;
+    this.view = { scale: 1, cx: 0, cy: 0 };
+    this.cells = null; // the cells layer, redrawn when the view changes
+    this.cellsKey = "";
+    this.drag = null;
+    this.draws = 0;
+    this.resize();
+    this.listen();
+  }
+
+  /** Match the canvas's pixels to its displayed size, keeping the part of the space it shows;
+   * true when the size changed (then draw). */
+  resize() {
+    const c = this.canvas;
+    const w = Math.max(1, c.clientWidth), h = Math.max(1, c.clientHeight);
+    if (w === c.width && h === c.height) return false;
+    this.view.scale *= Math.min(w, h) / Math.min(c.width, c.height);
+    c.width = w; c.height = h;
+    this.cells = null;
+    return true;
+  }
+
+  // -- coordinates (canvas pixels; pointer events come in CSS pixels: at(ev)) --------------------
+  at(ev) {
+    const c = this.canvas;
+    return [(ev.offsetX * c.width) / (c.clientWidth || c.width), (ev.offsetY * c.height) / (c.clientHeight || c.height)];
+  }
+
+  toScreen(p) {
+    const v = this.view, c = this.canvas;
+    return [c.width / 2 + (p[0] - v.cx) * v.scale, c.height / 2 - (p[1] - v.cy) * v.scale];
+  }
+
+  toSpace(x, y) {
+    const v = this.view, c = this.canvas;
+    return [(x - c.width / 2) / v.scale + v.cx, -(y - c.height / 2) / v.scale + v.cy];
+  }
+
+  /** Viewport (client) coordinates of the space point p (for tests' mouse events). */
+  toClient(p) {
+    const [x, y] = this.toScreen(p), r = this.canvas.getBoundingClientRect();
+    return [r.left + (x * r.width) / this.canvas.width, r.top + (y * r.height) / this.canvas.height];
+  }
+
+  /** The landmark within 10 pixels of the canvas point (sx, sy), or null. */
+  landmarkAt(sx, sy) {
+    let best = null, bd = 10 * 10;
+    this.space.positions.forEach((p, k) => {
+      const [x, y] = this.toScreen(p);
+      const d = (x - sx) ** 2 + (y - sy) ** 2;
+      if (d < bd) { bd = d; best = k; }
+    });
+    return best;
+  }
+
+  fit() {
+    const P = this.space.hull.length ? this.space.hull : this.space.positions, c = this.canvas;
+    const xs = P.map((p) => p[0]), ys = P.map((p) => p[1]);
+    const [x0, x1, y0, y1] = [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)];
+    this.view = { scale: (Math.min(c.width, c.height) - 70) / (Math.max(x1 - x0, y1 - y0) || 1),
+                  cx: (x0 + x1) / 2, cy: (y0 + y1) / 2 };
+    this.draw();
+  }
+
+  // -- drawing ----------------------------------------------------------------------------------
+  buildCells() {
+    const key = JSON.stringify(this.view);
+    if (this.cells && key === this.cellsKey) return;
+    this.cellsKey = key;
+    const { width, height } = this.canvas;
+    this.cells = document.createElement("canvas");
+    this.cells.width = width; this.cells.height = height;
+    const c = this.cells.getContext("2d");
+    const P = this.space.positions, hull = this.space.hull;
+    c.lineWidth = 1; c.lineJoin = "round";
+    // each landmark's cell within the outline: the outline clipped by its bisectors with every
+    // other landmark (exact polygons: the cost does not grow with the canvas)
+    P.forEach((a, k) => {
+      let cell = hull;
+      for (let j = 0; j < P.length && cell.length; j++) {
+        const b = P[j];
+        if (j !== k) cell = clipHalfPlane(cell, [b[0] - a[0], b[1] - a[1]], (b[0] ** 2 + b[1] ** 2 - a[0] ** 2 - a[1] ** 2) / 2);
+      }
+      if (cell.length < 3) return;
+      c.fillStyle = c.strokeStyle = `rgb(${this.rgb[k].join(",")})`;
+      c.beginPath();
+      cell.forEach((p, i) => { const [x, y] = this.toScreen(p); i ? c.lineTo(x, y) : c.moveTo(x, y); });
+      c.closePath(); c.fill(); c.stroke(); // the stroke closes the seams antialiasing leaves
+    });
+  }
+
+  dot(p, r, fill, stroke) {
+    const ctx = this.ctx, [x, y] = this.toScreen(p);
+    ctx.beginPath(); ctx.arc(x, y, r, 0, 2 * Math.PI);
+    ctx.fillStyle = fill; ctx.fill();
+    if (stroke) { ctx.strokeStyle = stroke; ctx.lineWidth = 2; ctx.stroke(); }
+  }
+
+  draw() {
+    const sp = this.space, ctx = this.ctx, { width, height } = this.canvas;
+    const m = this.marks();
+    this.buildCells();
+    ctx.clearRect(0, 0, width, height);
+    ctx.drawImage(this.cells, 0, 0);
+    ctx.strokeStyle = "#666"; ctx.lineWidth = 1;
+    for (const [i, j] of sp.edges) {
+      const a = this.toScreen(sp.positions[i]), b = this.toScreen(sp.positions[j]);
+      ctx.beginPath(); ctx.moveTo(...a); ctx.lineTo(...b); ctx.stroke();
+    }
+    if (m.source !== null && m.target !== null) { // the shape to shape's segment
+      const a = this.toScreen(sp.positions[m.source]), b = this.toScreen(sp.positions[m.target]);
+      ctx.strokeStyle = "#2c5be6"; ctx.lineWidth = 3;
+      ctx.beginPath(); ctx.moveTo(...a); ctx.lineTo(...b); ctx.stroke();
+    }
+    if (m.trail.length > 1) {
+      ctx.strokeStyle = "rgba(20,20,20,0.7)"; ctx.lineWidth = 2; ctx.beginPath();
+      m.trail.forEach((p, k) => { const [x, y] = this.toScreen(p); k ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
+      ctx.stroke();
+    }
+    ctx.font = "11px system-ui";
+    const placed = []; // the names' boxes so far: [left, baseline, width]
+    const H = 11, overlaps = ([x, y], w) => placed.some(([bx, by, bw]) => x < bx + bw + 2 && x + w + 2 > bx && y - H < by && y > by - H);
+    sp.positions.forEach((p, k) => {
+      this.dot(p, 4, "#222");
+      const [x, y] = this.toScreen(p);
+      const w = ctx.measureText(sp.names[k]).width;
+      // above right of the point, else above left, below right, below left: the first place
+      // inside the canvas that no name drawn before covers
+      const spots = [[x + 6, y - 6], [x - 6 - w, y - 6], [x + 6, y + 6 + H], [x - 6 - w, y + 6 + H]];
+      const fits = spots.filter(([sx]) => sx >= 2 && sx + w <= width - 2);
+      const at = fits.find((s) => !overlaps(s, w)) || fits[0] || spots[0];
+      placed.push([at[0], at[1], w]);
+      ctx.fillStyle = "#111"; ctx.fillText(sp.names[k], at[0], at[1]);
+    });
+    if (m.source !== null) this.dot(sp.positions[m.source], 7, "#2c5be6", "#000");
+    if (m.target !== null) this.dot(sp.positions[m.target], 7, "#e02a2a", "#000");
+    this.dot(m.point, 6, "#fff", "#000");
+    this.dot(m.point, 3, "#000");
+    this.draws += 1;
+  }
+
+  // -- gestures ---------------------------------------------------------------------------------
+  listen() {
+    const c = this.canvas;
+    c.addEventListener("pointerdown", (ev) => {
+      const [x, y] = this.at(ev), [px, py] = this.toScreen(this.marks().point);
+      const onPoint = (px - x) ** 2 + (py - y) ** 2 < 12 * 12;
+      this.drag = { x, y, moved: false, mode: onPoint ? "walk" : "pan", view: { ...this.view } };
+      this.thumb.classList.add("hidden");
+      c.setPointerCapture(ev.pointerId);
+    });
+    c.addEventListener("pointermove", (ev) => {
+      const t0 = performance.now();
+      const d = this.drag, [x, y] = this.at(ev);
+      if (!d) { this.hover(x, y, ev); return; }
+      if (Math.abs(x - d.x) + Math.abs(y - d.y) > 3) d.moved = true;
+      if (!d.moved) return;
+      if (d.mode === "walk") {
+        this.onWalk(this.toSpace(x, y), t0);
+      } else {
+        this.view.cx = d.view.cx - (x - d.x) / this.view.scale;
+        this.view.cy = d.view.cy + (y - d.y) / this.view.scale;
+        this.draw();
+      }
+    });
+    c.addEventListener("pointerup", (ev) => {
+      const d = this.drag, [x, y] = this.at(ev);
+      this.drag = null;
+      if (!d || d.moved) return;
+      this.onClick(this.landmarkAt(x, y), this.toSpace(x, y));
+    });
+    c.addEventListener("wheel", (ev) => {
+      ev.preventDefault();
+      const [x, y] = this.at(ev), before = this.toSpace(x, y);
+      this.view.scale *= Math.exp(-ev.deltaY * 0.001);
+      const after = this.toSpace(x, y);
+      this.view.cx += before[0] - after[0]; this.view.cy += before[1] - after[1];
+      this.draw();
+    }, { passive: false });
+  }
+
+  hover(x, y, ev) { // a landmark's thumbnail beside the pointer (placed in CSS pixels)
+    const k = this.landmarkAt(x, y), th = this.thumb, c = this.canvas;
+    if (k === null) { th.classList.add("hidden"); return; }
+    const src = this.space.landmarks[k].thumb;
+    if (th.getAttribute("src") !== src) th.src = src;
+    const x0 = c.offsetLeft + ev.offsetX, y0 = c.offsetTop + ev.offsetY, pane = c.offsetParent || c.parentElement;
+    const left = x0 + 20 + 98 > pane.clientWidth ? x0 - 20 - 98 : x0 + 20; // stays in the map's panel
+    th.style.left = `${left}px`; th.style.top = `${y0 + 10}px`;
+    th.classList.remove("hidden");
+  }
+}

@@ -1,0 +1,503 @@
+"""A built space baked into files that need no shapespace to explore: the static web page
+(``export --web``) and the Blender file (``export --blender``) both read this one bake.
+
+What the space shows at a point x is ``Space.mesh_at(x)``: the mesh of the landmark k whose
+Voronoi cell holds x, brought from k's position to x by the flow. Per landmark k the bake
+samples that map on a regular grid over k's cell and a band around it (the switch blend shows
+k's mesh as a ghost there), and along each Delaunay edge from k (shape to shape: k's mesh on the
+straight segment towards a neighbour), then compresses the sampled meshes by PCA of their
+displacements from k's own mesh: a few modes, and per grid node and edge sample a coefficient
+per mode. A mesh anywhere is then k's mesh plus the modes weighted by the bilinear (on the
+grid) or linear (along an edge) interpolation of their coefficients: cheap enough for a page's
+drag and for Blender's drivers. The grid step and the number of modes are chosen by an error
+budget (``BakeConfig``), checked at points that are not samples.
+
+Shapes: n landmarks; for landmark k: N_k vertices of its file's mesh (``landmarks/K.glb``), m_k
+modes (mode 0 is the mean displacement), a grid of (ny_k, nx_k) nodes.
+
+The folder (``write_bake``)::
+
+    space.json            the manifest below
+    map.png               the space's map (``render.space_map``), drawn over ``map_bounds``
+    thumbs/K.png          landmark K's thumbnail
+    landmarks/K.glb       landmark K's mesh at its own place, in its file's frame (y up, as glTF
+                          has it): one node with the identity transform per part of the file, its
+                          materials, UVs and textures where the file had them, and its m_k modes as
+                          morph targets (float32, named "mode_0" ... in the mesh's
+                          extras.targetNames; mode 0 is the mean displacement)
+    landmarks/K.bin       landmark K's coefficients (float32, little-endian, offsets in space.json)
+
+``space.json``::
+
+    {"format": "shapespace-bake", "version": 1, "space": NAME,
+     "names": [n names], "positions": [[x, y] x n], "edges": [[i, j] ...], "triangles": [[i, j, k] ...],
+     "hull": [[x, y] ...] (the space's outline, counter-clockwise), "diameter": D,
+     "band": B (half-width of the baked blend band, a fraction of D: the largest blend a viewer offers),
+     "map": "map.png", "map_bounds": [[xmin, ymin], [xmax, ymax]] (the 2D rectangle map.png shows),
+     "budget": {"median": ..., "p99": ..., "max": ...},
+     "error": {"median": ..., "p99": ..., "max": ..., "points": P}
+              (vertex error against Space.mesh_at at P points that are not samples, as fractions of
+              each mesh's bounding-box diagonal),
+     "landmarks": [{
+        "name": NAME, "glb": "landmarks/K.glb", "data": "landmarks/K.bin", "thumb": "thumbs/K.png",
+        "vertices": N_k (of the GLB, all its parts), "modes": m_k,
+        "grid": {"origin": [x0, y0], "step": h, "shape": [ny, nx], "offset": BYTES},
+        "edges": [{"to": J, "samples": S, "offset": BYTES}, ...],
+        "map": {"offset": BYTES, "count": N_k}, "normalization": {"rotation", "scale", "offset"}}, ...]}
+
+``landmarks/K.bin``: ``grid`` float32 (ny, nx, m_k) at its offset, the weights of the modes at
+node (r, c), whose point is ``origin + (c * h, r * h)``; per edge float32 (S, m_k) at its offset,
+the weights at ``t = s / (S - 1)`` on the segment from landmark K's position to landmark J's
+(shape to shape); int32 (N_k,) at the map's offset: the working-mesh vertex of each GLB vertex
+(the vertices of every primitive of every mesh, in the GLB's order), so a GLB vertex i sits at
+``normalization.invert(working vertex map[i])`` (the working frame: ``Space.mesh_at``'s).
+Weights lie in [-1, 1] (modes are scaled so), as Blender's shape keys need.
+
+The mesh landmark K shows at x: the GLB with its morph target weights set to the bilinear
+interpolation of ``grid`` at x (x clamped to the grid). The landmark shown at x is the nearest
+position (Voronoi). With a blend width b <= B (of D): where the distance d from x to the
+bisector with the nearest other landmark J is below b*D, J's mesh at x shows too, with opacity
+``0.5 * (1 - d / (b * D))``, and K's with one minus that (the explorer's rule).
+"""
+
+from __future__ import annotations
+
+
+
+import json
+import logging
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from scipy.spatial import ConvexHull, cKDTree
+from tqdm.auto import tqdm
+
+from shapespace.deform.flow import advect
+from shapespace.errors import InputError
+from shapespace.meshes.asset import _load_scene
+from shapespace.meshes.gltf import _split_glb
+from shapespace.render import render_mesh, space_map
+from shapespace.render.figures import MapTransform, png_bytes
+from shapespace.space.export import space_camera
+from shapespace.space.space import MESH_AT_STEP, Space
+from shapespace.store.atomic import write_bytes, write_json
+from shapespace.store.files import prepare_output_dir, read_json
+from shapespace.store.schema import check_fields, option
+
+log = logging.getLogger(__name__)
+
+FORMAT = "shapespace-bake"
+VERSION = 1
+
+
+@dataclass
+class BakeConfig:
+    """How finely a space is baked. Errors are vertex distances as fractions of the mesh's
+    bounding-box diagonal, measured against ``Space.mesh_at`` at ``check_points`` random points
+    of the space that are not samples; the grid is refined (its step halved, at most
+    ``refinements`` times) until the measured errors are within the budget."""
+
+    band: float = option(0.08, lo=0, hi=0.25, help="half-width of the baked blend band (of the diameter)")
+    step: float = option(1 / 24, lo=1e-3, hi=0.5, above=True, help="first grid step (of the diameter)")
+    refinements: int = option(2, lo=0, hi=4, help="times the grid step may be halved to meet the budget")
+    mode_tol: float = option(0.0015, lo=0, hi=0.1, above=True,
+                             help="modes kept: the fewest reproducing every sample within this error")
+    max_modes: int = option(32, lo=1, hi=256, help="at most this many modes per landmark")
+    median: float = option(0.001, lo=0, hi=1, above=True, help="error budget: median")
+    p99: float = option(0.005, lo=0, hi=1, above=True, help="error budget: 99th percentile")
+    max: float = option(0.01, lo=0, hi=1, above=True, help="error budget: largest")
+    check_points: int = option(200, lo=1, hi=10_000, help="random points the errors are measured at")
+    seed: int = option(0, lo=0, hi=2**32 - 1, help="seed of the check points")
+
+    def __post_init__(self):
+        check_fields(self)
+
+
+# -- geometry of the cells ------------------------------------------------------------------------
+
+
+def _hull(space: Space) -> np.ndarray:
+    """(H, 2) the space's outline (convex hull of the landmarks), counter-clockwise."""
+    p = space.positions
+    return p[ConvexHull(p).vertices]
+
+
+def _clip(poly: np.ndarray, a: np.ndarray, b: float) -> np.ndarray:
+    """The part of the convex polygon ``poly`` (P, 2) where a . x <= b."""
+    out = []
+    n = len(poly)
+    for i in range(n):
+        p, q = poly[i], poly[(i + 1) % n]
+        fp, fq = p @ a - b, q @ a - b
+        if fp <= 0:
+            out.append(p)
+        if (fp < 0 < fq) or (fq < 0 < fp):
+            out.append(p + (q - p) * (fp / (fp - fq)))
+    return np.array(out).reshape(-1, 2)
+
+
+def voronoi_cell(space: Space, k: int, hull: np.ndarray) -> np.ndarray:
+    """(P, 2) landmark k's Voronoi cell inside the hull: the hull cut by every bisector."""
+    pk, cell = space.positions[k], hull
+    for j, pj in enumerate(space.positions):
+        if j != k and len(cell):
+            cell = _clip(cell, pj - pk, (pj @ pj - pk @ pk) / 2)
+    return cell
+
+
+def polygon_distance(poly: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(P,) the distance of each point of ``x`` (P, 2) to the convex counter-clockwise polygon
+    ``poly`` (0 inside)."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(((x[:, None] - a[None]) * ab[None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-30)[None], 0, 1)
+    d = np.linalg.norm(x[:, None] - (a[None] + t[..., None] * ab[None]), axis=-1).min(1)
+    return np.where(_inside_hull(poly, x), 0.0, d)
+
+
+def _inside_hull(hull: np.ndarray, x: np.ndarray, tol: float = 0.0) -> np.ndarray:
+    """(P,) whether each point of ``x`` (P, 2) is inside the convex counter-clockwise ``hull``."""
+    e = np.roll(hull, -1, axis=0) - hull
+    rel = x[:, None, :] - hull[None]
+    return ((e[None, :, 0] * rel[..., 1] - e[None, :, 1] * rel[..., 0]) >= -tol).all(axis=1)
+
+
+# -- sampling --------------------------------------------------------------------------------------
+
+
+def mesh_from(space: Space, k: int, x: np.ndarray) -> np.ndarray:
+    """(V_k, 3) landmark k's mesh brought from its position to x (2,) along the straight segment,
+    as ``Space.mesh_at`` brings the cell's landmark (steps of at most ``MESH_AT_STEP`` of the
+    diameter; points outside the space are clamped into it on the way)."""
+    m, p = space.meshes[k], space.positions[k]
+    if np.allclose(x, p):
+        return m.vertices.astype(np.float64)
+    lead = space.segment_clouds(p, np.asarray(x, dtype=np.float64), MESH_AT_STEP * space.diameter)
+    v = advect(m.vertices, lead, space.flow, return_frames=False, faces=m.faces, rest=m.vertices)
+    return v.detach().cpu().numpy().astype(np.float64)
+
+
+def _edge_meshes(space: Space, k: int, j: int, samples: int) -> np.ndarray:
+    """(S, V_k, 3) landmark k's mesh at ``samples`` evenly spaced points of the segment from k to
+    j, from one flow along the whole segment (steps of at most ``MESH_AT_STEP``, a whole number
+    of them between samples)."""
+    a, b = space.positions[k], space.positions[j]
+    per = max(1, math.ceil(np.linalg.norm(b - a) / (samples - 1) / (MESH_AT_STEP * space.diameter)))
+    t = np.linspace(0.0, 1.0, (samples - 1) * per + 1)
+    clouds = space.clouds_at(a[None] + t[:, None] * (b - a)[None], clamp=True)
+    m = space.meshes[k]
+    frames = advect(m.vertices, clouds, space.flow, faces=m.faces, rest=m.vertices)
+    return frames[::per].detach().cpu().numpy().astype(np.float64)
+
+
+@dataclass
+class LandmarkBake:
+    """One landmark's bake in the working frame: ``mean`` (V, 3) and ``modes`` (m, V, 3)
+    displacements (mode 0 is ``mean``: its weight is 1 everywhere), ``grid`` (ny, nx, m)
+    weights at the nodes ``origin + (c, r) * step``, ``edges`` {j: (S, m)} weights along the
+    segment to landmark j."""
+
+    origin: np.ndarray
+    step: float
+    grid: np.ndarray
+    modes: np.ndarray
+    edges: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def weights(self, x: np.ndarray) -> np.ndarray:
+        """(P, m) the bilinear interpolation of the grid at points (P, 2) (clamped to the grid)."""
+        ny, nx, _ = self.grid.shape
+        u = np.clip((np.atleast_2d(x) - self.origin) / self.step, 0, [nx - 1, ny - 1])
+        c0 = np.minimum(np.floor(u).astype(int), [max(nx - 2, 0), max(ny - 2, 0)])
+        f = u - c0
+        c1 = np.minimum(c0 + 1, [nx - 1, ny - 1])
+        g = self.grid
+        return ((1 - f[:, :1]) * (1 - f[:, 1:]) * g[c0[:, 1], c0[:, 0]] + f[:, :1] * (1 - f[:, 1:]) * g[c0[:, 1], c1[:, 0]]
+                + (1 - f[:, :1]) * f[:, 1:] * g[c1[:, 1], c0[:, 0]] + f[:, :1] * f[:, 1:] * g[c1[:, 1], c1[:, 0]])
+
+    def vertices(self, base: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """(P, V, 3) the baked meshes at points (P, 2)."""
+        return base[None] + np.einsum("pm,mvd->pvd", self.weights(x), self.modes)
+
+
+def _compress(samples: np.ndarray, base: np.ndarray, tol: float, max_modes: int) -> tuple[np.ndarray, np.ndarray]:
+    """(modes (m, V, 3) with mode 0 the mean, weights (S, m)) of the displacements of the sampled
+    meshes (S, V, 3) from ``base`` (V, 3): the fewest principal components reproducing every
+    sample within ``tol`` (of the base's bounding-box diagonal); weights scaled into [-1, 1]."""
+    S, V, _ = samples.shape
+    diag = float(np.linalg.norm(np.ptp(base, axis=0))) or 1.0
+    d = torch.from_numpy((samples - base[None]).reshape(S, -1))
+    mean = d.mean(0)
+    r = d - mean
+    _, sv, vt = torch.linalg.svd(r, full_matrices=False)
+    coef = r @ vt.T  # (S, rank)
+    m = 0
+    for m in range(0, min(max_modes - 1, vt.shape[0]) + 1):
+        err = (r - coef[:, :m] @ vt[:m]).reshape(S, V, 3).norm(dim=2).max() / diag
+        if err <= tol:
+            break
+    modes = torch.cat([mean[None], vt[:m] if m else vt[:0]])  # (1 + m, 3V)
+    w = torch.cat([torch.ones(S, 1, dtype=d.dtype), coef[:, :m]], dim=1)
+    scale = w.abs().amax(0).clamp_min(1e-12)
+    scale[0] = 1.0
+    return (modes * scale[:, None]).reshape(-1, V, 3).numpy(), (w / scale).numpy()
+
+
+def _grid(space: Space, k: int, step: float, band: float, hull: np.ndarray):
+    """Landmark k's grid: (origin (2,), (ny, nx), nodes (ny * nx, 2) row by row, used (ny * nx,)):
+    the nodes of the cell's bounding box widened by ``band`` and a step. A point of the cell or
+    its band interpolates between nodes within a square's diagonal of it: the others (the box's
+    corners) are never read (``used`` False), and take their nearest used node's mesh instead
+    of a flow of their own."""
+    cell = voronoi_cell(space, k, hull)
+    lo, hi = cell.min(0) - band - step, cell.max(0) + band + step
+    origin = np.floor(lo / step) * step
+    nx, ny = (int(v) for v in np.ceil((hi - origin) / step).astype(int) + 1)
+    nodes = origin[None] + np.stack(np.meshgrid(np.arange(nx), np.arange(ny)), -1).reshape(-1, 2) * step
+    return origin, (ny, nx), nodes, polygon_distance(cell, nodes) <= band + step * 1.5
+
+
+def bake_landmark(space: Space, k: int, step: float, band: float, hull: np.ndarray, tol: float,
+                  max_modes: int, progress=None) -> LandmarkBake:
+    """Landmark k's bake: its mesh on a grid of ``step`` (space units) over its cell widened by
+    ``band`` (space units), and along each Delaunay edge from it, compressed (``_compress``)."""
+    origin, (ny, nx), nodes, used = _grid(space, k, step, band, hull)
+    base = space.meshes[k].vertices.astype(np.float64)
+    computed = {}
+    for i in np.flatnonzero(used):
+        computed[i] = mesh_from(space, k, nodes[i])
+        if progress is not None:
+            progress.update(1)
+    near = cKDTree(nodes[used]).query(nodes)[1]
+    keys = np.flatnonzero(used)
+    meshes = [computed[int(keys[near[i]])] for i in range(len(nodes))]
+    edge_ids, edge_meshes = [], []
+    for a, b in space.edges:
+        if k in (a, b):
+            j = int(b if a == k else a)
+            s = max(2, int(math.ceil(np.linalg.norm(space.positions[j] - space.positions[k]) / step)) + 1)
+            edge_ids.append((j, s))
+            edge_meshes.append(_edge_meshes(space, k, j, s))
+    allm = np.concatenate([np.stack(meshes), *edge_meshes]) if edge_meshes else np.stack(meshes)
+    modes, w = _compress(allm, base, tol, max_modes)
+    lb = LandmarkBake(origin, float(step), w[:len(nodes)].reshape(ny, nx, -1), modes)
+    at = len(nodes)
+    for j, s in edge_ids:
+        lb.edges[j] = w[at:at + s]
+        at += s
+    return lb
+
+
+def check_points(space: Space, hull: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """(n, 2) random points inside the space (rejection sampling in its bounding box)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = space.bounds
+    out = np.zeros((0, 2))
+    while len(out) < n:
+        x = rng.uniform(lo, hi, size=(4 * n, 2))
+        out = np.concatenate([out, x[_inside_hull(hull, x, tol=-1e-9)]])
+    return out[:n]
+
+
+def bake_errors(space: Space, bakes: list[LandmarkBake], points: np.ndarray) -> np.ndarray:
+    """Every vertex's error (over all points) of the baked mesh against ``Space.mesh_at``, as a
+    fraction of its landmark mesh's bounding-box diagonal."""
+    errs = []
+    for x in points:
+        k, v = space.mesh_at(x)
+        base = space.meshes[k].vertices.astype(np.float64)
+        baked = bakes[k].vertices(base, x[None])[0]
+        errs.append(np.linalg.norm(baked - v, axis=1) / (np.linalg.norm(np.ptp(base, axis=0)) or 1.0))
+    return np.concatenate(errs)
+
+
+@dataclass
+class Bake:
+    """A space's bake: one ``LandmarkBake`` per landmark, the config, the measured errors
+    (``errors``: every vertex at every check point) and the seconds it took."""
+
+    landmarks: list[LandmarkBake]
+    config: BakeConfig
+    errors: np.ndarray
+    seconds: float
+    step: float  # the grid step used (space units)
+
+    def error_summary(self) -> dict:
+        e = self.errors
+        return {"median": float(np.median(e)), "p99": float(np.percentile(e, 99)), "max": float(e.max()),
+                "points": int(self.config.check_points)}
+
+    def within_budget(self) -> bool:
+        s, c = self.error_summary(), self.config
+        return s["median"] <= c.median and s["p99"] <= c.p99 and s["max"] <= c.max
+
+
+def bake_space(space: Space, config: BakeConfig | None = None, progress: bool = True) -> Bake:
+    """Bake ``space`` (see the module docstring): each landmark's grid and edges at the first
+    step, halved while the errors at the check points exceed the budget (at most
+    ``config.refinements`` times; the last bake is returned either way: ``within_budget``)."""
+    cfg = config or BakeConfig()
+    t0 = time.perf_counter()
+    hull = _hull(space)
+    D = space.diameter
+    points = check_points(space, hull, cfg.check_points, cfg.seed)
+    step = cfg.step * D
+    for attempt in range(cfg.refinements + 1):
+        bakes = []
+        total = sum(int(_grid(space, k, step, cfg.band * D, hull)[3].sum()) for k in range(len(space.names)))
+        with tqdm(total=total, desc=f"baking (grid step {step / D:.4f})", unit="mesh", disable=not progress,
+                  leave=False) as bar:
+            for k in range(len(space.names)):
+                bakes.append(bake_landmark(space, k, step, cfg.band * D, hull, cfg.mode_tol, cfg.max_modes, bar))
+        result = Bake(bakes, cfg, bake_errors(space, bakes, points), time.perf_counter() - t0, step)
+        if result.within_budget() or attempt == cfg.refinements:
+            break
+        log.info("bake errors %s over the budget at step %.4g: halving it", result.error_summary(), step / D)
+        step /= 2
+    return result
+
+
+# -- the folder ------------------------------------------------------------------------------------
+
+
+def _file_scene(space: Space, k: int) -> trimesh.Scene:
+    """Landmark k's file as a scene whose parts have the identity transform (file frame): its
+    materials, UVs and textures where it had them; the working mesh in the file's frame if the
+    file was not kept (STL)."""
+    m = space.meshes[k]
+    flat = trimesh.Scene()
+    if m.asset is None:
+        flat.add_geometry(trimesh.Trimesh(m.normalization.invert(m.vertices), m.faces, process=False),
+                          geom_name=space.names[k])
+        return flat
+    scene = _load_scene(m.asset.files, m.asset.main)
+    for node in scene.graph.nodes_geometry:
+        transform, name = scene.graph[node]
+        g = scene.geometry[name]
+        if isinstance(g, trimesh.Trimesh) and len(g.faces):
+            g = g.copy()
+            g.apply_transform(np.asarray(transform, dtype=np.float64))
+            flat.add_geometry(g, geom_name=str(node))
+    return flat
+
+
+def _accessor(doc: dict, binary: bytes, i: int) -> np.ndarray:
+    a = doc["accessors"][i]
+    view = doc["bufferViews"][a["bufferView"]]
+    start = view.get("byteOffset", 0) + a.get("byteOffset", 0)
+    stride = view.get("byteStride", 12)
+    raw = np.frombuffer(binary, dtype=np.uint8, count=stride * (a["count"] - 1) + 12, offset=start)
+    return np.lib.stride_tricks.as_strided(raw.view(np.float32) if stride == 12 else np.frombuffer(
+        binary, np.float32, count=(stride * (a["count"] - 1) + 12) // 4, offset=start), shape=(a["count"], 3),
+        strides=(stride, 4)).astype(np.float64)
+
+
+def landmark_glb(space: Space, k: int, lb: LandmarkBake) -> tuple[bytes, np.ndarray]:
+    """(GLB bytes, vertex map (N,) int32) of landmark k: its file's scene (``_file_scene``) with
+    the bake's modes as morph targets of every primitive (float32, in the file's frame) and
+    weights that show the landmark's own mesh. The map gives each GLB vertex (every primitive
+    of every mesh, in order) its working vertex."""
+    m = space.meshes[k]
+    doc, binary = _split_glb(_file_scene(space, k).export(file_type="glb"))
+    binary = bytearray(binary or b"")
+    to_file = m.normalization.rotation / m.normalization.scale  # a working displacement d -> d @ to_file
+    tree = cKDTree(m.vertices)
+    maps = []
+    names = [f"mode_{i}" for i in range(len(lb.modes))]
+    weights = [float(w) for w in lb.weights(space.positions[k][None])[0]]
+    for mesh in doc.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            pos = _accessor(doc, bytes(binary), prim["attributes"]["POSITION"])
+            _, idx = tree.query(m.normalization.apply(pos))
+            maps.append(idx.astype(np.int32))
+            targets = []
+            for mode in lb.modes:
+                d = (mode[idx] @ to_file).astype(np.float32)
+                binary += b"\0" * (-len(binary) % 4)
+                doc["bufferViews"].append({"buffer": 0, "byteOffset": len(binary), "byteLength": d.nbytes})
+                binary += d.tobytes()
+                doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5126,
+                                         "count": int(len(d)), "type": "VEC3", "min": d.min(0).tolist(),
+                                         "max": d.max(0).tolist()})
+                targets.append({"POSITION": len(doc["accessors"]) - 1})
+            prim["targets"] = targets
+        mesh["weights"] = weights
+        mesh.setdefault("extras", {})["targetNames"] = names
+    doc["buffers"] = [{"byteLength": len(binary)}]
+    js = json.dumps(doc, separators=(",", ":")).encode()
+    js += b" " * (-len(js) % 4)
+    binary += b"\0" * (-len(binary) % 4)
+    blob = (struct.pack("<III", 0x46546C67, 2, 28 + len(js) + len(binary)) + struct.pack("<II", len(js), 0x4E4F534A)
+            + js + struct.pack("<II", len(binary), 0x004E4942) + bytes(binary))
+    return blob, (np.concatenate(maps) if maps else np.zeros(0, np.int32))
+
+
+MAP_SIZE = 1024
+
+
+def write_bake(space: Space, bake: Bake, out: str | Path, progress: bool = True) -> Path:
+    """The bake's folder at ``out`` (see the module docstring); returns ``out/space.json``
+    (written last: a folder without it is not a finished bake)."""
+    out = prepare_output_dir(out)
+    for sub in ("landmarks", "thumbs"):
+        (out / sub).mkdir(exist_ok=True)
+    tf = MapTransform.fit(space.positions, MAP_SIZE)
+    write_bytes(out / "map.png", png_bytes(space_map(space, size=MAP_SIZE)))
+    corners = tf.to_space(np.array([[0.0, MAP_SIZE], [MAP_SIZE, 0.0]]))
+    records = []
+    for k in tqdm(range(len(space.names)), desc="writing the bake", unit="landmark", disable=not progress, leave=False):
+        lb, m = bake.landmarks[k], space.meshes[k]
+        glb, vmap = landmark_glb(space, k, lb)
+        write_bytes(out / "landmarks" / f"{k}.glb", glb)
+        write_bytes(out / "thumbs" / f"{k}.png", png_bytes(render_mesh(m.vertices, m.faces, size=(128, 128),
+                                                                       supersample=1)))
+        chunks, at = [], 0
+
+        def put(a: np.ndarray) -> int:
+            nonlocal at
+            off = at
+            chunks.append(a.tobytes())
+            at += a.nbytes
+            return off
+
+        grid = {"origin": lb.origin.tolist(), "step": lb.step, "shape": list(lb.grid.shape[:2]),
+                "offset": put(lb.grid.astype("<f4"))}
+        edges = [{"to": int(j), "samples": int(len(w)), "offset": put(w.astype("<f4"))} for j, w in lb.edges.items()]
+        vmap_off = put(vmap.astype("<i4"))
+        write_bytes(out / "landmarks" / f"{k}.bin", b"".join(chunks))
+        records.append({"name": space.names[k], "glb": f"landmarks/{k}.glb", "data": f"landmarks/{k}.bin",
+                        "thumb": f"thumbs/{k}.png", "vertices": int(len(vmap)), "modes": int(len(lb.modes)),
+                        "grid": grid, "edges": edges, "map": {"offset": vmap_off, "count": int(len(vmap))},
+                        "normalization": m.normalization.to_dict()})
+    c = bake.config
+    manifest = {"format": FORMAT, "version": VERSION, "space": space.path.name if space.path else "space",
+                "names": list(space.names), "positions": space.positions.tolist(),
+                "edges": np.asarray(space.edges).tolist(), "triangles": np.asarray(space.triangles).tolist(),
+                "hull": _hull(space).tolist(), "diameter": space.diameter, "band": c.band,
+                "map": "map.png", "map_bounds": corners.tolist(),
+                "budget": {"median": c.median, "p99": c.p99, "max": c.max}, "error": bake.error_summary(),
+                "step": bake.step / space.diameter, "seconds": round(bake.seconds, 2), "landmarks": records}
+    write_json(out / "space.json", manifest)
+    return out / "space.json"
+
+
+def read_bake(folder: str | Path) -> dict:
+    """A bake folder's manifest, checked for format and version; InputError naming it otherwise."""
+    p = Path(folder) / "space.json"
+    if not p.is_file():
+        raise InputError(folder, "not a baked space (no space.json)")
+    d = read_json(p, "bake manifest")
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise InputError(p, "not a shapespace bake")
+    if d.get("version") != VERSION:
+        raise InputError(p, f"bake version {d.get('version')!r}, this shapespace reads {VERSION}")
+    return d
+
+
+__all__ = ["Bake", "BakeConfig", "LandmarkBake", "bake_space", "bake_errors", "landmark_glb", "mesh_from",
+           "read_bake", "voronoi_cell", "write_bake"]
