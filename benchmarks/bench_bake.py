@@ -46,6 +46,11 @@ def _space(path: Path) -> Space:
     return Space.build(meshes, load_generator("chair"), path, SpaceConfig(), generator_id="chair")
 
 
+class _Quiet(SimpleHTTPRequestHandler):
+    def log_message(self, *args) -> None:  # the page's requests are not the benchmark's output
+        pass
+
+
 def _drag_ms(folder: Path, space: Space, n: int = 40) -> float | None:
     """Median script time per drag event in the static page (Chromium), or None without a browser."""
     try:
@@ -54,8 +59,7 @@ def _drag_ms(folder: Path, space: Space, n: int = 40) -> float | None:
         return None
     if not Path(CHROMIUM).exists():
         return None
-    handler = partial(SimpleHTTPRequestHandler, directory=str(folder))
-    handler.log_message = lambda *a, **k: None
+    handler = partial(_Quiet, directory=str(folder))
     httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
     try:
@@ -91,7 +95,9 @@ def main() -> None:
     t_bake = time.perf_counter() - t0
     points = check_points(space, _hull(space), args.points, seed=2026)  # not the bake's own check points
     e = bake_errors(space, bake.landmarks, points)
-    print(f"bake: {t_bake:.1f} s, grid step {bake.step / space.diameter:.4f} of the diameter, modes per landmark "
+    lo, hi = min(bake.steps) / space.diameter, max(bake.steps) / space.diameter
+    print(f"bake: {t_bake:.1f} s, grid steps {lo:.4f}-{hi:.4f} of the diameter "
+          f"({sum(st < max(bake.steps) for st in bake.steps)} landmarks refined), modes per landmark "
           f"{min(len(b.modes) for b in bake.landmarks)}-{max(len(b.modes) for b in bake.landmarks)}, grid nodes "
           f"{sum(int(np.prod(b.grid.shape[:2])) for b in bake.landmarks)}")
     med, p99, mx = float(np.median(e)), float(np.percentile(e, 99)), float(e.max())

@@ -137,3 +137,15 @@ def test_export_refuses_bad_requests_in_one_line(space, tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("shapespace: error: ") and "\n" not in err, (args, err)
     assert (tmp_path / "busy" / "notes.txt").read_text() == "mine" and not (space.path / "page").exists()
+
+
+def test_landmarks_over_the_budget_are_refined_and_get_closer(space):
+    """A coarse first grid over the budget: the landmarks whose check points are over it are
+    baked again with two thirds of their step, and the errors drop; the others are kept."""
+    coarse = BakeConfig(step=1 / 3, refinements=0, check_points=40, median=1e-5, p99=1e-5, max=1e-5)
+    first = bake_space(space, coarse, progress=False)
+    again = bake_space(space, BakeConfig(**{**coarse.__dict__, "refinements": 1}), progress=False)
+    refined = [k for k, (a, b) in enumerate(zip(first.steps, again.steps)) if b < a]
+    assert refined and all(np.isclose(again.steps[k], first.steps[k] * 2 / 3) for k in refined)
+    assert all(again.steps[k] == first.steps[k] for k in range(len(space.names)) if k not in refined)
+    assert again.errors.max() < first.errors.max() and np.percentile(again.errors, 99) < np.percentile(first.errors, 99)

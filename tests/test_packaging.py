@@ -223,6 +223,12 @@ def test_the_wheel_installs_a_working_package_with_the_explorer(installed):
             assert z.read(f"shapespace/explorer/static/vendor/{f}") == (VENDOR / f).read_bytes(), f
     for f in VENDORED:
         assert (site / "shapespace" / "explorer" / "static" / "vendor" / f).read_bytes() == (VENDOR / f).read_bytes()
+    # the static page's files and the Blender-side script of `shapespace export` come too
+    portable = ROOT / "src" / "shapespace" / "portable"
+    for f in [*sorted(p.name for p in (portable / "static").iterdir()), "blender_scene.py.in"]:
+        src = portable / "static" / f if f != "blender_scene.py.in" else portable / f
+        inst = site / "shapespace" / "portable" / ("static/" + f if f != "blender_scene.py.in" else f)
+        assert inst.read_bytes() == src.read_bytes(), f
     code = ("import shapespace, shapespace.explorer.app as a; print(shapespace.__file__);"
             " print('/vendor/three.module.js' in a.static_files())")
     r = subprocess.run([str(py), "-c", code], capture_output=True, text=True, timeout=120,

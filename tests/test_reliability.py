@@ -138,6 +138,7 @@ def files(tmp_path_factory, space_dir):
     os.mkfifo(t / "fifo.pt")
     os.mkfifo(t / "fifo.mp4")
     os.mkfifo(t / "fifo.json")
+    os.mkfifo(t / "fifo.obj")
     sock = socket.socket(socket.AF_UNIX)
     sock.bind(str(t / "sock.pt"))
     sock.close()  # the socket file stays
@@ -271,8 +272,9 @@ def _cases(t: Path, space: Path) -> list[list[str]]:
         ["build", str(t / "pointname"), "--out", o + "pointname"],
         ["select", m, "--start", "b0.obj", "--n", "2", "--out", m],
         ["select", m, "--start", "b0.obj", "--n", "2", "--out", str(t / "meshes" / "picked")],
-        # meshes that are slow or overflow by construction
+        # meshes that are slow or overflow by construction, or are not files
         ["build", str(t / "chain"), "--out", o + "chain"], ["build", str(t / "bigcoords"), "--out", o + "big"],
+        ["locate", str(space), str(t / "fifo.obj")],
     ]
 
 
@@ -296,7 +298,7 @@ def test_bad_input_over_every_subcommand_is_one_line(files, space_dir, capsys):
     assert not (space_dir / "inner.space").exists() and not (files / "meshes" / "manifest.json").exists()
     assert not (files / "meshes" / "cache").exists() and not (files / "meshes" / "picked").exists()
     Space.load(files / "finished.space")
-    for special in ("fifo.pt", "fifo.mp4", "fifo.json"):  # what was there is still there
+    for special in ("fifo.pt", "fifo.mp4", "fifo.json", "fifo.obj"):  # what was there is still there
         assert stat.S_ISFIFO(os.stat(files / special).st_mode), special
     assert stat.S_ISSOCK(os.stat(files / "sock.pt").st_mode)
     assert not any((files / f"g{k}.pt").exists() for k in ("5", "bigint", "bigfloat", "tpu"))

@@ -285,8 +285,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         write_bake(space, bake, folder)
         e = bake.error_summary()
         budget = "within" if bake.within_budget() else "OVER"
-        print(f"baked {args.space} in {bake.seconds:.0f} s (grid step {bake.step / space.diameter:.4f} of the "
-              f"diameter): vertex error median {100 * e['median']:.3f}%, 99th percentile {100 * e['p99']:.3f}%, "
+        print(f"baked {args.space} in {bake.seconds:.0f} s (grid steps {min(bake.steps) / space.diameter:.4f}-"
+              f"{max(bake.steps) / space.diameter:.4f} of the diameter): vertex error median {100 * e['median']:.3f}%, 99th percentile {100 * e['p99']:.3f}%, "
               f"max {100 * e['max']:.3f}% of the bounding-box diagonal at {e['points']} points ({budget} the "
               f"budget {100 * cfg.median:g}% / {100 * cfg.p99:g}% / {100 * cfg.max:g}%)")
         if args.web:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import struct
 from pathlib import Path
 
@@ -166,9 +167,12 @@ def _read_arrays(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise InputError(path, f"unsupported format {path.suffix or '(no suffix)'!r} "
                                f"(expected one of {_suffix_list()})")
     try:
-        size = path.stat().st_size
+        st = path.stat()
     except OSError as e:
         raise InputError(path, f"cannot read file ({_one_line(e.strerror or e)})") from None
+    if not stat.S_ISREG(st.st_mode):  # a FIFO would block the reader, a device never end
+        raise InputError(path, "is not a regular file")
+    size = st.st_size
     if size == 0:
         raise InputError(path, "file is empty")
 

@@ -41,6 +41,7 @@ from scipy.spatial import Delaunay
 from shapespace.errors import InputError, ShapespaceError
 from shapespace.space.bake import read_bake
 from shapespace.space.export import read_walk
+from shapespace.space.options import declared
 from shapespace.space.space import resample_path
 from shapespace.store.atomic import atomic_path
 
@@ -56,7 +57,7 @@ MAP_GAP = 0.25
 VIEW = (0.8, -1.0, 0.8)
 #: frames a second of a walk, as the walk's other exports play it; steps when its file has none
 FPS = 30
-WALK_STEPS = 180
+WALK_STEPS = declared("steps").default  # --steps' default: the one declaration
 #: a grid row's table drops a node whose weight the line through its kept neighbours gives
 #: within this (weights lie in [-1, 1]); a mode varying less than this is a constant
 KEY_TOL = 1e-6

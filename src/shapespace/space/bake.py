@@ -104,8 +104,9 @@ class BakeConfig:
     ``refinements`` times) until the measured errors are within the budget."""
 
     band: float = option(0.08, lo=0, hi=0.25, help="half-width of the baked blend band (of the diameter)")
-    step: float = option(1 / 24, lo=1e-3, hi=0.5, above=True, help="first grid step (of the diameter)")
-    refinements: int = option(2, lo=0, hi=4, help="times the grid step may be halved to meet the budget")
+    step: float = option(1 / 32, lo=1e-3, hi=0.5, above=True, help="first grid step (of the diameter)")
+    refinements: int = option(2, lo=0, hi=4, help="rounds of refining the landmarks over the budget (their step "
+                                                  "times 2/3)")
     mode_tol: float = option(0.0015, lo=0, hi=0.1, above=True,
                              help="modes kept: the fewest reproducing every sample within this error")
     max_modes: int = option(32, lo=1, hi=256, help="at most this many modes per landmark")
@@ -208,6 +209,9 @@ class LandmarkBake:
     grid: np.ndarray
     modes: np.ndarray
     edges: dict[int, np.ndarray] = field(default_factory=dict)
+    #: (99th percentile, max) of the estimated interpolation error between the nodes, of the
+    #: mesh's bounding-box diagonal (``_interpolation_error``)
+    estimate: tuple[float, float] = (0.0, 0.0)
 
     def weights(self, x: np.ndarray) -> np.ndarray:
         """(P, m) the bilinear interpolation of the grid at points (P, 2) (clamped to the grid)."""
@@ -262,6 +266,22 @@ def _grid(space: Space, k: int, step: float, band: float, hull: np.ndarray):
     return origin, (ny, nx), nodes, polygon_distance(cell, nodes) <= band + step * 1.5
 
 
+def _interpolation_error(g: np.ndarray, used: np.ndarray, base: np.ndarray) -> tuple[float, float]:
+    """(99th percentile, max) over the used nodes and the vertices of |d2x + d2y| / 8 (d2: the
+    second differences of the meshes ``g`` (ny, nx, V, 3) along the grid; for a smooth map, the
+    bilinear interpolation's error at a square's centre), as fractions of the bounding-box
+    diagonal of ``base`` (V, 3)."""
+    diag = float(np.linalg.norm(np.ptp(base, axis=0))) or 1.0
+    lap = np.zeros(g.shape)
+    lap[:, 1:-1] += g[:, :-2] - 2 * g[:, 1:-1] + g[:, 2:]
+    lap[1:-1] += g[:-2] - 2 * g[1:-1] + g[2:]
+    ok = used.copy()
+    ok[:, [0, -1]] = False
+    ok[[0, -1]] = False
+    vals = np.linalg.norm(lap[ok], axis=-1) / 8 / diag if ok.any() else np.zeros((1, 1))
+    return float(np.percentile(vals, 99)), float(vals.max())
+
+
 def bake_landmark(space: Space, k: int, step: float, band: float, hull: np.ndarray, tol: float,
                   max_modes: int, progress=None) -> LandmarkBake:
     """Landmark k's bake: its mesh on a grid of ``step`` (space units) over its cell widened by
@@ -276,6 +296,7 @@ def bake_landmark(space: Space, k: int, step: float, band: float, hull: np.ndarr
     near = cKDTree(nodes[used]).query(nodes)[1]
     keys = np.flatnonzero(used)
     meshes = [computed[int(keys[near[i]])] for i in range(len(nodes))]
+    estimate = _interpolation_error(np.stack(meshes).reshape(ny, nx, -1, 3), used.reshape(ny, nx), base)
     edge_ids, edge_meshes = [], []
     for a, b in space.edges:
         if k in (a, b):
@@ -285,7 +306,7 @@ def bake_landmark(space: Space, k: int, step: float, band: float, hull: np.ndarr
             edge_meshes.append(_edge_meshes(space, k, j, s))
     allm = np.concatenate([np.stack(meshes), *edge_meshes]) if edge_meshes else np.stack(meshes)
     modes, w = _compress(allm, base, tol, max_modes)
-    lb = LandmarkBake(origin, float(step), w[:len(nodes)].reshape(ny, nx, -1), modes)
+    lb = LandmarkBake(origin, float(step), w[:len(nodes)].reshape(ny, nx, -1), modes, estimate=estimate)
     at = len(nodes)
     for j, s in edge_ids:
         lb.edges[j] = w[at:at + s]
@@ -304,61 +325,92 @@ def check_points(space: Space, hull: np.ndarray, n: int, seed: int) -> np.ndarra
     return out[:n]
 
 
-def bake_errors(space: Space, bakes: list[LandmarkBake], points: np.ndarray) -> np.ndarray:
+def bake_errors(space: Space, bakes: list[LandmarkBake], points: np.ndarray,
+                refs: list[tuple[int, np.ndarray]] | None = None) -> np.ndarray:
     """Every vertex's error (over all points) of the baked mesh against ``Space.mesh_at``, as a
-    fraction of its landmark mesh's bounding-box diagonal."""
-    errs = []
-    for x in points:
-        k, v = space.mesh_at(x)
+    fraction of its landmark mesh's bounding-box diagonal (``refs``: ``mesh_at`` at each point,
+    if known)."""
+    return np.concatenate([e for _, e in _point_errors(space, bakes, points, refs)])
+
+
+def _point_errors(space, bakes, points, refs=None) -> list[tuple[int, np.ndarray]]:
+    out = []
+    for i, x in enumerate(points):
+        k, v = refs[i] if refs is not None else space.mesh_at(x)
         base = space.meshes[k].vertices.astype(np.float64)
         baked = bakes[k].vertices(base, x[None])[0]
-        errs.append(np.linalg.norm(baked - v, axis=1) / (np.linalg.norm(np.ptp(base, axis=0)) or 1.0))
-    return np.concatenate(errs)
+        out.append((k, np.linalg.norm(baked - v, axis=1) / (np.linalg.norm(np.ptp(base, axis=0)) or 1.0)))
+    return out
+
+
+#: the check points' errors must be within this fraction of the budget: points that are not
+#: checked fare a little worse (on the 22 chairs, 200 other points' 99th percentile was 1.2
+#: times the checked one)
+MARGIN = 0.8
 
 
 @dataclass
 class Bake:
     """A space's bake: one ``LandmarkBake`` per landmark, the config, the measured errors
-    (``errors``: every vertex at every check point) and the seconds it took."""
+    (``errors``: every vertex at every check point), the seconds it took and each landmark's
+    grid step (space units)."""
 
     landmarks: list[LandmarkBake]
     config: BakeConfig
     errors: np.ndarray
     seconds: float
-    step: float  # the grid step used (space units)
+    steps: list[float]
 
     def error_summary(self) -> dict:
         e = self.errors
         return {"median": float(np.median(e)), "p99": float(np.percentile(e, 99)), "max": float(e.max()),
                 "points": int(self.config.check_points)}
 
-    def within_budget(self) -> bool:
+    def within_budget(self, margin: float = 1.0) -> bool:
         s, c = self.error_summary(), self.config
-        return s["median"] <= c.median and s["p99"] <= c.p99 and s["max"] <= c.max
+        return s["median"] <= margin * c.median and s["p99"] <= margin * c.p99 and s["max"] <= margin * c.max
+
+
+def _over(errors: np.ndarray, cfg: BakeConfig) -> bool:
+    return (np.median(errors) > MARGIN * cfg.median or np.percentile(errors, 99) > MARGIN * cfg.p99
+            or errors.max() > MARGIN * cfg.max)
 
 
 def bake_space(space: Space, config: BakeConfig | None = None, progress: bool = True) -> Bake:
     """Bake ``space`` (see the module docstring): each landmark's grid and edges at the first
-    step, halved while the errors at the check points exceed the budget (at most
-    ``config.refinements`` times; the last bake is returned either way: ``within_budget``)."""
+    step; then, while the errors at the check points exceed ``MARGIN`` of the budget (at most
+    ``config.refinements`` times), the landmarks whose own points do (else the quarter with the
+    largest ``LandmarkBake.estimate``) are baked again with two thirds of their step. The last bake is returned either way
+    (``within_budget`` says whether it is)."""
     cfg = config or BakeConfig()
     t0 = time.perf_counter()
     hull = _hull(space)
-    D = space.diameter
+    D, n = space.diameter, len(space.names)
     points = check_points(space, hull, cfg.check_points, cfg.seed)
-    step = cfg.step * D
+    refs = [space.mesh_at(x) for x in points]
+    steps = [cfg.step * D] * n
+    bakes: list[LandmarkBake | None] = [None] * n
+    todo = list(range(n))
     for attempt in range(cfg.refinements + 1):
-        bakes = []
-        total = sum(int(_grid(space, k, step, cfg.band * D, hull)[3].sum()) for k in range(len(space.names)))
-        with tqdm(total=total, desc=f"baking (grid step {step / D:.4f})", unit="mesh", disable=not progress,
-                  leave=False) as bar:
-            for k in range(len(space.names)):
-                bakes.append(bake_landmark(space, k, step, cfg.band * D, hull, cfg.mode_tol, cfg.max_modes, bar))
-        result = Bake(bakes, cfg, bake_errors(space, bakes, points), time.perf_counter() - t0, step)
-        if result.within_budget() or attempt == cfg.refinements:
+        total = sum(int(_grid(space, k, steps[k], cfg.band * D, hull)[3].sum()) for k in todo)
+        with tqdm(total=total, desc="baking" + (f" (refining {len(todo)})" if attempt else ""), unit="mesh",
+                  disable=not progress, leave=False) as bar:
+            for k in todo:
+                bakes[k] = bake_landmark(space, k, steps[k], cfg.band * D, hull, cfg.mode_tol, cfg.max_modes, bar)
+        per = _point_errors(space, bakes, points, refs)
+        result = Bake(list(bakes), cfg, np.concatenate([e for _, e in per]), time.perf_counter() - t0, list(steps))
+        if result.within_budget(MARGIN) or attempt == cfg.refinements:
             break
-        log.info("bake errors %s over the budget at step %.4g: halving it", result.error_summary(), step / D)
-        step /= 2
+        mine = {k: np.concatenate([e for j, e in per if j == k] or [np.zeros(1)]) for k in range(n)}
+        # over by its own check points; else the quarter whose grids estimate the largest errors
+        # (few check points fall in one cell)
+        todo = [k for k in range(n) if _over(mine[k], cfg)]
+        if not todo:
+            todo = sorted(range(n), key=lambda k: -bakes[k].estimate[1])[:max(1, n // 4)]
+        log.info("bake errors %s over %g of the budget: refining %d landmarks", result.error_summary(), MARGIN,
+                 len(todo))
+        for k in todo:
+            steps[k] *= 2 / 3
     return result
 
 
@@ -481,7 +533,7 @@ def write_bake(space: Space, bake: Bake, out: str | Path, progress: bool = True)
                 "hull": _hull(space).tolist(), "diameter": space.diameter, "band": c.band,
                 "map": "map.png", "map_bounds": corners.tolist(),
                 "budget": {"median": c.median, "p99": c.p99, "max": c.max}, "error": bake.error_summary(),
-                "step": bake.step / space.diameter, "seconds": round(bake.seconds, 2), "landmarks": records}
+                "steps": [st / space.diameter for st in bake.steps], "seconds": round(bake.seconds, 2), "landmarks": records}
     write_json(out / "space.json", manifest)
     return out / "space.json"
 
