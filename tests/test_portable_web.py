@@ -17,7 +17,7 @@ from PIL import Image
 
 from shapespace.errors import InputError
 from shapespace.portable import write_page
-from shapespace.portable.web import PAGE_FILES, STATIC, page_files
+from shapespace.portable.web import EXPLORER_STATIC, STATIC, page_files
 from shapespace.space import Space
 from shapespace.space.bake import BakeConfig, bake_space, mesh_from, read_bake, write_bake
 from shapespace.testing.browser import CHROMIUM, launch
@@ -262,7 +262,12 @@ def test_blend_shows_a_ghost_near_a_boundary(page, baked):
 def test_write_page_needs_a_bake_and_fetches_nothing_outside(tmp_path):
     with pytest.raises(InputError, match="no space.json"):
         write_page(tmp_path)
-    # the page's own files name no other site: every URL they use is relative to the folder
-    for name in PAGE_FILES:
-        text = (STATIC / name).read_text(encoding="utf-8")
+    # the page's files (its own, and the explorer's modules it shares) name no other site: every
+    # URL they use is relative to the folder
+    for name, src in page_files().items():
+        if name.startswith("vendor/"):  # three.js's own
+            continue
+        text = src.read_text(encoding="utf-8")
         assert "http://" not in text and "https://" not in text and "//cdn" not in text, name
+    # the map is the explorer's module itself, not a fork of it in the package
+    assert page_files()["map.js"] == EXPLORER_STATIC / "map.js" and not (STATIC / "map.js").exists()

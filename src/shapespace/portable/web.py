@@ -7,9 +7,12 @@ page makes is for a file of the folder (no CDN). It writes, next to the bake's o
 
     index.html            the page (an importmap maps 'three' to vendor/three.module.js)
     page.js               the app: state, controls, ``window.bake`` for tests and benchmarks
-    map.js                the 2D map drawn from space.json (cells, edges, names, thumbnails)
+    map.js                the 2D map drawn from space.json (cells, edges, names, thumbnails): the
+                          explorer's own module (explorer/static/map.js), copied as it is
     morph.js              the bake's arithmetic: grid (bilinear) and edge (linear) weights, blend
     view3d.js             the 3D view: the landmarks' GLBs, their morph target weights
+    stage.js              the 3D view's renderer, camera, lights, orbit controls: the explorer's
+                          own module (explorer/static/stage.js), copied as it is
     style.css             the layout (map and mesh side by side from 1024 px wide)
     vendor/three.module.js, vendor/OrbitControls.js, vendor/loaders/GLTFLoader.js,
     vendor/utils/BufferGeometryUtils.js, vendor/LICENSE   three.js (MIT), the explorer's copy
@@ -26,16 +29,21 @@ from shapespace.store import write_bytes
 
 #: the page's own files
 STATIC = Path(__file__).resolve().parent / "static"
-#: the explorer's vendored three.js (one copy in the package; the page uses these modules of it)
-VENDOR = Path(__file__).resolve().parents[1] / "explorer" / "static" / "vendor"
+PAGE_FILES = ("index.html", "page.js", "morph.js", "view3d.js", "style.css")
+#: the explorer's front end: the page shares these modules of it (one copy in the package; they
+#: import nothing outside this list), copied to the site's root
+EXPLORER_STATIC = Path(__file__).resolve().parents[1] / "explorer" / "static"
+SHARED_FILES = ("map.js", "stage.js")
+#: the explorer's vendored three.js (the page uses these modules of it)
+VENDOR = EXPLORER_STATIC / "vendor"
 VENDOR_FILES = ("three.module.js", "OrbitControls.js", "loaders/GLTFLoader.js", "utils/BufferGeometryUtils.js",
                 "LICENSE")
-PAGE_FILES = ("index.html", "page.js", "map.js", "morph.js", "view3d.js", "style.css")
 
 
 def page_files() -> dict[str, Path]:
     """Path in the site (POSIX, relative) -> source file, for every file ``write_page`` copies."""
     files = {name: STATIC / name for name in PAGE_FILES}
+    files.update({name: EXPLORER_STATIC / name for name in SHARED_FILES})
     files.update({f"vendor/{name}": VENDOR / name for name in VENDOR_FILES})
     return files
 
@@ -61,4 +69,5 @@ def write_page(bake_dir: str | Path) -> list[Path]:
     return written
 
 
-__all__ = ["PAGE_FILES", "STATIC", "VENDOR", "VENDOR_FILES", "page_files", "write_page"]
+__all__ = ["EXPLORER_STATIC", "PAGE_FILES", "SHARED_FILES", "STATIC", "VENDOR", "VENDOR_FILES", "page_files",
+           "write_page"]

@@ -31,10 +31,7 @@ window.shapespace = {
                   detail: state.detail, blend: state.blend, ghost: state.ghost && { ...state.ghost },
                   located: state.located && { ...state.located } }),
   /** Viewport (client) coordinates of the space point p on the map. */
-  mapToClient: (p) => {
-    const [x, y] = map.toScreen(p), r = map.canvas.getBoundingClientRect();
-    return [r.left + (x * r.width) / map.canvas.width, r.top + (y * r.height) / map.canvas.height];
-  },
+  mapToClient: (p) => map.toClient(p),
 };
 
 // -- errors ----------------------------------------------------------------------------------
@@ -292,6 +289,7 @@ async function start() {
     onWalk: (p, t0) => { stopPlay(); moveTo(p, t0); },
     onClick,
     thumbUrl: api.thumbUrl,
+    onDraw: () => { metrics.mapDraws += 1; },
   });
   wireControls();
   map.fit();

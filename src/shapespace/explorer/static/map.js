@@ -1,14 +1,16 @@
 // The 2D map of the space (a canvas): Voronoi cells in the landmark colors the server sends
 // (the report's palette) or the energy heat map per FEM element, Delaunay edges, landmark
 // names, hover thumbnails, the walk's trail and the marks; pan (drag) and zoom (wheel).
+// One module for two pages: the explorer's, and the static page of a baked space
+// (portable/web.py copies this file into the site; it imports nothing).
 //
 // The map owns its view; what it marks (the point, trail, source and target) it reads from
 // marks() at every draw. Pointer gestures become calls to the handlers: onWalk(p, t0) while
 // the current point is dragged, onClick(landmark or null, p) for a click.
 
-import { metrics } from "./metrics.js";
-
-function hexRgb(c) {
+/** [r, g, b] (0-255) of a color given as "#rrggbb" or as [r, g, b] already. */
+function rgbOf(c) {
+  if (typeof c !== "string") return c;
   const n = parseInt(c.slice(1), 16);
   return [(n >> 16) & 255, (n >> 8) & 255, n & 255];
 }
@@ -35,7 +37,16 @@ function clipHalfPlane(poly, n, c0) {
 }
 
 export class SpaceMap {
-  constructor(canvas, thumb, space, { marks, onWalk, onClick, thumbUrl }) {
+  /** space: positions, names, edges, hull (indices into positions, or points [x, y]), and,
+   * unless `colors` is given, colors; for the heat map, heat.phi and fem.
+   * marks() -> {point, trail, source, target, located?}: source a landmark or null, target a
+   * landmark or a point or null, located {point} or null (absent: none).
+   * Options: thumbUrl(k) the URL of landmark k's thumbnail; colors (default space.colors) each
+   * landmark's color, "#rrggbb" or [r, g, b]; segment (default false) draws the shape to
+   * shape's segment from the source to the target; onDraw() after every draw (the map counts
+   * its draws in `draws` too). */
+  constructor(canvas, thumb, space, { marks, onWalk, onClick, thumbUrl, colors = space.colors, segment = false,
+                                      onDraw = null }) {
     this.canvas = canvas;
     this.ctx = canvas.getContext("2d");
     this.thumb = thumb;
@@ -44,13 +55,16 @@ export class SpaceMap {
     this.onWalk = onWalk;
     this.onClick = onClick;
     this.thumbUrl = thumbUrl;
-    this.rgb = space.colors.map(hexRgb);
-    this.hull = space.hull.map((i) => space.positions[i]);
+    this.segment = segment;
+    this.onDraw = onDraw;
+    this.rgb = colors.map(rgbOf);
+    this.hull = space.hull.map((h) => (typeof h === "number" ? space.positions[h] : h));
     this.heat = false;
     this.view = { scale: 1, cx: 0, cy: 0 };
     this.cells = null; // the cells (or heat) layer, redrawn when the view or the mode changes
     this.cellsKey = "";
     this.drag = null;
+    this.draws = 0;
     this.resize();
     this.listen();
   }
@@ -86,6 +100,12 @@ export class SpaceMap {
     return [(x - c.width / 2) / v.scale + v.cx, -(y - c.height / 2) / v.scale + v.cy];
   }
 
+  /** Viewport (client) coordinates of the space point p (for tests' mouse events). */
+  toClient(p) {
+    const [x, y] = this.toScreen(p), r = this.canvas.getBoundingClientRect();
+    return [r.left + (x * r.width) / this.canvas.width, r.top + (y * r.height) / this.canvas.height];
+  }
+
   /** The landmark within 10 pixels of the canvas point (sx, sy), or null. */
   landmarkAt(sx, sy) {
     let best = null, bd = 10 * 10;
@@ -97,11 +117,13 @@ export class SpaceMap {
     return best;
   }
 
+  /** The view that shows the hull (the landmarks' convex hull, or a baked space's outline) whole. */
   fit() {
-    const P = this.space.positions, c = this.canvas;
+    const P = this.hull.length ? this.hull : this.space.positions, c = this.canvas;
     const xs = P.map((p) => p[0]), ys = P.map((p) => p[1]);
     const [x0, x1, y0, y1] = [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)];
-    this.view = { scale: (c.width - 70) / Math.max(x1 - x0, y1 - y0), cx: (x0 + x1) / 2, cy: (y0 + y1) / 2 };
+    this.view = { scale: (Math.min(c.width, c.height) - 70) / (Math.max(x1 - x0, y1 - y0) || 1),
+                  cx: (x0 + x1) / 2, cy: (y0 + y1) / 2 };
     this.draw();
   }
 
@@ -163,6 +185,12 @@ export class SpaceMap {
       const a = this.toScreen(sp.positions[i]), b = this.toScreen(sp.positions[j]);
       ctx.beginPath(); ctx.moveTo(...a); ctx.lineTo(...b); ctx.stroke();
     }
+    const target = typeof m.target === "number" ? sp.positions[m.target] : m.target;
+    if (this.segment && m.source !== null && target !== null) { // the shape to shape's segment
+      const a = this.toScreen(sp.positions[m.source]), b = this.toScreen(target);
+      ctx.strokeStyle = "#2c5be6"; ctx.lineWidth = 3;
+      ctx.beginPath(); ctx.moveTo(...a); ctx.lineTo(...b); ctx.stroke();
+    }
     if (m.trail.length > 1) {
       ctx.strokeStyle = "rgba(20,20,20,0.7)"; ctx.lineWidth = 2; ctx.beginPath();
       m.trail.forEach((p, k) => { const [x, y] = this.toScreen(p); k ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
@@ -184,11 +212,12 @@ export class SpaceMap {
       ctx.fillStyle = "#111"; ctx.fillText(sp.names[k], at[0], at[1]);
     });
     if (m.source !== null) this.dot(sp.positions[m.source], 7, "#2c5be6", "#000");
-    if (m.target !== null) this.dot(m.target, 7, "#e02a2a", "#000");
+    if (target !== null) this.dot(target, 7, "#e02a2a", "#000");
     if (m.located) this.dot(m.located.point, 11, "#f29a1d", "#000"); // where a dropped mesh sits (a ring round the point)
     this.dot(m.point, 6, "#fff", "#000");
     this.dot(m.point, 3, "#000");
-    metrics.mapDraws += 1;
+    this.draws += 1;
+    if (this.onDraw) this.onDraw();
   }
 
   // -- gestures ---------------------------------------------------------------------------------
@@ -234,7 +263,8 @@ export class SpaceMap {
   hover(x, y, ev) { // a landmark's thumbnail beside the pointer (placed in CSS pixels)
     const k = this.landmarkAt(x, y), th = this.thumb, c = this.canvas;
     if (k === null) { th.classList.add("hidden"); return; }
-    th.src = this.thumbUrl(k);
+    const src = this.thumbUrl(k);
+    if (th.getAttribute("src") !== src) th.src = src;
     const x0 = c.offsetLeft + ev.offsetX, y0 = c.offsetTop + ev.offsetY, pane = c.offsetParent || c.parentElement;
     const left = x0 + 20 + 98 > pane.clientWidth ? x0 - 20 - 98 : x0 + 20; // stays in the map's panel
     th.style.left = `${left}px`; th.style.top = `${y0 + 10}px`;

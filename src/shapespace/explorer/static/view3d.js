@@ -1,27 +1,13 @@
-// The 3D view (three.js): the current mesh, orbit controls, and the generator's points.
+// The 3D view (three.js): the current mesh, orbit controls, and the generator's points, on the
+// stage (stage.js: renderer, camera, lights, controls, resizing).
 import * as THREE from "three";
-import { OrbitControls } from "./vendor/OrbitControls.js";
 
 import { fingerprint, metrics } from "./metrics.js";
+import { Stage } from "./stage.js";
 
-export class View3D {
+export class View3D extends Stage {
   constructor(el) {
-    // no MSAA: on software WebGL (headless, remote boxes) it multiplies the cost of every frame
-    this.renderer = new THREE.WebGLRenderer({ antialias: false });
-    this.renderer.setPixelRatio(1);
-    this.renderer.setSize(Math.max(1, el.clientWidth), Math.max(1, el.clientHeight));
-    el.appendChild(this.renderer.domElement);
-    this.scene = new THREE.Scene();
-    this.scene.background = new THREE.Color(0xffffff);
-    this.camera = new THREE.PerspectiveCamera(30, Math.max(1, el.clientWidth) / Math.max(1, el.clientHeight), 0.01, 50);
-    this.camera.position.set(-1.4, 1.0, -2.0);
-    this.controls = new OrbitControls(this.camera, this.renderer.domElement);
-    this.controls.addEventListener("change", () => this.render());
-    this.scene.add(new THREE.HemisphereLight(0xffffff, 0x8088a0, 1.6));
-    const sun = new THREE.DirectionalLight(0xffffff, 1.6);
-    sun.position.set(-1, 2, -1.5);
-    this.camera.add(sun);
-    this.scene.add(this.camera);
+    super(el);
     // Lambert shading: a cheap fragment shader keeps software WebGL (headless, remote) at 30 fps
     const material = new THREE.MeshLambertMaterial({ color: 0xbfc7d9, side: THREE.DoubleSide });
     this.mesh = new THREE.Mesh(new THREE.BufferGeometry(), material);
@@ -42,22 +28,6 @@ export class View3D {
                                   new THREE.PointsMaterial({ color: 0xd0402a, size: 0.012 }));
     this.cloud.visible = false;
     this.scene.add(this.cloud);
-  }
-
-  render() { this.renderer.render(this.scene, this.camera); }
-
-  /** Follow the element's displayed size (the page's layout): the drawing buffer, the camera's
-   * aspect, a new frame. True when the size changed. */
-  resize() {
-    const el = this.renderer.domElement.parentElement;
-    const w = Math.max(1, el.clientWidth), h = Math.max(1, el.clientHeight);
-    const size = this.renderer.getSize(new THREE.Vector2());
-    if (size.x === w && size.y === h) return false;
-    this.renderer.setSize(w, h);
-    this.camera.aspect = w / h;
-    this.camera.updateProjectionMatrix();
-    this.render();
-    return true;
   }
 
   /** Show vertices (Float32Array, V * 3) of landmark's mesh with faces (Uint32Array, F * 3),

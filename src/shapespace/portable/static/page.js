@@ -1,5 +1,6 @@
-// The static page of a baked space (space.bake): the map (map.js) beside the mesh (view3d.js),
-// all computed here from the bake's files (morph.js): no server but a static file host.
+// The static page of a baked space (space.bake): the map (map.js, the explorer's module, which
+// portable/web.py copies into the site) beside the mesh (view3d.js), all computed here from the
+// bake's files (morph.js): no server but a static file host.
 //
 // Free-form: the mesh shown at a point x is the nearest landmark k's GLB with its morph target
 // weights at the bilinear interpolation of k's grid at x; with a switch blend, the neighbour's
@@ -292,11 +293,13 @@ async function start() {
     $("about").textContent = `Baked: the mesh at a point is within ${pct(sp.error.median)} (median), ${pct(sp.error.p99)} (99th percentile), ` +
       `${pct(sp.error.max)} (max) of its bounding-box diagonal of the space's own, at ${sp.error.points} points.`;
   }
-  const colors = sp.colors ? sp.colors.map((c) => [1, 3, 5].map((i) => parseInt(c.slice(i, i + 2), 16))) : palette(sp.names.length);
-  map = new SpaceMap($("map"), $("thumb"), sp, colors, {
-    marks: () => state,
+  map = new SpaceMap($("map"), $("thumb"), sp, {
+    marks: () => state, // source and target: landmarks
     onWalk: (p, t0) => { stopPlay(); walkTo(p, t0).catch((e) => showError(e.message)); },
     onClick,
+    thumbUrl: (k) => sp.landmarks[k].thumb,
+    colors: sp.colors || palette(sp.names.length), // "#rrggbb" or [r, g, b]
+    segment: true,
   });
   wireControls();
   map.fit();

@@ -1,9 +1,11 @@
 // The 3D view (three.js): each landmark's GLB (its mesh at its own place, its modes as morph
 // targets), shown with morph target weights; the switch blend's neighbour as a transparent
 // ghost; orbit controls. positions(k) computes on the CPU what the GPU draws: the GLB's base
-// positions plus the weighted morph targets, in the GLB's frame.
+// positions plus the weighted morph targets, in the GLB's frame. The stage (renderer, camera,
+// lights, controls, resizing) is the explorer's (stage.js, copied into the site by portable/web.py).
 import * as THREE from "three";
-import { OrbitControls } from "./vendor/OrbitControls.js";
+
+import { Stage } from "./stage.js";
 import { GLTFLoader } from "./vendor/loaders/GLTFLoader.js";
 
 const GREY = 0xbfc7d9; // the explorer's mesh color, for parts without a color of their own
@@ -28,42 +30,12 @@ function normalizationMatrix(n) {
     0, 0, 0, 1);
 }
 
-export class View3D {
+export class View3D extends Stage {
   constructor(el) {
-    this.el = el;
-    this.renderer = new THREE.WebGLRenderer({ antialias: false }); // no MSAA: software WebGL
-    this.renderer.setPixelRatio(1);
-    this.renderer.setSize(Math.max(1, el.clientWidth), Math.max(1, el.clientHeight));
-    el.appendChild(this.renderer.domElement);
-    this.scene = new THREE.Scene();
-    this.scene.background = new THREE.Color(0xffffff);
-    this.camera = new THREE.PerspectiveCamera(30, Math.max(1, el.clientWidth) / Math.max(1, el.clientHeight), 0.01, 50);
-    this.camera.position.set(-1.4, 1.0, -2.0); // the working frame: y up, -z forward
-    this.controls = new OrbitControls(this.camera, this.renderer.domElement);
-    this.controls.addEventListener("change", () => this.render());
-    this.scene.add(new THREE.HemisphereLight(0xffffff, 0x8088a0, 1.6));
-    const sun = new THREE.DirectionalLight(0xffffff, 1.6);
-    sun.position.set(-1, 2, -1.5);
-    this.camera.add(sun);
-    this.scene.add(this.camera);
+    super(el);
     this.loader = new GLTFLoader();
     this.landmarks = new Map(); // k -> the loaded landmark (see load)
     this.shown = null; this.ghost = null; // k of the shown mesh and of the ghost
-    this.renders = 0;
-  }
-
-  render() { this.renderer.render(this.scene, this.camera); this.renders += 1; }
-
-  /** Follow the element's displayed size: the drawing buffer, the camera's aspect, a new frame. */
-  resize() {
-    const w = Math.max(1, this.el.clientWidth), h = Math.max(1, this.el.clientHeight);
-    const size = this.renderer.getSize(new THREE.Vector2());
-    if (size.x === w && size.y === h) return false;
-    this.renderer.setSize(w, h);
-    this.camera.aspect = w / h;
-    this.camera.updateProjectionMatrix();
-    this.render();
-    return true;
   }
 
   /** Load landmark k's GLB (url) once, with m modes; `normalization` (optional: the landmark's
