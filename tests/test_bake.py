@@ -40,7 +40,7 @@ def space(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def baked(space, tmp_path_factory):
-    b = bake_space(space, BakeConfig(), progress=False)
+    b = bake_space(space, BakeConfig(step=1 / 16, check_points=60), progress=False)  # small: the tests are about behaviour
     folder = tmp_path_factory.mktemp("baked") / "page"
     write_bake(space, b, folder, progress=False)
     return b, folder
