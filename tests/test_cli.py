@@ -10,6 +10,7 @@ from shapespace import __version__
 from shapespace.cli import build_parser, main
 from shapespace.cli.commands import eval_config
 from shapespace.cli.options import device, setting_flag, space_config, space_settings
+from shapespace.cli.text import SHOWN_NAMES, names_phrase
 from shapespace.errors import InputError
 from shapespace.evaluation import EvalConfig
 from shapespace.render.video import read_video_info
@@ -255,3 +256,14 @@ def test_deform_video_mp4_gif_and_a_bad_suffix(chairs, tmp_path, capsys):
                      "--video", str(mp4), opt, bad]) == 2
         err = capsys.readouterr().err
         assert err.strip().count("\n") == 0 and opt in err
+
+
+def test_info_names_a_hundred_landmarks_on_one_short_line():
+    """A space of 100 landmarks: `info` shows the first and last few names and the count, not
+    100 names on one line; a small space lists them all."""
+    names = [f"chair_{i:04d}" for i in range(100)]
+    line = names_phrase(names)
+    assert "chair_0000" in line and "chair_0099" in line and "(90 more)" in line and "100 in all" in line
+    assert len(line) < 200 and "chair_0050" not in line
+    few = names[:SHOWN_NAMES]
+    assert names_phrase(few) == ", ".join(few)

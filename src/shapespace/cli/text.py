@@ -10,6 +10,20 @@ from shapespace.space.manifest import Manifest, UpdateRecord
 from shapespace.space.space import Space
 
 
+#: landmark names ``info`` lists on its line; past it, the first and last few and a count
+SHOWN_NAMES = 12
+
+
+def names_phrase(names: list[str]) -> str:
+    """The landmarks' names on one line: all of them up to ``SHOWN_NAMES``, else the first and
+    last few and how many are left out (``info --json`` lists every one)."""
+    if len(names) <= SHOWN_NAMES:
+        return ", ".join(names)
+    head, tail = names[:SHOWN_NAMES - 4], names[-2:]
+    return (f"{', '.join(head)}, ... ({len(names) - len(head) - len(tail)} more), {', '.join(tail)} "
+            f"({len(names)} in all; info --json lists them)")
+
+
 def frames_phrase(n: int, fmt: str) -> str:
     """'12 OBJ frames', or for the asset format '12 frame files (each mesh's own file format)'."""
     return f"{n} frame files (each mesh's own file format)" if fmt == "asset" else f"{n} {fmt.upper()} frames"
@@ -77,7 +91,7 @@ def space_text(space: Space) -> str:
              f"{i['triangles']} facets, {i['edges']} edges, FEM {i['fem_nodes']} nodes / {i['fem_elements']} elements",
              f"  space x in [{i['bounds'][0][0]:.3f}, {i['bounds'][1][0]:.3f}], "
              f"y in [{i['bounds'][0][1]:.3f}, {i['bounds'][1][1]:.3f}]",
-             f"  landmarks: {', '.join(i['names'])}"]
+             f"  landmarks: {names_phrase(i['names'])}"]
     lines += summary_lines(i["summary"])
     secs = ", ".join(f"{k} {v:.0f}s" for k, v in i["stage_seconds"].items() if v is not None)
     lines.append(f"  stage times: {secs}")
@@ -133,7 +147,7 @@ def demo_lines(r: dict) -> list[str]:
     return lines
 
 
-__all__ = ["deformation_text", "demo_lines", "export_text", "frames_phrase", "partial_text", "space_text", "summary_lines",
+__all__ = ["SHOWN_NAMES", "deformation_text", "demo_lines", "export_text", "frames_phrase", "names_phrase", "partial_text", "space_text", "summary_lines",
            "walk_text"]
 
 
