@@ -9,7 +9,7 @@ mesh's bounding-box diagonal, every vertex at every point) median <= 0.1%, 99th 
 The space is the one ``benchmarks/build_real_chairs.py`` builds (``runs/chairs22.space``,
 resumable; built here if missing).
 
-    python benchmarks/bench_bake.py [--space runs/chairs22.space] [--out runs/chairs22_web] [--points 200]
+    python benchmarks/bench_bake.py [--space runs/chairs22.space] [--out runs/chairs22_web] [--points 200] [--step 0.03125]
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ from shapespace.generators import load_generator
 from shapespace.meshes import load_meshes
 from shapespace.portable.web import write_page
 from shapespace.space import Space, SpaceConfig
-from shapespace.space.bake import BakeConfig, _hull, bake_errors, bake_space, check_points, write_bake
+from shapespace.space.bake import BakeConfig, bake_errors, bake_space, check_points, space_hull
+from shapespace.space.bake_folder import write_bake
 from shapespace.testing.browser import CHROMIUM, launch
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
@@ -68,7 +69,7 @@ def _drag_ms(folder: Path, space: Space, n: int = 40) -> float | None:
             page = browser.new_page(viewport={"width": 1366, "height": 768})
             page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/index.html")
             page.wait_for_function("window.bake && window.bake.ready", timeout=120_000)
-            pts = check_points(space, _hull(space), n, seed=7)
+            pts = check_points(space, space_hull(space), n, seed=7)
             times = []
             for x in pts:
                 page.evaluate("([x, y]) => window.bake.moveTo(x, y)", [float(x[0]), float(x[1])])
@@ -84,16 +85,17 @@ def main() -> None:
     ap.add_argument("--space", type=Path, default=Path("runs/chairs22.space"))
     ap.add_argument("--out", type=Path, default=Path("runs/chairs22_web"))
     ap.add_argument("--points", type=int, default=200)
+    ap.add_argument("--step", type=float, default=BakeConfig().step, help="first grid step (of the diameter)")
     args = ap.parse_args()
     torch.set_num_threads(2)
     space = _space(args.space)
     n_v = sum(m.n_vertices for m in space.meshes)
     print(f"space: {args.space} ({len(space.names)} landmarks, {n_v} vertices in all)")
-    cfg = BakeConfig()
+    cfg = BakeConfig(step=args.step)
     t0 = time.perf_counter()
     bake = bake_space(space, cfg)
     t_bake = time.perf_counter() - t0
-    points = check_points(space, _hull(space), args.points, seed=2026)  # not the bake's own check points
+    points = check_points(space, space_hull(space), args.points, seed=2026)  # not the bake's own check points
     e = bake_errors(space, bake.landmarks, points)
     lo, hi = min(bake.steps) / space.diameter, max(bake.steps) / space.diameter
     print(f"bake: {t_bake:.1f} s, grid steps {lo:.4f}-{hi:.4f} of the diameter "

@@ -13,20 +13,11 @@ import pytest
 
 from shapespace.cli import main
 from shapespace.errors import InputError
-from shapespace.meshes.gltf import _split_glb
+from shapespace.meshes.gltf import read_gltf, read_vec3
 from shapespace.space import Space
-from shapespace.space.bake import (
-    BakeConfig,
-    _accessor,
-    bake_errors,
-    bake_space,
-    check_points,
-    mesh_from,
-    read_bake,
-    voronoi_cell,
-    write_bake,
-)
-from shapespace.space.bake import _hull as hull_of
+from shapespace.space.bake import BakeConfig, bake_errors, bake_space, check_points, mesh_from, voronoi_cell
+from shapespace.space.bake import space_hull as hull_of
+from shapespace.space.bake_folder import read_bake, write_bake
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -98,14 +89,14 @@ def test_the_folders_glbs_give_the_same_meshes_as_the_library(space, baked):
         vmap = np.frombuffer(data, "<i4", rec["map"]["count"], rec["map"]["offset"])
         w = b.landmarks[k].weights(x[None])[0]
         assert np.allclose(grid, b.landmarks[k].grid, atol=1e-6)
-        doc, binary = _split_glb((folder / rec["glb"]).read_bytes())
+        g = read_gltf({"m.glb": (folder / rec["glb"]).read_bytes()}, "m.glb")
         parts = []
-        for mesh in doc["meshes"]:
+        for mesh in g.doc["meshes"]:
             assert mesh["extras"]["targetNames"][0] == "mode_0" and len(mesh["weights"]) == rec["modes"]
             for prim in mesh["primitives"]:
-                p = _accessor(doc, binary, prim["attributes"]["POSITION"])
+                p = read_vec3(g, prim["attributes"]["POSITION"])
                 for i, t in enumerate(prim["targets"]):
-                    p = p + w[i] * _accessor(doc, binary, t["POSITION"])
+                    p = p + w[i] * read_vec3(g, t["POSITION"])
                 parts.append(p)
         shown = np.concatenate(parts)
         assert len(shown) == rec["vertices"] == len(vmap)

@@ -17,8 +17,8 @@ import sys
 import sysconfig
 import time
 import zipfile
-from types import SimpleNamespace
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch

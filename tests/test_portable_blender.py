@@ -23,8 +23,9 @@ from shapespace.errors import InputError, ShapespaceError
 from shapespace.meshes.gltf import _split_glb
 from shapespace.portable.blender import export_blender, find_blender
 from shapespace.space import Space
-from shapespace.space.bake import BakeConfig, bake_space, check_points, write_bake
-from shapespace.space.bake import _hull as hull_of
+from shapespace.space.bake import BakeConfig, bake_space, check_points
+from shapespace.space.bake import space_hull as hull_of
+from shapespace.space.bake_folder import write_bake
 from shapespace.space.export import read_walk
 from shapespace.space.space import resample_path
 

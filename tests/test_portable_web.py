@@ -19,7 +19,8 @@ from shapespace.errors import InputError
 from shapespace.portable import write_page
 from shapespace.portable.web import EXPLORER_STATIC, STATIC, page_files
 from shapespace.space import Space
-from shapespace.space.bake import BakeConfig, bake_space, mesh_from, read_bake, write_bake
+from shapespace.space.bake import BakeConfig, bake_space, mesh_from
+from shapespace.space.bake_folder import read_bake, write_bake
 from shapespace.testing.browser import CHROMIUM, launch
 
 DATA = Path(__file__).resolve().parent / "data"

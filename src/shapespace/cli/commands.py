@@ -35,12 +35,13 @@ from shapespace.landmarks.collection import collection_name, find_meshes
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
 from shapespace.landmarks.selection import project_collection, select_landmarks, write_selection
 from shapespace.meshes import load_mesh, load_meshes
+from shapespace.portable.blender import export_blender, find_blender
+from shapespace.portable.web import write_page
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
 from shapespace.render.video import check_video, write_video
 from shapespace.shapes import export_family
-from shapespace.portable.blender import export_blender, find_blender
-from shapespace.portable.web import write_page
-from shapespace.space.bake import BakeConfig, bake_space, write_bake
+from shapespace.space.bake import BakeConfig, bake_space
+from shapespace.space.bake_folder import write_bake
 from shapespace.space.build import STAGE_NAMES, build_space, check_space_out, space_dir
 from shapespace.space.export import (
     deformation_frames,

@@ -9,7 +9,6 @@ from shapespace.space.export import Export
 from shapespace.space.manifest import Manifest, UpdateRecord
 from shapespace.space.space import Space
 
-
 #: landmark names ``info`` lists on its line; past it, the first and last few and a count
 SHOWN_NAMES = 12
 

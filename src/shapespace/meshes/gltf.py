@@ -73,12 +73,11 @@ def _split_glb(blob: bytes) -> tuple[dict, bytes | None]:
 
 
 #: bounds of a glTF scene graph checked before any reader builds it. trimesh's transform
-#: lookup of a node drawing a mesh costs about its depth squared (5 us a unit here: 30 chains of
-#: 64 nodes each drawing a mesh took 13.5 s, a chain of 800 nodes a minute), while real files
-#: nest a few dozen deep; a flat scene of 5000 drawn nodes loads in half a second
+#: lookup of a node drawing a mesh costs about its depth squared, while real files nest a few
+#: dozen deep (benchmarks/bench_gltf_scene.py prints the load times)
 MAX_NODES = 10_000
 MAX_DEPTH = 64
-MAX_DRAWN_DEPTH2 = 200_000  # the sum of depth^2 over the nodes that draw a mesh: about a second
+MAX_DRAWN_DEPTH2 = 200_000  # the sum of depth^2 over the nodes that draw a mesh
 
 
 def scene_graph_problem(doc: object) -> str | None:

@@ -1,6 +1,6 @@
 """The static web page of a baked space (``shapespace export SPACE --web DIR``).
 
-``write_page(bake_dir)`` copies the page into a bake folder (``space.bake``'s ``write_bake``), so
+``write_page(bake_dir)`` copies the page into a bake folder (``space.bake_folder.write_bake``), so
 the folder is the whole site: it works from any static file host or a plain
 ``python -m http.server`` (no shapespace, no Python, no token, no socket), and every request the
 page makes is for a file of the folder (no CDN). It writes, next to the bake's own files::

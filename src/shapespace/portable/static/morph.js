@@ -1,4 +1,4 @@
-// The bake's arithmetic (space.bake's docstring): the weights of a landmark's modes at a point
+// The bake's arithmetic (space.bake_folder's docstring): the weights of a landmark's modes at a point
 // (bilinear on its grid, the point clamped to the grid) and along an edge (linear in t), the
 // landmark shown at a point (the nearest position), the switch blend's neighbour and opacity,
 // and the landmarks' colors. Plain functions of plain arrays: no DOM, no three.js.
