@@ -14,6 +14,16 @@ harmonic energies; then the ratios new / baseline.
     python benchmarks/bench_build.py chairs/ --quick --no-baseline
     python benchmarks/bench_build.py ../shared/data/real/chairs --forward +x --baseline-json runs/b22.json
 
+``--landmarks 8,22,50,100`` measures cost against size instead: MESHES is a ``select`` output
+(its ``meshes/`` folder, in selection order, so each size holds the smaller ones), each size is
+built from scratch in a fresh process (alone, one after the other), and the printout gives per
+stage wall seconds, CPU seconds and the peak resident memory after it, the quality figures, the
+FEM's size (elements, free nodes of the smallest facet), whether Phi stopped by its own test at
+both levels, and each stage's growth exponent (least squares of log seconds on log n) beside
+n log n's over the same sizes.
+
+    python benchmarks/bench_build.py runs/paper_scale/chairs100.select --landmarks 8,22,50,100
+
 ``--baseline-json`` takes the baseline column from an earlier run's ``--json`` (same meshes and
 options, this machine) instead of building it again: the baseline's code does not change, and
 its 22-chair build takes 40 minutes. The printout names the file and when it was written.
@@ -25,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -77,7 +88,7 @@ def run_build(src: Path, meshes: Path, out: Path, extra: list[str]) -> dict:
             log.seek(0)
             sys.exit(f"bench_build: the build with {src} failed:\n{log.read().decode(errors='replace')[-3000:]}")
     man = json.loads((out / "manifest.json").read_text())
-    return {"wall": wall, "rss_mb": usage.ru_maxrss / 1024, "manifest": man}
+    return {"wall": wall, "rss_mb": usage.ru_maxrss / 1024, "cpu": usage.ru_utime + usage.ru_stime, "manifest": man}
 
 
 def figures(r: dict) -> dict:
@@ -103,6 +114,113 @@ def figures(r: dict) -> dict:
     return out
 
 
+def _prefix(select_dir: Path, n: int, where: Path) -> Path:
+    """A folder ``where/n<n>/meshes`` of links to the first ``n`` meshes of a ``select`` output
+    (its files are named by rank); the build follows the links to the selection's latents."""
+    src = select_dir / "meshes" if (select_dir / "meshes").is_dir() else select_dir
+    files = sorted(p for p in src.iterdir() if p.suffix.lower() in (".obj", ".ply", ".off", ".stl", ".glb"))
+    if len(files) < n:
+        sys.exit(f"bench_build: {src}: {len(files)} meshes, fewer than {n}")
+    sub = where / f"n{n}" / "meshes"
+    shutil.rmtree(sub.parent, ignore_errors=True)
+    sub.mkdir(parents=True)
+    for p in files[:n]:
+        (sub / p.name).symlink_to(p.resolve())
+    return sub
+
+
+def exponent(ns: list[int], ys: list[float]) -> float:
+    """The least-squares slope of log y on log n."""
+    import numpy as np
+
+    x, y = np.log(np.asarray(ns, float)), np.log(np.maximum(np.asarray(ys, float), 1e-9))
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def scale_figures(r: dict) -> dict:
+    """``figures`` plus the CPU seconds of every stage, the FEM's size and Phi's stopping."""
+    out = figures(r)
+    m = r["manifest"]
+    st, s = m.get("stages", {}), m.get("summary", {})
+    for k in STAGES:
+        if "cpu_seconds" in st.get(k, {}):
+            out[f"{k} CPU s"] = float(st[k]["cpu_seconds"])
+    out["CPU s"] = r["cpu"]
+    fem = s.get("fem", {})
+    out["FEM elements"] = float(fem.get("elements", float("nan")))
+    out["FEM nodes"] = float(fem.get("nodes", float("nan")))
+    out["smallest facet's free nodes"] = float(fem.get("min_facet_free_nodes", float("nan")))
+    levels = s.get("phi", {}).get("levels", [])
+    for lv in levels:
+        out[f"Phi {lv.get('level')} converged"] = float(lv.get("stopped") == "converged")
+        out[f"Phi {lv.get('level')} iterations"] = float(lv.get("iterations", float("nan")))
+    out["edges"] = float(s.get("geodesics", {}).get("edges", float("nan")))
+    return out
+
+
+def _paper_scale_build(folder: Path, select_dir: Path, n: int) -> dict | None:
+    """The build of ``benchmarks/paper_scale.py`` (its record in ``folder/steps.json``: wall, CPU
+    seconds and peak RSS of the build process, alone) whose landmarks are the first ``n`` of
+    ``select_dir``, if it made one: the same measurement, not run twice."""
+    steps = json.loads((folder / "steps.json").read_text()) if (folder / "steps.json").exists() else {}
+    want = Path(select_dir).resolve() / "meshes"
+    for key, r in steps.items():
+        cmd = r.get("command", [])
+        if not key.endswith("/build") or not cmd or Path(cmd[1]).resolve() != want:
+            continue
+        man = json.loads((Path(cmd[cmd.index("--out") + 1]) / "manifest.json").read_text())
+        if len(man["landmarks"]) == n and set(man.get("stages", {})) >= set(STAGES):
+            return {"wall": r["wall_s"], "rss_mb": r["peak_mb"], "cpu": r["cpu_s"], "manifest": man}
+    return None
+
+
+def run_scaling(args) -> None:
+    sizes = sorted({int(x) for x in args.landmarks.split(",")})
+    if not sizes or sizes[0] < 4:
+        sys.exit("bench_build: --landmarks: sizes of at least 4, comma-separated")
+    extra = ["--generator", args.generator, "--threads", str(args.threads)] + (["--quick"] if args.quick else [])
+    res = {}
+    for n in sizes:
+        rec = args.out / f"n{n}.json"  # a finished size is kept: a killed run resumes with the next
+        reused = _paper_scale_build(args.reuse, args.meshes, n) if args.reuse and not args.quick else None
+        if reused is not None:
+            print(f"{n} landmarks: the build recorded in {args.reuse}", flush=True)
+            res[n] = scale_figures(reused)
+            continue
+        if rec.exists():
+            res[n] = json.loads(rec.read_text())
+            print(f"{n} landmarks: measured before ({rec})", flush=True)
+            continue
+        meshes = _prefix(args.meshes.resolve(), n, args.out)
+        print(f"building {n} landmarks ...", flush=True)
+        res[n] = scale_figures(run_build(ROOT / "src", meshes, args.out / f"n{n}" / "space.space", extra))
+        rec.write_text(json.dumps(res[n]))
+        print(f"  {res[n]['wall clock s']:.1f} s wall, peak {res[n]['peak RSS MB']:.0f} MB", flush=True)
+    import torch
+
+    a = torch.randn(2048, 2048)
+    torch.mm(a, a)
+    t = time.perf_counter()
+    for _ in range(4):
+        torch.mm(a, a)
+    gflops = 4 * 2 * 2048**3 / (time.perf_counter() - t) / 1e9
+    print(f"\n{time.strftime('%Y-%m-%d')}: {args.meshes} (first n in selection order), generator {args.generator}, "
+          f"{args.threads} threads, torch matmul {gflops:.0f} GFLOP/s" + (", --quick" if args.quick else ""))
+    print("| figure | " + " | ".join(f"n={n}" for n in sizes) + " | growth exponent |")
+    print("|---|" + "---|" * (len(sizes) + 1))
+    nlogn = exponent(sizes, [n * math.log(n) for n in sizes])
+    for key in res[sizes[-1]]:
+        vals = [res[n].get(key, float("nan")) for n in sizes]
+        timed = key.endswith(" s") and len(sizes) > 1 and all(v == v and v > 0 for v in vals)
+        fmt = (lambda v: f"{v:.1f}") if key.endswith(" s") or key.endswith("MB") else (lambda v: f"{v:.4g}")
+        print(f"| {key} | " + " | ".join(fmt(v) if v == v else "-" for v in vals)
+              + (f" | {exponent(sizes, vals):.2f} |" if timed else " | |"))
+    print(f"(n log n over these sizes grows with exponent {nlogn:.2f})")
+    if args.json:
+        args.json.write_text(json.dumps({"sizes": sizes, "figures": {str(n): res[n] for n in sizes},
+                                         "gflops": gflops, "nlogn_exponent": nlogn}, indent=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("meshes", type=Path, help="a folder of landmark meshes")
@@ -116,10 +234,16 @@ def main() -> None:
     ap.add_argument("--baseline-json", type=Path, help="the baseline figures of an earlier run's --json")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_build")
     ap.add_argument("--json", type=Path, help="write the figures here")
+    ap.add_argument("--landmarks", help="cost against size: comma-separated landmark counts (MESHES: a select output)")
+    ap.add_argument("--reuse", type=Path, help="--landmarks: take a size's figures from the build of this "
+                                                "paper_scale.py folder (same selection, defaults) where it made one")
     args = ap.parse_args()
     if not args.meshes.is_dir():
         sys.exit(f"bench_build: {args.meshes}: not a folder of meshes")
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.landmarks:
+        run_scaling(args)
+        return
     meshes = _inputs(args.meshes.resolve(), args.limit, args.out)
     extra = ["--forward", args.forward, "--generator", args.generator, "--threads", str(args.threads)]
     extra += ["--quick"] if args.quick else []

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from shapespace.landmarks.selection import select_landmarks
+from shapespace.landmarks.selection import select_landmarks, selection_starts
+from shapespace.space.inputs import latent_hash
 from shapespace.shapes import export_family
 
 
@@ -67,3 +69,27 @@ def test_select_command_projects_once_and_copies_the_choice(tmp_path):
     bad = subprocess.run(cmd[:6] + ["nope.obj"] + cmd[7:], capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "nope.obj: start shape not found" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+    # a build of the selection refines the collection's latents (a third of the iterations, one
+    # restart) and records what each projection started from; the same files copied elsewhere
+    # are projected from scratch
+    start = np.load(out / "selection.npz")["latents"]
+    assert start.shape[0] == 5 and np.isfinite(start).all()
+    plain = tmp_path / "plain"
+    shutil.copytree(out / "meshes", plain)
+    for src, sp in ((out / "meshes", tmp_path / "seeded.space"), (plain, tmp_path / "plain.space")):
+        b = subprocess.run([sys.executable, "-m", "shapespace", "build", str(src), "--generator", "table", "--quick",
+                            "--until", "projection", "--out", str(sp)], capture_output=True, text=True, timeout=600)
+        assert b.returncode == 0, b.stderr
+    seeded = json.loads((tmp_path / "seeded.space" / "manifest.json").read_text())
+    scratch = json.loads((tmp_path / "plain.space" / "manifest.json").read_text())
+    assert [lm["start"] for lm in seeded["landmarks"]] == [latent_hash(z) for z in start]
+    assert all("start" not in lm for lm in scratch["landmarks"])
+    fit_col = np.array([e["fit"] for e in sel["selected"]])
+    fit_seeded = np.array(list(seeded["summary"]["projection"]["fit"].values()))
+    fit_scratch = np.array(list(scratch["summary"]["projection"]["fit"].values()))
+    assert fit_seeded.mean() < fit_col.mean()  # refined: closer than the collection's quick fit
+    assert fit_seeded.mean() < 1.15 * fit_scratch.mean()  # and about as close as a projection from scratch
+    assert seeded["stages"]["projection"]["seconds"] < scratch["stages"]["projection"]["seconds"]
+    # another generator's latents are no start: projected from scratch
+    assert selection_starts([str(out / "meshes" / f) for f in files], "another-hash") is None

@@ -88,7 +88,8 @@ def build_parser(preset: str = "default") -> argparse.ArgumentParser:
     t.set_defaults(func=c.cmd_train_generator)
 
     def space_build_args(b: argparse.ArgumentParser) -> None:
-        b.add_argument("meshes", nargs="+", help="mesh files and/or folders, searched recursively (>= 4 meshes)")
+        b.add_argument("meshes", nargs="+", help="mesh files and/or folders, searched recursively (>= 4 meshes); "
+                                                 "PATH:AXIS gives one its own --forward")
         b.add_argument("--generator", default="chair", help="a default name or a checkpoint file")
         b.add_argument("--out", type=out_path, required=True,
                        help="the .space directory (resumed, or updated to new settings, if it exists)")
@@ -109,7 +110,8 @@ def build_parser(preset: str = "default") -> argparse.ArgumentParser:
 
     se = sub.add_parser("select", help="choose landmarks from a large collection (supplement A.8)")
     se.add_argument("collection", nargs="+",
-                    help="folders (searched recursively, ShapeNet's layout included) or mesh files")
+                    help="folders (searched recursively, ShapeNet's layout included) or mesh files; PATH:AXIS "
+                         "gives one its own --forward (e.g. real/chairs:+x)")
     se.add_argument("--start", required=True, help="comma-separated start shapes: file names, model ids or paths")
     run_option(se, "landmarks", "--n", help="landmarks to select (start shapes included)")
     run_option(se, "neighbors", "--k")
@@ -134,13 +136,14 @@ def build_parser(preset: str = "default") -> argparse.ArgumentParser:
         return q
 
     lo = on_space("locate", "where in a built .space a mesh sits, and how far from the space it is")
-    lo.add_argument("mesh", help="a mesh file")
+    lo.add_argument("mesh", help="a mesh file (PATH:AXIS: its own --forward)")
     lo.add_argument("--json", action="store_true")
     mesh_input_args(lo)
     lo.set_defaults(func=c.cmd_locate)
 
     ad = on_space("add", "add landmark meshes to a built .space without a rebuild")
-    ad.add_argument("meshes", nargs="+", help="mesh files and/or folders, searched recursively")
+    ad.add_argument("meshes", nargs="+", help="mesh files and/or folders, searched recursively; PATH:AXIS gives "
+                                              "one its own --forward")
     ad.add_argument("--max-fit", type=fit_bound,
                     help="refuse a mesh whose projection fit (of the bbox diagonal) is above this (default: twice "
                          "the space's worst landmark fit)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import tempfile
 import webbrowser
@@ -20,6 +21,7 @@ from shapespace.cli.options import (
     collection_projection,
     device,
     ingest_options,
+    mesh_inputs,
     projection_options,
     space_config,
 )
@@ -31,10 +33,10 @@ from shapespace.evaluation import EvalConfig, evaluate
 from shapespace.explorer.server import make_server
 from shapespace.generators import import_spgan, load_generator, save_generator
 from shapespace.generators.train import TrainConfig, config_from_json, train_generator
-from shapespace.landmarks.collection import collection_name, find_meshes
+from shapespace.landmarks.collection import collection_name, find_mesh_inputs, mesh_input
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
-from shapespace.landmarks.selection import project_collection, select_landmarks, write_selection
-from shapespace.meshes import load_mesh, load_meshes
+from shapespace.landmarks.selection import project_collection, select_landmarks, selection_starts, write_selection
+from shapespace.meshes import load_mesh
 from shapespace.portable.blender import export_blender, find_blender
 from shapespace.portable.web import write_page
 from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
@@ -51,12 +53,14 @@ from shapespace.space.export import (
     read_walk,
     write_frames,
 )
-from shapespace.space.inputs import space_generator
+from shapespace.space.inputs import generator_hash, space_generator
 from shapespace.space.space import Space
 from shapespace.space.update import add_landmarks, remove_landmarks
 from shapespace.store.atomic import write_npz
 from shapespace.store.executors import make_executor
 from shapespace.store.files import prepare_output_dir, prepare_output_file, read_text_file
+
+log = logging.getLogger(__name__)
 
 # -- landmarks and spaces ----------------------------------------------------------------------
 
@@ -64,17 +68,20 @@ from shapespace.store.files import prepare_output_dir, prepare_output_file, read
 def cmd_build(args: argparse.Namespace) -> int:
     cfg = space_config(args)
     device(cfg.flow.device, f"{args.config}: flow.device")  # a config file's device: this machine has it
-    check_out(args.out, args.meshes)
+    inputs = mesh_inputs(args, args.meshes)  # PATH:AXIS: a bad axis is refused before any work
+    check_out(args.out, [str(p) for p, _ in inputs])
     check_space_out(args.out)
     prepare_output_dir(args.out)  # before any long work
-    meshes = load_meshes(find_meshes(args.meshes), up=args.up, forward=args.forward)
-    for m in meshes:  # ShapeNet's model files are all called model_normalized: name them by model
-        m.name = collection_name(m.source)
+    meshes = _space_meshes(args, inputs)
     G = load_generator(args.generator, device=device(args.device))
+    # the meshes of a `select` output: their projections refine the collection's latents
+    starts = selection_starts([m.source for m in meshes], generator_hash(G))
+    if starts is not None:
+        log.info("projection: refining the collection latents of %d selected meshes", len(meshes))
     executor = make_executor(getattr(args, "ray", None))
     try:
         man = build_space(meshes, G, args.out, cfg, generator_id=str(args.generator), until=args.until,
-                          executor=executor, other_inputs=False)
+                          executor=executor, other_inputs=False, starts=starts)
     finally:
         executor.close()
     if args.until is not None and args.until != "cache":
@@ -100,16 +107,20 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def _space_meshes(args: argparse.Namespace, paths: list[str]) -> list:
-    meshes = load_meshes(find_meshes(paths), up=args.up, forward=args.forward)
-    for m in meshes:  # named as build names them
+def _space_meshes(args: argparse.Namespace, inputs: list[tuple[Path, str]]) -> list:
+    """The meshes of ``inputs`` (``mesh_inputs``: each with its forward axis), folders searched
+    recursively, each mesh named by ``collection_name`` (ShapeNet's model files are all called
+    model_normalized: they are named by model)."""
+    meshes = [load_mesh(f, up=args.up, forward=fw) for f, fw in find_mesh_inputs(inputs)]
+    for m in meshes:
         m.name = collection_name(m.source)
     return meshes
 
 
 def cmd_locate(args: argparse.Namespace) -> int:
+    path, forward = mesh_input(args.mesh, args.forward)
     space = Space.load(args.space)
-    mesh = load_mesh(args.mesh, up=args.up, forward=args.forward)
+    mesh = load_mesh(path, up=args.up, forward=forward)
     G = space_generator(space.manifest.generator, args.space, args.generator, device=device(args.device))
     loc = space.locate(mesh, G)
     print(json.dumps(loc.to_dict(), indent=2) if args.json else text.location_text(args.mesh, loc))
@@ -117,8 +128,9 @@ def cmd_locate(args: argparse.Namespace) -> int:
 
 
 def cmd_add(args: argparse.Namespace) -> int:
+    inputs = mesh_inputs(args, args.meshes)
     man = space_dir(args.space).read_manifest()
-    meshes = _space_meshes(args, args.meshes)
+    meshes = _space_meshes(args, inputs)
     G = space_generator(man.generator, args.space, args.generator, device=device(args.device))
     man = add_landmarks(args.space, meshes, G, max_fit=args.max_fit)
     print(text.update_text(args.space, man.history[-1]))
@@ -136,9 +148,11 @@ def cmd_remove(args: argparse.Namespace) -> int:
 
 
 def cmd_select(args: argparse.Namespace) -> int:
-    check_out(args.out, args.collection, "the selection", inside=True)
+    inputs = mesh_inputs(args, args.collection)  # PATH:AXIS: a bad axis is refused before any work
+    check_out(args.out, [str(p) for p, _ in inputs], "the selection", inside=True)
     prepare_output_dir(args.out)
-    files = find_meshes(args.collection)
+    items = find_mesh_inputs(inputs)  # (file, its forward axis): the axis travels with the file
+    files = [f for f, _ in items]
     keys = [{f.name, f.stem, collection_name(f), str(f), f.as_posix()} for f in files]
     start_files = []
     for s in args.start.split(","):
@@ -150,7 +164,8 @@ def cmd_select(args: argparse.Namespace) -> int:
     G = load_generator(args.generator, device=device(args.device))
     executor = make_executor(args.ray)
     try:
-        col = project_collection(files, G, Path(args.out) / "cache", collection_projection(args, G),
+        col = project_collection([(str(f), fw) for f, fw in items], G, Path(args.out) / "cache",
+                                 collection_projection(args, G),
                                  chunk=args.chunk, generator_id=str(args.generator), ingest=ingest_options(args),
                                  executor=executor)
     finally:
@@ -165,6 +180,7 @@ def cmd_select(args: argparse.Namespace) -> int:
         raise InputError("select", str(e)) from None
     settings = {"collection": [str(c) for c in args.collection], "start": args.start, "n": args.n, "k": args.k,
                 "temperature": args.temperature, "seed": args.seed, "generator": str(args.generator),
+                "generator_hash": generator_hash(G), "up": args.up, "forward": args.forward,
                 "projection": args.projection if has_encoder(G) else "full"}
     mdir = write_selection(args.out, col, chosen, settings)
     print(text.selection_text(len(chosen), len(files), col["skipped"], mdir, Path(args.out)))
@@ -176,6 +192,8 @@ def cmd_select(args: argparse.Namespace) -> int:
 
 def cmd_deform(args: argparse.Namespace) -> int:
     device(args.device)  # a bad device is refused before any work, with a space or two meshes
+    # PATH:AXIS meshes (a .space directory exists: it is taken whole); a bad axis refused here
+    inputs = mesh_inputs(args, [t for t in (args.source, args.target) if t is not None])
     args.steps_given = args.steps is not None
     if args.steps is None:
         args.steps = 180
@@ -188,8 +206,9 @@ def cmd_deform(args: argparse.Namespace) -> int:
         raise InputError(args.source, "mesh-to-mesh deformation needs a TARGET mesh (or pass a .space directory)")
     if args.path or args.from_ or args.to:
         raise InputError(args.source, "--from/--to/--path need a .space directory as the first argument")
-    a = load_mesh(args.source, up=args.up, forward=args.forward)
-    b = load_mesh(args.target, up=args.up, forward=args.forward)
+    (src, src_fw), (dst, dst_fw) = inputs
+    a = load_mesh(src, up=args.up, forward=src_fw)
+    b = load_mesh(dst, up=args.up, forward=dst_fw)
     G = load_generator(args.generator, device=device(args.device))
     flow = FlowConfig(preserve_detail=bool(getattr(args, "preserve_detail", False)))
     d = deform_between(a, b, G, steps=args.steps, flow=flow, projection=projection_options(args, ProjectionConfig()))
@@ -406,6 +425,7 @@ def cmd_import_spgan(args: argparse.Namespace) -> int:
 
 
 def cmd_train_generator(args: argparse.Namespace) -> int:
+    source, forward = mesh_input(args.source, args.forward)  # a category name is no path: kept as it is
     if args.config:
         cfg = config_from_json(read_text_file(args.config, what="training config"), args.config)
     else:
@@ -417,7 +437,7 @@ def cmd_train_generator(args: argparse.Namespace) -> int:
     cfg = replace(cfg, **opts, device=dev)
     prepare_output_file(args.out)
     command = "shapespace " + " ".join(sys.argv[1:])
-    trainer = train_generator(args.source, args.out, cfg, resume=args.resume, up=args.up, forward=args.forward,
+    trainer = train_generator(str(source), args.out, cfg, resume=args.resume, up=args.up, forward=forward,
                               command=command)
     if trainer.is_main:  # under torchrun, process 0 wrote it
         print(f"wrote generator {args.out} ({cfg.objective}, {cfg.steps} steps)")

@@ -21,7 +21,7 @@ import torch
 
 from shapespace.devices import DEVICES, resolve_device
 from shapespace.errors import InputError
-from shapespace.landmarks.collection import IngestConfig
+from shapespace.landmarks.collection import IngestConfig, mesh_input
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
 from shapespace.space.config import SpaceConfig
 from shapespace.space.options import declared
@@ -251,9 +251,10 @@ def collection_args(p: argparse.ArgumentParser) -> None:
 
 def ray_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ray", metavar="ADDRESS",
-                   help="run the chunked work (projection, geodesics) as Ray tasks: 'local' (a Ray instance on "
-                        "this machine), 'auto' (the cluster this machine joined) or a head address (host:6379); "
-                        "needs pip install 'shapespace[ray]'")
+                   help="run the work that splits by mesh, edge or facet as Ray tasks (select: the collection's "
+                        "projection; build: projection, geodesics, switch points, Phi's facets, the cache's decode "
+                        "of the FEM nodes): 'local' (a Ray instance on this machine), 'auto' (the cluster this machine "
+                        "joined) or a head address (host:6379); needs pip install 'shapespace[ray]'")
 
 
 def collection_projection(args: argparse.Namespace, generator) -> ProjectionConfig:
@@ -274,11 +275,22 @@ def ingest_options(args: argparse.Namespace) -> IngestConfig:
 
 
 def mesh_input_args(p: argparse.ArgumentParser) -> None:
-    """--up, --forward (how input meshes are oriented) and --device, shared by the subcommands."""
+    """--up, --forward (how input meshes are oriented) and --device, shared by the subcommands.
+    An input written ``PATH:AXIS`` has its own forward axis (``mesh_inputs``)."""
     for name in ("up", "forward"):
         s = _setting(IngestConfig, name)
-        add_declared(p, s, f"--{name}", default=s.default)
+        extra = {"help": s.decl.help + "; an input written PATH:AXIS (e.g. chairs/:+x) faces AXIS instead"} \
+            if name == "forward" else {}
+        add_declared(p, s, f"--{name}", default=s.default, **extra)
     device_arg(p)
+
+
+def mesh_inputs(args: argparse.Namespace, texts: list[str]) -> list[tuple[Path, str]]:
+    """The mesh inputs ``texts`` of a command, ``PATH`` or ``PATH:AXIS``, as (path, forward axis):
+    AXIS where given, else ``--forward`` (``collection.mesh_input``: a string that exists as a
+    path is that path, ':' and all). InputError naming an input whose axis is not one; folders
+    are walked later (``collection.find_mesh_inputs``)."""
+    return [mesh_input(t, args.forward) for t in texts]
 
 
 def device_arg(p: argparse.ArgumentParser) -> None:
@@ -302,6 +314,6 @@ def check_out(out: str | Path, inputs: list[str], what: str = "the space", insid
 
 
 __all__ = ["add_declared", "arg_type", "check_out", "collection_args", "collection_projection", "count", "device",
-           "device_arg", "fit_bound", "ingest_options", "mesh_input_args", "out_path", "preset_of", "projection_args",
-           "projection_options", "run_option", "setting_flag", "space_args", "space_config", "space_settings",
+           "device_arg", "fit_bound", "ingest_options", "mesh_input_args", "mesh_inputs", "out_path", "preset_of",
+           "projection_args", "projection_options", "run_option", "setting_flag", "space_args", "space_config", "space_settings",
            "threads"]

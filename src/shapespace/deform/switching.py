@@ -27,6 +27,7 @@ from shapespace.generators.base import Generator, decode
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.geodesics import polyline_at, resample_polyline
 from shapespace.meshes import Mesh
+from shapespace.store.executors import Executor, gather, remote
 from shapespace.store.schema import MAX_SEED, check_fields, option
 
 
@@ -100,24 +101,43 @@ def switch_point(mesh_i: Mesh, mesh_j: Mesh, nodes: torch.Tensor, generator: Gen
     return SwitchPoint(float(ks[best] / T), float(d[best]), float(half), ks / T, d)
 
 
+def _edge_switch(meshes: list[Mesh], edges: np.ndarray, geodesic_nodes: torch.Tensor, generator: Generator,
+                 cfg: SwitchConfig, flow: FlowConfig, e: int) -> tuple[float, float, float, torch.Tensor]:
+    """Edge e's t_star, d_star, d_half and remapped polyline."""
+    i, j = edges[e]
+    sp = switch_point(meshes[i], meshes[j], geodesic_nodes[e], generator, cfg, flow)
+    return sp.t_star, sp.d_star, sp.d_half, remap_polyline(geodesic_nodes[e], sp.t_star).cpu()
+
+
 def switch_points(meshes: list[Mesh], edges: np.ndarray, geodesic_nodes: torch.Tensor, generator: Generator,
                   config: SwitchConfig | None = None, flow: FlowConfig | None = None,
-                  progress: bool = True) -> dict[str, np.ndarray]:
+                  progress: bool = True, executor: Executor | None = None,
+                  edges_per_task: int = 2) -> dict[str, np.ndarray]:
     """Switch points of every edge (E, 2) with geodesics (E, K+1, *S); returns arrays
-    t_star, d_star, d_half (E,) and the remapped polylines (E, K+1, *S)."""
+    t_star, d_star, d_half (E,) and the remapped polylines (E, K+1, *S).
+
+    executor (``store.executors``): a remote one (``RayExecutor``) takes the edges,
+    ``edges_per_task`` at a time, as its tasks, gathered in edge order; every edge is its own
+    computation, so the arrays are the same as here (at the tasks' torch thread count)."""
     cfg = config or SwitchConfig()
     flow = flow_for(generator, flow)
-    out = {"t_star": [], "d_star": [], "d_half": [], "nodes": []}
     for p in generator.parameters():
         p.requires_grad_(False)
-    for e, (i, j) in enumerate(tqdm(edges, desc=f"switch points ({len(edges)} edges)", disable=not progress)):
-        sp = switch_point(meshes[i], meshes[j], geodesic_nodes[e], generator, cfg, flow)
-        out["t_star"].append(sp.t_star)
-        out["d_star"].append(sp.d_star)
-        out["d_half"].append(sp.d_half)
-        out["nodes"].append(remap_polyline(geodesic_nodes[e], sp.t_star).cpu())
-    return {"t_star": np.array(out["t_star"]), "d_star": np.array(out["d_star"]),
-            "d_half": np.array(out["d_half"]), "nodes": torch.stack(out["nodes"]).numpy()}
+    ex = remote(executor)
+    if ex is None:
+        per_edge = [_edge_switch(meshes, edges, geodesic_nodes, generator, cfg, flow, e)
+                    for e in tqdm(range(len(edges)), desc=f"switch points ({len(edges)} edges)", disable=not progress)]
+    else:
+        def task(s: int, e: int) -> dict:
+            return {"edges": [_edge_switch(meshes, edges, geodesic_nodes, generator, cfg, flow, k)
+                              for k in range(s, e)]}
+
+        step = max(1, int(edges_per_task))
+        per_edge = [r for res in gather(ex, task, [(s, min(s + step, len(edges))) for s in range(0, len(edges), step)])
+                    for r in res["edges"]]
+    t_star, d_star, d_half, nodes = zip(*per_edge)
+    return {"t_star": np.array(t_star), "d_star": np.array(d_star), "d_half": np.array(d_half),
+            "nodes": torch.stack(nodes).numpy()}
 
 
 __all__ = ["SwitchConfig", "SwitchPoint", "remap_polyline", "switch_point", "switch_points"]

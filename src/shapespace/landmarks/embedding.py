@@ -5,13 +5,15 @@ distance between their generated shapes, e.g. the dense-correspondence distance)
 other landmarks: a triplet margin loss over all (anchor, neighbour, non-neighbour) triples
 with squared distances, as in the paper. Classical MDS, t-SNE or UMAP can replace it.
 
-Stage 2 makes the Delaunay triangulation of the points well shaped, with the convex-hull points
-pinned (so the embedding cannot shrink): an l2 penalty on the triangle areas (with the hull
+Before stage 2, points near the convex hull are snapped onto it (no sliver triangles on the hull;
+within a threshold that keeps to the landmarks' spacing, never next to a hull corner or another
+snapped point: ``snap_threshold``). Stage 2 makes the Delaunay triangulation of the points well
+shaped, with the convex-hull points and the snapped ones pinned (so the embedding cannot shrink): an l2 penalty on the triangle areas (with the hull
 fixed and no fold, the areas sum to a constant, so this evens them out) and a penalty on small
-minimum interior angles. The triangulation's connectivity is held fixed during stage 2; a step
-that would flip a triangle is undone and the learning rate halved, so it never folds. Finally
-points within a threshold of the hull are snapped onto it (no sliver triangles on the hull)
-and the Delaunay triangulation of the final points is returned with its Voronoi diagram.
+minimum interior angles. The triangulation's connectivity is held fixed during stage 2; where a
+step would flip a triangle its corners go back, so it never folds. The
+Delaunay triangulation of the final points (no flat triangle along the hull: ``delaunay``) is
+returned with its Voronoi diagram.
 
 Shapes: n landmarks, X (n, 2), D (n, n), triangles (T, 3) int (counter-clockwise).
 """
@@ -23,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from scipy.spatial import ConvexHull, Delaunay, Voronoi
+from scipy.spatial import ConvexHull, Delaunay, Voronoi, cKDTree
 from tqdm.auto import tqdm
 
 from shapespace.store.schema import MAX_ITERATIONS, MAX_SEED, check_fields, option
@@ -46,7 +48,8 @@ class EmbeddingConfig:
     angle_weight: float = option(1.0, lo=0, hi=1e6, help="stage 2: weight of the facet-angle term")
     target_angle_deg: float = option(45.0, lo=0, hi=60, help="stage 2: facet angles below this are penalised")
     snap_fraction: float = option(0.05, lo=0, hi=1,
-                                  help="snap landmarks to the hull within this fraction of its diameter")
+                                  help="snap landmarks to the hull within this fraction of its diameter (at most a quarter "
+                                       "of their median nearest-neighbour distance)")
     seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the embedding")
 
     def __post_init__(self):
@@ -118,10 +121,37 @@ def triangle_quality(x: np.ndarray, triangles: np.ndarray) -> dict:
 
 
 def delaunay(x: np.ndarray) -> np.ndarray:
-    """(n, 2) -> (T, 3) Delaunay triangles, counter-clockwise."""
-    tri = Delaunay(np.asarray(x, dtype=np.float64)).simplices.astype(np.int64)
+    """(n, 2) -> (T, 3) Delaunay triangles, counter-clockwise, none flat.
+
+    Points on a hull edge (``snap_to_hull`` puts them there) are collinear with its ends, and
+    qhull's triangulated output may join the three in a flat triangle whose long side is an
+    edge of the triangle inside: that pair is replaced by the two triangles from the middle
+    point to the inner one's far corner (an edge flip), which leaves no flat facet and no
+    point lying on an edge."""
+    x = np.asarray(x, dtype=np.float64)
+    tri = Delaunay(x).simplices.astype(np.int64)
     flip = signed_areas(x, tri) < 0
     tri[flip] = tri[flip][:, [0, 2, 1]]
+    span = float(np.ptp(x, axis=0).max()) if len(x) else 0.0
+    eps = 1e-12 * span * span
+    for _ in range(len(tri)):
+        flat = np.flatnonzero(np.abs(signed_areas(x, tri)) <= eps)
+        if len(flat) == 0:
+            break
+        t = tri[flat[0]]
+        # the middle point b of the flat triangle and its long side (a, c)
+        b = int(np.argmax([np.dot(x[t[(i + 1) % 3]] - x[t[i]], x[t[(i + 2) % 3]] - x[t[i]]) < 0 for i in range(3)]))
+        mid, a, c = t[b], t[(b + 1) % 3], t[(b + 2) % 3]
+        other = [k for k in range(len(tri)) if k != flat[0] and a in tri[k] and c in tri[k]]
+        if not other:  # the long side is on the hull: the flat triangle just goes
+            tri = np.delete(tri, flat[0], axis=0)
+            continue
+        o = tri[other[0]]
+        far = int(o[(o != a) & (o != c)][0])
+        new = np.array([[a, mid, far], [mid, c, far]], dtype=np.int64)
+        bad = signed_areas(x, new) < 0
+        new[bad] = new[bad][:, [0, 2, 1]]
+        tri = np.vstack([np.delete(tri, sorted((flat[0], other[0])), axis=0), new])
     return tri
 
 
@@ -214,6 +244,10 @@ def stage1(distances: np.ndarray, knn: np.ndarray, cfg: EmbeddingConfig, progres
 # -- stage 2 -----------------------------------------------------------------------------------
 
 
+#: stage 2 re-triangulates the points this often (steps)
+RETRIANGULATE_EVERY = 50
+
+
 def regularize(x: np.ndarray, cfg: EmbeddingConfig, progress: bool = False,
                pinned: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Stage 2: even out the Delaunay triangles of (n, 2) points, hull pinned, never folding.
@@ -243,30 +277,39 @@ def regularize(x: np.ndarray, cfg: EmbeddingConfig, progress: bool = False,
         mins = _angles_torch(full, tri_t).min(dim=1).values
         return cfg.area_weight * a.square().mean() + cfg.angle_weight * torch.relu(theta0 - mins).square().mean()
 
-    lr = cfg.stage2_lr
-    opt = torch.optim.Adam([var], lr=lr)
+    opt = torch.optim.Adam([var], lr=cfg.stage2_lr)
+    row = np.cumsum(free) - 1  # a free point's row of var
     info = {"steps": 0, "backtracks": 0}
     with torch.no_grad():
         info["loss_start"] = float(loss_of(assemble(var)))
     if not free.any():
         info["loss_end"] = info["loss_start"]
         return x.copy(), info
-    for _ in tqdm(range(cfg.stage2_iterations), desc="embedding: triangle quality", disable=not progress, leave=False):
+    for it in tqdm(range(cfg.stage2_iterations), desc="embedding: triangle quality", disable=not progress,
+                   leave=False):
+        if it > 0 and it % RETRIANGULATE_EVERY == 0:  # the points moved: the triangles the final
+            # Delaunay triangulation will have are the ones to even out (not the start's)
+            with torch.no_grad():
+                tri = delaunay(assemble(var).numpy())
+            tri_t = torch.as_tensor(tri)
         before = var.detach().clone()
         loss = loss_of(assemble(var))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         with torch.no_grad():
-            if (signed_areas(assemble(var), tri_t) <= 0).any():  # a fold: undo, smaller steps
-                var.copy_(before)
-                lr *= 0.5
-                for grp in opt.param_groups:
-                    grp["lr"] = lr
-                info["backtracks"] += 1
-                if lr < 1e-6:
+            was_up = (signed_areas(assemble(before), tri_t) > 0).numpy()
+            # a triangle the step folded: its free corners go back to where they were, the other
+            # points keep their step (a global undo let one crowded spot stall them all); going
+            # back may fold a neighbour, so repeat (all back is the unfolded start)
+            for _ in range(len(x)):
+                folded = (signed_areas(assemble(var), tri_t) <= 0).numpy() & was_up
+                if not folded.any():
                     break
-                continue
+                corners = np.unique(tri[folded].ravel())
+                back = torch.as_tensor(row[corners[free[corners]]])
+                var[back] = before[back]
+                info["backtracks"] += 1
         info["steps"] += 1
     with torch.no_grad():
         out = assemble(var)
@@ -274,16 +317,45 @@ def regularize(x: np.ndarray, cfg: EmbeddingConfig, progress: bool = False,
     return out.numpy(), info
 
 
-def snap_to_hull(x: np.ndarray, threshold: float, movable: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def snap_threshold(x: np.ndarray, fraction: float) -> tuple[float, float]:
+    """How near the hull a point is snapped onto it, and the least gap it must keep there from
+    the hull's corners and the points snapped before it: ``fraction`` of the points' diameter,
+    at most a quarter of their median nearest-neighbour distance (with many landmarks a share
+    of the diameter reaches past the spacing and lines up rows of them on the hull), and half
+    that distance."""
+    x = np.asarray(x, dtype=np.float64)
+    diam = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1)).max()
+    spacing = float(np.median(cKDTree(x).query(x, k=2)[0][:, 1]))
+    return min(fraction * diam, 0.25 * spacing), 0.5 * spacing
+
+
+def snap_to_hull(x: np.ndarray, threshold: float, movable: np.ndarray | None = None,
+                 min_gap: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Move interior points within ``threshold`` of the convex hull's boundary onto it
-    (movable: (n,) bool, the points that may move; default all).
+    (movable: (n,) bool, the points that may move; default all), unless that lands them within
+    ``min_gap`` of a hull corner or of a point snapped before (the triangles between would be
+    slivers).
 
     (n, 2) -> (new positions, (s,) indices of the snapped points)."""
     x = np.array(x, dtype=np.float64)
-    hull = ConvexHull(x)
-    on_hull = set(hull.vertices.tolist())
-    ring = hull.vertices
     snapped = []
+    # a hull corner nearly on the line of its two neighbours first goes onto that line: the
+    # three would make a sliver that no interior point can mend
+    ring = ConvexHull(x).vertices
+    for k, v in enumerate(ring):
+        a, b = ring[k - 1], ring[(k + 1) % len(ring)]
+        if movable is not None and not movable[v]:
+            continue
+        ab = x[b] - x[a]
+        t = np.dot(x[v] - x[a], ab) / max(np.dot(ab, ab), 1e-30)
+        q = x[a] + t * ab
+        if 0 < t < 1 and np.linalg.norm(x[v] - q) < threshold and min(t, 1 - t) * np.linalg.norm(ab) >= min_gap:
+            x[v] = q
+            snapped.append(int(v))
+    hull = ConvexHull(x)
+    on_hull = set(hull.vertices.tolist()) | set(snapped)
+    ring = hull.vertices
+    taken = [x[v].copy() for v in ring] + [x[v].copy() for v in snapped]
     for i in range(len(x)):
         if i in on_hull or (movable is not None and not movable[i]):
             continue
@@ -295,9 +367,10 @@ def snap_to_hull(x: np.ndarray, threshold: float, movable: np.ndarray | None = N
             d = np.linalg.norm(x[i] - q)
             if d < best_d:
                 best, best_d = q, d
-        if best_d < threshold:
+        if best_d < threshold and min(np.linalg.norm(best - q) for q in taken) >= min_gap:
             x[i] = best
             snapped.append(i)
+            taken.append(best.copy())
     return x, np.asarray(snapped, dtype=np.int64)
 
 
@@ -318,9 +391,13 @@ def embed_landmarks(distances: np.ndarray, config: EmbeddingConfig | None = None
     knn = knn_graph(d, min(cfg.k, n - 1))
     x = stage1(d, knn, cfg, progress=progress)
     q_before = triangle_quality(x, delaunay(x))
-    x, info = regularize(x, cfg, progress=progress)
-    diam = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1)).max()
-    x, snapped = snap_to_hull(x, cfg.snap_fraction * diam)
+    # snapped first, then pinned with the hull: the quality step evens out the triangles the
+    # snapped points make (snapping after it left slivers beside them)
+    threshold, gap = snap_threshold(x, cfg.snap_fraction)
+    x, snapped = snap_to_hull(x, threshold, min_gap=gap)
+    pinned = np.zeros(n, dtype=bool)
+    pinned[snapped] = True
+    x, info = regularize(x, cfg, progress=progress, pinned=pinned)
     tri = delaunay(x)
     hull = ConvexHull(x).vertices.astype(np.int64)
     quality = triangle_quality(x, tri)
@@ -364,7 +441,8 @@ def place_landmarks(distances: np.ndarray, fixed: np.ndarray, config: EmbeddingC
     q_before = triangle_quality(x, delaunay(x))
     x, info = regularize(x, cfg, progress=progress, pinned=keep)
     x[:n] = old
-    x, snapped = snap_to_hull(x, cfg.snap_fraction * np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1)).max(), ~keep)
+    threshold, gap = snap_threshold(x, cfg.snap_fraction)
+    x, snapped = snap_to_hull(x, threshold, ~keep, min_gap=gap)
     tri = delaunay(x)
     quality = triangle_quality(x, tri)
     quality.update({"before_regularization": q_before, "regularization": info, "snapped_to_hull": snapped.tolist(),

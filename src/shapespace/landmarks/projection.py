@@ -5,6 +5,10 @@ and doubles (freshly resampled) on a schedule up to 2^15; several random restart
 the best kept. All meshes and restarts are optimised together in one batch.
 
 Defaults are sized for a 2-core CPU; :meth:`ProjectionConfig.paper` has the paper's values.
+
+A mesh may come with a start latent (a ``select`` output holds every chosen mesh's latent from
+the collection's projection): it is refined from there, one restart, for a third of the
+iterations (``ProjectionConfig.seeded``), the coarse-to-fine schedule kept in proportion.
 """
 
 from __future__ import annotations
@@ -53,6 +57,13 @@ class ProjectionConfig:
     def paper(cls) -> "ProjectionConfig":
         return cls(iterations=4000, max_points=32768, double_every=800, restarts=4, template_points=0, prune_at=0)
 
+    def seeded(self) -> "ProjectionConfig":
+        """The refinement of a given start latent: one restart, ``SEEDED_SHARE`` of the iterations
+        (at least one), the target's doublings at the same fractions of the run."""
+        it = max(1, round(self.iterations * SEEDED_SHARE))
+        every = max(1, round(self.double_every * it / max(self.iterations, 1)))
+        return replace(self, iterations=it, double_every=every, restarts=1, prune_at=0, use_encoder=False)
+
     @classmethod
     def amortised(cls, steps: int = 10, **kw) -> "ProjectionConfig":
         """The fast path for large collections: the generator's encoder latent, refined by
@@ -60,6 +71,11 @@ class ProjectionConfig:
         generator with an encoder (``has_encoder``); the fit is measured as in the full path."""
         return replace(cls(iterations=steps, restarts=1, use_encoder=True, double_every=1 << 30,
                            fit_points=cls.start_points), **kw)
+
+
+#: iterations of a projection from a given start latent, as a share of the full one's
+#: (benchmarks/bench_seeded_projection.py: the fit within 2% of a projection from scratch, in a third of the time)
+SEEDED_SHARE = 1 / 3
 
 
 @dataclass
@@ -90,10 +106,19 @@ def chamfer_fit(points: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], config: ProjectionConfig | None = None,
-            progress: bool = True) -> ProjectionResult:
-    """Project (V, F) meshes (working frame) into the latent space of ``generator``."""
+            progress: bool = True, start: torch.Tensor | np.ndarray | None = None) -> ProjectionResult:
+    """Project (V, F) meshes (working frame) into the latent space of ``generator``.
+
+    start: (M, *S) a start latent per mesh (global latents), refined under ``config.seeded()``
+    instead of the random restarts and the encoder's guess."""
     cfg = config or ProjectionConfig()
     dev = generator.device
+    if start is not None:
+        start = torch.as_tensor(np.asarray(start), dtype=torch.float32)
+        if start.shape != (len(meshes), *generator.latent_shape[-1:]):
+            raise ValueError(f"start latents must be ({len(meshes)}, {generator.latent_shape[-1]}), "
+                             f"got {tuple(start.shape)}")
+        cfg = cfg.seeded()
     M, R = len(meshes), cfg.restarts
     z0 = generator.sample_latent(M * R, seed=cfg.seed)
     if z0.dim() == 3:  # per-point generators: start from a global fit, refine per point later
@@ -102,7 +127,9 @@ def project(generator: Generator, meshes: list[tuple[np.ndarray, np.ndarray]], c
     n_pts = cfg.start_points
     target = _targets(meshes, n_pts, cfg.seed, dev)
     encoder = getattr(generator, "encoder", None)
-    if encoder is not None and cfg.use_encoder:
+    if start is not None:
+        z0 = start.to(dev, z0.dtype).clone()
+    elif encoder is not None and cfg.use_encoder:
         # the first restart of every mesh starts from the encoder's guess
         with torch.no_grad():
             z0[::R] = encoder(target)[0].to(z0.dtype)

@@ -71,6 +71,16 @@ class Normalization:
         return cls(np.asarray(d["rotation"], float), float(d["scale"]), np.asarray(d["offset"], float))
 
 
+def axes_rotation(up: str = "y", forward: str = "-z") -> np.ndarray:
+    """(3, 3) the rotation taking a mesh of this up and forward axis to the working frame's axes
+    (y up, -z forward): a signed permutation (each row one +-1). ValueError for other axes."""
+    if up not in ("y", "z"):
+        raise ValueError(f"up must be 'y' or 'z', not {up!r}")
+    if forward not in FORWARD_AXES:
+        raise ValueError(f"forward must be one of {', '.join(FORWARD_AXES)}, not {forward!r}")
+    return _FORWARD_TO_MINUS_Z[forward] @ (np.eye(3) if up == "y" else _Z_UP_TO_Y_UP)
+
+
 def normalization_for(vertices: np.ndarray, up: str = "y", forward: str = "-z") -> Normalization:
     """The Normalization that maps ``vertices`` (V, 3) into the working frame.
 
@@ -78,11 +88,7 @@ def normalization_for(vertices: np.ndarray, up: str = "y", forward: str = "-z") 
     forward: the way the mesh faces once y is up (``"-z"``, ``"+z"``, ``"+x"``, ``"-x"``);
     it is turned about y to face -z.
     """
-    if up not in ("y", "z"):
-        raise ValueError(f"up must be 'y' or 'z', not {up!r}")
-    if forward not in FORWARD_AXES:
-        raise ValueError(f"forward must be one of {', '.join(FORWARD_AXES)}, not {forward!r}")
-    rot = _FORWARD_TO_MINUS_Z[forward] @ (np.eye(3) if up == "y" else _Z_UP_TO_Y_UP)
+    rot = axes_rotation(up, forward)
     v = np.asarray(vertices, dtype=np.float64) @ rot.T
     lo, hi = v.min(axis=0), v.max(axis=0)
     extent = float((hi - lo).max())

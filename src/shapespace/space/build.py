@@ -40,7 +40,7 @@ import torch
 from shapespace import __version__
 from shapespace.deform.switching import switch_points
 from shapespace.errors import InputError
-from shapespace.generators.base import Generator, decode
+from shapespace.generators.base import Generator
 from shapespace.landmarks.distances import shape_distances
 from shapespace.landmarks.embedding import embed_landmarks
 from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
@@ -48,7 +48,7 @@ from shapespace.landmarks.projection import project
 from shapespace.meshes import Mesh
 from shapespace.space.config import SpaceConfig, identity_config
 from shapespace.space.directory import SpaceDir
-from shapespace.space.dirichlet import cloud_energy
+from shapespace.space.dirichlet import cloud_energy, decode_on
 from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
 from shapespace.space.inputs import check_meshes, generator_record, landmark_record, mesh_arrays
 from shapespace.space.manifest import FORMAT, VERSION, Manifest
@@ -67,6 +67,8 @@ class BuildInputs:
     meshes: list[Mesh]
     generator: Generator
     executor: Executor | None = None  # where chunked stages run (``store.executors``); None: here
+    #: (n, C) the latent each landmark's projection starts from (a ``select`` output's); None: from scratch
+    starts: np.ndarray | None = None
 
 
 # -- the stages ---------------------------------------------------------------------------------
@@ -81,8 +83,11 @@ def _projection(run: StageRun) -> StageResult:
     cfg = run.config("projection")
     progress = run.progress and run.inputs.executor is None  # a closure over ``run`` could not travel to Ray
 
+    starts = run.inputs.starts
+
     def chunk(s: int, e: int) -> dict[str, np.ndarray]:
-        r = project(G, [(m.vertices, m.faces) for m in meshes[s:e]], cfg, progress=progress)
+        r = project(G, [(m.vertices, m.faces) for m in meshes[s:e]], cfg, progress=progress,
+                    start=None if starts is None else starts[s:e])
         return {"latents": r.latents.numpy(), "chamfer": r.chamfer, "fit": r.fit}
 
     res = run.chunks(len(meshes), run.config("projection_chunk"), chunk, "projection", unit="mesh")
@@ -128,7 +133,7 @@ def _switch(run: StageRun) -> StageResult:
         return {"t_star": np.full(len(geo["edges"]), 0.5), "nodes": geo["nodes"]}, {"remap": False}
     cfg = run.config("switch")
     sw = switch_points(run.inputs.meshes, geo["edges"], torch.from_numpy(geo["nodes"]), run.inputs.generator, cfg,
-                       run.config("flow"), progress=run.progress)
+                       run.config("flow"), progress=run.progress, executor=run.inputs.executor)
     at_end = (sw["t_star"] <= cfg.t_min + 1e-9) | (sw["t_star"] >= cfg.t_max - 1e-9)
     return sw, {"remap": True, "t_star_mean": float(np.mean(sw["t_star"])), "at_range_end": int(at_end.sum())}
 
@@ -141,7 +146,17 @@ def _fem(run: StageRun) -> StageResult:
     # the nominal element area is kept: landmarks added later mesh their facets at the same size
     return {**fem.to_arrays(), "element_area": np.float64(area)}, \
         {"nodes": fem.n_nodes, "elements": int(len(fem.elements)), "boundary_nodes": int(fem.boundary.sum()),
-         "element_area": area}
+         "element_area": area, "min_facet_free_nodes": min_facet_free_nodes(fem, len(e["triangles"]))}
+
+
+def min_facet_free_nodes(fem: FEMesh, n_facets: int) -> int:
+    """The fewest free (interior) FEM nodes of any Delaunay facet: 0 means Phi cannot bend there."""
+    free = np.zeros(fem.n_nodes, dtype=bool)
+    free[~fem.boundary] = True
+    owner = np.full(fem.n_nodes, -1)
+    owner[fem.elements.ravel()] = np.repeat(fem.facet, 3)  # a free node's elements all lie in its facet
+    counts = np.bincount(owner[free], minlength=n_facets)
+    return int(counts.min()) if n_facets else 0
 
 
 def _phi(run: StageRun) -> StageResult:
@@ -151,8 +166,9 @@ def _phi(run: StageRun) -> StageResult:
     latents = torch.from_numpy(run.read("projection")["latents"])
     edge_nodes = torch.from_numpy(run.read("switch")["nodes"])
     cfg = run.config("phi")
+    # a remote executor runs each evaluation's batches of facets as its tasks (the same values)
     r = fit_phi(G, fem, e["positions"], e["triangles"], latents, edge_nodes, cfg, run.config("fem"),
-                progress=run.progress)
+                progress=run.progress, executor=run.inputs.executor)
     # (step, energy): wall-clock seconds stay in the summary, so the same inputs give the same file
     hist = np.array([(i, h[1]) for i, h in enumerate(r.history)], dtype=np.float64).reshape(-1, 2)
     base = barycentric_latents(fem, e["positions"], e["triangles"], latents)
@@ -167,11 +183,11 @@ def _cache(run: StageRun) -> StageResult:
     G = run.inputs.generator
     fem = FEMesh.from_arrays(run.read("fem"))
     ph = run.read("phi")
-    with torch.no_grad():
-        # 16 at a time: a 64-latent decode holds hundreds of MB of activations, and 16 keep the cores busy
-        clouds = decode(G, torch.from_numpy(ph["latents"]), 16).cpu().float().numpy()
-        base = decode(G, torch.from_numpy(ph["baseline"]), 16).cpu().float().numpy()
-        harm = decode(G, torch.from_numpy(ph["harmonic"]), 16).cpu().float().numpy() if "harmonic" in ph else None
+    ex = run.inputs.executor  # remote: the nodes in chunks of 64 as its tasks (the same batches of 16)
+    # 16 at a time: a 64-latent decode holds hundreds of MB of activations, and 16 keep the cores busy
+    clouds = decode_on(ex, G, torch.from_numpy(ph["latents"]), 16).float().numpy()
+    base = decode_on(ex, G, torch.from_numpy(ph["baseline"]), 16).float().numpy()
+    harm = decode_on(ex, G, torch.from_numpy(ph["harmonic"]), 16).float().numpy() if "harmonic" in ph else None
     density, base_density = cloud_energy(fem, clouds), cloud_energy(fem, base)
     e_phi, e_base = float((density * fem.area).sum()), float((base_density * fem.area).sum())
     arrays = {"clouds": clouds, "density": density, "baseline_density": base_density}
@@ -224,15 +240,20 @@ def _writing(out: str | Path, table: StageTable) -> Iterator[tuple[SpaceDir, Man
 
 def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, config: SpaceConfig | None = None,
                 generator_id: str | None = None, progress: bool = True, provenance: dict | None = None,
-                until: str | None = None, executor: Executor | None = None, other_inputs: bool = True) -> Manifest:
+                until: str | None = None, executor: Executor | None = None, other_inputs: bool = True,
+                starts: np.ndarray | None = None) -> Manifest:
     """Run the stages of ``out`` that are missing or out of date, up to ``until`` (a stage
     name; default: all); returns the manifest. An existing space in an older format is upgraded
-    in place (its finished stages are kept). ``executor``: where the chunks of the projection
-    and geodesics stages run (``store.executors``, e.g. a ``RayExecutor``; default here); the
+    in place (its finished stages are kept). ``executor``: where the work of the projection,
+    geodesics, switch, Phi and cache stages runs (``store.executors``, e.g. a ``RayExecutor``; default here); the
     results are the same, only this process writes. On a finished space, the stages new settings
     rerun are logged (a warning) before they run; ``other_inputs=False`` (the command line's)
-    refuses to rebuild a finished space from other landmark meshes or another generator."""
+    refuses to rebuild a finished space from other landmark meshes or another generator.
+    ``starts``: (n, C) a start latent per mesh (``landmarks.selection.selection_starts``): each
+    projection refines its start (``ProjectionConfig.seeded``) instead of starting afresh."""
     cfg = config or SpaceConfig()
+    if starts is not None and len(starts) != len(meshes):
+        raise ValueError(f"build_space: {len(starts)} start latents for {len(meshes)} meshes")
     if until is not None and until not in STAGE_NAMES:
         raise InputError("--until", f"unknown stage {until!r} (stages: {', '.join(STAGE_NAMES)})")
     check_meshes(meshes)
@@ -241,7 +262,7 @@ def build_space(meshes: list[Mesh], generator: Generator, out: str | Path, confi
         if man is not None and man.upgraded:
             log.warning("%s: upgraded from manifest version %s to %s (finished stages kept)", store.path,
                         man.upgraded_from, VERSION)
-        return _build_locked(store, man, BuildInputs(meshes, generator, executor), cfg, generator_id, progress,
+        return _build_locked(store, man, BuildInputs(meshes, generator, executor, starts), cfg, generator_id, progress,
                              provenance, until, other_inputs)
 
 
@@ -306,7 +327,8 @@ def _build_locked(store: SpaceDir, man: Manifest | None, inputs: BuildInputs, cf
         "version": VERSION,
         "generator": generator_record(generator, generator_id or getattr(generator, "kind", "generator")),
         "config": cfg.to_dict(),
-        "landmarks": [landmark_record(m) for m in meshes],
+        "landmarks": [landmark_record(m, None if inputs.starts is None else inputs.starts[i])
+                      for i, m in enumerate(meshes)],
         "provenance": {"shapespace": __version__, "python": platform.python_version(), "torch": torch.__version__,
                        "numpy": np.__version__, "platform": platform.platform(), "argv": sys.argv,
                        # results are bitwise reproducible for the same inputs, config and thread count

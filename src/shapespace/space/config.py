@@ -114,7 +114,7 @@ class SpaceConfig:
 #: latent-metric preconditioner, Phi's and the L-BFGS geodesics' energies over all template points
 _BUILT_BEFORE = {("geodesics", "method"): "adam", ("projection", "prune_at"): 0, ("phi", "metric_damping"): 0.0,
                  ("phi", "template_points"): 0, ("geodesics", "fixed_points"): 0,
-                 ("geodesics", "metric_damping"): 0.0}
+                 ("geodesics", "metric_damping"): 0.0, ("fem", "facet_elements"): 0}
 
 #: fields renamed since version 1 of the manifest: (sub-config, old name) -> new name
 _RENAMED = {("flow", "centres"): "centers"}

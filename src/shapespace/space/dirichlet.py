@@ -21,6 +21,7 @@ from scipy.sparse.linalg import splu
 
 from shapespace.generators.base import Generator, decode, graph_latents
 from shapespace.space.fem import FEMesh, element_energy, stiffness_matrix
+from shapespace.store.executors import Executor, gather, remote
 
 
 def cloud_energy(fem: FEMesh, clouds) -> np.ndarray:
@@ -37,6 +38,27 @@ def decode_nodes(generator: Generator, z: torch.Tensor, kw: dict, chunk: int = 3
         k = len(kw["template_idx"]) if kw else generator.n_points
         return torch.zeros((0, k, 3), device=generator.device)
     return decode(generator, z, chunk, **kw)
+
+
+def decode_on(executor: Executor | None, generator: Generator, z: torch.Tensor, chunk: int, kw: dict | None = None,
+              chunks_per_task: int = 4) -> torch.Tensor:
+    """``decode(generator, z, chunk)`` without a graph -> (P, k, 3) on the CPU: here, or with a
+    remote ``executor`` (``store.executors.remote``) its chunks as the executor's tasks
+    (``chunks_per_task`` each, on multiples of ``chunk``). Every chunk is the batch the decode
+    here makes, so the values are the same (at the same torch thread count: a ``RayExecutor``'s
+    ``threads``)."""
+    kw = kw or {}
+    if remote(executor) is None:
+        with torch.no_grad():
+            return decode(generator, z, chunk, **kw).cpu()
+    step = max(1, chunk) * max(1, chunks_per_task)
+
+    def task(s: int, e: int) -> dict:
+        with torch.no_grad():
+            return {"y": decode(generator, z[s:e], chunk, **kw).cpu()}
+
+    parts = gather(executor, task, [(s, min(s + step, len(z))) for s in range(0, len(z), step)])
+    return torch.cat([p["y"] for p in parts])
 
 
 class ElementEnergy:
@@ -71,6 +93,63 @@ def active_elements(fem: FEMesh) -> tuple[np.ndarray, np.ndarray]:
     return el, np.unique(fem.elements[el])
 
 
+class FacetBatches:
+    """What an evaluation of ``NodalEnergy`` computes for one batch of whole facets, from its free
+    latents alone: the fixed part (the generator, the boundary clouds, each facet's nodes and
+    stiffness matrix) is the same for every evaluation of a level, so a ``RayExecutor`` gets it
+    once (``Executor.share``) and each task only the batch's latents."""
+
+    def __init__(self, generator: Generator, kw: dict, chunk: int, fused_rows: int, Y: np.ndarray, k: int,
+                 facet_nodes: list, facet_free: list, facet_K: list):
+        self.G, self.kw, self.chunk, self.fused_rows, self.Y, self.k = generator, kw, chunk, fused_rows, Y, k
+        self.facet_nodes, self.facet_free, self.facet_K = facet_nodes, facet_free, facet_K
+
+    def __call__(self, batch: list[int], z: torch.Tensor, need_grad: bool, cap: int) -> dict:
+        """The facets ``batch`` at their free latents z (rows, *S), rows in the facets' order:
+        energies (len(batch),) float64, the free nodes' clouds y (rows, 3k) float64 and, with
+        ``need_grad``, dE/dz (rows, *S) float32 (see ``NodalEnergy.__call__``)."""
+        dev = self.G.device
+        z = z.to(dev)
+        n_rows = len(z)
+        n_fused = min(n_rows, cap) if need_grad and self.fused_rows > 0 else 0
+        zf = z[:n_fused].requires_grad_(True)
+        with torch.enable_grad():
+            yf = self.G(zf, **self.kw) if n_fused else None
+        with torch.no_grad():
+            rest = decode_nodes(self.G, z[n_fused:], self.kw, self.chunk) if n_fused < n_rows else None
+        y = torch.cat([t.detach() for t in (yf, rest) if t is not None]).cpu().double().numpy()
+        y = y.reshape(n_rows, -1)
+        dY = np.empty_like(y) if need_grad else None
+        f = np.zeros(len(batch), dtype=np.float64)
+        off = 0
+        for bi, gi in enumerate(batch):
+            loc, nodes, K = self.facet_free[gi], self.facet_nodes[gi], self.facet_K[gi]
+            m = len(loc)
+            Yf = self.Y[nodes]
+            Yf[loc] = y[off:off + m]
+            KY = K @ Yf
+            f[bi] = float((Yf * KY).sum() / self.k)
+            if need_grad:
+                dY[off:off + m] = (2.0 / self.k) * KY[loc]
+            off += m
+        out = {"f": f, "y": y}
+        if not need_grad:
+            return out
+        dYt = torch.from_numpy(dY).float().view(n_rows, self.k, 3).to(dev)
+        grads = []
+        if n_fused:
+            (gz,) = torch.autograd.grad(yf, zf, dYt[:n_fused])
+            grads.append(gz.cpu())
+        del yf
+        for s in range(n_fused, n_rows, self.chunk):
+            zc = z[s:s + self.chunk].detach().requires_grad_(True)
+            yc = self.G(zc, **self.kw)
+            (gz,) = torch.autograd.grad(yc, zc, dYt[s:s + self.chunk])
+            grads.append(gz.cpu())
+        out["g"] = torch.cat(grads)
+        return out
+
+
 class NodalEnergy:
     """E(Z_free) on a FEM whose boundary nodes are fixed, split by Delaunay facet, with its exact
     gradient: the objective of the nodal solver, in the form ``optim.minimize_groups`` takes.
@@ -85,10 +164,16 @@ class NodalEnergy:
 
     idx: the (k,) template points E is a mean over (None: all N; a fixed subset is a
     deterministic estimate, decoded exactly: ``G(z, idx) == G(z)[:, idx]``).
+
+    executor (``store.executors``): where the work that splits by facet runs when it is remote
+    (a ``RayExecutor``): every evaluation's batches of facets are its tasks, one batch each, and
+    the boundary clouds are decoded in its tasks. The batches are the ones this process would
+    make and the results are applied in batch order, so every value is the same as here (at the
+    tasks' torch thread count); only the decodes move, the optimiser stays here.
     """
 
     def __init__(self, generator: Generator, fem: FEMesh, z0: torch.Tensor, idx: torch.Tensor | None,
-                 chunk: int = 32, fused_rows: int | None = None):
+                 chunk: int = 32, fused_rows: int | None = None, executor: Executor | None = None):
         # the decode graphs kept at once: as many as the graph memory budget holds
         self.G, self.chunk = generator, chunk
         self.fused_rows = (graph_latents(generator, points=None if idx is None else len(idx))
@@ -123,14 +208,22 @@ class NodalEnergy:
             self.facet_free.append(np.flatnonzero(r >= 0))
             self.group[r[r >= 0]] = gi
         zu = z0[torch.from_numpy(used)]
-        with torch.no_grad():
-            yb = decode_nodes(generator, zu[torch.from_numpy(b_loc)].float().to(generator.device), self.kw)
+        self.executor = remote(executor)
+        if self.executor is not None and len(b_loc):  # decode_nodes's chunks of 32, as tasks
+            yb = decode_on(self.executor, generator, zu[torch.from_numpy(b_loc)].float(), 32, self.kw)
+        else:
+            with torch.no_grad():
+                yb = decode_nodes(generator, zu[torch.from_numpy(b_loc)].float().to(generator.device), self.kw)
         self.k = yb.shape[1]
         self.Y = np.zeros((len(used), self.k * 3), dtype=np.float64)  # the latest cloud of every node
         self.Y[b_loc] = yb.cpu().double().numpy().reshape(len(b_loc), -1)
         self.x0 = zu[torch.from_numpy(f_loc)].double()
         self.evaluations = 0
         self.gradients = 0
+        self.batches = FacetBatches(generator, self.kw, chunk, self.fused_rows, self.Y, self.k, self.facet_nodes,
+                                    self.facet_free, self.facet_K)
+        # remote: the fixed part goes to the workers once (the boundary rows of Y are all it reads)
+        self._shared = self.executor.share(self.batches) if self.executor is not None else None
 
     @property
     def n_groups(self) -> int:
@@ -165,44 +258,22 @@ class NodalEnergy:
                 n = m
             else:
                 batches[-1].append(gi)
-        dev = self.G.device
-        for batch in batches:
-            rows = np.concatenate([self.facet_rows[gi] for gi in batch])
-            r = torch.from_numpy(rows)
-            z = x[r].float().to(dev)
-            n_fused = min(len(rows), cap) if need_grad and self.fused_rows > 0 else 0
-            zf = z[:n_fused].requires_grad_(True)
-            with torch.enable_grad():
-                yf = self.G(zf, **self.kw) if n_fused else None
-            with torch.no_grad():
-                rest = decode_nodes(self.G, z[n_fused:], self.kw, self.chunk) if n_fused < len(rows) else None
-            y = torch.cat([t.detach() for t in (yf, rest) if t is not None]).cpu().double().numpy()
-            y = y.reshape(len(rows), -1)
-            dY = np.empty_like(y) if need_grad else None
-            off = 0
-            for gi in batch:
-                loc, nodes, K = self.facet_free[gi], self.facet_nodes[gi], self.facet_K[gi]
-                m = len(loc)
-                Yf = self.Y[nodes]
-                Yf[loc] = y[off:off + m]
-                self.Y[nodes[loc]] = Yf[loc]
-                KY = K @ Yf
-                f[gi] = float((Yf * KY).sum() / self.k)
-                if need_grad:
-                    dY[off:off + m] = (2.0 / self.k) * KY[loc]
-                off += m
-            if not need_grad:
-                continue
-            dYt = torch.from_numpy(dY).float().view(len(rows), self.k, 3).to(dev)
-            if n_fused:
-                (gz,) = torch.autograd.grad(yf, zf, dYt[:n_fused])
-                g[r[:n_fused]] = gz.cpu().double()
-            del yf
-            for s in range(n_fused, len(rows), self.chunk):
-                zc = z[s:s + self.chunk].detach().requires_grad_(True)
-                yc = self.G(zc, **self.kw)
-                (gz,) = torch.autograd.grad(yc, zc, dYt[s:s + self.chunk])
-                g[r[s:s + self.chunk]] = gz.cpu().double()
+        rows_of = [np.concatenate([self.facet_rows[gi] for gi in batch]) for batch in batches]
+        zs = [x[torch.from_numpy(rows)].float() for rows in rows_of]
+        if self.executor is None:
+            results = (self.batches(batch, z, need_grad, cap) for batch, z in zip(batches, zs))
+        else:  # one task per batch; the results in batch order
+            shared = self._shared  # (a closure over self could not travel: it holds the executor)
+
+            def task(s: int, e: int) -> dict:
+                return shared.get()(batches[s], zs[s], need_grad, cap)
+
+            results = iter(gather(self.executor, task, [(i, i + 1) for i in range(len(batches))]))
+        for batch, rows, res in zip(batches, rows_of, results):
+            f[torch.tensor(batch, dtype=torch.long)] = torch.tensor(res["f"], dtype=torch.float64)  # (a copy)
+            self.Y[self.f_loc[rows]] = res["y"]
+            if need_grad:
+                g[torch.from_numpy(rows)] = res["g"].double()
         return f, g
 
     def apply_precond(self, g: torch.Tensor) -> torch.Tensor:

@@ -54,6 +54,11 @@ class FEMConfig:
     # no triangle has all its angles above 60)
     min_angle: float = option(30.0, lo=0, hi=60, help="the mesher's smallest-angle target, in degrees")
     min_per_facet: int = option(6, lo=1, hi=1000, help="elements of the smallest Delaunay facet at least")
+    # a fixed count spreads thinner as landmarks are added (100 landmarks have about 180 facets:
+    # 2400 elements left most with one or two free nodes); past elements / facet_elements facets
+    # the count grows with them instead (docs/space.md, "FEM size")
+    facet_elements: int = option(30, lo=0, hi=100_000,
+                                 help="elements per Delaunay facet on average at least (0: elements alone)")
 
     def __post_init__(self):
         check_fields(self)
@@ -184,11 +189,17 @@ def dirichlet_energy(fem: FEMesh, values) -> float:
 
 
 def element_area(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig | None = None) -> float:
-    """The nominal element area of a space: its facets' total area over ``config.elements``.
+    """The nominal element area of a space: its facets' total area over ``element_count``.
     A space keeps it when landmarks are added (``space.update``), so its old facets mesh the same."""
+    tri = np.asarray(triangles, np.int64)
+    return float(_facet_areas(np.asarray(positions, np.float64), tri).sum() / element_count(len(tri), config))
+
+
+def element_count(facets: int, config: FEMConfig | None = None) -> int:
+    """The nominal element count over ``facets`` Delaunay facets: ``config.elements``, or
+    ``config.facet_elements`` per facet where that is more."""
     cfg = config or FEMConfig()
-    return float(_facet_areas(np.asarray(positions, np.float64), np.asarray(triangles, np.int64)).sum()
-                 / max(cfg.elements, 1))
+    return max(cfg.elements, cfg.facet_elements * facets, 1)
 
 
 def _facet_areas(pos: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -365,6 +376,6 @@ def _clip_barycentric(fem: FEMesh, el: np.ndarray, x: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["FEMConfig", "FEMesh", "dirichlet_energy", "element_area", "element_energy", "element_gradients",
+__all__ = ["FEMConfig", "FEMesh", "dirichlet_energy", "element_area", "element_count", "element_energy", "element_gradients",
            "harmonic_extension",
            "locate", "stiffness_matrix", "triangulate"]

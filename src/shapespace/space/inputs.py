@@ -131,11 +131,19 @@ def mesh_arrays(meshes: list[Mesh]) -> dict[str, np.ndarray]:
     return arrays
 
 
-def landmark_record(m: Mesh) -> LandmarkRecord:
-    """A landmark's manifest entry (its asset's file names where it has one)."""
+def latent_hash(latent: np.ndarray) -> str:
+    """A hash of a latent (its float32 values): what a landmark's projection started from."""
+    return hashlib.sha256(np.ascontiguousarray(latent, dtype=np.float32).tobytes()).hexdigest()[:16]
+
+
+def landmark_record(m: Mesh, start: np.ndarray | None = None) -> LandmarkRecord:
+    """A landmark's manifest entry (its asset's file names where it has one; ``start``: the
+    latent its projection starts from, if any)."""
     return LandmarkRecord(m.name, m.source, mesh_hash(m), m.n_vertices, m.n_faces, m.normalization,
-                          None if m.asset is None else asset_arrays(m.asset, "")[1])
+                          None if m.asset is None else asset_arrays(m.asset, "")[1],
+                          None if start is None else latent_hash(start))
 
 
-__all__ = ["check_meshes", "generator_hash", "generator_record", "landmark_record", "mesh_arrays", "mesh_hash",
+__all__ = ["check_meshes", "generator_hash", "generator_record", "landmark_record", "latent_hash", "mesh_arrays",
+           "mesh_hash",
            "space_generator"]

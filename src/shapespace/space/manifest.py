@@ -8,7 +8,8 @@
   config         Manifest.config                          the SpaceConfig as stored: the stage hashes
                                                           are of this JSON (``space_config()`` parses it)
   landmarks      LandmarkRecord (n,)                      name, source file, mesh hash, sizes,
-                                                          normalization, the file's asset record
+                                                          normalization, the file's asset record,
+                                                          the hash of its projection's start latent
   provenance     Manifest.provenance                      versions, argv, torch threads, last write
   stages         StageRecord per finished stage           hash, seconds, time, sha256 of its file
   summary        a JSON object per finished stage          fit, embedding quality, geodesic ratios,
@@ -88,12 +89,16 @@ class LandmarkRecord:
     n_faces: int
     normalization: Normalization
     asset: dict[str, Any] | None = None
+    #: the hash of the latent its projection started from (a ``select`` output's), None: projected from scratch
+    start: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         rec = {"name": self.name, "source": self.source, "hash": self.hash, "n_vertices": self.n_vertices,
                "n_faces": self.n_faces, "normalization": self.normalization.to_dict()}
         if self.asset is not None:
             rec["asset"] = self.asset
+        if self.start is not None:
+            rec["start"] = self.start
         return rec
 
     @classmethod
@@ -118,7 +123,8 @@ class LandmarkRecord:
             names = a.get("files") if isinstance(a, dict) else None
             need(isinstance(names, list) and names and all(isinstance(x, str) and safe_name(x) == x for x in names)
                  and a.get("main") == names[0], where, f"{at} asset)")
-        return cls(m["name"], m["source"], m["hash"], m["n_vertices"], m["n_faces"], n, a)
+        need(m.get("start") is None or isinstance(m["start"], str), where, f"{at} has no valid start)")
+        return cls(m["name"], m["source"], m["hash"], m["n_vertices"], m["n_faces"], n, a, m.get("start"))
 
 
 @dataclass(frozen=True)
@@ -231,8 +237,9 @@ class Manifest(StageManifest):
 
     @property
     def input_hash(self) -> str:
-        """The hash of a space's inputs: its landmark meshes' hashes, in order."""
-        return json_hash([m.hash for m in self.landmarks])
+        """The hash of a space's inputs: its landmark meshes' hashes, in order (with the hash of
+        the start latent of those projected from one: they project to other latents)."""
+        return json_hash([m.hash if m.start is None else [m.hash, m.start] for m in self.landmarks])
 
     def stage_hashes(self, table: StageTable) -> dict[str, str]:
         """Each stage's hash: its stored config, generator hash and landmark hashes, through the

@@ -46,6 +46,7 @@ from shapespace.landmarks.geodesics import latent_metric, metric_inverse, polyli
 from shapespace.optim import LBFGSConfig, minimize_groups
 from shapespace.space.dirichlet import ElementEnergy, NodalEnergy, active_elements, decode_nodes, submesh
 from shapespace.space.fem import MAX_ELEMENTS, FEMConfig, FEMesh, harmonic_extension, triangulate
+from shapespace.store.executors import Executor
 from shapespace.store.schema import MAX_ITERATIONS, MAX_POINTS, MAX_SEED, check_fields, option
 
 log = logging.getLogger(__name__)
@@ -138,8 +139,8 @@ def barycentric_latents(fem: FEMesh, positions: np.ndarray, triangles: np.ndarra
 
 def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterations: int, cfg: PhiConfig,
                     rng: torch.Generator, level: str, t_start: float, history: list, progress: bool,
-                    log_: list, metrics: torch.Tensor | None = None, facet_landmarks: np.ndarray | None = None
-                    ) -> torch.Tensor:
+                    log_: list, metrics: torch.Tensor | None = None, facet_landmarks: np.ndarray | None = None,
+                    executor: Executor | None = None) -> torch.Tensor:
     """Minimise E over the free nodal latents of ``fem`` from z0 (V, *S), one problem per
     Delaunay facet (``dirichlet.NodalEnergy``): batched L-BFGS (``optim.minimize_groups``, history
     ``cfg.history``, backtracking Armijo line search) preconditioned by the free nodes' stiffness
@@ -149,7 +150,7 @@ def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterati
     itself once its energy fell by less than ``cfg.tol`` (relative) over the last
     ``cfg.patience`` iterations, or after ``iterations``; a stopped facet is not decoded again.
     Appends the level's record (totals, and per facet: iterations, energies, why it stopped) to
-    ``log_``."""
+    ``log_``. executor: where the facets' decodes run (``NodalEnergy``; the same values)."""
     free = ~fem.boundary
     rec = {"level": level, "free_nodes": int(free.sum()), "iterations": 0, "stopped": "no free nodes"}
     if iterations <= 0 or not free.any():
@@ -161,7 +162,7 @@ def _optimize_nodal(generator: Generator, fem: FEMesh, z0: torch.Tensor, iterati
     idx = None
     if 0 < n_pts < generator.n_points:
         idx = template_subset(generator, n_pts, rng)
-    en = NodalEnergy(generator, fem, z0, idx)
+    en = NodalEnergy(generator, fem, z0, idx, executor=executor)
     shape = tuple(en.x0.shape[1:])
     x0 = en.x0.reshape(len(en.x0), -1)
     group = torch.from_numpy(en.group)
@@ -285,9 +286,17 @@ def _fit_mlp(generator: Generator, fem: FEMesh, boundary: torch.Tensor, cfg: Phi
     return z
 
 
+def coarse_config(fem_config: FEMConfig | None, config: PhiConfig) -> FEMConfig:
+    """The FEM settings of Phi's coarse level: ``config.coarse_elements``, and the fine level's
+    elements per facet in the same proportion (a space of many landmarks grows both)."""
+    fc = fem_config or FEMConfig()
+    return replace(fc, elements=config.coarse_elements,
+                   facet_elements=round(fc.facet_elements * config.coarse_elements / max(fc.elements, 1)))
+
+
 def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles: np.ndarray, landmark_latents: torch.Tensor,
             edge_nodes: torch.Tensor, config: PhiConfig | None = None, fem_config: FEMConfig | None = None,
-            progress: bool = True, coarse_area: float | None = None) -> PhiResult:
+            progress: bool = True, coarse_area: float | None = None, executor: Executor | None = None) -> PhiResult:
     """Nodal latents (V, *S) of Phi on ``fem`` with the hard boundary values of the landmark
     latents (n, *S) and the (remapped) edge polylines (E, K+1, *S), ordered like ``fem.edges``.
 
@@ -295,7 +304,13 @@ def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles:
     built with ``fem_config`` at ``coarse_elements``: their area over ``coarse_elements`` is its
     nominal element area). coarse_area: that area given instead, with the coarse level run
     whatever the size of ``fem`` (a few facets of a larger space re-solved alone,
-    ``space.update``, mesh their coarse level as the whole space would)."""
+    ``space.update``, mesh their coarse level as the whole space would).
+
+    executor (``store.executors``): a remote one (``RayExecutor``) runs the nodal solver's work
+    that splits by facet as its tasks: at every evaluation of each level, each batch of facets
+    (their decodes, energies and gradients) is a task, gathered in batch order, so the result is
+    the same as without it at the tasks' torch thread count. The MLP is one network over the
+    space: it runs here."""
     cfg = config or PhiConfig()
     for p in generator.parameters():
         p.requires_grad_(False)
@@ -316,17 +331,17 @@ def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles:
     tri = np.asarray(triangles)
     run_coarse = cfg.coarse_elements > 0 and (coarse_area is not None or cfg.coarse_elements < len(fem.elements))
     if run_coarse and cfg.coarse_iterations > 0:
-        coarse = triangulate(positions, triangles, replace(fem_config or FEMConfig(), elements=cfg.coarse_elements),
-                             area=coarse_area)
+        coarse = triangulate(positions, triangles, coarse_config(fem_config, cfg), area=coarse_area)
         cb = boundary_values(coarse, lat, edge_nodes)
         zc = torch.from_numpy(harmonic_extension(coarse, cb.numpy()))
         zc = _optimize_nodal(generator, coarse, zc, cfg.coarse_iterations, cfg, rng, "coarse", t0, history, progress,
-                             conv, minv, tri)
+                             conv, minv, tri, executor)
         free = ~fem.boundary
         z[free] = coarse.interpolate(zc, fem.nodes[free], clamp=True)
-    z = _optimize_nodal(generator, fem, z, cfg.iterations, cfg, rng, "fine", t0, history, progress, conv, minv, tri)
+    z = _optimize_nodal(generator, fem, z, cfg.iterations, cfg, rng, "fine", t0, history, progress, conv, minv, tri,
+                        executor)
     return PhiResult(z, history, time.time() - t0, conv)
 
 
 __all__ = ["PHI_METHODS", "PhiConfig", "PhiMLP", "PhiResult", "barycentric_latents", "boundary_values",
-           "fit_phi"]
+           "coarse_config", "fit_phi"]

@@ -91,10 +91,11 @@ class Space:
     @classmethod
     def build(cls, meshes: list[Mesh], generator: Generator, out: str | Path, config: SpaceConfig | None = None,
               generator_id: str | None = None, progress: bool = True, provenance: dict | None = None,
-              executor=None) -> Space:
+              executor=None, starts=None) -> Space:
         """Build (or resume, or update) the space of ``meshes`` under ``generator`` in ``out``
-        (``executor``: see ``build_space``)."""
-        build_space(meshes, generator, out, config, generator_id, progress, provenance, executor=executor)
+        (``executor``, ``starts``: see ``build_space``)."""
+        build_space(meshes, generator, out, config, generator_id, progress, provenance, executor=executor,
+                    starts=starts)
         return cls.load(out)
 
     @classmethod

@@ -60,10 +60,10 @@ from shapespace.meshes import Mesh
 from shapespace.space.build import STAGE_NAMES, space_dir
 from shapespace.space.directory import SpaceDir
 from shapespace.space.dirichlet import cloud_energy, submesh
-from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
+from shapespace.space.fem import FEMesh, element_area, element_count, harmonic_extension, triangulate
 from shapespace.space.inputs import check_meshes, generator_hash, landmark_record, mesh_arrays, mesh_hash
 from shapespace.space.manifest import LandmarkRecord, Manifest, UpdateRecord
-from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
+from shapespace.space.phi import barycentric_latents, boundary_values, coarse_config, fit_phi
 from shapespace.space.space import Space
 from shapespace.store.atomic import write_json, write_npz
 from shapespace.store.files import file_sha256, load_npz, read_json, resumable_chunks
@@ -302,7 +302,8 @@ def _apply(store: SpaceDir, sp: Space, G: Generator, landmarks: list[LandmarkRec
             pcfg = replace(pcfg, coarse_elements=0)
         r = fit_phi(G, sub, positions, triangles[touched], latents, sw_nodes[torch.from_numpy(sub_edge)], pcfg, cfg.fem,
                     progress=progress,
-                    coarse_area=area * cfg.fem.elements / pcfg.coarse_elements if coarse else None)
+                    coarse_area=area * element_count(len(triangles), cfg.fem)
+                    / element_count(len(triangles), coarse_config(cfg.fem, pcfg)) if coarse else None)
         ni = _node_index(fem.nodes)
         sub_nodes = np.array([ni[p.tobytes()] for p in np.ascontiguousarray(sub.nodes)], dtype=np.int64)
         z_sub = r.latents.float()

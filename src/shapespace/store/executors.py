@@ -9,6 +9,12 @@ workers with cloudpickle once, as an object reference; nothing of it touches our
 to, ``"ray://host:10001"`` / ``"host:6379"`` for another) or starts a local one
 (``"local"``). A task whose worker process dies is retried by Ray (``max_retries``), so a killed
 worker costs one chunk. Ray is imported only when a ``RayExecutor`` is made.
+
+Work that is not a resumable loop (Phi's facet batches, once per evaluation; the cache stage's
+decode of the FEM nodes; the switch points, per edge) goes through ``gather`` (the results in
+the order of the ranges) where ``remote(executor)`` says the tasks run elsewhere, and keeps its
+in-process code otherwise. What many ``map`` calls read (the generator, a Phi level's fixed
+arrays) goes to the workers once, with ``share``.
 """
 
 from __future__ import annotations
@@ -26,7 +32,18 @@ log = logging.getLogger(__name__)
 
 Chunk = Callable[[int, int], dict]
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "check_reachable", "make_executor"]
+__all__ = ["Executor", "LocalExecutor", "RayExecutor", "Shared", "check_reachable", "gather", "make_executor",
+           "remote"]
+
+
+class Shared:
+    """A value the tasks of many ``map`` calls read (``get`` where the task runs), sent once."""
+
+    def __init__(self, value):
+        self._value = value
+
+    def get(self):
+        return self._value
 
 
 class Executor:
@@ -37,8 +54,18 @@ class Executor:
     def map(self, compute: Chunk, ranges: Sequence[tuple[int, int]]) -> Iterator[tuple[int, dict]]:
         raise NotImplementedError
 
+    def share(self, value) -> Shared:
+        """``value`` for the chunk functions of later ``map`` calls to capture (``.get()``)."""
+        return Shared(value)
+
     def close(self) -> None:
         pass
+
+
+def remote(executor: Executor | None) -> Executor | None:
+    """``executor`` when its tasks run outside this process (a ``RayExecutor``), else None (no
+    executor, a ``LocalExecutor``): the caller then keeps its in-process code path."""
+    return None if executor is None or isinstance(executor, LocalExecutor) else executor
 
 
 class LocalExecutor(Executor):
@@ -64,6 +91,38 @@ def check_reachable(address: str, timeout: float = 5.0) -> None:
         why = e.strerror or type(e).__name__
         raise InputError("--ray", f"nothing answers at {address!r} ({why}); start the head there "
                                   "(`ray start --head`) or check the address") from None
+
+
+def gather(executor: Executor, compute: Chunk, ranges: Sequence[tuple[int, int]]) -> list:
+    """``executor.map`` to the end: the results in the order of ``ranges``, whatever order the
+    chunks finished in."""
+    out: list = [None] * len(ranges)
+    for i, r in executor.map(compute, ranges):
+        out[i] = r
+    return out
+
+
+#: in each Ray worker process, the values of the latest ``_RayShared`` read there (by object id)
+_SHARED: dict[str, object] = {}
+_SHARED_KEPT = 4
+
+
+class _RayShared(Shared):
+    """A value in Ray's object store; a worker process deserialises it once (the generator, a
+    level's arrays: not again for every task of every evaluation) and keeps the latest few."""
+
+    def __init__(self, ref):
+        self.ref = ref
+
+    def get(self):
+        key = self.ref.hex()
+        if key not in _SHARED:
+            import ray
+
+            while len(_SHARED) >= _SHARED_KEPT:
+                _SHARED.pop(next(iter(_SHARED)))
+            _SHARED[key] = ray.get(self.ref)
+        return _SHARED[key]
 
 
 def _run_chunk(compute: Chunk, start: int, stop: int, threads: int) -> dict:
@@ -120,6 +179,9 @@ class RayExecutor(Executor):
         finally:
             for r in pending:  # the driver stopped early (an error, a kill): stop the rest
                 ray.cancel(r, force=True)
+
+    def share(self, value) -> Shared:
+        return _RayShared(self._ray.put(value))
 
     def close(self) -> None:
         if self._started:

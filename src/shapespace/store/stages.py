@@ -127,7 +127,8 @@ class StageRecord:
     """A finished stage in the manifest: the hash it was computed under, when and how long it
     took, the sha256 of its file when written (None: written before file hashes were recorded,
     not checked), the process's peak resident memory by then (MB), whether an update wrote it
-    (``space.update``) rather than the runner."""
+    (``space.update``) rather than the runner, and the CPU seconds of this process in it (all
+    its threads: above ``seconds`` when they kept several cores busy; work sent to Ray is not in it)."""
 
     hash: str
     seconds: float | None = None
@@ -135,6 +136,7 @@ class StageRecord:
     sha256: str | None = None
     peak_rss_mb: float | None = None
     update: bool = False
+    cpu_seconds: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {k: v for k, v in asdict(self).items() if v is not None and not (k == "update" and not v)}
@@ -144,7 +146,7 @@ class StageRecord:
         """A stored record; InputError at ``where`` if it is not one."""
         ok = isinstance(d, dict) and isinstance(d.get("hash"), str) and set(d) <= set(cls.__dataclass_fields__) \
             and all(isinstance(d.get(k), (str, type(None))) for k in ("finished", "sha256")) \
-            and all(isinstance(d.get(k), (int, float, type(None))) for k in ("seconds", "peak_rss_mb"))
+            and all(isinstance(d.get(k), (int, float, type(None))) for k in ("seconds", "peak_rss_mb", "cpu_seconds"))
         if not ok:
             raise InputError(where, f"damaged manifest (stage record {name!r})")
         return cls(**d)
@@ -302,6 +304,12 @@ def due_stages(table: StageTable, stale: Collection[str], until: str | None = No
     return [n for n in table.names if n in todo and n in wanted]
 
 
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process so far (every thread)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def run_stages(table: StageTable, directory: StageDir, man: StageManifest, hashes: Mapping[str, str],
                settings: Any, inputs: Any, until: str | None = None, progress: bool = True,
                on_stage: Callable[[str], None] | None = None) -> StageManifest:
@@ -320,7 +328,7 @@ def run_stages(table: StageTable, directory: StageDir, man: StageManifest, hashe
             continue
         if on_stage is not None:
             on_stage(stage.name)
-        t0 = time.time()
+        t0, cpu0 = time.time(), _cpu_seconds()
         arrays, summ = stage.run(StageRun(stage, directory, hashes[stage.name], settings, inputs, progress))
         release_freed_memory()  # the next stage's buffers start from a clean heap (``runtime``)
         write_npz(directory.file(stage.name), **arrays)
@@ -331,7 +339,8 @@ def run_stages(table: StageTable, directory: StageDir, man: StageManifest, hashe
                                        file_sha256(directory.file(stage.name)),  # checked when opened
                                        # the process's peak resident memory so far (Linux: KiB): the
                                        # stage where it rises is the one that sets a build's memory
-                                       round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1))
+                                       round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                                       cpu_seconds=round(_cpu_seconds() - cpu0, 2))
         if summ:
             summary[stage.name] = summ
         else:

@@ -32,6 +32,10 @@ window.shapespace = {
                   located: state.located && { ...state.located } }),
   /** Viewport (client) coordinates of the space point p on the map. */
   mapToClient: (p) => map.toClient(p),
+  /** The names the map drew last, [{k, name, left, top, width, height}] in canvas pixels. */
+  mapLabels: () => map.labels.map((b) => ({ ...b })),
+  /** The map's view: {scale (canvas pixels per space unit), cx, cy (the space point at its center)}. */
+  mapView: () => ({ ...map.view }),
 };
 
 // -- errors ----------------------------------------------------------------------------------
@@ -166,12 +170,17 @@ function play() {
   requestAnimationFrame(tick);
 }
 
+/** Landmark k becomes the source and the point goes to it (a click on its dot, the search). */
+function pickLandmark(k) {
+  state.source = k; state.target = null;
+  if (state.located) { state.located = null; view.setCompare(null, null); } // back to the space's own
+  return resetTo(k);
+}
+
 function onClick(k, p) {
   if (state.source === null || (k !== null && state.target !== null)) {
     if (k === null) return;
-    state.source = k; state.target = null;
-    if (state.located) { state.located = null; view.setCompare(null, null); } // back to the space's own
-    resetTo(k).catch(() => { /* shown in the banner */ });
+    pickLandmark(k).catch(() => { /* shown in the banner */ });
   } else {
     deformTo(k !== null ? k : p).catch(() => { /* shown in the banner */ });
   }
@@ -193,6 +202,69 @@ async function locateFile(file) {
   $("label").textContent += ` · ${r.name}`;
   $("status").textContent = `${r.name}: in the cell of ${state.space.names[loc.landmark]}, fit ` +
     `${loc.ratio.toFixed(2)} × the landmarks' own` + (loc.inside ? "" : " — far from this space");
+}
+
+// -- finding a landmark by name ---------------------------------------------------------------
+const SEARCH_SHOWN = 10; // names offered at once (a hundred landmarks match "chair")
+
+/** The landmarks whose names hold q (any case): the name itself first, then those starting
+ * with it, then the rest, each in index order. */
+function matches(q) {
+  const s = q.trim().toLowerCase();
+  if (!s) return [];
+  const rank = (n) => (n === s ? 0 : n.startsWith(s) ? 1 : n.includes(s) ? 2 : -1);
+  const hits = state.space.names.map((n, k) => [rank(n.toLowerCase()), k]).filter(([r]) => r >= 0);
+  return hits.sort((a, b) => a[0] - b[0] || a[1] - b[1]).map(([, k]) => k);
+}
+
+function wireSearch() {
+  const box = $("search"), list = $("searchList");
+  let hits = [], active = 0;
+  const close = () => { list.classList.add("hidden"); box.setAttribute("aria-expanded", "false"); };
+  const render = () => {
+    list.replaceChildren(...hits.slice(0, SEARCH_SHOWN).map((k, i) => {
+      const li = document.createElement("li");
+      li.textContent = state.space.names[k]; li.dataset.landmark = k; li.setAttribute("role", "option");
+      if (i === active) { li.classList.add("active"); li.setAttribute("aria-selected", "true"); }
+      // mousedown, not click: it comes before the box's blur closes the list
+      li.addEventListener("mousedown", (e) => { e.preventDefault(); pick(k); });
+      return li;
+    }));
+    if (hits.length > SEARCH_SHOWN) {
+      const more = document.createElement("li");
+      more.className = "more"; more.textContent = `… ${hits.length - SEARCH_SHOWN} more: type more of the name`;
+      list.appendChild(more);
+    }
+    if (!hits.length && box.value.trim()) {
+      const none = document.createElement("li");
+      none.className = "more"; none.textContent = "no landmark by that name";
+      list.appendChild(none);
+    }
+    const open = list.children.length > 0;
+    list.classList.toggle("hidden", !open); box.setAttribute("aria-expanded", String(open));
+  };
+  const pick = (k) => {
+    box.value = state.space.names[k];
+    close();
+    stopPlay();
+    map.reveal(state.space.positions[k]); // panned into view when zoomed in elsewhere
+    pickLandmark(k).catch(() => { /* shown in the banner */ });
+  };
+  box.addEventListener("input", () => { hits = matches(box.value); active = 0; render(); });
+  box.addEventListener("focus", () => { if (box.value.trim()) { hits = matches(box.value); render(); } });
+  box.addEventListener("blur", close);
+  box.addEventListener("keydown", (e) => {
+    const n = Math.min(hits.length, SEARCH_SHOWN);
+    if (e.key === "ArrowDown" || e.key === "ArrowUp") {
+      if (!n) return;
+      e.preventDefault();
+      active = (active + (e.key === "ArrowDown" ? 1 : n - 1)) % n;
+      render();
+    } else if (e.key === "Enter") {
+      e.preventDefault();
+      if (n) pick(hits[active]);
+    } else if (e.key === "Escape") close();
+  });
 }
 
 // -- walk files and exports ------------------------------------------------------------------
@@ -292,6 +364,7 @@ async function start() {
     onDraw: () => { metrics.mapDraws += 1; },
   });
   wireControls();
+  wireSearch();
   map.fit();
   await apply(first);
   state.trail = [state.point];

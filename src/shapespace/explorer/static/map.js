@@ -1,6 +1,8 @@
 // The 2D map of the space (a canvas): Voronoi cells in the landmark colors the server sends
 // (the report's palette) or the energy heat map per FEM element, Delaunay edges, landmark
 // names, hover thumbnails, the walk's trail and the marks; pan (drag) and zoom (wheel).
+// Names that would overlap are thinned by zoom level (labelLayout): every dot draws, and a
+// name only where it covers no other name nor dot; zooming in makes room for more.
 // One module for two pages: the explorer's, and the static page of a baked space
 // (portable/web.py copies this file into the site; it imports nothing).
 //
@@ -36,6 +38,18 @@ function clipHalfPlane(poly, n, c0) {
   return out;
 }
 
+/** Twice the signed area of the polygon poly (points [x, y]); positive counter-clockwise. */
+function area2(poly) {
+  let a = 0;
+  poly.forEach((p, i) => { const q = poly[(i + 1) % poly.length]; a += p[0] * q[1] - q[0] * p[1]; });
+  return a;
+}
+
+const FONT = "11px system-ui";
+const GAP = 2; // pixels kept free between a name and another name or dot
+const DOT = 4; // a landmark dot's radius
+const FIT_MARGIN = 35; // canvas pixels around the map in the fitted view (room for the names)
+
 export class SpaceMap {
   /** space: positions, names, edges, hull (indices into positions, or points [x, y]), and,
    * unless `colors` is given, colors; for the heat map, heat.phi and fem.
@@ -44,7 +58,7 @@ export class SpaceMap {
    * Options: thumbUrl(k) the URL of landmark k's thumbnail; colors (default space.colors) each
    * landmark's color, "#rrggbb" or [r, g, b]; segment (default false) draws the shape to
    * shape's segment from the source to the target; onDraw() after every draw (the map counts
-   * its draws in `draws` too). */
+   * its draws in `draws` too, and keeps the names it drew in `labels`). */
   constructor(canvas, thumb, space, { marks, onWalk, onClick, thumbUrl, colors = space.colors, segment = false,
                                       onDraw = null }) {
     this.canvas = canvas;
@@ -59,6 +73,34 @@ export class SpaceMap {
     this.onDraw = onDraw;
     this.rgb = colors.map(rgbOf);
     this.hull = space.hull.map((h) => (typeof h === "number" ? space.positions[h] : h));
+    // each landmark's Voronoi cell within the hull, as a polygon in space coordinates: the hull
+    // clipped by the bisectors with every other landmark (exact, and independent of the view)
+    const P = space.positions;
+    this.polys = P.map((a, k) => {
+      let cell = this.hull;
+      for (let j = 0; j < P.length && cell.length; j++) {
+        const b = P[j];
+        if (j !== k) cell = clipHalfPlane(cell, [b[0] - a[0], b[1] - a[1]], (b[0] ** 2 + b[1] ** 2 - a[0] ** 2 - a[1] ** 2) / 2);
+      }
+      return cell;
+    });
+    // which name wins where names would overlap: the largest cells first (the landmarks whose
+    // mesh covers most of the map), ties by index. A fixed order, so a pan never changes which
+    // names show and a zoom only adds or removes some
+    const areas = this.polys.map((c) => (c.length >= 3 ? Math.abs(area2(c)) : 0));
+    this.priority = P.map((_, k) => k).sort((a, b) => areas[b] - areas[a] || a - b);
+    const B = this.hull.length ? this.hull : P, xs = B.map((p) => p[0]), ys = B.map((p) => p[1]);
+    this.extent = [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)]; // what fit() shows
+    this.midX = (this.extent[0] + this.extent[1]) / 2; // names lean towards the middle
+    this.ctx.font = FONT;
+    this.textBox = space.names.map((n) => {
+      const m = this.ctx.measureText(n);
+      // the font's ascent and descent (the same for every name), else 11 px text's usual ones
+      return { w: m.width, asc: m.fontBoundingBoxAscent || 10, desc: m.fontBoundingBoxDescent || 3 };
+    });
+    this.layout = null; // the names' places for the current scale and marks (labelLayout)
+    this.layoutKey = "";
+    this.labels = []; // the names drawn by the last draw, their boxes in canvas pixels
     this.heat = false;
     this.view = { scale: 1, cx: 0, cy: 0 };
     this.cells = null; // the cells (or heat) layer, redrawn when the view or the mode changes
@@ -117,12 +159,11 @@ export class SpaceMap {
     return best;
   }
 
-  /** The view that shows the hull (the landmarks' convex hull, or a baked space's outline) whole. */
+  /** The view that shows the hull (the landmarks' convex hull, or a baked space's outline) whole,
+   * FIT_MARGIN pixels from the canvas's edges at least. */
   fit() {
-    const P = this.hull.length ? this.hull : this.space.positions, c = this.canvas;
-    const xs = P.map((p) => p[0]), ys = P.map((p) => p[1]);
-    const [x0, x1, y0, y1] = [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)];
-    this.view = { scale: (Math.min(c.width, c.height) - 70) / (Math.max(x1 - x0, y1 - y0) || 1),
+    const c = this.canvas, [x0, x1, y0, y1] = this.extent;
+    this.view = { scale: (Math.min(c.width, c.height) - 2 * FIT_MARGIN) / (Math.max(x1 - x0, y1 - y0) || 1),
                   cx: (x0 + x1) / 2, cy: (y0 + y1) / 2 };
     this.draw();
   }
@@ -149,16 +190,9 @@ export class SpaceMap {
       });
       return;
     }
-    // each landmark's Voronoi cell within the hull, as a polygon: the hull clipped by the
-    // bisectors with every other landmark (exact, and its cost does not grow with the canvas)
-    const P = sp.positions;
+    // the cells' polygons (made once) drawn in the view: the cost does not grow with the canvas
     c.lineWidth = 1; c.lineJoin = "round";
-    P.forEach((a, k) => {
-      let cell = this.hull;
-      for (let j = 0; j < P.length && cell.length; j++) {
-        const b = P[j];
-        if (j !== k) cell = clipHalfPlane(cell, [b[0] - a[0], b[1] - a[1]], (b[0] ** 2 + b[1] ** 2 - a[0] ** 2 - a[1] ** 2) / 2);
-      }
+    this.polys.forEach((cell, k) => {
       if (cell.length < 3) return;
       c.fillStyle = c.strokeStyle = `rgb(${this.rgb[k].join(",")})`;
       c.beginPath();
@@ -196,21 +230,16 @@ export class SpaceMap {
       m.trail.forEach((p, k) => { const [x, y] = this.toScreen(p); k ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
       ctx.stroke();
     }
-    ctx.font = "11px system-ui";
-    const placed = []; // the names' boxes so far: [left, baseline, width]
-    const H = 11, overlaps = ([x, y], w) => placed.some(([bx, by, bw]) => x < bx + bw + 2 && x + w + 2 > bx && y - H < by && y > by - H);
-    sp.positions.forEach((p, k) => {
-      this.dot(p, 4, "#222");
-      const [x, y] = this.toScreen(p);
-      const w = ctx.measureText(sp.names[k]).width;
-      // above right of the point, else above left, below right, below left: the first place
-      // inside the canvas that no name drawn before covers (names stay inside the canvas)
-      const spots = [[x + 6, y - 6], [x - 6 - w, y - 6], [x + 6, y + 6 + H], [x - 6 - w, y + 6 + H]];
-      const fits = spots.filter(([sx]) => sx >= 2 && sx + w <= width - 2);
-      const at = fits.find((s) => !overlaps(s, w)) || fits[0] || spots[0];
-      placed.push([at[0], at[1], w]);
-      ctx.fillStyle = "#111"; ctx.fillText(sp.names[k], at[0], at[1]);
-    });
+    sp.positions.forEach((p) => this.dot(p, DOT, "#222")); // every landmark's dot, always
+    ctx.font = FONT; ctx.fillStyle = "#111";
+    this.labels = [];
+    for (const { k, dx, dy } of this.labelLayout(m)) {
+      const [x, y] = this.toScreen(sp.positions[k]), b = this.textBox[k];
+      const left = x + dx, top = y + dy - b.asc, h = b.asc + b.desc;
+      if (left > width || left + b.w < 0 || top > height || top + h < 0) continue; // off the canvas
+      ctx.fillText(sp.names[k], left, y + dy);
+      this.labels.push({ k, name: sp.names[k], left, top, width: b.w, height: h });
+    }
     if (m.source !== null) this.dot(sp.positions[m.source], 7, "#2c5be6", "#000");
     if (target !== null) this.dot(target, 7, "#e02a2a", "#000");
     if (m.located) this.dot(m.located.point, 11, "#f29a1d", "#000"); // where a dropped mesh sits (a ring round the point)
@@ -218,6 +247,59 @@ export class SpaceMap {
     this.dot(m.point, 3, "#000");
     this.draws += 1;
     if (this.onDraw) this.onDraw();
+  }
+
+  /** Where each name goes at the current scale: [{k, dx, dy}], the offset of its text's left
+   * end and baseline from its landmark's point (canvas pixels). Greedy, in priority order
+   * (the source and target first, then this.priority): each name takes the first of eight places
+   * round its dot (on the side towards the middle of the map above, below and level with it; then
+   * centred above and below; then on the other side) that covers no name placed before and no
+   * landmark's dot, and stays within the
+   * map's frame (its extent and FIT_MARGIN: the canvas, in the fitted view); none: not drawn.
+   * All of it is relative to the points at this scale, so the layout is the same wherever the
+   * view is panned (no flicker) and is made again only on a zoom, a resize or new marks. */
+  labelLayout(m) {
+    const source = typeof m.source === "number" ? m.source : null, target = typeof m.target === "number" ? m.target : null;
+    const key = `${this.view.scale} ${source} ${target}`;
+    if (this.layout && key === this.layoutKey) return this.layout;
+    const s = this.view.scale, P = this.space.positions;
+    const at = P.map((p) => [p[0] * s, -p[1] * s]); // the screen up to a translation
+    // boxes [x0, y0, x1, y1], each grown by GAP: the dots first (a name never hides a landmark)
+    const taken = at.map(([x, y]) => [x - DOT - GAP, y - DOT - GAP, x + DOT + GAP, y + DOT + GAP]);
+    // (its own dot aside: each place keeps its name clear of its circle, though not of its box)
+    const free = (b, k) => !taken.some((t, j) => j !== k && b[0] < t[2] && b[2] > t[0] && b[1] < t[3] && b[3] > t[1]);
+    const order = [source, target, ...this.priority].filter((k, i, a) => k !== null && a.indexOf(k) === i);
+    const [x0, x1, y0, y1] = this.extent, f = FIT_MARGIN - GAP;
+    const frame = [x0 * s - f, -y1 * s - f, x1 * s + f, -y0 * s + f];
+    const within = (b) => b[0] >= frame[0] && b[1] >= frame[1] && b[2] <= frame[2] && b[3] <= frame[3];
+    this.layout = [];
+    for (const k of order) {
+      const { w, asc, desc } = this.textBox[k], [x, y] = at[k];
+      const right = [DOT + 2, DOT + 2 + w], left = [-DOT - 2 - w, -DOT - 2];
+      const above = -DOT - 2 - desc, below = DOT + 2 + asc, level = (asc - desc) / 2;
+      const [inner, outer] = P[k][0] < this.midX ? [right, left] : [left, right], centred = [-w / 2, w / 2];
+      const beside = ([a, b]) => [a + Math.sign(a), b + Math.sign(a)]; // level: a pixel further off the dot
+      const spots = [[...inner, above], [...inner, below], [...beside(inner), level], [...centred, above],
+                     [...centred, below], [...outer, above], [...outer, below], [...beside(outer), level]];
+      for (const [dx0, dx1, dy] of spots) {
+        const box = [x + dx0 - GAP, y + dy - asc - GAP, x + dx1 + GAP, y + dy + desc + GAP];
+        if (!within(box) || !free(box, k)) continue;
+        taken.push(box);
+        this.layout.push({ k, dx: dx0, dy });
+        break;
+      }
+    }
+    this.layoutKey = key;
+    return this.layout;
+  }
+
+  /** Pan (the scale kept) so that the space point p is in view, at least `margin` canvas pixels
+   * inside the canvas; a point already there moves nothing. */
+  reveal(p, margin = 40) {
+    const [x, y] = this.toScreen(p), { width, height } = this.canvas;
+    if (x >= margin && x <= width - margin && y >= margin && y <= height - margin) return;
+    this.view.cx = p[0]; this.view.cy = p[1];
+    this.draw();
   }
 
   // -- gestures ---------------------------------------------------------------------------------
