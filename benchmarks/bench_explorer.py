@@ -9,15 +9,19 @@ twice (about 20k vertices each), serves it, and drives Debian's Chromium with Pl
   one per display refresh (target at least 50 frames/s), and the server's own frame rate;
 - load: N clients x S seconds of drags, each over its own session socket (no browser): errors
   and latency spread (target: 0 errors, p95 at most 150 ms).
-Prints one table; --json writes the numbers; --screenshot saves the page.
+Also: the time from opening the page to its first shape drawn (target at most 3 s) and the
+server's resident memory. Prints one table; --json writes the numbers; --screenshot saves the page.
+``--space`` naming a finished space other than the default is served as it is (not rebuilt).
 
     python benchmarks/bench_explorer.py [--space runs/bench_explorer.space] [--screenshot F]
+    python benchmarks/bench_explorer.py --space runs/paper_scale/chairs100.space --modes plain
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -60,11 +64,14 @@ def main() -> None:
                     help="drags to time, in this order: plain, detail (keep detail on), blend (switch blend 0.05)")
     a = ap.parse_args()
     torch.set_num_threads(max(1, torch.get_num_threads() - 1))  # as `shapespace explore`: a core for the browser
-    meshes = big_chairs(6)
-    cfg = SpaceConfig.quick()
-    cfg.projection = quick_config(iterations=60, double_every=20, restarts=1)
-    cfg.fem = FEMConfig(elements=600)
-    space = Space.build(meshes, load_generator("chair"), a.space, cfg, generator_id="chair", progress=False)
+    if (a.space / "manifest.json").is_file() and a.space != ap.get_default("space"):
+        space = Space.load(a.space)  # a space of the user's (e.g. chairs-100), as built
+    else:
+        meshes = big_chairs(6)
+        cfg = SpaceConfig.quick()
+        cfg.projection = quick_config(iterations=60, double_every=20, restarts=1)
+        cfg.fem = FEMConfig(elements=600)
+        space = Space.build(meshes, load_generator("chair"), a.space, cfg, generator_id="chair", progress=False)
     srv = make_server(space, "127.0.0.1", 0)
     threading.Thread(target=srv.serve_forever, daemon=True).start()
     nv = [m.n_vertices for m in space.meshes]
@@ -75,15 +82,19 @@ def main() -> None:
     res: dict = {"vertices": nv}
     with sync_playwright() as p:
         b = launch(p)
-        pg = b.new_page(viewport={"width": 1240, "height": 760})
+        pg = b.new_page(viewport={"width": 1366, "height": 768})
+        t_open = time.perf_counter()
         open_explorer(pg, srv, timeout=60000)
+        res["page_ready_s"] = time.perf_counter() - t_open  # navigation to the first shape drawn
+        res["server_rss_mb"] = _rss_mb()
         def screen(q):
             pg.evaluate("window.scrollTo(0, 0)")  # a click on a control below may have scrolled the map
             return map_to_page(pg, q)
 
         # a tour: landmark 0 -> the others in turn, through the space (crosses Voronoi cells)
         pos = space.positions
-        tour = [pos[0]] + [pos[k] * 0.7 + pos.mean(0) * 0.3 for k in range(1, len(pos))] + [pos[0]]
+        stops = np.unique(np.linspace(1, len(pos) - 1, min(len(pos) - 1, 6)).round().astype(int))
+        tour = [pos[0]] + [pos[k] * 0.7 + pos.mean(0) * 0.3 for k in stops] + [pos[0]]
         pts = np.concatenate([np.linspace(tour[i], tour[i + 1], a.moves // (len(tour) - 1) + 1)[:-1]
                               for i in range(len(tour) - 1)])
 
@@ -172,7 +183,11 @@ def main() -> None:
                    "moves_per_s": float(len(times) / wall)}
     srv.shutdown()
 
+    res["server_rss_after_load_mb"] = _rss_mb()
     L, base_ms = res["load"], res["drags"][0]["median_ms"]
+    print(f"space {a.space}: {len(pos)} landmarks; page ready in {res['page_ready_s']:.2f} s (target <= 3 s); "
+          f"server resident memory {res['server_rss_mb']:.0f} MB with the page open, "
+          f"{res['server_rss_after_load_mb']:.0f} MB after the load test")
     for d in res["drags"]:
         print(f"browser drag, {d['mode']} ({d['moves']} pointer moves, ~{max(nv)}-vertex meshes, several Voronoi "
               f"switches): median {d['median_ms']:.1f} ms ({d['median_ms'] / base_ms:.2f}x {res['drags'][0]['mode']}), "
@@ -186,6 +201,12 @@ def main() -> None:
           f"{L['moves_per_s']:.1f} moves/s overall")
     if a.json:
         a.json.write_text(json.dumps(res, indent=2))
+
+
+def _rss_mb() -> float:
+    """This process's resident memory now (the server runs in it), MB."""
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
 if __name__ == "__main__":

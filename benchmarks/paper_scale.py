@@ -155,6 +155,13 @@ def main() -> None:
             if step == args.until:
                 break
     print(table(record))
+    for plan in PLANS:
+        sel = args.out / f"{plan.name}.select" / "selection.json"
+        if plan.real and plan.name in only and sel.exists():
+            picked = json.loads(sel.read_text())["selected"]
+            real = [e["name"] for e in picked if Path(e["source"]).resolve().is_relative_to(REAL_CHAIRS.resolve())]
+            print(f"{plan.name}: {len(real)} of the {len(picked)} landmarks picked are real chairs"
+                  + (f" ({', '.join(real)})" if real else ""))
 
 
 if __name__ == "__main__":

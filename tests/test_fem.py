@@ -3,8 +3,17 @@ import pytest
 from scipy.spatial import Delaunay
 
 from shapespace.errors import InputError
-from shapespace.space.fem import FEMConfig, dirichlet_energy, harmonic_extension, triangulate
+from shapespace.space.build import min_facet_free_nodes
+from shapespace.space.fem import (
+    FEMConfig,
+    dirichlet_energy,
+    element_area,
+    element_count,
+    harmonic_extension,
+    triangulate,
+)
 from shapespace.space.mesher import mesh_convex_polygon, min_angles
+from shapespace.space.phi import PhiConfig, coarse_config
 
 
 @pytest.fixture(scope="module")
@@ -173,3 +182,54 @@ def test_polygon_mesher_keeps_the_ring_and_tiles_the_polygon():
     assert len(few) >= 6
     with pytest.raises(ValueError, match="counter-clockwise"):
         mesh_convex_polygon(ring[::-1], area / 150)
+
+
+# -- the element count at 100 landmarks (issue 37) ---------------------------------------------
+
+
+def _jittered_grid(m=8, seed=5):
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(np.linspace(0, 1, m), np.linspace(0, 1, m)), -1).reshape(-1, 2)
+    inner = (g.min(1) > 0) & (g.max(1) < 1)
+    g[inner] += rng.uniform(-0.03, 0.03, (inner.sum(), 2))
+    return g, Delaunay(g).simplices
+
+
+def _free_nodes_per_facet(fem, n_facets):
+    """By brute force: the nodes of each facet's elements that are not on its boundary."""
+    return [len(set(np.unique(fem.elements[fem.facet == f])) - set(np.flatnonzero(fem.boundary)))
+            for f in range(n_facets)]
+
+
+def test_the_element_count_grows_with_the_facets():
+    cfg = FEMConfig(elements=2400)  # 30 elements per facet by default
+    assert cfg.facet_elements == 30
+    assert element_count(10, cfg) == 2400 and element_count(180, cfg) == 30 * 180
+    assert element_count(180, FEMConfig(elements=2400, facet_elements=0)) == 2400
+    pos, tri = _jittered_grid()  # 98 facets over the unit square
+    small = FEMConfig(elements=200)
+    assert element_area(pos, tri, small) == pytest.approx(1.0 / (30 * len(tri)))
+    fem = triangulate(pos, tri, small)
+    assert 0.9 * 30 * len(tri) <= len(fem.elements) <= 1.3 * 30 * len(tri)
+    alone = triangulate(pos, tri, FEMConfig(elements=200, facet_elements=0))
+    assert len(alone.elements) < 0.3 * len(fem.elements)
+    # the fewest free nodes of a facet, as the fem stage's summary records it
+    for m in (fem, alone):
+        assert min_facet_free_nodes(m, len(tri)) == min(_free_nodes_per_facet(m, len(tri)))
+    assert min_facet_free_nodes(fem, len(tri)) >= 3 > min_facet_free_nodes(alone, len(tri))
+    bare = triangulate(pos, tri, FEMConfig(elements=10, facet_elements=0, min_per_facet=1))
+    assert min_facet_free_nodes(bare, len(tri)) == 0 == min(_free_nodes_per_facet(bare, len(tri)))
+    # Phi's coarse level keeps the fine level's proportion of elements per facet
+    c = coarse_config(FEMConfig(elements=2400, min_angle=25.0), PhiConfig(coarse_elements=800))
+    assert c == FEMConfig(elements=800, min_angle=25.0, facet_elements=10)
+    assert coarse_config(None, PhiConfig(coarse_elements=600)).facet_elements == 8
+
+
+def test_a_facet_flat_up_to_rounding_is_refused_not_meshed():
+    """Three points on a hull edge up to rounding (area ~1e-18): the FEM stage refuses it at
+    once, where the mesher's lattice for it would have asked for tens of GB."""
+    a, b = np.array([-0.5014605110834202, -0.036907293117196316]), np.array([-0.4698686756457766, -0.1869676502555691])
+    pos = np.array([a, b, a + 0.3 * (b - a), [0.0, 0.0]])
+    assert 0 < abs(_cross(pos[1] - pos[0], pos[2] - pos[0])) < 1e-15
+    with pytest.raises(InputError, match="zero area"):
+        triangulate(pos, np.array([[0, 2, 3], [2, 1, 3], [0, 1, 2]]), FEMConfig(elements=200))

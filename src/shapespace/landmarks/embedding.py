@@ -138,20 +138,25 @@ def delaunay(x: np.ndarray) -> np.ndarray:
         flat = np.flatnonzero(np.abs(signed_areas(x, tri)) <= eps)
         if len(flat) == 0:
             break
-        t = tri[flat[0]]
+        # the flat triangle with the longest long side first: with several points on one hull
+        # edge qhull nests flat triangles, and the one across a shorter one's long side is flat
+        # too (a flip there made two more flat ones, round and round, and left them)
+        p = x[tri[flat]]
+        f = int(flat[np.argmax(np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).max(axis=1))])
+        t = tri[f]
         # the middle point b of the flat triangle and its long side (a, c)
         b = int(np.argmax([np.dot(x[t[(i + 1) % 3]] - x[t[i]], x[t[(i + 2) % 3]] - x[t[i]]) < 0 for i in range(3)]))
         mid, a, c = t[b], t[(b + 1) % 3], t[(b + 2) % 3]
-        other = [k for k in range(len(tri)) if k != flat[0] and a in tri[k] and c in tri[k]]
+        other = [k for k in range(len(tri)) if k != f and a in tri[k] and c in tri[k]]
         if not other:  # the long side is on the hull: the flat triangle just goes
-            tri = np.delete(tri, flat[0], axis=0)
+            tri = np.delete(tri, f, axis=0)
             continue
         o = tri[other[0]]
         far = int(o[(o != a) & (o != c)][0])
         new = np.array([[a, mid, far], [mid, c, far]], dtype=np.int64)
         bad = signed_areas(x, new) < 0
         new[bad] = new[bad][:, [0, 2, 1]]
-        tri = np.vstack([np.delete(tri, sorted((flat[0], other[0])), axis=0), new])
+        tri = np.vstack([np.delete(tri, sorted((f, other[0])), axis=0), new])
     return tri
 
 
@@ -299,16 +304,21 @@ def regularize(x: np.ndarray, cfg: EmbeddingConfig, progress: bool = False,
         opt.step()
         with torch.no_grad():
             was_up = (signed_areas(assemble(before), tri_t) > 0).numpy()
-            # a triangle the step folded: its free corners go back to where they were, the other
-            # points keep their step (a global undo let one crowded spot stall them all); going
-            # back may fold a neighbour, so repeat (all back is the unfolded start)
-            for _ in range(len(x)):
+            # a triangle the step folded: its free corners take half their step, and half again
+            # while it still folds (a global undo let one crowded spot stall every point; a full
+            # undo of its corners, stalled them: Adam's step outgrew their spacing); the other
+            # points keep their step. Shrinking may fold a neighbour, so repeat; after 30
+            # halvings the corners go back (all back is the unfolded start)
+            step = var - before
+            share = torch.ones(len(var), 1, dtype=var.dtype)
+            for r in range(len(x) + 30):
                 folded = (signed_areas(assemble(var), tri_t) <= 0).numpy() & was_up
                 if not folded.any():
                     break
                 corners = np.unique(tri[folded].ravel())
                 back = torch.as_tensor(row[corners[free[corners]]])
-                var[back] = before[back]
+                share[back] = share[back] * 0.5 if r < 30 else 0.0
+                var[back] = before[back] + share[back] * step[back]
                 info["backtracks"] += 1
         info["steps"] += 1
     with torch.no_grad():

@@ -232,7 +232,10 @@ def triangulate(positions: np.ndarray, triangles: np.ndarray, config: FEMConfig 
     tri = np.asarray(triangles, dtype=np.int64)
     edges = triangle_edges(tri)
     facet_area = _facet_areas(pos, tri)
-    if np.any(facet_area <= 0):
+    # zero up to rounding too (the embedding's flat test): the mesher's lattice for a facet of
+    # area 1e-18 asked for tens of GB
+    span = float(np.ptp(pos, axis=0).max()) if len(pos) else 0.0
+    if np.any(facet_area <= 1e-12 * span * span):
         raise InputError("embedding", "degenerate Delaunay facet (zero area)")
     h_area = element_area(pos, tri, cfg) if area is None else float(area)
     if not (np.isfinite(h_area) and h_area > 0):

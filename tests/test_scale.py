@@ -1,0 +1,188 @@
+"""Spaces of 100 landmarks (issue 37), under a tiny random generator: what is tested is the path
+at that count (the embedding, the FEM, the build and its updates), not the shapes.
+
+Before the fixes, the embeddings of 100 procedural chairs made flat or near-flat facets along
+the hull, and the FEM stage stopped on them ("the ring must be counter-clockwise", "a boundary
+segment is not an edge of the triangulation", "degenerate Delaunay facet (zero area)") or its
+mesher asked for tens of GB; 2400 elements left most facets one or two free nodes."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import ConvexHull
+
+from shapespace.cli import main
+from shapespace.generators import save_generator
+from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
+from shapespace.landmarks.distances import shape_distances
+from shapespace.landmarks.embedding import embed_landmarks
+from shapespace.landmarks.projection import project
+from shapespace.meshes import from_arrays, mesh_bytes
+from shapespace.shapes import export_family, generate_family
+from shapespace.space import Space, space_dir
+from shapespace.space.build import STAGE_NAMES, min_facet_free_nodes
+from shapespace.space.fem import element_area, element_count, triangulate
+from shapespace.testing import tiny_space_config
+from test_embedding import assert_conforming
+
+N = 100
+#: the family seed of the built space (tests/test_explorer_crowded.py builds 64 of seed 2)
+BUILD_SEED = 1
+
+
+def tiny_generator() -> StyleSphereGenerator:
+    """The tiny random generator tests/test_explorer_crowded.py uses (the global torch seed kept)."""
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        return StyleSphereGenerator(StyleSphereConfig(n_points=96, latent_dim=8, width=16, style_dim=8,
+                                                      global_dim=16)).eval()
+
+
+def _facets_without_free_nodes(fem, n_facets: int) -> int:
+    free = ~fem.boundary
+    owner = np.full(fem.n_nodes, -1)
+    owner[fem.elements.ravel()] = np.repeat(fem.facet, 3)
+    return int((np.bincount(owner[free], minlength=n_facets) == 0).sum())
+
+
+# -- the embedding and the FEM of 100 landmarks ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def generator():
+    return tiny_generator()
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
+def test_a_hundred_landmarks_embed_without_flat_facets_and_mesh(generator, seed):
+    """The build's path from 100 chairs to the FEM (its tiny projection, the distances, the
+    embedding, the triangulation). Each seed failed before: flat triangles along the hull
+    (min angle 0), a mean minimum angle of 28-44 deg, then the FEM stage stopped or ran out of
+    memory. Measured after (2-core machine, one thread): min angle 2.9-9.4 deg, mean 44.3-46.4."""
+    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", N, seed)]
+    proj = project(generator, [(m.vertices, m.faces) for m in meshes], tiny_space_config().projection,
+                   progress=False)
+    emb = embed_landmarks(shape_distances(generator, proj.latents))
+    x, tri = emb.positions, emb.triangles
+    assert_conforming(x, tri)  # none flat, every landmark a vertex, none inside an edge
+    q = emb.quality
+    assert q["min_angle_deg"] > 1.0 and q["mean_min_angle_deg"] > 42.0, q
+    assert q["mean_min_angle_deg"] > q["before_regularization"]["mean_min_angle_deg"]
+    # the snapped landmarks are on the hull's boundary
+    hull = ConvexHull(x)
+    snapped = np.asarray(q["snapped_to_hull"], dtype=np.int64)
+    assert len(snapped) > 0
+    dist = (hull.equations[:, :2] @ x[snapped].T + hull.equations[:, 2:]).max(axis=0)  # 0 on the boundary
+    assert (np.abs(dist) < 1e-9).all()
+    cfg = tiny_space_config().fem
+    fem = triangulate(x, tri, cfg)
+    count = element_count(len(tri), cfg)
+    assert count == cfg.facet_elements * len(tri) > cfg.elements
+    assert 0.9 * count <= len(fem.elements) <= 1.3 * count
+    assert (fem.area > 0).all()
+    np.testing.assert_allclose(fem.area.sum(), hull.volume, rtol=1e-9)
+    # a few small facets may have no free node (Phi is their barycentric map); most have several
+    assert _facets_without_free_nodes(fem, len(tri)) <= 0.08 * len(tri)
+
+
+# -- the shapespace command on a space of 100 chairs -------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """``shapespace build`` of 100 procedural chairs (OBJ files) under the tiny generator (a
+    checkpoint file, ``--generator FILE``) with ``tiny_space_config`` (``--config FILE``):
+    (space folder, generator file, work folder). About 25 s on the 2-core machine."""
+    root = tmp_path_factory.mktemp("scale")
+    gen = root / "tiny.pt"
+    save_generator(tiny_generator(), gen)
+    export_family("chair", N, BUILD_SEED, root / "chairs")
+    cfg = root / "tiny.json"
+    cfg.write_text(json.dumps(tiny_space_config().to_dict()))
+    out = root / "chairs.space"
+    t = time.perf_counter()
+    assert main(["build", str(root / "chairs"), "--generator", str(gen), "--config", str(cfg), "--out", str(out)]) == 0
+    print(f"space of {N} landmarks built in {time.perf_counter() - t:.1f} s")
+    return out, gen, root
+
+
+def test_the_build_finishes_every_stage_and_records_its_cpu_seconds(built):
+    out, _, _ = built
+    raw = json.loads((out / "manifest.json").read_text())
+    assert set(raw["stages"]) == set(STAGE_NAMES)
+    for name, rec in raw["stages"].items():
+        assert isinstance(rec.get("cpu_seconds"), (int, float)) and rec["cpu_seconds"] >= 0, name
+        assert isinstance(rec.get("seconds"), (int, float)), name
+    man = space_dir(out).read_manifest()
+    assert all(man.stages[s].cpu_seconds is not None for s in STAGE_NAMES)
+    # the long stages kept this process's CPU busy: their CPU time is of the order of their time
+    busy = [s for s in STAGE_NAMES if man.stages[s].seconds > 1.0]
+    assert busy and all(man.stages[s].cpu_seconds > 0.3 * man.stages[s].seconds for s in busy)
+
+
+def test_the_fem_grows_with_the_facets_and_records_their_free_nodes(built):
+    out, _, _ = built
+    space = Space.load(out)
+    assert len(space.names) == N
+    assert_conforming(space.positions, space.triangles)
+    man = space.manifest
+    cfg = man.space_config().fem
+    T = len(space.triangles)
+    fem = man.summary["fem"]
+    count = element_count(T, cfg)
+    assert count == cfg.facet_elements * T > cfg.elements  # 30 a facet, past the 200 asked for
+    assert fem["element_area"] == pytest.approx(element_area(space.positions, space.triangles, cfg), rel=1e-12)
+    assert fem["elements"] == len(space.fem.elements) and 0.9 * count <= fem["elements"] <= 1.3 * count
+    assert fem["min_facet_free_nodes"] == min_facet_free_nodes(space.fem, T)
+    assert _facets_without_free_nodes(space.fem, T) <= 0.08 * T
+
+
+def test_info_of_a_hundred_landmarks_is_short_lines(built, capsys):
+    out, gen, _ = built
+    assert main(["info", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"{out}: {N} landmarks, generator {gen}, ")
+    assert any(f"({N} in all; info --json lists them)" in line for line in lines)
+    for line in lines:
+        short = line.replace(str(out), "SPACE").replace(str(gen), "GENERATOR")
+        # the Phi line's length grows with its facets' stop reasons (at most three), not the landmarks
+        assert len(short) <= (240 if short.startswith("  Phi (") else 200), short
+    assert main(["info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["landmarks"] == N and len(info["names"]) == N
+
+
+def test_locate_add_and_remove_at_a_hundred_landmarks(built, tmp_path, capsys):
+    out, gen, _ = built
+    new = generate_family("chair", N + 1, BUILD_SEED)[N]  # of the family, not in the space
+    f = tmp_path / f"{new.name}.obj"
+    f.write_bytes(mesh_bytes(new.vertices, new.faces, "obj"))
+    space = Space.load(out)
+    assert new.name not in space.names
+    assert main(["locate", str(out), str(f), "--generator", str(gen), "--json"]) == 0
+    loc = json.loads(capsys.readouterr().out)
+    assert loc["name"] in space.names and loc["inside"] and loc["fit"] > 0
+    x, y = loc["point"]
+    lo, hi = space.positions.min(axis=0), space.positions.max(axis=0)
+    assert lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]
+    grown = shutil.copytree(out, tmp_path / "grown.space")
+    assert main(["add", str(grown), str(f), "--generator", str(gen)]) == 0
+    assert f"added {new.name}" in capsys.readouterr().out
+    sp = Space.load(grown)
+    assert sp.names == space.names + [new.name]
+    assert np.array_equal(sp.positions[:N], space.positions)
+    rec = sp.manifest.history[-1]
+    assert 0 < rec.facets_solved < 0.1 * len(sp.triangles) < rec.facets_kept  # a few facets re-solved
+    assert_conforming(sp.positions, sp.triangles)
+    assert main(["remove", str(grown), space.names[0], "--generator", str(gen)]) == 0
+    assert f"removed {space.names[0]}" in capsys.readouterr().out
+    sp = Space.load(grown)
+    assert sp.names == space.names[1:] + [new.name]
+    assert [h.op for h in sp.manifest.history] == ["add", "remove"]
+    assert_conforming(sp.positions, sp.triangles)
