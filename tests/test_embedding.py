@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull, Delaunay
 
+import shapespace.landmarks.embedding as embedding_module
 from shapespace.landmarks.embedding import (
     EmbeddingConfig,
     classical_mds,
@@ -71,11 +72,13 @@ def test_embedding_is_deterministic_and_seeded():
     np.testing.assert_array_equal(a.positions, b.positions)
 
 
-def test_regularization_pins_the_hull_and_never_folds():
+def test_regularization_pins_the_hull_and_never_folds(monkeypatch):
     rng = np.random.default_rng(4)
     x = rng.uniform(size=(25, 2))
     hull = ConvexHull(x).vertices
-    # a far too large learning rate forces overshoots: each must be caught and undone
+    # one triangulation throughout (no re-triangulation), so "never folds" is checked against it;
+    # a far too large learning rate forces overshoots: each must be caught and shrunk
+    monkeypatch.setattr(embedding_module, "RETRIANGULATE_EVERY", 10**9)
     y, info = regularize(x, EmbeddingConfig(stage2_lr=0.3, stage2_iterations=200))
     np.testing.assert_array_equal(y[hull], x[hull])
     assert (signed_areas(y, delaunay(x)) > 0).all()

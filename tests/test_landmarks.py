@@ -87,8 +87,11 @@ def test_stage_builds_a_sound_graph(built, meshes):
     assert (graph.fit < 0.03).all()  # unseen chairs of the training family fit closely
     x, tri = graph.positions, graph.triangles
     assert x.shape == (6, 2) and (signed_areas(x, tri) > 0).all()
-    # a triangulation of n points with h on the hull has 3n - 3 - h edges
-    assert len(graph.edges) == 3 * 6 - 3 - len(graph.hull)
+    # a triangulation of n points with b on its boundary has 3n - 3 - b edges (b counts the
+    # points snapped onto a hull edge too: qhull's hull leaves collinear points out)
+    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    _, count = np.unique(e, axis=0, return_counts=True)
+    assert len(graph.edges) == 3 * 6 - 3 - int((count == 1).sum())
     assert (graph.energy <= graph.linear_energy + 1e-9).all()
     assert graph.geodesic_nodes.shape[:2] == (len(graph.edges), 8)
     # geodesic endpoints are the landmarks' latents
