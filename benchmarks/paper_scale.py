@@ -77,7 +77,7 @@ def run_step(cmd: list[str], log: Path, threads: int) -> dict:
             "peak_mb": round(use.ru_maxrss / 1024, 1), "command": cmd[2:], "finished": time.strftime("%Y-%m-%d %H:%M")}
 
 
-def commands(plan: Plan, out: Path, threads: int) -> dict[str, list[str]]:
+def commands(plan: Plan, out: Path, threads: int, quick_eval: bool = False) -> dict[str, list[str]]:
     sh = [sys.executable, "-m", "shapespace"]
     coll = out / f"{plan.category}s{plan.collection}"
     picked = out / f"{plan.name}.select"
@@ -93,7 +93,7 @@ def commands(plan: Plan, out: Path, threads: int) -> dict[str, list[str]]:
     }
     if plan.evaluate:
         cmds["eval"] = sh + ["eval", str(space), "--threads", str(threads),
-                             "--out", str(ROOT / "docs" / f"evaluation_{plan.name}")]
+                             "--out", str(ROOT / "docs" / f"evaluation_{plan.name}")] + (["--quick"] if quick_eval else [])
     return cmds
 
 
@@ -123,6 +123,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--redo", help="comma-separated SPACE/STEP records to run again")
     ap.add_argument("--print", action="store_true", help="print the recorded steps and stop")
+    ap.add_argument("--quick-eval", help="comma-separated spaces whose eval runs with --quick")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     rec_path = args.out / "steps.json"
@@ -138,7 +139,8 @@ def main() -> None:
     for plan in PLANS:
         if plan.name not in only:
             continue
-        for step, cmd in commands(plan, args.out, args.threads).items():
+        quick = plan.name in (args.quick_eval or "").split(",")
+        for step, cmd in commands(plan, args.out, args.threads, quick).items():
             key = f"{plan.name}/{step}"
             if step == "shapes" and any(k.endswith("/shapes") and k != key and record[k]["command"] == cmd[2:]
                                         for k in record):
