@@ -27,10 +27,11 @@ CUDA_TESTS_ON_CPU = "SHAPESPACE_CUDA_TESTS_ON_CPU"
 #: gaps, and the workers finish together (alphabetically, test_space came last and ran alone);
 #: test_space comes first because it builds the space test_evaluation, test_explorer and
 #: test_update share (tests/spaces.py), so they find it built
-LONGEST_FIRST = ("test_space.py", "test_landmarks.py", "test_update.py", "test_scale.py", "test_assets.py", "test_phi.py",
-                 "test_evaluation.py", "test_reliability.py",
-                 "test_ray.py", "test_explorer.py", "test_cli.py", "test_train_ddp.py", "test_demo.py",
-                 "test_device_check.py", "test_collection.py", "test_runtime.py", "test_deform.py", "test_projection.py")
+LONGEST_FIRST = ("test_space.py", "test_landmarks.py", "test_update.py", "test_scale.py", "test_assets.py",
+                 "test_phi.py", "test_evaluation.py", "test_reliability.py", "test_ray.py", "test_explorer.py",
+                 "test_explorer_crowded.py", "test_cli.py", "test_train_ddp.py", "test_demo.py",
+                 "test_device_check.py", "test_collection.py", "test_runtime.py", "test_deform.py",
+                 "test_projection.py", "test_orientation.py")
 
 
 def pytest_collection_modifyitems(config, items):
