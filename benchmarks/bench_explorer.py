@@ -34,10 +34,10 @@ import trimesh
 from shapespace.explorer.server import make_server
 from shapespace.generators import load_generator
 from shapespace.landmarks.projection import quick_config
+from shapespace.mapping.fem import FEMConfig
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate_family
 from shapespace.space import Space, SpaceConfig
-from shapespace.space.fem import FEMConfig
 from shapespace.testing.browser import launch, map_to_page, metrics, open_explorer
 from shapespace.testing.session_socket import Sock
 

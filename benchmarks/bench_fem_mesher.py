@@ -33,14 +33,14 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-import shapespace.space.fem as fem_module
+import shapespace.mapping.fem as fem_module
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
+from shapespace.mapping.dirichlet import cloud_energy
+from shapespace.mapping.fem import element_area, harmonic_extension, triangulate
+from shapespace.mapping.mesher import min_angles
+from shapespace.mapping.phi import barycentric_latents, boundary_values, fit_phi
 from shapespace.space import Space
-from shapespace.space.dirichlet import cloud_energy
-from shapespace.space.fem import element_area, harmonic_extension, triangulate
-from shapespace.space.mesher import min_angles
-from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
 
 
 def triangle_facet(ring: np.ndarray, max_area: float, min_elements: int = 1, min_angle: float = 30.0):

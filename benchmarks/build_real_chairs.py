@@ -29,12 +29,12 @@ import torch
 from shapespace.evaluation import energy_maps
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
+from shapespace.mapping.dirichlet import cloud_energy
+from shapespace.mapping.fem import harmonic_extension
+from shapespace.mapping.phi import PhiConfig, boundary_values, fit_phi
 from shapespace.meshes import load_meshes
 from shapespace.render import save_png, space_map
 from shapespace.space import Space, SpaceConfig
-from shapespace.space.dirichlet import cloud_energy
-from shapespace.space.fem import harmonic_extension
-from shapespace.space.phi import PhiConfig, boundary_values, fit_phi
 
 REAL_CHAIRS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "chairs"
 

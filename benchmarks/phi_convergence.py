@@ -18,10 +18,10 @@ import torch
 
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
+from shapespace.mapping.dirichlet import cloud_energy
+from shapespace.mapping.fem import harmonic_extension
+from shapespace.mapping.phi import boundary_values, fit_phi
 from shapespace.space import Space
-from shapespace.space.dirichlet import cloud_energy
-from shapespace.space.fem import harmonic_extension
-from shapespace.space.phi import boundary_values, fit_phi
 
 
 def energy(G, space: Space, z: torch.Tensor) -> float:

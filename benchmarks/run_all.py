@@ -53,10 +53,10 @@ def main() -> None:
     from shapespace.generators import load_generator
     from shapespace.landmarks.geodesics import optimize_geodesics
     from shapespace.landmarks.projection import project
+    from shapespace.mapping.phi import fit_phi
     from shapespace.meshes import from_arrays
     from shapespace.shapes import generate_family
     from shapespace.space import Space, SpaceConfig
-    from shapespace.space.phi import fit_phi
 
     rows: list[tuple[str, str, str]] = []
     logs: dict[str, str] = {}
@@ -92,7 +92,7 @@ def main() -> None:
         rows.append(("  of which projection / geodesics / switch / phi / cache",
                      f"{st['projection']:.0f} / {st['geodesics']:.0f} / {st['switch']:.0f} / {st['phi']:.0f} / "
                      f"{st['cache']:.0f} s", "run_all.py"))
-        from shapespace.space.fem import FEMConfig, triangulate
+        from shapespace.mapping.fem import FEMConfig, triangulate
 
         fem = triangulate(space.positions, space.triangles, FEMConfig())
         t0 = time.time()

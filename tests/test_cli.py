@@ -13,10 +13,10 @@ from shapespace.cli.options import device, setting_flag, space_config, space_set
 from shapespace.cli.text import SHOWN_NAMES, names_phrase
 from shapespace.errors import InputError
 from shapespace.evaluation import EvalConfig
+from shapespace.mapping.fem import FEMConfig
 from shapespace.render.video import read_video_info
 from shapespace.shapes import CATEGORIES, export_family
 from shapespace.space import SpaceConfig
-from shapespace.space.fem import FEMConfig
 from shapespace.store.schema import scalar_type, settings
 from spaces import chairs_space
 
@@ -181,7 +181,7 @@ def test_build_help_shows_the_chosen_presets_values(capsys):
 def test_the_explorers_check_reads_the_command_lines_declaration():
     """``check_option`` (what the explorer calls on a request's values) accepts what the CLI
     accepts and refuses the rest with one line naming where the value came from."""
-    from shapespace.space.options import check_option
+    from shapespace.options import check_option
 
     assert check_option("steps", 180) == 180 and check_option("flow.smoothing", 30) == 30.0
     for name, bad, msg in (("steps", 0, "from 1 to 10000"), ("steps", 10**9, "from 1 to 10000"),

@@ -42,13 +42,13 @@ from shapespace.generators.base import decode
 from shapespace.generators.train import TrainConfig, Trainer
 from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics
 from shapespace.landmarks.projection import project, quick_config
+from shapespace.mapping.dirichlet import cloud_energy
+from shapespace.mapping.fem import FEMConfig, triangulate
+from shapespace.mapping.phi import PhiConfig, boundary_values, fit_phi
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate, generate_family
 from shapespace.space import STAGE_NAMES, Space
-from shapespace.space.dirichlet import cloud_energy
-from shapespace.space.fem import FEMConfig, triangulate
-from shapespace.space.inputs import generator_hash
-from shapespace.space.phi import PhiConfig, boundary_values, fit_phi
+from shapespace.space.storage.inputs import generator_hash
 from shapespace.testing import tiny_space_config
 
 pytestmark = pytest.mark.cuda
@@ -245,7 +245,7 @@ def test_fit_phi_nodal_and_mlp(chair, tiny_fem):
     torch.testing.assert_close(rm.latents[fem.boundary], b[fem.boundary])
 
 
-@pytest.mark.xfail(strict=False, reason="space/phi.py boundary_values writes the latents into a CPU tensor and "
+@pytest.mark.xfail(strict=False, reason="mapping/phi.py boundary_values writes the latents into a CPU tensor and "
                                         "calls .numpy() on it: latents given on the device may fail (the build "
                                         "passes CPU latents); reported, phi.py is another change's file")
 def test_fit_phi_with_latents_on_the_device(chair, tiny_fem):

@@ -3,8 +3,7 @@ import pytest
 from scipy.spatial import Delaunay
 
 from shapespace.errors import InputError
-from shapespace.space.build import min_facet_free_nodes
-from shapespace.space.fem import (
+from shapespace.mapping.fem import (
     FEMConfig,
     dirichlet_energy,
     element_area,
@@ -12,8 +11,9 @@ from shapespace.space.fem import (
     harmonic_extension,
     triangulate,
 )
-from shapespace.space.mesher import mesh_convex_polygon, min_angles
-from shapespace.space.phi import PhiConfig, coarse_config
+from shapespace.mapping.mesher import mesh_convex_polygon, min_angles
+from shapespace.mapping.phi import PhiConfig, coarse_config
+from shapespace.space.build import min_facet_free_nodes
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from dataclasses import replace
 import torch
 from torch import nn
 
-from shapespace.generators import StyleSphereConfig, StyleSphereGenerator
+from shapespace.generators import StyleSphereConfig, StyleSphereGenerator, metric
 from shapespace.landmarks import geodesics
 from shapespace.landmarks.geodesics import (
     GeodesicConfig,
@@ -155,13 +155,13 @@ def test_latent_metric_is_the_pull_back_and_is_kept_until_the_weights_change():
         return real(x)
 
     G.forward = counted
-    M = geodesics.latent_metric(G, z)
+    M = metric.latent_metric(G, z)
     torch.testing.assert_close(M, want, rtol=1e-6, atol=1e-9)
     first = calls["n"]
     assert first == 2 * 2  # the repeated latent once: y0 and one chunk of C = 2 steps, per latent
-    torch.testing.assert_close(geodesics.latent_metric(G, z[[1, 0]]), M[[1, 0]])
+    torch.testing.assert_close(metric.latent_metric(G, z[[1, 0]]), M[[1, 0]])
     assert calls["n"] == first  # met before with these weights: not decoded again
     with torch.no_grad():
         G.A.mul_(2.0)  # an in-place update, as an optimiser step makes
-    torch.testing.assert_close(geodesics.latent_metric(G, z), 4 * want, rtol=1e-6, atol=1e-9)
+    torch.testing.assert_close(metric.latent_metric(G, z), 4 * want, rtol=1e-6, atol=1e-9)
     assert calls["n"] == 2 * first

@@ -17,7 +17,8 @@ LAYERS = [
     ("shapes", "render", "generators"),
     ("landmarks",),
     ("deform",),
-    ("space",),
+    ("mapping",),
+    ("space", "options"),
     ("evaluation", "explorer", "portable", "testing"),
     ("demo",),
     ("cli", "__main__"),
@@ -80,6 +81,17 @@ def test_no_import_runs_up_a_layer():
     up = [(a, b) for a, deps in _graph().items() for b in deps if _layer(b) > _layer(a)]
     assert not up, f"imports from a lower layer up to a higher one: {up}"
     assert all(_layer(m) != 99 for m in _modules()), "a top-level module missing from LAYERS"
+
+
+#: inside ``space``: the files on disk (``storage``) know the settings and nothing else of the
+#: space, so the stage table, the ``Space`` and its exports all stand on them
+SPACE_STORAGE_MAY_IMPORT = ("shapespace.space.config", "shapespace.space.storage")
+
+
+def test_space_storage_stands_below_the_rest_of_space():
+    bad = [(a, b) for a, deps in _graph().items() if a.startswith("shapespace.space.storage") for b in deps
+           if b.startswith("shapespace.space") and not b.startswith(SPACE_STORAGE_MAY_IMPORT)]
+    assert not bad, f"space.storage imports the space above it: {bad}"
 
 
 def test_no_import_cycle():

@@ -6,9 +6,9 @@ from scipy.spatial import Delaunay
 from shapespace.generators import load_generator
 from shapespace.generators.base import decode
 from shapespace.landmarks.geodesics import GeodesicConfig, linear_path, optimize_geodesics
-from shapespace.space.dirichlet import NodalEnergy, cloud_energy
-from shapespace.space.fem import FEMConfig, harmonic_extension, triangulate
-from shapespace.space.phi import PhiConfig, barycentric_latents, boundary_values, fit_phi
+from shapespace.mapping.dirichlet import NodalEnergy, cloud_energy
+from shapespace.mapping.fem import FEMConfig, harmonic_extension, triangulate
+from shapespace.mapping.phi import PhiConfig, barycentric_latents, boundary_values, fit_phi
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from shapespace.landmarks.selection import select_landmarks, selection_starts
-from shapespace.space.inputs import latent_hash
 from shapespace.shapes import export_family
+from shapespace.space.storage.inputs import latent_hash
 
 
 def _line_collection(M=60):

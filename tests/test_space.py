@@ -17,8 +17,8 @@ from shapespace.shapes import export_family, generate_family
 from shapespace.space import STAGE_NAMES as STAGES
 from shapespace.space import Space, SpaceConfig, resample_path
 from shapespace.space.build import space_dir
-from shapespace.space.inputs import generator_hash, space_generator
-from shapespace.space.manifest import GeneratorRecord
+from shapespace.space.storage.inputs import generator_hash, space_generator
+from shapespace.space.storage.manifest import GeneratorRecord
 from shapespace.testing import tiny_space_config
 from spaces import chairs_space
 

@@ -18,7 +18,7 @@ from shapespace.meshes import load_mesh, mesh_bytes
 from shapespace.shapes import generate_family
 from shapespace.space import Space, space_dir
 from shapespace.space import update as update_mod
-from shapespace.space.directory import SpaceDir
+from shapespace.space.storage.directory import SpaceDir
 from shapespace.space.update import add_landmarks, remove_landmarks
 from spaces import CHAIRS, chairs_space
 

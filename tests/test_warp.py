@@ -7,7 +7,7 @@ from shapespace.generators import load_generator
 from shapespace.generators.base import check_generator, template_subset
 from shapespace.generators.warp import LatentWarp, WarpedGenerator, prior_subspace, warp_generator
 from shapespace.landmarks.geodesics import linear_path, path_energy
-from shapespace.space.inputs import generator_hash
+from shapespace.space.storage.inputs import generator_hash
 
 
 def test_warp_is_smooth_invertible_and_nonlinear():

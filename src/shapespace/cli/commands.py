@@ -53,8 +53,8 @@ from shapespace.space.export import (
     read_walk,
     write_frames,
 )
-from shapespace.space.inputs import generator_hash, space_generator
 from shapespace.space.space import Space
+from shapespace.space.storage.inputs import generator_hash, space_generator
 from shapespace.space.update import add_landmarks, remove_landmarks
 from shapespace.store.atomic import write_npz
 from shapespace.store.executors import make_executor

@@ -23,8 +23,8 @@ from shapespace.devices import DEVICES, resolve_device
 from shapespace.errors import InputError
 from shapespace.landmarks.collection import IngestConfig, mesh_input
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
+from shapespace.options import declared
 from shapespace.space.config import SpaceConfig
-from shapespace.space.options import declared
 from shapespace.store.files import read_json
 from shapespace.store.schema import Setting, parse_text, scalar_type, settings
 

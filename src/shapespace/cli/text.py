@@ -6,8 +6,8 @@ from pathlib import Path
 
 from shapespace.space.build import STAGE_NAMES
 from shapespace.space.export import Export
-from shapespace.space.manifest import Manifest, UpdateRecord
 from shapespace.space.space import Space
+from shapespace.space.storage.manifest import Manifest, UpdateRecord
 
 #: landmark names ``info`` lists on its line; past it, the first and last few and a count
 SHOWN_NAMES = 12

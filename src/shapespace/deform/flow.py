@@ -33,8 +33,8 @@ from tqdm.auto import tqdm
 
 from shapespace.deform.detail import cached_system
 from shapespace.deform.detail import solve as detail_solve
-from shapespace.geometry import farthest_point_sampling
 from shapespace.devices import device_problem, usable_device
+from shapespace.geometry import farthest_point_sampling
 from shapespace.runtime import checkpoint
 from shapespace.store.schema import check_fields, option
 

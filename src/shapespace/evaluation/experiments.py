@@ -52,10 +52,10 @@ from shapespace.evaluation.shape_to_shape import landmark_pairs
 from shapespace.generators.base import Generator, decode
 from shapespace.geometry import chamfer_distance, emd, sample_surface
 from shapespace.landmarks.geodesics import linear_path, optimize_geodesics
+from shapespace.mapping.dirichlet import cloud_energy
+from shapespace.mapping.fem import harmonic_extension
+from shapespace.mapping.phi import boundary_values
 from shapespace.space import Space, resample_path
-from shapespace.space.dirichlet import cloud_energy
-from shapespace.space.fem import harmonic_extension
-from shapespace.space.phi import boundary_values
 
 __all__ = ["NodalMaps", "Walk", "energy_totals", "lambda_sweep", "local_smoothness", "nodal_maps", "random_paths",
            "random_polylines", "random_walks", "remapping", "switch_jumps"]

@@ -16,6 +16,7 @@ from PIL import Image, ImageDraw
 from shapespace.evaluation.experiments import NodalMaps, Walk, energy_totals
 from shapespace.evaluation.shape_to_shape import PairExample
 from shapespace.generators.base import Generator
+from shapespace.mapping.dirichlet import cloud_energy
 from shapespace.render import (
     Camera,
     MapTransform,
@@ -28,7 +29,6 @@ from shapespace.render import (
     template_colors,
 )
 from shapespace.space import Space
-from shapespace.space.dirichlet import cloud_energy
 
 __all__ = ["energy_maps", "point_cloud_grid", "shape_to_shape_filmstrips", "teaser", "walk_filmstrips"]
 

@@ -24,10 +24,10 @@ from scipy.spatial import ConvexHull
 from shapespace.errors import InputError
 from shapespace.explorer.registry import Refused, SessionRegistry
 from shapespace.explorer.session import SessionConfig
+from shapespace.options import MAX_WALK_POINTS, check_option
 from shapespace.render import landmark_palette, render_mesh
 from shapespace.space import Space, resample_path
 from shapespace.space.export import blend_frames
-from shapespace.space.options import MAX_WALK_POINTS, check_option
 
 log = logging.getLogger(__name__)
 

@@ -29,8 +29,7 @@ from scipy.spatial import ConvexHull, Voronoi, cKDTree
 from tqdm.auto import tqdm
 
 # the triangulation helpers, re-exported here for the callers that import them from this module
-from shapespace.landmarks.triangulation import (  # noqa: F401
-    _angles_torch, delaunay, signed_areas, triangle_edges, triangle_quality)
+from shapespace.landmarks.triangulation import _angles_torch, delaunay, signed_areas, triangle_edges, triangle_quality  # noqa: F401
 from shapespace.store.schema import MAX_ITERATIONS, MAX_SEED, check_fields, option
 
 log = logging.getLogger(__name__)

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from scipy.spatial import Delaunay
 
+
 def triangle_edges(triangles: np.ndarray) -> np.ndarray:
     """(T, 3) triangles -> (E, 2) unique undirected edges with i < j, sorted lexicographically."""
     t = np.asarray(triangles, dtype=np.int64)

@@ -39,9 +39,9 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from shapespace.errors import InputError, ShapespaceError
+from shapespace.options import declared
 from shapespace.space.bake_folder import read_bake
 from shapespace.space.export import read_walk
-from shapespace.space.options import declared
 from shapespace.space.space import resample_path
 from shapespace.store.atomic import atomic_path
 

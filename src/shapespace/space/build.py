@@ -41,18 +41,19 @@ from shapespace import __version__
 from shapespace.deform.switching import switch_points
 from shapespace.errors import InputError
 from shapespace.generators.base import Generator
+from shapespace.generators.metric import latent_metric
 from shapespace.landmarks.distances import shape_distances
 from shapespace.landmarks.embedding import embed_landmarks
-from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
+from shapespace.landmarks.geodesics import optimize_geodesics
 from shapespace.landmarks.projection import project
+from shapespace.mapping.dirichlet import cloud_energy, decode_on
+from shapespace.mapping.fem import FEMesh, element_area, harmonic_extension, triangulate
+from shapespace.mapping.phi import barycentric_latents, boundary_values, fit_phi
 from shapespace.meshes import Mesh
 from shapespace.space.config import SpaceConfig, identity_config
-from shapespace.space.directory import SpaceDir
-from shapespace.space.dirichlet import cloud_energy, decode_on
-from shapespace.space.fem import FEMesh, element_area, harmonic_extension, triangulate
-from shapespace.space.inputs import check_meshes, generator_record, landmark_record, mesh_arrays
-from shapespace.space.manifest import FORMAT, VERSION, Manifest
-from shapespace.space.phi import barycentric_latents, boundary_values, fit_phi
+from shapespace.space.storage.directory import SpaceDir
+from shapespace.space.storage.inputs import check_meshes, generator_record, landmark_record, mesh_arrays
+from shapespace.space.storage.manifest import FORMAT, VERSION, Manifest
 from shapespace.store.executors import Executor
 from shapespace.store.files import read_manifest
 from shapespace.store.stages import MANIFEST, Stage, StageResult, StageRun, StageTable, due_stages, run_stages

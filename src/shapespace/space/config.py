@@ -27,8 +27,8 @@ from shapespace.errors import InputError
 from shapespace.landmarks.embedding import EmbeddingConfig
 from shapespace.landmarks.geodesics import GeodesicConfig
 from shapespace.landmarks.projection import ProjectionConfig, quick_config
-from shapespace.space.fem import FEMConfig
-from shapespace.space.phi import PhiConfig
+from shapespace.mapping.fem import FEMConfig
+from shapespace.mapping.phi import PhiConfig
 from shapespace.store.schema import check_fields, dataclass_from_dict, display_defaults, field_default, identity, option
 
 

@@ -28,10 +28,10 @@ from shapespace.errors import InputError
 from shapespace.meshes import Mesh, mesh_bytes
 from shapespace.meshes.animation import morph_glb
 from shapespace.meshes.asset import asset_files
+from shapespace.options import MAX_WALK_POINTS, check_option
 from shapespace.render import Camera, default_camera, filmstrip, fit_camera, render_mesh, save_png, space_map
 from shapespace.render.video import VIDEO_SIZE, check_video, write_video
 from shapespace.runtime import checkpoint
-from shapespace.space.options import MAX_WALK_POINTS, check_option
 from shapespace.space.space import Space, resample_path
 from shapespace.store.atomic import write_bytes, write_json, write_npz
 from shapespace.store.files import read_json

@@ -24,17 +24,17 @@ from shapespace.deform.flow import FlowConfig, advect
 from shapespace.deform.paths import Deformation, WalkSegment, walk_clouds
 from shapespace.errors import InputError
 from shapespace.generators.base import Generator
+from shapespace.mapping.dirichlet import cloud_energy
+from shapespace.mapping.fem import FEMesh
 from shapespace.meshes import Mesh
 from shapespace.render import html_figure, png_bytes, space_map
 from shapespace.space.build import build_space, derive_space, space_dir
-from shapespace.space.checks import check_arrays
 from shapespace.space.config import SpaceConfig
-from shapespace.space.directory import SpaceDir
-from shapespace.space.dirichlet import cloud_energy
-from shapespace.space.fem import FEMesh
-from shapespace.space.inputs import parse_point
 from shapespace.space.locate import Location, locate_mesh
-from shapespace.space.manifest import Manifest
+from shapespace.space.storage.checks import check_arrays
+from shapespace.space.storage.directory import SpaceDir
+from shapespace.space.storage.inputs import parse_point
+from shapespace.space.storage.manifest import Manifest
 from shapespace.store.stages import StageResult, StageRun
 
 log = logging.getLogger(__name__)

@@ -45,6 +45,7 @@ from scipy.spatial import ConvexHull
 from shapespace.deform.switching import switch_points
 from shapespace.errors import InputError
 from shapespace.generators.base import Generator, decode
+from shapespace.generators.metric import latent_metric
 from shapespace.landmarks.distances import shape_distances
 from shapespace.landmarks.embedding import (
     delaunay,
@@ -54,17 +55,17 @@ from shapespace.landmarks.embedding import (
     triangle_edges,
     triangle_quality,
 )
-from shapespace.landmarks.geodesics import latent_metric, optimize_geodesics
+from shapespace.landmarks.geodesics import optimize_geodesics
 from shapespace.landmarks.projection import project
+from shapespace.mapping.dirichlet import cloud_energy, submesh
+from shapespace.mapping.fem import FEMesh, element_area, element_count, harmonic_extension, triangulate
+from shapespace.mapping.phi import barycentric_latents, boundary_values, coarse_config, fit_phi
 from shapespace.meshes import Mesh
 from shapespace.space.build import STAGE_NAMES, space_dir
-from shapespace.space.directory import SpaceDir
-from shapespace.space.dirichlet import cloud_energy, submesh
-from shapespace.space.fem import FEMesh, element_area, element_count, harmonic_extension, triangulate
-from shapespace.space.inputs import check_meshes, generator_hash, landmark_record, mesh_arrays, mesh_hash
-from shapespace.space.manifest import LandmarkRecord, Manifest, UpdateRecord
-from shapespace.space.phi import barycentric_latents, boundary_values, coarse_config, fit_phi
 from shapespace.space.space import Space
+from shapespace.space.storage.directory import SpaceDir
+from shapespace.space.storage.inputs import check_meshes, generator_hash, landmark_record, mesh_arrays, mesh_hash
+from shapespace.space.storage.manifest import LandmarkRecord, Manifest, UpdateRecord
 from shapespace.store.atomic import write_json, write_npz
 from shapespace.store.files import file_sha256, load_npz, read_json, resumable_chunks
 from shapespace.store.stages import StageRecord, json_hash

@@ -8,9 +8,9 @@ from __future__ import annotations
 from shapespace.deform.switching import SwitchConfig
 from shapespace.landmarks.geodesics import GeodesicConfig
 from shapespace.landmarks.projection import quick_config
+from shapespace.mapping.fem import FEMConfig
+from shapespace.mapping.phi import PhiConfig
 from shapespace.space import SpaceConfig
-from shapespace.space.fem import FEMConfig
-from shapespace.space.phi import PhiConfig
 
 
 def tiny_space_config() -> SpaceConfig:

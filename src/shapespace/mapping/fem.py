@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 
 from shapespace.errors import InputError
 from shapespace.landmarks.embedding import triangle_edges
-from shapespace.space.mesher import mesh_convex_polygon, min_angles
+from shapespace.mapping.mesher import mesh_convex_polygon, min_angles
 from shapespace.store.schema import check_fields, option
 
 log = logging.getLogger(__name__)

@@ -20,7 +20,7 @@ from shapespace.generators import available_defaults, load_generator
 from shapespace.generators.base import Generator
 from shapespace.meshes import Mesh
 from shapespace.meshes.asset import asset_arrays
-from shapespace.space.manifest import GeneratorRecord, LandmarkRecord
+from shapespace.space.storage.manifest import GeneratorRecord, LandmarkRecord
 
 log = logging.getLogger(__name__)
 

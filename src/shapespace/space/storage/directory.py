@@ -23,7 +23,7 @@ import numpy as np
 from shapespace.errors import InputError
 from shapespace.meshes import Mesh
 from shapespace.meshes.asset import asset_from_arrays
-from shapespace.space.manifest import FORMAT, VERSION, LandmarkRecord, Manifest
+from shapespace.space.storage.manifest import FORMAT, VERSION, LandmarkRecord, Manifest
 from shapespace.store.atomic import write_bytes, write_json
 from shapespace.store.stages import MANIFEST, MISSING, STALE, UNFINISHED, StageDir, StageTable
 

@@ -20,7 +20,7 @@ import torch
 from scipy.sparse.linalg import splu
 
 from shapespace.generators.base import Generator, decode, graph_latents
-from shapespace.space.fem import FEMesh, element_energy, stiffness_matrix
+from shapespace.mapping.fem import FEMesh, element_energy, stiffness_matrix
 from shapespace.store.executors import Executor, gather, remote
 
 

@@ -42,10 +42,11 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from shapespace.generators.base import Generator, template_subset
-from shapespace.landmarks.geodesics import latent_metric, metric_inverse, polyline_at
+from shapespace.generators.metric import latent_metric, metric_inverse
+from shapespace.landmarks.geodesics import polyline_at
+from shapespace.mapping.dirichlet import ElementEnergy, NodalEnergy, active_elements, decode_nodes, submesh
+from shapespace.mapping.fem import MAX_ELEMENTS, FEMConfig, FEMesh, harmonic_extension, triangulate
 from shapespace.optim import LBFGSConfig, minimize_groups
-from shapespace.space.dirichlet import ElementEnergy, NodalEnergy, active_elements, decode_nodes, submesh
-from shapespace.space.fem import MAX_ELEMENTS, FEMConfig, FEMesh, harmonic_extension, triangulate
 from shapespace.store.executors import Executor
 from shapespace.store.schema import MAX_ITERATIONS, MAX_POINTS, MAX_SEED, check_fields, option
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from shapespace.space.directory import SpaceDir
-from shapespace.space.manifest import Manifest, need
+from shapespace.space.storage.directory import SpaceDir
+from shapespace.space.storage.manifest import Manifest, need
 
 
 def _finite(a: np.ndarray, f: object, what: str) -> None:
