@@ -14,6 +14,7 @@ import functools
 from dataclasses import dataclass
 from typing import Any
 
+from shapespace.deform.paths import WALK_STEPS
 from shapespace.errors import InputError
 from shapespace.render.video import FPS_RANGE, SIZE_RANGE, VIDEO_SIZE
 from shapespace.space.config import SpaceConfig
@@ -40,7 +41,7 @@ MAX_WALK_POINTS = 10_000
 class RunOptions:
     """One run's settings beside the space's; the defaults are the command line's."""
 
-    steps: int = option(180, lo=1, hi=MAX_STEPS, help="flow steps")
+    steps: int = option(WALK_STEPS, lo=1, hi=MAX_STEPS, help="flow steps")
     every: int = option(10, lo=1, hi=MAX_STEPS, help="write every k-th frame (and the last)")
     filmstrip: int = option(6, lo=1, hi=MAX_FILMSTRIP, help="frames in the filmstrip")
     blend: int = option(0, lo=0, hi=MAX_STEPS,

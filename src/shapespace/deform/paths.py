@@ -32,6 +32,11 @@ from shapespace.render import Camera, filmstrip, fit_camera, html_figure, png_by
 
 log = logging.getLogger(__name__)
 
+#: flow steps of a deformation or a walk by default (the one place this default is written:
+#: ``options.RunOptions.steps`` declares it for the command line and the explorer, whose page
+#: gets it from the server)
+WALK_STEPS = 180
+
 #: frames the notebook's filmstrip of a deformation shows, and each tile's side in pixels
 FILM_FRAMES = 6
 FILM_TILE = 160
@@ -118,7 +123,7 @@ class Deformation:
             return None
 
 
-def deform_between(mesh_a: Mesh, mesh_b: Mesh, generator: Generator, steps: int = 180,
+def deform_between(mesh_a: Mesh, mesh_b: Mesh, generator: Generator, steps: int = WALK_STEPS,
                    flow: FlowConfig | None = None, projection: ProjectionConfig | None = None,
                    geodesic: GeodesicConfig | None = None, progress: bool = True) -> Deformation:
     """Deform ``mesh_a`` towards ``mesh_b`` (``Mesh`` objects, working frame) along the latent
