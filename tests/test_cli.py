@@ -180,15 +180,20 @@ def test_build_help_shows_the_chosen_presets_values(capsys):
 
 def test_the_explorers_check_reads_the_command_lines_declaration():
     """``check_option`` (what the explorer calls on a request's values) accepts what the CLI
-    accepts and refuses the rest with one line naming where the value came from."""
+    accepts and refuses the rest with one line naming where the value came from; a space
+    setting is checked against its declaration by the same function of ``store.schema``."""
     from shapespace.options import check_option
+    from shapespace.store.schema import check_setting
 
-    assert check_option("steps", 180) == 180 and check_option("flow.smoothing", 30) == 30.0
+    def check(name, value, where=None):
+        return check_setting(SpaceConfig, name, value, where) if "." in name else check_option(name, value, where)
+
+    assert check("steps", 180) == 180 and check("flow.smoothing", 30) == 30.0
     for name, bad, msg in (("steps", 0, "from 1 to 10000"), ("steps", 10**9, "from 1 to 10000"),
                            ("blend", True, "must be an integer"), ("port", 70000, "from 0 to 65535"),
                            ("fem.elements", -5, "from 10 to 100000"), ("flow.smoothing", float("nan"), "finite")):
         with pytest.raises(InputError, match=msg):
-            check_option(name, bad, "body.x")
+            check(name, bad, "body.x")
     with pytest.raises(InputError, match=r"^body.steps: must be from 1 to 10000, not 0$"):
         check_option("steps", 0, "body.steps")
 

@@ -1,24 +1,21 @@
-"""The settings of one run that are not part of a space, declared once as a space's are
-(``store.schema.option``), and the one check of a value against its declaration.
+"""The settings of one run that are not part of a space (``RunOptions``: steps, blend, port,
+...), declared once as a space's are (``store.schema.option``).
 
 ``check_option(name, value, where)`` checks a value a user sent (a request's JSON field, a
-parsed argument) against the declaration of ``name``: a field of ``RunOptions`` ("steps",
-"blend", "port", ...) or a space setting by its dotted path ("flow.smoothing",
-"fem.elements"). The command line derives its arguments from the same declarations
-(``cli.options``), so the CLI and the explorer accept the same values.
+parsed argument) against the declaration of ``name`` (``store.schema.check_setting``, which
+checks a space setting by its dotted path the same way). The command line derives its
+arguments from the same declarations (``cli.options``), so the CLI and the explorer accept the
+same values. This module stands below ``space``: it knows no space setting.
 """
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any
 
 from shapespace.deform.paths import WALK_STEPS
-from shapespace.errors import InputError
 from shapespace.render.video import FPS_RANGE, SIZE_RANGE, VIDEO_SIZE
-from shapespace.space.config import SpaceConfig
-from shapespace.store.schema import MAX_ITERATIONS, MAX_SEED, Setting, option, settings, value_problem
+from shapespace.store.schema import MAX_ITERATIONS, MAX_SEED, Setting, check_setting, declared_in, option
 
 #: Upper bounds of counts, each the largest that still fits in memory and ends in hours:
 #: flow steps of a deformation or walk (its frames are kept: 10 000 steps of a 20 000-vertex
@@ -61,31 +58,15 @@ class RunOptions:
     seed: int = option(0, lo=0, hi=MAX_SEED, help="random seed")
 
 
-@functools.cache
-def _declared() -> dict[str, Setting]:
-    table = {s.path: s for s in settings(SpaceConfig)}
-    table.update({s.path: s for s in settings(RunOptions)})
-    return table
-
-
 def declared(name: str) -> Setting:
-    """The declaration of a run option ("steps") or a space setting ("fem.elements")."""
-    try:
-        return _declared()[name]
-    except KeyError:
-        raise KeyError(f"no option {name!r} is declared (run options: {', '.join(n for n in _declared() if '.' not in n)})") from None
+    """The declaration of the run option ``name`` ("steps")."""
+    return declared_in(RunOptions, name)
 
 
 def check_option(name: str, value: object, where: str | None = None) -> Any:
-    """``value`` if the declaration of ``name`` (``declared``) allows it (ints as floats where
-    the setting is a float), else an InputError naming ``where`` (default: ``name``) and what
-    the value must be: ``steps: must be from 1 to 10000, not 0``."""
-    s = declared(name)
-    problem = value_problem(s.type, s.decl, value)
-    if problem:
-        shown = repr(value)
-        raise InputError(where or name, f"{problem}, not {shown if len(shown) <= 40 else shown[:37] + '...'}")
-    return float(value) if s.type is float and value is not None else value
+    """``value`` if the declaration of the run option ``name`` allows it, else an InputError
+    naming ``where`` (``store.schema.check_setting``; a space setting: ``check_setting(SpaceConfig, ...)``)."""
+    return check_setting(RunOptions, name, value, where)
 
 
 __all__ = ["MAX_FILMSTRIP", "MAX_LANDMARKS", "MAX_WALK_POINTS", "MAX_SHAPES", "MAX_STEPS", "MAX_THREADS", "RunOptions", "check_option",

@@ -3,7 +3,7 @@
 Every setting of a space is an option of ``build``, generated from its field's declaration
 (``store.schema.option``: type, bounds, help, and its name where it is not ``--SECTION-FIELD``),
 so the command line, a ``--config`` file and the explorer accept the same values; the other
-commands' counts, sizes and ports are declared in ``space.options.RunOptions``. Every option is
+commands' counts, sizes and ports are declared in ``options.RunOptions``. Every option is
 applied with ``dataclasses.replace`` on the preset the user chose (``--quick``, ``--paper``, or a
 ``--config`` file), so an option changes its own field and nothing else. Help strings show the
 chosen preset's values (``shapespace build --paper --help``).
@@ -112,7 +112,7 @@ def add_declared(p, s: Setting, *flags: str, shown: Any = MISSING, label: str = 
 
 
 def run_option(p, name: str, *flags: str, **kw) -> None:
-    """Add the run option ``name`` (``space.options.RunOptions``) as ``flags`` (default
+    """Add the run option ``name`` (``options.RunOptions``) as ``flags`` (default
     ``--NAME``), with the declared default unless ``kw`` gives one."""
     s = declared(name)
     kw.setdefault("default", s.default)

@@ -213,6 +213,33 @@ def value_problem(tp: object, decl: Option, value: object) -> str | None:
     return problem
 
 
+@functools.cache
+def _table(cls: type) -> dict[str, Setting]:
+    return {s.path: s for s in settings(cls)}
+
+
+def declared_in(cls: type, name: str) -> Setting:
+    """The declaration of the setting ``name`` (a dotted path: "fem.elements") of the settings
+    dataclass ``cls``; KeyError naming what ``cls`` declares if it has none."""
+    table = _table(cls)
+    if name not in table:
+        raise KeyError(f"{cls.__name__} declares no setting {name!r} (it has {', '.join(table)})")
+    return table[name]
+
+
+def check_setting(cls: type, name: str, value: object, where: str | None = None) -> Any:
+    """``value`` if the declaration of ``name`` in ``cls`` allows it (ints as floats where the
+    setting is a float), else an InputError naming ``where`` (default: ``name``) and what the
+    value must be: ``steps: must be from 1 to 10000, not 0``. The one check of a value a user
+    sent (a request's field, a parsed argument) against its declaration."""
+    s = declared_in(cls, name)
+    problem = value_problem(s.type, s.decl, value)
+    if problem:
+        shown = repr(value)
+        raise InputError(where or name, f"{problem}, not {shown if len(shown) <= 40 else shown[:37] + '...'}")
+    return float(value) if s.type is float and value is not None else value
+
+
 def scalar_type(tp: object) -> type:
     """int, float, bool or str: the type of a setting's non-null values."""
     if typing.get_origin(tp) in (typing.Union, types.UnionType):
