@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from shapespace.space import space_dir
+
 ROOT = Path(__file__).resolve().parents[1]
 EXTS = (".obj", ".ply", ".off", ".stl", ".glb")
 
@@ -41,14 +43,13 @@ def _run(argv: list[str], times: dict, key: str, out: Path) -> float:
 
 
 def _figures(space: Path) -> dict:
-    man = json.loads((space / "manifest.json").read_text())
-    s = man["summary"]
-    return {"landmarks": len(man["landmarks"]), "energy_ratio": s["cache"]["energy_ratio"],
-            "harmonic_ratio": s["cache"].get("harmonic_ratio"), "geodesic_ratio_mean": s["geodesics"]["ratio_mean"],
-            "fit_mean": s["projection"]["fit_mean"], "fem_elements": s["fem"]["elements"],
-            "facets": s["embedding"]["triangles"],
-            "history": man.get("history", []),
-            "stage_seconds": {k: v.get("seconds") for k, v in man["stages"].items()}}
+    man = space_dir(space).read_manifest()
+    s = man.summary
+    return {"landmarks": len(man.landmarks), "energy_ratio": s.cache.energy_ratio,
+            "harmonic_ratio": s.cache.harmonic_ratio, "geodesic_ratio_mean": s.geodesics.ratio_mean,
+            "fit_mean": s.projection.fit_mean, "fem_elements": s.fem.elements,
+            "facets": s.embedding.triangles,
+            "history": [h.to_dict() for h in man.history], "stage_seconds": man.seconds()}
 
 
 def main() -> int:

@@ -66,17 +66,17 @@ def main() -> None:
         print(f"  {k:<11} {v:8.1f} s")
     print(f"  {'total':<11} {total:8.1f} s ({total / 60:.1f} min; target < 30 min)")
     s = space.manifest.summary
-    c = s["cache"]
+    c = s.cache
     print(f"FEM: {space.fem.n_nodes} nodes, {len(space.fem.elements)} elements, {int(space.fem.boundary.sum())} on "
-          f"edges/landmarks; switch points at a range end on {s['switch']['at_range_end']} of {len(space.edges)} edges")
-    print(f"energy: Phi {c['energy']:.5f}, barycentric baseline {c['baseline_energy']:.5f}, "
-          f"ratio {c['energy_ratio']:.3f} (target <= 0.8)")
+          f"edges/landmarks; switch points at a range end on {s.switch.at_range_end} of {len(space.edges)} edges")
+    print(f"energy: Phi {c.energy:.5f}, barycentric baseline {c.baseline_energy:.5f}, "
+          f"ratio {c.energy_ratio:.3f} (target <= 0.8)")
 
     # Phi solvers on the same FEM and boundary values
     res: dict = {"stages": {k: v["seconds"] for k, v in st.items()}, "total_seconds": total,
-                 "energy": c["energy"], "baseline_energy": c["baseline_energy"], "ratio": c["energy_ratio"]}
+                 "energy": c.energy, "baseline_energy": c.baseline_energy, "ratio": c.energy_ratio}
     fem, pos, tri = space.fem, space.positions, space.triangles
-    base = c["baseline_energy"]
+    base = c.baseline_energy
     bnd = boundary_values(fem, space.latents, space.edge_nodes)
     t = time.time()
     harm = torch.from_numpy(harmonic_extension(fem, bnd.numpy()))

@@ -80,12 +80,13 @@ def main() -> None:
           f"max {fit.max():.4f} of the bbox diagonal")
     for name, f in zip([m.name for m in meshes], fit):
         print(f"  {name:28s} fit {f:.4f}")
-    q = man.summary["embedding"]
-    print(f"embedding: {q['triangles']} triangles, min angle {q['min_angle_deg']:.1f} deg "
-          f"(before regularisation {q['before_regularization']['min_angle_deg']:.1f}), mean min angle "
-          f"{q['mean_min_angle_deg']:.1f} (before {q['before_regularization']['mean_min_angle_deg']:.1f}), "
-          f"area cv {q['area_cv']:.2f} (before {q['before_regularization']['area_cv']:.2f}), "
-          f"kNN kept {q['knn_preserved']:.2f}, snapped to hull {len(q['snapped_to_hull'])}")
+    q = man.summary.embedding
+    b = q.before_regularization
+    print(f"embedding: {q.triangles} triangles, min angle {q.min_angle_deg:.1f} deg "
+          f"(before regularisation {b.min_angle_deg:.1f}), mean min angle "
+          f"{q.mean_min_angle_deg:.1f} (before {b.mean_min_angle_deg:.1f}), "
+          f"area cv {q.area_cv:.2f} (before {b.area_cv:.2f}), "
+          f"kNN kept {q.knn_preserved:.2f}, snapped to hull {len(q.snapped_to_hull)}")
     r = geo["energy"] / np.maximum(geo["linear_energy"], 1e-30)
     print(f"geodesics: {len(geo['edges'])} edges, energy ratio geodesic/linear mean {r.mean():.3f}, "
           f"min {r.min():.3f}, max {r.max():.3f}")

@@ -103,7 +103,7 @@ def test_stage_builds_a_sound_graph(built, meshes):
     assert (np.diag(d) == 0).all() and (d[~np.eye(6, dtype=bool)] > 0).all()
     man = json.loads((out / "manifest.json").read_text())
     assert set(man["stages"]) == {"meshes", "projection", "distances", "embedding", "geodesics"}
-    assert set(man["summary"]["projection"]["fit"]) == {m.name for m in meshes}
+    assert set(space_dir(out).read_manifest().summary.projection.fit) == {m.name for m in meshes}
     with pytest.raises(InputError, match="unfinished space"):  # a partial space is not explorable yet
         Space.load(out)
 

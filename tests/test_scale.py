@@ -132,12 +132,12 @@ def test_the_fem_grows_with_the_facets_and_records_their_free_nodes(built):
     man = space.manifest
     cfg = man.space_config().fem
     T = len(space.triangles)
-    fem = man.summary["fem"]
+    fem = man.summary.fem
     count = element_count(T, cfg)
     assert count == cfg.facet_elements * T > cfg.elements  # 30 a facet, past the 200 asked for
-    assert fem["element_area"] == pytest.approx(element_area(space.positions, space.triangles, cfg), rel=1e-12)
-    assert fem["elements"] == len(space.fem.elements) and 0.9 * count <= fem["elements"] <= 1.3 * count
-    assert fem["min_facet_free_nodes"] == min_facet_free_nodes(space.fem, T)
+    assert fem.element_area == pytest.approx(element_area(space.positions, space.triangles, cfg), rel=1e-12)
+    assert fem.elements == len(space.fem.elements) and 0.9 * count <= fem.elements <= 1.3 * count
+    assert fem.min_facet_free_nodes == min_facet_free_nodes(space.fem, T)
     assert _facets_without_free_nodes(space.fem, T) <= 0.08 * T
 
 

@@ -12,6 +12,7 @@ import pytest
 
 from shapespace.landmarks.selection import select_landmarks, selection_starts
 from shapespace.shapes import export_family
+from shapespace.space import space_dir
 from shapespace.space.storage.inputs import latent_hash
 
 
@@ -81,13 +82,13 @@ def test_select_command_projects_once_and_copies_the_choice(tmp_path):
         b = subprocess.run([sys.executable, "-m", "shapespace", "build", str(src), "--generator", "table", "--quick",
                             "--until", "projection", "--out", str(sp)], capture_output=True, text=True, timeout=600)
         assert b.returncode == 0, b.stderr
-    seeded = json.loads((tmp_path / "seeded.space" / "manifest.json").read_text())
-    scratch = json.loads((tmp_path / "plain.space" / "manifest.json").read_text())
-    assert [lm["start"] for lm in seeded["landmarks"]] == [latent_hash(z) for z in start]
-    assert all("start" not in lm for lm in scratch["landmarks"])
+    seeded = space_dir(tmp_path / "seeded.space").read_manifest()
+    scratch = space_dir(tmp_path / "plain.space").read_manifest()
+    assert [lm.start for lm in seeded.landmarks] == [latent_hash(z) for z in start]
+    assert all(lm.start is None for lm in scratch.landmarks)
     fit_col = np.array([e["fit"] for e in sel["selected"]])
-    fit_seeded = np.array(list(seeded["summary"]["projection"]["fit"].values()))
-    fit_scratch = np.array(list(scratch["summary"]["projection"]["fit"].values()))
+    fit_seeded = np.array(list(seeded.summary.projection.fit.values()))
+    fit_scratch = np.array(list(scratch.summary.projection.fit.values()))
     assert fit_seeded.mean() < fit_col.mean()  # refined: closer than the collection's quick fit
     assert fit_seeded.mean() < 1.15 * fit_scratch.mean()  # and about as close as a projection from scratch
     assert seeded["stages"]["projection"]["seconds"] < scratch["stages"]["projection"]["seconds"]

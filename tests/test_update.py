@@ -17,7 +17,7 @@ from shapespace.evaluation.experiments import energy_totals, nodal_maps
 from shapespace.meshes import load_mesh, mesh_bytes
 from shapespace.shapes import generate_family
 from shapespace.space import Space, space_dir
-from shapespace.space import update as update_mod
+from shapespace.space import build as build_mod
 from shapespace.space.storage.directory import SpaceDir
 from shapespace.space.update import add_landmarks, remove_landmarks
 from spaces import CHAIRS, chairs_space
@@ -63,13 +63,13 @@ def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(buil
     space, meshes, G, path = built
     out = copy_space(path, tmp_path / "grown.space")
     solved = []
-    real_fit = update_mod.fit_phi
+    real_fit = build_mod.fit_phi
 
     def counting_fit(G_, fem, positions, triangles, *a, **k):
         solved.append(len(triangles))
         return real_fit(G_, fem, positions, triangles, *a, **k)
 
-    monkeypatch.setattr(update_mod, "fit_phi", counting_fit)
+    monkeypatch.setattr(build_mod, "fit_phi", counting_fit)
     f, opts = new_chair_file(tmp_path)
     assert main(["add", str(out), str(f), *opts]) == 0
     assert f"added {f.stem}" in capsys.readouterr().out
@@ -126,17 +126,18 @@ def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(built, tmp_path, mo
     def killed(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(update_mod, "fit_phi", killed)
+    monkeypatch.setattr(build_mod, "fit_phi", killed)
     with pytest.raises(KeyboardInterrupt):
         add_landmarks(out, [new_chair(tmp_path)], G, progress=False)
     assert Space.load(out).names == space.names  # untouched until the commit
     store = space_dir(out)
-    assert store.update_step("projection").exists() and store.update_step("embedding").exists()
+    staging = store.staging()  # the stages finished before the kill, kept for the rerun
+    assert staging.file("projection").exists() and staging.file("embedding").exists()
     monkeypatch.undo()
     geodesic_calls = []
-    real = update_mod.optimize_geodesics
-    monkeypatch.setattr(update_mod, "optimize_geodesics", lambda *a, **k: geodesic_calls.append(1) or real(*a, **k))
-    monkeypatch.setattr(update_mod, "project", lambda *a, **k: pytest.fail("projected again after the kill"))
+    real = build_mod.optimize_geodesics
+    monkeypatch.setattr(build_mod, "optimize_geodesics", lambda *a, **k: geodesic_calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(build_mod, "project", lambda *a, **k: pytest.fail("projected again after the kill"))
     # and this time killed right after the commit's marker, before a file moved
     monkeypatch.setattr(SpaceDir, "finish_update", lambda self: None)
     add_landmarks(out, [new_chair(tmp_path)], G, progress=False)

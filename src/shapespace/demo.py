@@ -72,8 +72,11 @@ def run_demo(out: str | Path, n: int = 12, seed: int = 0, progress: bool = True,
     space = Space.build(meshes, G, out / f"{cat}s.space", config or SpaceConfig.quick(), generator_id=cat,
                         progress=progress)
     save_png(cdir / "space_map.png", space_map(space, size=640))
+    done = space.manifest.summary
     summary["space"] = {"category": cat, "map": str(cdir / "space_map.png"),
-                        "build_seconds": sum(t or 0.0 for t in space.manifest.seconds().values()), **space.info()}
+                        "build_seconds": sum(t or 0.0 for t in space.manifest.seconds().values()),
+                        "projection_fit": done.projection.fit_mean, "energy_ratio": done.cache.energy_ratio,
+                        **space.info().to_dict()}
     pos = space.positions
     far = int(np.argmax(((pos - pos[0]) ** 2).sum(axis=1)))
     deformation = export_deformation(space, 0, far, cdir / "deformation", every=30)

@@ -6,8 +6,9 @@ from pathlib import Path
 
 from shapespace.space.build import STAGE_NAMES
 from shapespace.space.export import Export
-from shapespace.space.space import Space
+from shapespace.space.space import Space, SpaceInfo
 from shapespace.space.storage.manifest import Manifest, UpdateRecord
+from shapespace.space.storage.summary import SpaceSummary
 
 #: landmark names ``info`` lists on its line; past it, the first and last few and a count
 SHOWN_NAMES = 12
@@ -47,57 +48,61 @@ def walk_text(ex: Export, n_points: int, fmt: str) -> str:
     return export_text(ex, f"walked {n_points} points through {len(ex.landmarks)} landmark cells ({cells})", fmt)
 
 
-def summary_lines(summary: dict) -> list[str]:
+def summary_lines(s: SpaceSummary) -> list[str]:
     """The per-stage summaries of a manifest (finished stages only)."""
-    s, lines = summary, []
-    if "projection" in s:
-        lines.append(f"  projection fit mean {s['projection']['fit_mean']:.4f} (max {s['projection']['fit_max']:.4f}) "
-                     f"of the bbox diagonal")
-    if "embedding" in s and "min_angle_deg" in s["embedding"]:
-        lines.append(f"  embedding: minimum facet angle {s['embedding']['min_angle_deg']:.1f} deg")
-    if "geodesics" in s:
-        g = s["geodesics"]
-        lines.append(f"  {g['edges']} edges; geodesic/linear energy mean {g['ratio_mean']:.3f} "
-                     f"(min {g['ratio_min']:.3f}, max {g['ratio_max']:.3f})")
-    if "phi" in s and s["phi"].get("levels"):
-        for lv in s["phi"]["levels"]:
-            if "energy_end" not in lv:
-                lines.append(f"  Phi ({s['phi'].get('method')}, {lv.get('level')}): {lv.get('stopped')}")
+    lines = []
+    if s.projection is not None:
+        lines.append(f"  projection fit mean {s.projection.fit_mean:.4f} (max {s.projection.fit_max:.4f}) "
+                     "of the bbox diagonal")
+    if s.embedding is not None:
+        lines.append(f"  embedding: minimum facet angle {s.embedding.min_angle_deg:.1f} deg")
+    if s.geodesics is not None:
+        g = s.geodesics
+        lines.append(f"  {g.edges} edges; geodesic/linear energy mean {g.ratio_mean:.3f} "
+                     f"(min {g.ratio_min:.3f}, max {g.ratio_max:.3f})")
+    if s.phi is not None:
+        for lv in s.phi.levels:
+            if lv.energy_end is None:
+                lines.append(f"  Phi ({s.phi.method}, {lv.level}): {lv.stopped}")
                 continue
-            rel = lv.get("relative_decrease")
-            lines.append(f"  Phi ({s['phi'].get('method')}, {lv['level']} level, {lv['free_nodes']} free nodes): "
-                         f"{lv['stopped']} after {lv['iterations']} of {lv['max_iterations']} iterations "
-                         f"({lv['seconds']:.0f} s), energy {lv['energy_start']:.5g} -> {lv['energy_end']:.5g}"
-                         + (f", last decrease {rel:.1e} over {lv['patience']} iterations (tol {lv['tol']:g})"
+            rel = lv.relative_decrease
+            lines.append(f"  Phi ({s.phi.method}, {lv.level} level, {lv.free_nodes} free nodes): "
+                         f"{lv.stopped} after {lv.iterations} of {lv.max_iterations} iterations "
+                         f"({lv.seconds or 0:.0f} s), energy {lv.energy_start:.5g} -> {lv.energy_end:.5g}"
+                         + (f", last decrease {rel:.1e} over {lv.patience} iterations (tol {lv.tol:g})"
                             if rel is not None else ""))
-    if "cache" in s:
-        c = s["cache"]
-        parts = [f"Phi {c['energy']:.5g}"]
-        if "harmonic_energy" in c:
-            parts.append(f"harmonic extension {c['harmonic_energy']:.5g}")
-        parts.append(f"barycentric baseline {c['baseline_energy']:.5g}")
-        ratios = f"Phi / barycentric {c['energy_ratio']:.3f}"
-        if "harmonic_energy" in c:
-            ratios += (f", harmonic / barycentric {c['harmonic_ratio']:.3f}, Phi / harmonic "
-                       f"{c['energy'] / max(c['harmonic_energy'], 1e-30):.3f}")
+    if s.cache is not None:
+        c = s.cache
+        parts = [f"Phi {c.energy:.5g}"]
+        if c.harmonic_energy is not None:
+            parts.append(f"harmonic extension {c.harmonic_energy:.5g}")
+        parts.append(f"barycentric baseline {c.baseline_energy:.5g}")
+        ratios = f"Phi / barycentric {c.energy_ratio:.3f}"
+        if c.harmonic_energy is not None:
+            ratios += (f", harmonic / barycentric {c.harmonic_ratio:.3f}, Phi / harmonic "
+                       f"{c.energy / max(c.harmonic_energy, 1e-30):.3f}")
         lines.append(f"  Dirichlet energy: {', '.join(parts)} ({ratios})")
     return lines
 
 
-def space_text(space: Space) -> str:
-    i = space.info()
-    lines = [f"{i['path']}: {i['landmarks']} landmarks, generator {i['generator']['id']}, "
-             f"{i['triangles']} facets, {i['edges']} edges, FEM {i['fem_nodes']} nodes / {i['fem_elements']} elements",
-             f"  space x in [{i['bounds'][0][0]:.3f}, {i['bounds'][1][0]:.3f}], "
-             f"y in [{i['bounds'][0][1]:.3f}, {i['bounds'][1][1]:.3f}]",
-             f"  landmarks: {names_phrase(i['names'])}"]
-    lines += summary_lines(i["summary"])
-    secs = ", ".join(f"{k} {v:.0f}s" for k, v in i["stage_seconds"].items() if v is not None)
+def info_text(i: SpaceInfo) -> str:
+    """``shapespace info``: a space at a glance (``Space.info``)."""
+    lines = [f"{i.path}: {i.landmarks} landmarks, generator {i.generator.id}, "
+             f"{i.triangles} facets, {i.edges} edges, FEM {i.fem_nodes} nodes / {i.fem_elements} elements",
+             f"  space x in [{i.bounds[0][0]:.3f}, {i.bounds[1][0]:.3f}], "
+             f"y in [{i.bounds[0][1]:.3f}, {i.bounds[1][1]:.3f}]",
+             f"  landmarks: {names_phrase(list(i.names))}"]
+    lines += summary_lines(i.summary)
+    secs = ", ".join(f"{k} {v:.0f}s" for k, v in i.stage_seconds.items() if v is not None)
     lines.append(f"  stage times: {secs}")
-    for rec in space.manifest.history:  # landmarks added or removed since the build
+    for rec in i.history:  # landmarks added or removed since the build
         lines.append(f"  {rec.at}: {'added' if rec.op == 'add' else 'removed'} {', '.join(rec.names)} "
                      f"({rec.seconds:.0f} s, {rec.facets_solved} facets solved, {rec.facets_kept} kept)")
     return "\n".join(lines)
+
+
+def space_text(space: Space) -> str:
+    return info_text(space.info())
 
 
 def update_text(path: str | Path, rec: UpdateRecord) -> str:
@@ -137,8 +142,8 @@ def demo_lines(r: dict) -> list[str]:
     s = r["space"]
     lines.append(f"{s['category']} space: {s['path']} ({s['landmarks']} landmarks, {s['triangles']} facets, "
                  f"FEM {s['fem_nodes']} nodes; built in {s['build_seconds']:.0f} s); projection fit "
-                 f"{s['summary']['projection']['fit_mean']:.4f} of the bbox diagonal; energy of Phi / barycentric "
-                 f"baseline {s['summary']['cache']['energy_ratio']:.3f}")
+                 f"{s['projection_fit']:.4f} of the bbox diagonal; energy of Phi / barycentric "
+                 f"baseline {s['energy_ratio']:.3f}")
     lines.append(f"{s['category']} space: map {s['map']}")
     lines.append(deformation_text(r["deformation"], r["deformation_target"], "obj"))
     lines.append(walk_text(r["walk"], r["walk_points"], "obj"))
@@ -146,7 +151,7 @@ def demo_lines(r: dict) -> list[str]:
     return lines
 
 
-__all__ = ["SHOWN_NAMES", "deformation_text", "demo_lines", "export_text", "frames_phrase", "names_phrase", "partial_text", "space_text", "summary_lines",
+__all__ = ["SHOWN_NAMES", "deformation_text", "demo_lines", "export_text", "frames_phrase", "info_text", "names_phrase", "partial_text", "space_text", "summary_lines",
            "walk_text"]
 
 

@@ -64,8 +64,12 @@ WARP = {"couplings": 3, "alpha": 1.0, "beta": 3.0, "seed": 0}
 
 
 def _phi_summary(space: Space) -> dict:
-    s = space.manifest.summary_of("phi")
-    return {"method": s.get("method"), "levels": s.get("levels", []), "seconds": s.get("seconds")}
+    s = space.manifest.summary.phi
+    return {"method": s.method, "levels": [lv.to_dict() for lv in s.levels], "seconds": s.seconds}
+
+
+def _geodesics_summary(space: Space) -> dict:
+    return space.manifest.summary.geodesics.to_dict()
 
 
 def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalConfig | None = None,
@@ -85,7 +89,7 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
     cam = space_camera(space)
     seconds: dict[str, float] = {}
     metrics: dict = {"space": str(space.path), "landmarks": len(space.names), "config": asdict(cfg),
-                     "phi": _phi_summary(space), "geodesics": space.manifest.summary_of("geodesics")}
+                     "phi": _phi_summary(space), "geodesics": _geodesics_summary(space)}
 
     def timed(name: str, fn: Callable[[], R]) -> R:
         t0 = time.time()
@@ -125,7 +129,7 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
         wmaps = timed("warp_nodal_maps", lambda: nodal_maps(ws, gw))
         metrics["control"] = {"warp": {
             "space": str(ws.path), "warp": dict(WARP), "phi": _phi_summary(ws),
-            "geodesics": ws.manifest.summary_of("geodesics"),
+            "geodesics": _geodesics_summary(ws),
             "local_smoothness": timed("warp_local_smoothness",
                                       lambda: local_smoothness(ws, gw, cfg, rng(0), wmaps, None, progress)),
             "energy": energy_totals(ws, wmaps)}}

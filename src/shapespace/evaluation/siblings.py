@@ -21,13 +21,12 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from shapespace.generators.base import Generator
 from shapespace.generators.warp import WarpedGenerator
 from shapespace.space import Space
-from shapespace.store.stages import StageRun
+from shapespace.store.stages import StageResult, StageRun
 
 __all__ = ["remap_sibling", "sibling_path", "warp_sibling"]
 
@@ -52,10 +51,11 @@ def warp_sibling(space: Space, warped: WarpedGenerator, progress: bool = True) -
     generator ``space`` was built with."""
     base = space.arrays("projection")
 
-    def projection(run: StageRun) -> tuple[dict[str, np.ndarray], dict]:
+    def projection(run: StageRun) -> StageResult:
         z = torch.from_numpy(base["latents"]).to(warped.device)
         w = warped.from_base(z).cpu().numpy()
-        summ = {**space.manifest.summary_of("projection"), "from": f"f^-1 of the latents of {space.path} (the same fits)"}
+        summ = replace(space.manifest.summary.projection,
+                       source=f"f^-1 of the latents of {space.path} (the same fits)")
         return {**base, "latents": w}, summ
 
     return space.derive(warped, sibling_path(space, "warp"), space.config, ("meshes",), runs={"projection": projection},

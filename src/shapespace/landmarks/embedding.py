@@ -339,7 +339,7 @@ def place_landmarks(distances: np.ndarray, fixed: np.ndarray, config: EmbeddingC
     """Embed new landmarks beside a space's, whose positions stay.
 
     distances (n + m, n + m) between the n landmarks of ``fixed`` (n, 2) positions and m new
-    ones (last) -> the :class:`Embedding` of all n + m. The new points start at the
+    ones (last; m = 0: the n alone, re-triangulated) -> the :class:`Embedding` of all n + m. The new points start at the
     inverse-distance mean of their k nearest old landmarks and minimise the same triplet loss
     with the old points fixed; the triangle-quality step moves them with the old points and
     the hull pinned; a new point near the hull is snapped onto it, as ``embed_landmarks`` does.
@@ -349,10 +349,15 @@ def place_landmarks(distances: np.ndarray, fixed: np.ndarray, config: EmbeddingC
     d = np.asarray(distances, dtype=np.float64)
     old = np.asarray(fixed, dtype=np.float64)
     n, N = len(old), d.shape[0]
-    if d.shape != (N, N) or not np.isfinite(d).all() or N <= n or old.shape != (n, 2):
-        raise ValueError("distances must be a finite (n + m, n + m) matrix over n fixed positions (n, 2), m >= 1")
+    if d.shape != (N, N) or not np.isfinite(d).all() or N < n or old.shape != (n, 2):
+        raise ValueError("distances must be a finite (n + m, n + m) matrix over n fixed positions (n, 2), m >= 0")
     d = 0.5 * (d + d.T)
     knn = knn_graph(d, min(cfg.k, N - 1))
+    if N == n:  # nothing to place (landmarks removed): the kept ones' triangulation
+        tri = delaunay(old)
+        quality = {**triangle_quality(old, tri), "knn_preserved": knn_preservation(old, knn)}
+        return Embedding(positions=old.copy(), triangles=tri, hull=ConvexHull(old).vertices.astype(np.int64), knn=knn,
+                         voronoi=Voronoi(old), quality=quality)
     init = np.vstack([old, np.zeros((N - n, 2))])
     rng = np.random.default_rng(cfg.seed)
     diam = np.sqrt(((old[:, None] - old[None]) ** 2).sum(-1)).max()

@@ -45,7 +45,7 @@ from shapespace.generators.base import Generator, template_subset
 from shapespace.generators.metric import latent_metric, metric_inverse
 from shapespace.landmarks.geodesics import polyline_at
 from shapespace.mapping.dirichlet import ElementEnergy, NodalEnergy, active_elements, decode_nodes, submesh
-from shapespace.mapping.fem import MAX_ELEMENTS, FEMConfig, FEMesh, harmonic_extension, triangulate
+from shapespace.mapping.fem import MAX_ELEMENTS, FEMConfig, FEMesh, element_count, harmonic_extension, triangulate
 from shapespace.optim import LBFGSConfig, minimize_groups
 from shapespace.store.executors import Executor
 from shapespace.store.schema import MAX_ITERATIONS, MAX_POINTS, MAX_SEED, check_fields, option
@@ -295,17 +295,32 @@ def coarse_config(fem_config: FEMConfig | None, config: PhiConfig) -> FEMConfig:
                    facet_elements=round(fc.facet_elements * config.coarse_elements / max(fc.elements, 1)))
 
 
+@dataclass(frozen=True)
+class WholeSpace:
+    """The space a few facets belong to when they are solved alone (landmarks added or removed,
+    ``space.update``): its facet and element counts and its nominal element area, so that
+    their coarse level is meshed, and run or not, as the whole space's would be."""
+
+    facets: int
+    elements: int
+    element_area: float
+
+    def coarse_area(self, fem_config: FEMConfig | None, config: PhiConfig) -> float:
+        """The nominal element area of the whole space's coarse level."""
+        fc = fem_config or FEMConfig()
+        return self.element_area * element_count(self.facets, fc) / element_count(self.facets, coarse_config(fc, config))
+
+
 def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles: np.ndarray, landmark_latents: torch.Tensor,
             edge_nodes: torch.Tensor, config: PhiConfig | None = None, fem_config: FEMConfig | None = None,
-            progress: bool = True, coarse_area: float | None = None, executor: Executor | None = None) -> PhiResult:
+            progress: bool = True, executor: Executor | None = None, whole: WholeSpace | None = None) -> PhiResult:
     """Nodal latents (V, *S) of Phi on ``fem`` with the hard boundary values of the landmark
     latents (n, *S) and the (remapped) edge polylines (E, K+1, *S), ordered like ``fem.edges``.
 
     positions / triangles: the landmark embedding ``fem`` was made from (for the coarse level,
     built with ``fem_config`` at ``coarse_elements``: their area over ``coarse_elements`` is its
-    nominal element area). coarse_area: that area given instead, with the coarse level run
-    whatever the size of ``fem`` (a few facets of a larger space re-solved alone,
-    ``space.update``, mesh their coarse level as the whole space would).
+    nominal element area). whole: when ``fem`` meshes a few facets of a larger space solved
+    alone, that space (``WholeSpace``): their coarse level is meshed and run as its would be.
 
     executor (``store.executors``): a remote one (``RayExecutor``) runs the nodal solver's work
     that splits by facet as its tasks: at every evaluation of each level, each batch of facets
@@ -330,9 +345,10 @@ def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles:
     if cfg.metric_damping > 0 and lat.dim() == 2:  # the landmarks' latent metrics, once for both levels
         minv = latent_metric(generator, lat.float().to(generator.device))
     tri = np.asarray(triangles)
-    run_coarse = cfg.coarse_elements > 0 and (coarse_area is not None or cfg.coarse_elements < len(fem.elements))
+    run_coarse = 0 < cfg.coarse_elements < (len(fem.elements) if whole is None else whole.elements)
     if run_coarse and cfg.coarse_iterations > 0:
-        coarse = triangulate(positions, triangles, coarse_config(fem_config, cfg), area=coarse_area)
+        coarse = triangulate(positions, triangles, coarse_config(fem_config, cfg),
+                             area=None if whole is None else whole.coarse_area(fem_config, cfg))
         cb = boundary_values(coarse, lat, edge_nodes)
         zc = torch.from_numpy(harmonic_extension(coarse, cb.numpy()))
         zc = _optimize_nodal(generator, coarse, zc, cfg.coarse_iterations, cfg, rng, "coarse", t0, history, progress,
@@ -344,5 +360,5 @@ def fit_phi(generator: Generator, fem: FEMesh, positions: np.ndarray, triangles:
     return PhiResult(z, history, time.time() - t0, conv)
 
 
-__all__ = ["PHI_METHODS", "PhiConfig", "PhiMLP", "PhiResult", "barycentric_latents", "boundary_values",
+__all__ = ["PHI_METHODS", "PhiConfig", "PhiMLP", "PhiResult", "WholeSpace", "barycentric_latents", "boundary_values",
            "coarse_config", "fit_phi"]

@@ -52,8 +52,9 @@ log = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
 
-#: what a stage function returns: its arrays, and a JSON summary for the manifest
-StageResult = tuple[dict[str, np.ndarray], dict[str, Any]]
+#: what a stage function returns: its arrays, and its summary for the manifest (a JSON dict, or a
+#: typed record with ``to_dict`` where the directory's manifest types its summaries; None: nothing)
+StageResult = tuple[dict[str, np.ndarray], Any]
 
 #: why a stage's result cannot be used as recorded (``StageDir.problems``)
 UNFINISHED, STALE, MISSING, CHANGED = "unfinished", "stale", "missing", "changed"
@@ -127,7 +128,7 @@ class StageRecord:
     """A finished stage in the manifest: the hash it was computed under, when and how long it
     took, the sha256 of its file when written (None: written before file hashes were recorded,
     not checked), the process's peak resident memory by then (MB), whether an update wrote it
-    (``space.update``) rather than the runner, and the CPU seconds of this process in it (all
+    (the runner reusing a replaced directory's results, ``space.update``), and the CPU seconds of this process in it (all
     its threads: above ``seconds`` when they kept several cores busy; work sent to Ray is not in it)."""
 
     hash: str
@@ -164,7 +165,18 @@ class StageManifest:
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": self.format, "version": self.version,
-                "stages": {k: r.to_dict() for k, r in self.stages.items()}, "summary": self.summary}
+                "stages": {k: r.to_dict() for k, r in self.stages.items()}, "summary": self.summary_dict()}
+
+    def summary_dict(self) -> dict[str, dict[str, Any]]:
+        """The summaries as stored (JSON)."""
+        return self.summary
+
+    def set_summary(self, stage: str, value: Any) -> None:
+        """Record what ``stage`` summarised (None or empty: it said nothing)."""
+        if value:
+            self.summary[stage] = value
+        else:
+            self.summary.pop(stage, None)
 
     @staticmethod
     def parse_stages(man: dict, where: object) -> dict[str, Any]:
@@ -312,10 +324,11 @@ def _cpu_seconds() -> float:
 
 def run_stages(table: StageTable, directory: StageDir, man: StageManifest, hashes: Mapping[str, str],
                settings: Any, inputs: Any, until: str | None = None, progress: bool = True,
-               on_stage: Callable[[str], None] | None = None) -> StageManifest:
+               on_stage: Callable[[str], None] | None = None, update: bool = False) -> StageManifest:
     """Run the stages of ``table`` that are stale, up to and including ``until`` (default all);
-    ``man`` is updated and rewritten after every stage. Returns the manifest."""
-    recs, summary = man.stages, man.summary
+    ``man`` is updated and rewritten after every stage. Returns the manifest. ``update``: the
+    stages replace a directory's by reusing what it holds (recorded in each ``StageRecord``)."""
+    recs = man.stages
     stale = set(directory.problems(table.names, man, hashes))
     unhashed = [n for n in table.names if n not in stale and recs[n].sha256 is None]
     for name in unhashed:  # written before file hashes were recorded: checked from now on
@@ -340,11 +353,8 @@ def run_stages(table: StageTable, directory: StageDir, man: StageManifest, hashe
                                        # the process's peak resident memory so far (Linux: KiB): the
                                        # stage where it rises is the one that sets a build's memory
                                        round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-                                       cpu_seconds=round(_cpu_seconds() - cpu0, 2))
-        if summ:
-            summary[stage.name] = summ
-        else:
-            summary.pop(stage.name, None)
+                                       update=update, cpu_seconds=round(_cpu_seconds() - cpu0, 2))
+        man.set_summary(stage.name, summ)
         directory.write_manifest(man)
         log.info("stage %s: %.1f s, peak resident %.0f MB", stage.name, recs[stage.name].seconds,
                  recs[stage.name].peak_rss_mb)

@@ -6,9 +6,9 @@ A ``.space`` is a stage directory (``store.stages``) of the build's stage table:
 because ``space.build`` writes through this class.
 
 An update (landmarks added or removed without a rebuild, ``space.update``) works in
-``.update/`` inside the space: its finished steps (resumable), then the new stage files and
-manifest under ``.update/final/``; the marker ``.update/COMMIT`` makes them the space's, one
-rename at a time with the manifest last. A kill after the marker is finished by the next
+``.update/`` inside the space: its request, and the stage directory ``.update/final/`` the
+stage table runs in (resumable, as a build's); the marker ``.update/COMMIT`` makes its files
+and manifest the space's, one rename at a time with the manifest last. A kill after the marker is finished by the next
 writer or reader (``finish_update``); before it, the space is unchanged.
 """
 
@@ -84,13 +84,10 @@ class SpaceDir(StageDir):
     def update_dir(self) -> Path:
         return self.path / ".update"
 
-    def update_step(self, step: str) -> Path:
-        """The checkpoint file of one step of an update in progress."""
-        return self.update_dir / f"{step}.npz"
-
-    def final_file(self, stage: str) -> Path:
-        """Where an update writes a stage's new file before its commit."""
-        return self.update_dir / "final" / f"{stage}.npz"
+    def staging(self) -> SpaceDir:
+        """The stage directory an update runs the stage table in (``.update/final/``): its files
+        and manifest become the space's at the commit."""
+        return SpaceDir(self.update_dir / "final", self.table)
 
     def commit_update(self, man: Manifest) -> None:
         """Make the files under ``.update/final/`` and ``man`` the space's (see the module

@@ -12,8 +12,8 @@
                                                           the hash of its projection's start latent
   provenance     Manifest.provenance                      versions, argv, torch threads, last write
   stages         StageRecord per finished stage           hash, seconds, time, sha256 of its file
-  summary        a JSON object per finished stage          fit, embedding quality, geodesic ratios,
-                                                          energies (``summary_of``)
+  summary        SpaceSummary: a record per finished stage  fit, embedding quality, geodesic ratios,
+                                                          energies (``space.storage.summary``)
   history        UpdateRecord per update                  landmarks added or removed (``space.update``)
   derived_from   DerivedFrom                              the space a sibling was derived from
   upgraded_from  Manifest.upgraded_from                   the version a build upgraded it from
@@ -35,6 +35,7 @@ from shapespace.errors import InputError
 from shapespace.meshes.asset import safe_name
 from shapespace.meshes.mesh import Normalization
 from shapespace.space.config import SpaceConfig, identity_config, migrate_config
+from shapespace.space.storage.summary import SpaceSummary
 from shapespace.store.stages import StageManifest, StageTable, json_hash
 
 FORMAT = "shapespace-space"
@@ -176,6 +177,7 @@ class Manifest(StageManifest):
     generator: GeneratorRecord
     config: dict[str, Any]
     landmarks: list[LandmarkRecord]
+    summary: SpaceSummary = field(default_factory=SpaceSummary)  # typed (the stage directory's is JSON)
     provenance: dict[str, Any] = field(default_factory=dict)
     history: list[UpdateRecord] = field(default_factory=list)
     derived_from: DerivedFrom | None = None
@@ -207,7 +209,9 @@ class Manifest(StageManifest):
                                and isinstance(dfrom.get("kept"), list)), where, "damaged manifest (derived_from)")
         need(man.get("upgraded_from") is None or is_int(man["upgraded_from"]), where,
              "damaged manifest (upgraded_from is not an integer)")
-        out = cls(**StageManifest.parse_stages(man, where), generator=GeneratorRecord.from_dict(man.get("generator"), where),
+        parsed = StageManifest.parse_stages(man, where)
+        parsed["summary"] = SpaceSummary.from_dict(parsed["summary"], where)
+        out = cls(**parsed, generator=GeneratorRecord.from_dict(man.get("generator"), where),
                   config=man["config"], landmarks=[LandmarkRecord.from_dict(m, where, i) for i, m in enumerate(lms)],
                   provenance=prov, history=[UpdateRecord.from_dict(h, where, i) for i, h in enumerate(hist)],
                   derived_from=None if dfrom is None else DerivedFrom(dfrom["space"], tuple(dfrom["kept"])),
@@ -247,9 +251,11 @@ class Manifest(StageManifest):
         # display settings enter at their defaults: changing one reruns nothing (``identity_config``)
         return table.hashes(identity_config(self.config), self.generator.hash, self.input_hash)
 
-    def summary_of(self, stage: str) -> dict[str, Any]:
-        """What a finished stage summarised (a copy; empty if it is not finished or said nothing)."""
-        return dict(self.summary.get(stage, {}))
+    def summary_dict(self) -> dict[str, dict[str, Any]]:
+        return self.summary.to_dict()
+
+    def set_summary(self, stage: str, value: Any) -> None:
+        self.summary = self.summary.with_stage(stage, value)
 
     def derive(self, config: SpaceConfig, generator: GeneratorRecord, source: str, kept: tuple[str, ...]) -> Manifest:
         """The manifest of a sibling: these landmarks (and their history) under ``config`` and
@@ -258,7 +264,7 @@ class Manifest(StageManifest):
         return replace(self, version=VERSION, config=config.to_dict(), generator=generator,
                        landmarks=list(self.landmarks), provenance=dict(self.provenance), history=list(self.history),
                        derived_from=DerivedFrom(source, tuple(kept)), stages={k: self.stages[k] for k in kept},
-                       summary={k: self.summary[k] for k in kept if k in self.summary}, upgraded=False)
+                       summary=self.summary.only(kept), upgraded=False)
 
 
 def _v1_hashes(man: dict) -> dict[str, str]:
