@@ -1,4 +1,5 @@
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -7,7 +8,9 @@ import torch
 from scipy.linalg import sqrtm
 
 from shapespace.cli import main
-from shapespace.evaluation import EvalConfig, evaluate, mesh_cloud
+from shapespace.deform.paths import WALK_STEPS
+from shapespace.errors import InputError
+from shapespace.evaluation import ClassifierTrainConfig, EvalConfig, evaluate, mesh_cloud
 from shapespace.evaluation.classifier import features, frechet_distance, load_classifier
 from shapespace.evaluation.distribution import FoldSet, kernel_inception_distance, kid_table
 from shapespace.evaluation.shape_to_shape import SHAPE_TO_SHAPE_METHODS, fold_pairs, landmark_pairs
@@ -18,14 +21,7 @@ from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.geodesics import GeodesicConfig
 from shapespace.shapes import generate
 from shapespace.space import Space
-from spaces import chairs_space
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """The five-chair space the test files share (tests/spaces.py), and its generator."""
-    space, _, G, _ = chairs_space(tmp_path_factory)
-    return space, G
+from shapespace.store.schema import dataclass_from_dict
 
 
 def test_classifier_separates_categories_and_frechet_behaves():
@@ -71,16 +67,39 @@ SMALL = EvalConfig(paths=3, pairs=4, remap_walks=2, walks=1, steps=30, samples=2
                    path_nodes=8, geodesic=GeodesicConfig(iterations=8, subdivide_every=5, init_nodes=5, max_nodes=9))
 
 
+def test_eval_settings_are_checked_where_written_and_read():
+    """Every setting of the evaluation is declared with its bounds: a bad value is a ValueError
+    naming it where the config is written, and a dict of settings (``dataclass_from_dict``)
+    names its source and the setting; the lambdas of the sweep have the flow's bounds."""
+    for kw, msg in (({"paths": 0}, "Eval paths must be from 1 to 10000, not 0"),
+                    ({"steps": 10**6}, "Eval steps must be from 1 to 10000, not 1000000"),
+                    ({"path_scale": 0.0}, "Eval path_scale must be above 0 and at most 10, not 0.0"),
+                    ({"lambdas": (5.0, -1.0)}, "Eval lambdas must be from 0 to 1000000, not -1.0")):
+        with pytest.raises(ValueError, match=f"^{re.escape(msg)}$"):
+            EvalConfig(**kw)
+    with pytest.raises(ValueError, match="ShapeFlow ode_steps must be from 1 to 1000, not 0"):
+        ShapeFlowConfig(ode_steps=0)
+    with pytest.raises(ValueError, match="ClassifierTrain lr must be above 0 and at most 1, not 0"):
+        ClassifierTrainConfig(lr=0)
+    for d, msg in (({"grid": 4}, "eval.json: Eval grid must be from 8 to 512, not 4"),
+                   ({"shapeflow": {"steps": 0}}, "eval.json: shapeflow: ShapeFlow steps must be from 1 to 100000, not 0"),
+                   ({"walks": "3"}, "eval.json: walks must be an integer, not '3'")):
+        with pytest.raises(InputError, match=f"^{re.escape(msg)}$"):
+            dataclass_from_dict(EvalConfig, d, "eval.json")
+    assert dataclass_from_dict(EvalConfig, {"fd_dim": 4}, "eval.json") == EvalConfig(fd_dim=4)
+    assert EvalConfig().steps == WALK_STEPS and EvalConfig.quick().steps == WALK_STEPS
+
+
 @pytest.fixture(scope="module")
-def report(built, tmp_path_factory):
+def report(chairs, tmp_path_factory):
     """The report with the warp control, once for the tests below."""
-    space, G = built
+    space, _, G, _ = chairs
     out = tmp_path_factory.mktemp("report")
     return evaluate(space, G, out, SMALL, progress=False, control="warp"), out
 
 
-def test_evaluate_writes_the_report(built, report, tmp_path):
-    space, G = built
+def test_evaluate_writes_the_report(chairs, report, tmp_path):
+    space, _, G, _ = chairs
     m, out = report
     for f in ("index.md", "metrics.json", "energy_maps.png", "shape_to_shape.png", "walks.png", "teaser.png",
               "point_clouds.png"):
@@ -114,20 +133,20 @@ def test_local_smoothness_scores_every_method_on_the_same_nodes(report):
     assert {"ours_decoded", "ours_fine_path", "barycentric_decoded", "ours_unremapped"} <= set(d)
 
 
-def test_energy_reports_phi_harmonic_and_barycentric(built, report):
-    space, _ = built
+def test_energy_reports_phi_harmonic_and_barycentric(chairs, report):
+    space = chairs.space
     en = report[0]["energy"]
     assert {"phi", "harmonic", "barycentric", "ratio"} <= set(en)
     assert en["ratio"] == pytest.approx(en["phi"] / en["barycentric"])
     # the stored cache says the same (the manifest's summary, what `info` prints)
-    c = space.manifest.summary["cache"]
-    assert c["energy"] == pytest.approx(en["phi"]) and c["harmonic_energy"] == pytest.approx(en["harmonic"], rel=1e-5)
+    c = space.manifest.summary.cache
+    assert c.energy == pytest.approx(en["phi"]) and c.harmonic_energy == pytest.approx(en["harmonic"], rel=1e-5)
     # Phi starts at the harmonic extension and only lowers its energy
     assert en["phi"] <= en["harmonic"] * (1 + 1e-6)
 
 
-def test_remapping_compares_two_built_spaces_along_walks(built, report):
-    space, _ = built
+def test_remapping_compares_two_built_spaces_along_walks(chairs, report):
+    space = chairs.space
     rm = report[0]["remapping"]
     for side in ("with", "without"):
         assert {"mean", "max", "switches"} <= set(rm[side])
@@ -152,8 +171,8 @@ def test_switch_blend_lowers_the_visible_jump(report):
     assert "Switches with a cross-fade" in (report[1] / "index.md").read_text()
 
 
-def test_shape_to_shape_has_its_bounds_and_scores_against_other_landmarks(built, report):
-    space, _ = built
+def test_shape_to_shape_has_its_bounds_and_scores_against_other_landmarks(chairs, report):
+    space = chairs.space
     m, out = report
     s2 = m["shape_to_shape"]
     assert s2["methods"] == list(SHAPE_TO_SHAPE_METHODS)
@@ -176,8 +195,8 @@ def test_shape_to_shape_has_its_bounds_and_scores_against_other_landmarks(built,
     assert "ShapeFlow (trained on the landmarks)" in text and "not comparable" in text and "31.6" in text
 
 
-def test_shapeflow_lowers_the_chamfer_distance_of_its_training_pairs(built, tmp_path):
-    space, _ = built
+def test_shapeflow_lowers_the_chamfer_distance_of_its_training_pairs(chairs, tmp_path):
+    space = chairs.space
     cfg = ShapeFlowConfig(steps=250, batch=4, points=192, samples=2048, checkpoint_every=50)
     meshes = space.meshes
     part, _ = train_shapeflow(meshes, tmp_path / "sf", replace(cfg, steps=100), progress=False)
@@ -243,8 +262,8 @@ def test_kid_is_unbiased_and_separates_sets():
     assert abs(same) < 0.05 and other > 10 * abs(same)
 
 
-def test_warp_control_reports_the_warped_space(built, report):
-    space, _ = built
+def test_warp_control_reports_the_warped_space(chairs, report):
+    space = chairs.space
     w = report[0]["control"]["warp"]
     for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt"):
         assert {"mean", "max"} <= set(w["local_smoothness"][k])
@@ -262,8 +281,8 @@ def test_lambda_sweep_converts_the_frame(report):
         assert np.isfinite(r["emd_mean"]) and r["chamfer_left"] > 0
 
 
-def test_eval_cli_checks_the_generator(built, tmp_path, capsys):
-    space, G = built
+def test_eval_cli_checks_the_generator(chairs, tmp_path, capsys):
+    space, _, G, _ = chairs
     other = tmp_path / "other.pt"
     G2 = load_generator("table")
     save_generator(G2, other)
@@ -271,12 +290,12 @@ def test_eval_cli_checks_the_generator(built, tmp_path, capsys):
     assert "not the generator" in capsys.readouterr().err
 
 
-def test_phi_convergence_is_in_the_manifest_and_info_compares_the_maps(built, capsys):
-    space, _ = built
-    ph = space.manifest.summary["phi"]
-    (lv,) = ph["levels"]  # the tiny config has no coarse level
-    assert lv["stopped"] in ("converged", "budget") and lv["iterations"] <= lv["max_iterations"]
-    assert {"relative_decrease", "tol", "patience", "energy_start", "energy_end", "seconds"} <= set(lv)
+def test_phi_convergence_is_in_the_manifest_and_info_compares_the_maps(chairs, capsys):
+    space = chairs.space
+    ph = space.manifest.summary.phi
+    (lv,) = ph.levels  # the tiny config has no coarse level
+    assert lv.stopped in ("converged", "budget") and lv.iterations <= lv.max_iterations
+    assert all(v is not None for v in (lv.tol, lv.patience, lv.energy_start, lv.energy_end, lv.seconds))
     assert main(["info", str(space.path)]) == 0
     out = capsys.readouterr().out
     assert "Phi (nodal, fine level" in out and lv["stopped"] in out

@@ -25,20 +25,18 @@ from shapespace.errors import InputError
 from shapespace.explorer.app import Limits, hex_colors
 from shapespace.explorer.guard import TOKEN_HEADER, content_disposition
 from shapespace.explorer.server import make_server
-from shapespace.explorer.session import Session
+from shapespace.explorer.session import Session, SessionConfig
 from shapespace.meshes import mesh_bytes
 from shapespace.meshes.animation import read_glb_json
 from shapespace.render import landmark_palette
 from shapespace.render.video import read_video_info
-from shapespace.testing.browser import CHROMIUM, launch, map_to_page, metrics, open_explorer, state
+from shapespace.testing.browser import launch, map_to_page, metrics, open_explorer, state
+from shapespace.testing.browser import sync_playwright_or_skip as _browser
 from shapespace.testing.session_socket import Sock
-from spaces import chairs_space
 
-
-@pytest.fixture(scope="module")
-def space(tmp_path_factory):
-    """A tiny space of five real chairs (procedural chairs where the real ones are not here)."""
-    return chairs_space(tmp_path_factory)[0]
+#: the ``space`` fixture (conftest.py): this module's copy of the tiny space of five real chairs
+#: (procedural chairs where the real ones are not here)
+SPACE = "chairs"
 
 
 #: base URL -> the token of the server there (the API refuses requests without it)
@@ -152,8 +150,8 @@ def test_blend_band_cross_fades_the_switch(space):
     assert (after - before_ghost).norm(dim=1).mean() < 3 * step + 1e-6
     s.set_blend(0.0)
     assert s.state()["ghost"] is None and len(s.shown_vertices()) == len(s.vertices)
-    with pytest.raises(InputError):
-        s.set_blend(0.9)
+    with pytest.raises(ValueError, match="blend"):  # declared bounds (a request's width: checked at the socket)
+        SessionConfig(blend=0.9)
 
 
 def test_api_validates_everything(server, space):
@@ -398,16 +396,6 @@ def test_an_export_stops_when_its_client_leaves_and_at_its_time_limit(space):
         assert not srv.app.jobs and time.perf_counter() - t < 1.0
     finally:
         srv.shutdown()
-
-
-def _browser():
-    if not os.path.exists(CHROMIUM):
-        if os.environ.get("SHAPESPACE_REQUIRE_BROWSER"):
-            pytest.fail(f"{CHROMIUM} is missing (apt-get install chromium)")
-        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
-    from playwright.sync_api import sync_playwright
-
-    return sync_playwright
 
 
 @pytest.fixture()

@@ -12,7 +12,6 @@ import json
 import os
 import re
 import select
-import shutil
 import signal
 import socket
 import subprocess
@@ -21,7 +20,6 @@ import threading
 import time
 from contextlib import contextmanager
 from dataclasses import replace
-from pathlib import Path
 from urllib.parse import quote
 
 import numpy as np
@@ -33,17 +31,11 @@ from shapespace.explorer.app import Limits
 from shapespace.explorer.guard import TOKEN_HEADER, ApiError, check_header, content_disposition, parse_json_body
 from shapespace.explorer.server import make_server
 from shapespace.space import Space
+from shapespace.testing.gltf import chain_glb
 from shapespace.testing.session_socket import Sock
-from test_reliability import chain_glb
 
-DATA = Path(__file__).resolve().parent / "data"
-
-
-@pytest.fixture(scope="module")
-def space(tmp_path_factory):
-    dst = tmp_path_factory.mktemp("explorer_security") / "boxes.space"
-    shutil.copytree(DATA / "space_v1.space", dst)
-    return Space.load(dst)
+#: the ``space`` fixture (conftest.py): this module's copy of the stored box space
+SPACE = "boxes"
 
 
 @contextmanager
@@ -619,7 +611,12 @@ def test_fuzz_socket_ops(fuzz, op, data):
         "x": numbers, "y": numbers, "landmark": numbers | json_values, "on": st.booleans() | json_values,
         "width": numbers, "source": numbers | json_values, "target": st.lists(numbers, max_size=3) | numbers}))
     seq = ws.send(op, **args)
-    out = ws.answer(seq) if op != "cancel" else None
+    try:  # a cancel has no answer, unless NaN/Infinity make it unreadable: an error without a seq
+        json.dumps(args, allow_nan=False)
+        unreadable = False
+    except ValueError:
+        unreadable = True
+    out = ws.answer(seq) if op != "cancel" or unreadable else None
     if isinstance(out, dict):
         assert out["type"] in ("error", "cancelled") and isinstance(out.get("error", out.get("reason")), str)
     elif out is not None:

@@ -91,6 +91,6 @@ def test_select_command_projects_once_and_copies_the_choice(tmp_path):
     fit_scratch = np.array(list(scratch.summary.projection.fit.values()))
     assert fit_seeded.mean() < fit_col.mean()  # refined: closer than the collection's quick fit
     assert fit_seeded.mean() < 1.15 * fit_scratch.mean()  # and about as close as a projection from scratch
-    assert seeded["stages"]["projection"]["seconds"] < scratch["stages"]["projection"]["seconds"]
+    assert seeded.stages["projection"].seconds < scratch.stages["projection"].seconds
     # another generator's latents are no start: projected from scratch
     assert selection_starts([str(out / "meshes" / f) for f in files], "another-hash") is None

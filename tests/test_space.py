@@ -20,25 +20,18 @@ from shapespace.space.build import space_dir
 from shapespace.space.storage.inputs import generator_hash, space_generator
 from shapespace.space.storage.manifest import GeneratorRecord
 from shapespace.testing import tiny_space_config
-from spaces import chairs_space
 
 
 def tiny_config() -> SpaceConfig:
     return tiny_space_config()
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """(space, meshes, G, folder): the five-chair space the test files share (tests/spaces.py)."""
-    return chairs_space(tmp_path_factory)
-
-
 def finished(out):
     return {k: v["finished"] + str(v["seconds"]) for k, v in json.loads((out / "manifest.json").read_text())["stages"].items()}
 
 
-def test_build_writes_every_stage(built):
-    space, meshes, G, out = built
+def test_build_writes_every_stage(chairs):
+    space, meshes, G, out = chairs
     man = json.loads((out / "manifest.json").read_text())
     assert man["format"] == "shapespace-space" and set(man["stages"]) == set(STAGES)
     assert man["config"]["fem"]["elements"] == 200 and man["generator"]["id"] == "chair"
@@ -52,11 +45,11 @@ def test_build_writes_every_stage(built):
     for a, b in zip(re.meshes, meshes):
         np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-9)
         np.testing.assert_array_equal(a.faces, b.faces)
-    assert re.info()["landmarks"] == len(meshes) == 5 and re.fem.n_nodes == len(re.clouds)
+    assert re.info().landmarks == len(meshes) == 5 and re.fem.n_nodes == len(re.clouds)
 
 
-def test_inference_at_landmarks_and_inside(built):
-    space, meshes, G, out = built
+def test_inference_at_landmarks_and_inside(chairs):
+    space, meshes, G, out = chairs
     with torch.no_grad():
         want = decode(G, space.latents).float()
     got = space.clouds_at(space.positions)
@@ -71,8 +64,8 @@ def test_inference_at_landmarks_and_inside(built):
         space.clouds_at(np.array([[10.0, 10.0]]))
 
 
-def test_deform_and_walk(built):
-    space, meshes, G, out = built
+def test_deform_and_walk(chairs):
+    space, meshes, G, out = chairs
     d = space.deform(0, 1, steps=30)
     assert d.frames.shape == (31, len(meshes[0].vertices), 3)
     np.testing.assert_allclose(d.frames[0].numpy(), meshes[0].vertices, atol=1e-5)
@@ -92,8 +85,8 @@ def test_deform_and_walk(built):
     assert (steps <= L / 40 + 1e-12).all() and (np.isclose(steps, L / 40).sum() >= 39)
 
 
-def test_rebuild_reuses_and_reruns_only_what_changed(built, tmp_path):
-    space, meshes, G, out = built
+def test_rebuild_reuses_and_reruns_only_what_changed(chairs, tmp_path):
+    space, meshes, G, out = chairs
     copy = tmp_path / "copy.space"  # the module's space stays as it is, for the other tests
     shutil.copytree(out, copy)
     before = finished(copy)
@@ -107,11 +100,11 @@ def test_rebuild_reuses_and_reruns_only_what_changed(built, tmp_path):
     assert changed == {"fem", "phi", "cache"}
 
 
-def test_a_space_built_before_the_lbfgs_solvers_loads_with_what_it_was_built_with(built, tmp_path):
+def test_a_space_built_before_the_lbfgs_solvers_loads_with_what_it_was_built_with(chairs, tmp_path):
     """A manifest written before the L-BFGS geodesics, restart pruning and the metric
     preconditioner (no such settings in its config) loads, and its config says what that
     build did (Adam, every restart, no metric), not today's defaults."""
-    space, meshes, G, out = built
+    space, meshes, G, out = chairs
     old = tmp_path / "old.space"
     shutil.copytree(out, old)
     man = json.loads((old / "manifest.json").read_text())
@@ -130,8 +123,8 @@ def test_a_space_built_before_the_lbfgs_solvers_loads_with_what_it_was_built_wit
     assert space.config.geodesics.method == "lbfgs" and space.config.projection.prune_at > 0
 
 
-def test_damaged_and_foreign_files(built, tmp_path):
-    space, meshes, G, out = built
+def test_damaged_and_foreign_files(chairs, tmp_path):
+    space, meshes, G, out = chairs
     bad = tmp_path / "bad.space"
     bad.mkdir()
     with pytest.raises(InputError, match="no manifest"):
@@ -157,8 +150,8 @@ def test_damaged_and_foreign_files(built, tmp_path):
         Space.build(meshes[:3], G, tmp_path / "few.space", tiny_config(), progress=False)
 
 
-def test_cli_info_deform_walk_replay(built, tmp_path, capsys):
-    space, meshes, G, out = built
+def test_cli_info_deform_walk_replay(chairs, tmp_path, capsys):
+    space, meshes, G, out = chairs
     assert main(["info", str(out)]) == 0
     assert f"{len(meshes)} landmarks" in capsys.readouterr().out
     a, b = space.names[0], space.names[1]

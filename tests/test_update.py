@@ -20,12 +20,7 @@ from shapespace.space import Space, space_dir
 from shapespace.space import build as build_mod
 from shapespace.space.storage.directory import SpaceDir
 from shapespace.space.update import add_landmarks, remove_landmarks
-from spaces import CHAIRS, chairs_space
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    return chairs_space(tmp_path_factory)
+from spaces import CHAIRS
 
 
 def new_chair_file(tmp_path) -> tuple[Path, list[str]]:
@@ -59,8 +54,8 @@ def facet_arrays(sp: Space, f: int) -> dict[bytes, tuple]:
     return {sp.fem.nodes[v].tobytes(): (sp.phi[v].numpy(), sp.clouds[v].numpy()) for v in nodes}
 
 
-def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(built, tmp_path, monkeypatch, capsys):
-    space, meshes, G, path = built
+def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(chairs, tmp_path, monkeypatch, capsys):
+    space, meshes, G, path = chairs
     out = copy_space(path, tmp_path / "grown.space")
     solved = []
     real_fit = build_mod.fit_phi
@@ -83,6 +78,17 @@ def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(buil
     rec = grown.manifest.history[-1]
     assert rec.facets_solved == len(touched) and rec.facets_kept == len(kept)
     assert solved == [len(touched)]  # Phi solved once, on the touched facets only
+    # every stage went through the build's runner (its records: hashes of the build's table,
+    # CPU time), marked as reusing the space before
+    recs = grown.manifest.stages
+    assert set(recs) == set(build_mod.STAGE_NAMES) and all(r.update and r.cpu_seconds is not None for r in recs.values())
+    assert grown.manifest.summary.phi.update.facets_solved == len(touched)
+    kept_edges = {tuple(sorted(grown.names[v] for v in e)) for e in grown.edges} & \
+        {tuple(sorted(space.names[v] for v in e)) for e in space.edges}
+    assert rec.edges_kept == len(kept_edges) and rec.edges_new == len(grown.edges) - len(kept_edges)
+    old_proj, new_proj = space.arrays("projection"), grown.arrays("projection")
+    for k in ("latents", "chamfer", "fit"):  # the kept landmarks' projection rows, bit for bit
+        assert np.array_equal(new_proj[k][: len(space.names)], old_proj[k])
     for k in kept:  # every node of a kept facet: the same place, latent and cloud, bit for bit
         a, b = facet_arrays(space, old_keys[k]), facet_arrays(grown, new_keys[k])
         assert a.keys() == b.keys()
@@ -119,8 +125,8 @@ def test_add_keeps_untouched_facets_bit_for_bit_and_solves_only_the_touched(buil
     assert [h.op for h in back.manifest.history] == ["add", "remove"]
 
 
-def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(built, tmp_path, monkeypatch):
-    space, meshes, G, path = built
+def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(chairs, tmp_path, monkeypatch):
+    space, meshes, G, path = chairs
     out = copy_space(path, tmp_path / "killed.space")
 
     def killed(*a, **k):
@@ -148,8 +154,8 @@ def test_a_killed_add_leaves_the_space_as_it_was_and_resumes(built, tmp_path, mo
     assert len(sp.names) == len(space.names) + 1 and not store.update_dir.exists()
 
 
-def test_refusals_name_the_mesh(built, tmp_path):
-    space, meshes, G, path = built
+def test_refusals_name_the_mesh(chairs, tmp_path):
+    space, meshes, G, path = chairs
     out = copy_space(path, tmp_path / "refuse.space")
     with pytest.raises(InputError, match="same mesh as"):
         add_landmarks(out, [dataclasses.replace(meshes[1], name="another_name")], G, progress=False)

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from shapespace.cli import text
 from shapespace.cli.options import (
@@ -24,6 +23,7 @@ from shapespace.cli.options import (
     mesh_inputs,
     projection_options,
     space_config,
+    train_config,
 )
 from shapespace.deform.flow import FlowConfig
 from shapespace.deform.paths import deform_between
@@ -32,33 +32,26 @@ from shapespace.errors import InputError
 from shapespace.evaluation import EvalConfig, evaluate
 from shapespace.explorer.server import make_server
 from shapespace.generators import import_spgan, load_generator, save_generator
-from shapespace.generators.train import TrainConfig, config_from_json, train_generator
+from shapespace.generators.train import train_generator
 from shapespace.landmarks.collection import collection_name, find_mesh_inputs, mesh_input
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
 from shapespace.landmarks.selection import project_collection, select_landmarks, selection_starts, write_selection
 from shapespace.meshes import load_mesh
+from shapespace.options import declared
 from shapespace.portable.blender import export_blender, find_blender
 from shapespace.portable.web import write_page
-from shapespace.render import default_camera, filmstrip, fit_camera, render_mesh, save_png
-from shapespace.render.video import check_video, write_video
+from shapespace.render import default_camera, fit_camera
+from shapespace.render.video import check_video
 from shapespace.shapes import export_family
 from shapespace.space.bake import BakeConfig, bake_space
 from shapespace.space.bake_folder import write_bake
 from shapespace.space.build import STAGE_NAMES, build_space, check_space_out, space_dir
-from shapespace.space.export import (
-    deformation_frames,
-    deformation_video_frames,
-    export_deformation,
-    export_walk,
-    read_walk,
-    write_frames,
-)
+from shapespace.space.export import export_deformation, export_walk, read_walk, write_deformation
 from shapespace.space.space import Space
 from shapespace.space.storage.inputs import generator_hash, space_generator
 from shapespace.space.update import add_landmarks, remove_landmarks
-from shapespace.store.atomic import write_npz
 from shapespace.store.executors import make_executor
-from shapespace.store.files import prepare_output_dir, prepare_output_file, read_text_file
+from shapespace.store.files import prepare_output_dir, prepare_output_file
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +96,8 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(text.partial_text(args.space, man))  # unfinished: say what is there and what is not
         return 0
     space = Space.load(args.space)  # finished: checked completely, every problem named
-    print(json.dumps(space.info(), indent=2) if args.json else text.space_text(space))
+    info = space.info()
+    print(json.dumps(info.to_dict(), indent=2) if args.json else text.info_text(info))
     return 0
 
 
@@ -196,7 +190,7 @@ def cmd_deform(args: argparse.Namespace) -> int:
     inputs = mesh_inputs(args, [t for t in (args.source, args.target) if t is not None])
     args.steps_given = args.steps is not None
     if args.steps is None:
-        args.steps = 180
+        args.steps = declared("steps").default
     if args.video is not None:  # a bad name or option fails before any work
         check_video(args.video, args.fps, (args.video_size, args.video_size))
     prepare_output_dir(args.out)
@@ -210,28 +204,17 @@ def cmd_deform(args: argparse.Namespace) -> int:
     a = load_mesh(src, up=args.up, forward=src_fw)
     b = load_mesh(dst, up=args.up, forward=dst_fw)
     G = load_generator(args.generator, device=device(args.device))
-    flow = FlowConfig(preserve_detail=bool(getattr(args, "preserve_detail", False)))
+    flow = FlowConfig(preserve_detail=args.preserve_detail)
     d = deform_between(a, b, G, steps=args.steps, flow=flow, projection=projection_options(args, ProjectionConfig()))
     out = Path(args.out)
-    frames = write_frames(out / "frames", deformation_frames(d, args.every), args.format)
-    write_npz(out / "deformation.npz", frames=d.frames.numpy(), faces=d.faces, latent_path=d.latent_path.numpy(),
-              clouds=d.clouds.numpy().astype(np.float32))
-    # filmstrip in the working frame: the chosen frames side by side, then the target
-    pick = np.linspace(0, len(d.frames) - 1, args.filmstrip).round().astype(int)
+    # the filmstrip in the working frame: the chosen frames side by side, then the target
     cam = default_camera(args.category) if args.category else fit_camera(d.frames.numpy().reshape(-1, 3))
-    tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=cam, size=(240, 240)) for t in pick]
-    tiles.append(render_mesh(b.vertices, b.faces, camera=cam, size=(240, 240)))
-    labels = [f"t={t / (len(d.frames) - 1):.2f}" for t in pick] + ["target"]
-    save_png(out / "filmstrip.png", filmstrip(tiles, labels))
-    video = ""
-    if args.video is not None:
-        bar = tqdm(deformation_video_frames(d, cam, (args.video_size, args.video_size)), total=len(d.frames),
-                   desc=f"rendering {Path(args.video).name}", unit="frame", leave=False)
-        write_video(args.video, bar, args.fps)
-        video = f", {args.video}"
+    ex = write_deformation(d, out, cam, args.every, args.format, args.filmstrip, target=(b, "target"),
+                           video=args.video, video_size=(args.video_size, args.video_size), fps=args.fps, progress=True)
+    video = f", {args.video}" if args.video is not None else ""
     print(f"deformed {Path(args.source).name} towards {Path(args.target).name} in {args.steps} steps: "
-          f"{text.frames_phrase(len(frames), args.format)} in {out / 'frames'}, {out / 'filmstrip.png'}, "
-          f"{out / 'deformation.npz'}{video}")
+          f"{text.frames_phrase(len(ex.frames), args.format)} in {out / 'frames'}, {ex.files['filmstrip']}, "
+          f"{ex.files['npz']}{video}")
     return 0
 
 
@@ -346,16 +329,10 @@ def cmd_explore(args: argparse.Namespace) -> int:
     return 0
 
 
-QUICK_SHAPEFLOW_STEPS = 300
-
-
 def eval_config(args: argparse.Namespace) -> EvalConfig:
-    """The evaluation preset (``--quick``: fewer paths, pairs, walks, lambda-sweep runs and
-    ShapeFlow steps) with the options."""
-    cfg = EvalConfig()
-    if args.quick:
-        cfg = replace(cfg, paths=8, pairs=8, remap_walks=4, walks=2, sweep_pairs=2, sweep_walks=1, blend_walks=2,
-                      shapeflow=replace(cfg.shapeflow, steps=QUICK_SHAPEFLOW_STEPS))
+    """The evaluation preset (``--quick``: ``EvalConfig.quick``, fewer paths, pairs, walks,
+    lambda-sweep runs and ShapeFlow steps) with the options."""
+    cfg = EvalConfig.quick() if args.quick else EvalConfig()
     steps = getattr(args, "shapeflow_steps", None)
     if steps is not None:
         cfg = replace(cfg, shapeflow=replace(cfg.shapeflow, steps=steps) if steps > 0 else None)
@@ -426,15 +403,10 @@ def cmd_import_spgan(args: argparse.Namespace) -> int:
 
 def cmd_train_generator(args: argparse.Namespace) -> int:
     source, forward = mesh_input(args.source, args.forward)  # a category name is no path: kept as it is
-    if args.config:
-        cfg = config_from_json(read_text_file(args.config, what="training config"), args.config)
-    else:
-        cfg = TrainConfig()
-    opts = {k: getattr(args, k) for k in ("objective", "architecture", "steps", "batch_size", "n_shapes", "seed",
-                                          "checkpoint_every") if getattr(args, k) is not None}
+    cfg = train_config(args)  # the --config file's (or the defaults) with the options given
     # --device if given, else the config file's (checked by the same rule)
     dev = device(args.device) if args.device is not None else device(cfg.device, f"{args.config}: device")
-    cfg = replace(cfg, **opts, device=dev)
+    cfg = replace(cfg, device=dev)
     prepare_output_file(args.out)
     command = "shapespace " + " ".join(sys.argv[1:])
     trainer = train_generator(str(source), args.out, cfg, resume=args.resume, up=args.up, forward=forward,

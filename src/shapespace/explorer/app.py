@@ -1,9 +1,12 @@
 """The explorer's shared state: the space, its sessions, their bounds (:class:`Limits`).
 
 :class:`Explorer` is what the web layer (``explorer.web``) serves from: the space and its
-precomputed answers (the description, faces, thumbnails, the static files), the session registry
-(``explorer.registry``), the slots of the heavy work (deformations, exports) and the checks of an
-exported walk's size. No HTTP here: refusals are :class:`~shapespace.explorer.registry.Refused`.
+precomputed answers (the description, :class:`SpaceDescription`; faces, thumbnails, the static
+files), the session registry (``explorer.registry``), the slots of the heavy work (deformations,
+exports) and the checks of a request's arguments: the one check of each, where the request or
+socket message is read (the session trusts what it is given), an exported walk's size included.
+No HTTP here: refusals are :class:`~shapespace.explorer.registry.Refused` or the library's
+InputError (``guard.refusal`` gives both their status).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import logging
 import math
 import os
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +27,11 @@ from scipy.spatial import ConvexHull
 from shapespace.errors import InputError
 from shapespace.explorer.registry import Refused, SessionRegistry
 from shapespace.explorer.session import SessionConfig
-from shapespace.options import MAX_WALK_POINTS, check_option
+from shapespace.options import MAX_STEPS, MAX_THREADS, MAX_WALK_POINTS, check_option, declared
 from shapespace.render import landmark_palette, render_mesh
 from shapespace.space import Space, resample_path
 from shapespace.space.export import blend_frames
+from shapespace.store.schema import check_fields, check_setting, option
 
 log = logging.getLogger(__name__)
 
@@ -36,40 +40,64 @@ TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=u
          ".css": "text/css; charset=utf-8", ".png": "image/png", ".json": "application/json"}
 
 
+#: The limits' own bounds, loose (each limit is the server's choice; these refuse nonsense):
+#: bytes up to a TiB, more than a machine holds; a count up to 2**31 - 1; a wait up to a day
+#: (longer is a hang).
+_BYTES, _COUNT, _DAY = 1 << 40, 2**31 - 1, 86_400.0
+
+
+def _seconds(default: float, help: str, zero: bool = False):
+    """A time limit in seconds (0 allowed only with ``zero``), at most a day."""
+    return option(default, lo=0, hi=_DAY, above=not zero, help=help)
+
+
 @dataclass(frozen=True)
 class Limits:
-    """Every bound the server enforces; each refusal is a 4xx (or 503: busy) JSON error, or an
-    error message on the session's socket."""
+    """Every bound the server enforces, each declared with its own bounds (``store.schema.option``);
+    each refusal is a 4xx (or 503: busy) JSON error, or an error message on the session's socket."""
 
-    max_body: int = 1 << 20  # bytes of a request body (refused from Content-Length, before reading)
-    max_query_fields: int = 32  # parameters of a query string
-    max_connections: int = 4096  # connections open at once (idle ones cost a few kB each); more get 503
-    read_timeout: float = 10.0  # seconds a new connection may stay silent before its request
-    request_deadline: float = 30.0  # seconds to send a request's headers, and again its body
-    write_timeout: float = 60.0  # seconds to hand over each part of a response
-    linger: float = 1.0  # seconds spent discarding a refused request's unread body
-    max_message: int = 1 << 16  # bytes of a message a page sends on its socket
-    max_sessions: int = 64  # sessions at once
-    max_sessions_per_client: int = 32  # of one client address
-    session_grace: float = 10.0  # seconds a session outlives its socket (a reload attaches again)
-    # seconds without a message from its page after which an attached session may be closed
-    # when a new one needs its place (a tab left open is idle; pings do not count)
-    session_idle: float = 120.0
-    session_memory: int = 1 << 30  # bytes all sessions may hold (vertices, deformation frames)
-    deform_memory: int = 128 << 20  # bytes of frames one deformation keeps (fewer frames on a big mesh)
-    # threads computing sessions' moves at once (the event loop never computes): the machine's
-    # cores, since each move's torch work already uses them (more threads only thrash)
-    max_workers: int = field(default_factory=lambda: os.cpu_count() or 2)
-    max_heavy: int = 3  # deformations and exports computed at once; more get 503
-    heavy_time_limit: float = 120.0  # seconds a deformation or an export may take; then it is stopped
-    max_walk_points: int = MAX_WALK_POINTS  # points of an exported walk
-    max_walk_steps: int = 2000  # its steps
-    max_walk_vertices: int = 8_000_000  # frames x vertices an exported walk writes
-    max_walk_flow_steps: int = 20_000  # flow steps it integrates (frames and lead-ins)
-    max_walk_work: int = 40_000_000  # flow steps x vertices it integrates
-    max_video_frames: int = 361  # frames of an exported video (steps + 1), each rendered on the CPU
-    max_upload: int = 8 << 20  # bytes of a mesh file dropped on the map to locate (base64 in a JSON body)
-    max_upload_vertices: int = 200_000  # its vertices, once loaded
+    max_body: int = option(1 << 20, lo=1, hi=_BYTES,
+                           help="bytes of a request body (refused from Content-Length, before reading)")
+    max_query_fields: int = option(32, lo=1, hi=_COUNT, help="parameters of a query string")
+    max_connections: int = option(4096, lo=1, hi=_COUNT,
+                                  help="connections open at once (idle ones cost a few kB each); more get 503")
+    read_timeout: float = _seconds(10.0, "seconds a new connection may stay silent before its request")
+    request_deadline: float = _seconds(30.0, "seconds to send a request's headers, and again its body")
+    write_timeout: float = _seconds(60.0, "seconds to hand over each part of a response")
+    linger: float = _seconds(1.0, "seconds spent discarding a refused request's unread body", zero=True)
+    max_message: int = option(1 << 16, lo=1, hi=_BYTES, help="bytes of a message a page sends on its socket")
+    max_queued: int = option(64, lo=1, hi=_COUNT, help="ops waiting on one session's socket; more are refused")
+    max_sessions: int = option(64, lo=1, hi=_COUNT, help="sessions at once")
+    max_sessions_per_client: int = option(32, lo=1, hi=_COUNT, help="sessions of one client address")
+    session_grace: float = _seconds(10.0, "seconds a session outlives its socket (a reload attaches again)",
+                                    zero=True)
+    # a tab left open is idle; pings do not count
+    session_idle: float = _seconds(120.0, "seconds without a message from its page after which an attached "
+                                          "session may be closed when a new one needs its place", zero=True)
+    session_memory: int = option(1 << 30, lo=1, hi=_BYTES,
+                                 help="bytes all sessions may hold (vertices, deformation frames)")
+    deform_memory: int = option(128 << 20, lo=1, hi=_BYTES,
+                                help="bytes of frames one deformation keeps (fewer frames on a big mesh)")
+    # the event loop never computes; the machine's cores, since each move's torch work already
+    # uses them (more threads only thrash)
+    max_workers: int = option(factory=lambda: os.cpu_count() or 2, lo=1, hi=MAX_THREADS,
+                              help="threads computing sessions' moves at once")
+    max_heavy: int = option(3, lo=1, hi=MAX_THREADS, help="deformations and exports computed at once; more get 503")
+    heavy_time_limit: float = _seconds(120.0, "seconds a deformation or an export may take; then it is stopped")
+    max_walk_points: int = option(MAX_WALK_POINTS, lo=2, hi=MAX_WALK_POINTS, help="points of an exported walk")
+    max_walk_steps: int = option(2000, lo=1, hi=MAX_STEPS, help="steps of an exported walk")
+    max_walk_vertices: int = option(8_000_000, lo=1, hi=_COUNT, help="frames x vertices an exported walk writes")
+    max_walk_flow_steps: int = option(20_000, lo=1, hi=_COUNT,
+                                      help="flow steps an exported walk integrates (frames and lead-ins)")
+    max_walk_work: int = option(40_000_000, lo=1, hi=_COUNT, help="flow steps x vertices an exported walk integrates")
+    max_video_frames: int = option(361, lo=2, hi=MAX_STEPS + 1,
+                                   help="frames of an exported video (steps + 1), each rendered on the CPU")
+    max_upload: int = option(8 << 20, lo=1, hi=_BYTES,
+                             help="bytes of a mesh file dropped on the map to locate (base64 in a JSON body)")
+    max_upload_vertices: int = option(200_000, lo=1, hi=_COUNT, help="vertices of a mesh file to locate, once loaded")
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 def static_files() -> dict[str, Path]:
@@ -101,6 +129,37 @@ def finite_number(d: dict, key: str) -> float:
     return float(v)
 
 
+@dataclass(frozen=True)
+class SpaceDescription:
+    """What the page draws, and the server's defaults it uses rather than its own (``to_dict``:
+    the JSON of ``GET /api/space``, keyed by these fields' names, the FEM mesh as ``fem``)."""
+
+    names: list[str]
+    colors: list[str]  # "#rrggbb" a landmark
+    positions: np.ndarray  # (K, 2)
+    edges: np.ndarray  # (E, 2) Delaunay edges
+    triangles: np.ndarray  # (T, 3)
+    hull: np.ndarray  # landmark indices, counter-clockwise
+    fem_nodes: np.ndarray  # (V, 2)
+    fem_elements: np.ndarray  # (F, 3)
+    heat: dict[str, np.ndarray]  # "phi": the log energy density (F,); none without a stored one
+    energy: dict  # the cache stage's summary
+    generator: str
+    n_points: int  # of a generated cloud
+    n_vertices: list[int]  # of each landmark's mesh
+    frames: int  # steps of a shape-to-shape deformation (``SessionConfig.frames``)
+    steps: int  # of an exported walk (``RunOptions.steps``)
+    blend: float  # a session's blend band at start (``SessionConfig.blend``)
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["fem"] = {"nodes": d.pop("fem_nodes").round(6).tolist(), "elements": d.pop("fem_elements").tolist()}
+        d["heat"] = {k: v.round(4).tolist() for k, v in self.heat.items()}
+        for k in ("positions", "edges", "triangles", "hull"):
+            d[k] = d[k].tolist()
+        return d
+
+
 class Explorer:
     """Everything the web layer shares: the space, sessions, caches, limits."""
 
@@ -109,69 +168,69 @@ class Explorer:
         self.config = config or SessionConfig()
         self.limits = limits or Limits()
         self.registry = SessionRegistry(space, self.config, self.limits)
-        self.heavy = threading.BoundedSemaphore(max(1, self.limits.max_heavy))
+        self.heavy = threading.BoundedSemaphore(self.limits.max_heavy)
         self.jobs: set = set()  # the heavy jobs running now (runtime.Job)
         self.thumbs: dict[int, bytes] = {}
         self.thumb_lock = threading.Lock()
         self.faces = [np.ascontiguousarray(m.faces, dtype=np.uint32).tobytes() for m in space.meshes]
         self.files = static_files()
-        self.space_json = json.dumps(self._describe()).encode()
+        self.space_json = json.dumps(self._describe().to_dict()).encode()
 
     @property
     def sessions(self):
         """Session id -> its registry entry (read-only use)."""
         return self.registry.sessions
 
-    def _describe(self) -> dict:
+    def _describe(self) -> SpaceDescription:
         s, fem = self.space, self.space.fem
-        hull = ConvexHull(s.positions).vertices  # counter-clockwise
         heat = {}
         try:
             density = s.energy_density()["phi"]
         except (InputError, KeyError, OSError) as e:  # not loaded from a directory, or an old cache
             log.info("no energy heat map: %s", e)
         else:
-            heat = {"phi": np.log(np.maximum(density, 1e-30)).round(4).tolist()}
+            heat = {"phi": np.log(np.maximum(density, 1e-30))}
         summ = s.manifest.summary_of("cache")
-        return {"names": s.names, "colors": hex_colors(landmark_palette(len(s.names))),
-                "positions": s.positions.tolist(), "edges": s.edges.tolist(),
-                "triangles": s.triangles.tolist(), "hull": hull.tolist(),
-                "fem": {"nodes": fem.nodes.round(6).tolist(), "elements": fem.elements.tolist()},
-                "heat": heat, "energy": summ, "generator": s.manifest.generator.id,
-                "n_points": int(s.clouds.shape[1]),
-                "n_vertices": [m.n_vertices for m in s.meshes], "frames": self.config.frames}
+        return SpaceDescription(
+            names=s.names, colors=hex_colors(landmark_palette(len(s.names))), positions=s.positions,
+            edges=s.edges, triangles=s.triangles, hull=ConvexHull(s.positions).vertices, fem_nodes=fem.nodes,
+            fem_elements=fem.elements, heat=heat, energy=summ, generator=s.manifest.generator.id,
+            n_points=int(s.clouds.shape[1]), n_vertices=[m.n_vertices for m in s.meshes],
+            frames=self.config.frames, steps=declared("steps").default, blend=self.config.blend)
 
-    # -- requests' arguments ----------------------------------------------------------------
+    # -- requests' arguments: each checked here, once --------------------------------------------
 
     def landmark(self, v) -> int:
+        """A landmark's index from its name or index (``Space.landmark``: else InputError)."""
         if isinstance(v, bool) or not isinstance(v, (int, str)):
             raise Refused("bad", "landmark must be a name or an index")
         try:
             return self.space.landmark(v)
-        except InputError as e:
-            raise Refused("bad", str(e)[:300]) from None
         except ValueError:  # e.g. a digit string beyond int's limit
             raise Refused("bad", "no such landmark") from None
 
     def reach(self, x: np.ndarray, where: str = "point") -> np.ndarray:
         """A 2D point (2,) within a span of the space's FEM box (clamped inside later), or
-        Refused: the library's one rule for points (``FEMesh.check_reach``)."""
-        try:
-            return self.space.fem.check_reach(x, where)[0]
-        except InputError as e:
-            raise Refused("bad", str(e)) from None
+        InputError: the library's one rule for points (``FEMesh.check_reach``)."""
+        return self.space.fem.check_reach(x, where)[0]
 
     def point(self, d: dict) -> np.ndarray:
         """The (2,) point ``[d["x"], d["y"]]``, checked."""
         return self.reach(np.array([finite_number(d, "x"), finite_number(d, "y")]))
 
     def target(self, t) -> int | np.ndarray:
-        """A deformation's target: a landmark, or an [x, y] point."""
+        """A deformation's target: a landmark, or an [x, y] point inside the space."""
         if isinstance(t, list):
             if len(t) != 2:
                 raise Refused("bad", "target must be a landmark or [x, y]")
-            return self.reach(np.array([finite_number({"x": t[0]}, "x"), finite_number({"y": t[1]}, "y")]))
+            x = np.array([finite_number({"x": t[0]}, "x"), finite_number({"y": t[1]}, "y")])
+            self.space.fem.locate(x[None])  # outside the space: InputError
+            return x
         return self.landmark(t)
+
+    def blend(self, v, where: str) -> float:
+        """A blend band's half-width (of the diameter), as ``SessionConfig`` declares it."""
+        return check_setting(SessionConfig, "blend", v, where)
 
     def walk_args(self, d: dict) -> tuple[np.ndarray, int, int]:
         """An exported walk's (points (P, 2), steps, blend frames), checked, within the cost limits."""
@@ -185,20 +244,13 @@ class Explorer:
             raise Refused("bad", "points must be [x, y] number pairs") from None
         if not np.isfinite(arr).all():
             raise Refused("bad", "points must be finite")
-        try:  # the CLI's declaration of steps, then the explorer's tighter bound
-            steps = check_option("steps", d.get("steps", 180), "steps")
-        except InputError as e:
-            raise Refused("bad", str(e)) from None
+        # the CLI's declaration of steps, then the explorer's tighter bound
+        steps = check_option("steps", d.get("steps", declared("steps").default), "steps")
         if steps > L.max_walk_steps:
             raise Refused("bad", f"steps: at most {L.max_walk_steps} in the explorer, not {steps}")
-        blend = d.get("blend", 0)
-        if isinstance(blend, bool) or not isinstance(blend, (int, float)) or not 0 <= blend <= SessionConfig.max_blend:
-            raise Refused("bad", f"blend must be a number in 0..{SessionConfig.max_blend} (of the space's diameter)")
-        try:
-            self.space.fem.locate(arr)  # inside, or a clear error
-        except InputError as e:
-            raise Refused("bad", str(e)[:300]) from None
-        fade = blend_frames(self.space, arr, steps, float(blend))
+        width = self.blend(d.get("blend", self.config.blend), "blend")
+        self.space.fem.locate(arr)  # inside, or a clear InputError
+        fade = blend_frames(self.space, arr, steps, width)
         c = self.walk_cost(arr, steps, fade)
         if (c["vertices"] > L.max_walk_vertices or c["flow_steps"] > L.max_walk_flow_steps
                 or c["work"] > L.max_walk_work):
@@ -224,9 +276,9 @@ class Explorer:
         lead = np.maximum(1, np.ceil(np.linalg.norm(x[starts] - s.positions[near[starts]], axis=1) / step))
         written = int(nv[near].sum())
         # a window holds at most blend // 2 frames of the incoming mesh and the rest of the outgoing one
-        b_in, b_out = max(int(blend), 0) // 2, max(int(blend), 0) - max(int(blend), 0) // 2
+        b_in, b_out = blend // 2, blend - blend // 2
         written += b_in * int(nv[near[starts[1:]]].sum()) + b_out * int(nv[near[starts[1:] - 1]].sum())
-        return {"vertices": written, "flow_steps": int(len(x) + lead.sum() + max(int(blend), 0) * (len(starts) - 1)),
+        return {"vertices": written, "flow_steps": int(len(x) + lead.sum() + blend * (len(starts) - 1)),
                 "work": written + int((lead * nv[near[starts]]).sum())}
 
     # -- cached answers -----------------------------------------------------------------------
@@ -242,4 +294,5 @@ class Explorer:
             return self.thumbs[k]
 
 
-__all__ = ["STATIC", "TYPES", "Explorer", "Limits", "finite_number", "hex_colors", "static_files"]
+__all__ = ["STATIC", "TYPES", "Explorer", "Limits", "SpaceDescription", "finite_number", "hex_colors",
+           "static_files"]

@@ -10,7 +10,9 @@ with binary messages
 
 whose JSON has a ``type``: ``state`` (the shown mesh's vertices, then a ghost's when the state
 has one), ``frame`` (frame ``i`` of a deformation), ``cloud``; and with JSON text messages:
-``deform`` (frames follow), ``progress`` ({op, done, total}), ``cancelled``, ``error``. Moves
+``deform`` (frames follow), ``progress`` ({op, done, total}), ``cancelled``, ``error`` (the
+message of ``guard.refusal``, as an HTTP route's; a refused open closes the socket, 1013 when
+busy, else 1008). Moves
 queued behind a running one collapse to the latest (the overtaken ones are answered
 ``cancelled``); a new move, reset or deformation cancels a
 deformation still computing and stops the frames of one still being sent.
@@ -29,9 +31,8 @@ import numpy as np
 import torch
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from shapespace.errors import ShapespaceError
 from shapespace.explorer.app import Explorer
-from shapespace.explorer.guard import ApiError, parse_json_body
+from shapespace.explorer.guard import ApiError, parse_json_body, refusal
 from shapespace.explorer.registry import Refused
 from shapespace.runtime import Cancelled, DaemonPool, Job
 
@@ -123,11 +124,16 @@ class Channel:
 
     def __init__(self, ws: WebSocket, ex: Explorer, runner: Runner, sid: str, session):
         self.ws, self.ex, self.runner, self.sid, self.s = ws, ex, runner, sid, session
+        self.loop = asyncio.get_running_loop()
         self.queue: deque[dict] = deque()
         self.wake = asyncio.Event()
         self.send_lock = asyncio.Lock()
         self.jobs: set = set()  # jobs of this session running now (its deformation, its exports)
         self.deforming: Job | None = None
+
+    def evict(self, why: str) -> None:
+        """Close the socket, saying why: its session was closed for room (from any thread)."""
+        self.loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self.evicted(why)))
 
     async def evicted(self, why: str) -> None:
         """Closed for room while idle: say why, then close (the page shows the message)."""
@@ -177,7 +183,7 @@ class Channel:
                     raise ApiError(400, "messages must be JSON text")
                 msg = parse_json_body(text.encode("utf-8", "surrogatepass"))
             except ApiError as e:
-                await self.send_json({"type": "error", "op": None, "seq": None, "error": str(e)})
+                await self.send_json({"type": "error", "op": None, "seq": None, "error": refusal(e)[1]})
                 continue
             op = msg.get("op")
             if op == "cancel":
@@ -191,7 +197,7 @@ class Channel:
                     self.queue.remove(q)
                     await self.send_json({"type": "cancelled", "op": "move", "seq": q.get("seq"),
                                           "reason": "superseded"})
-            if len(self.queue) >= 64:
+            if len(self.queue) >= self.ex.limits.max_queued:
                 await self.send_json({"type": "error", "op": op, "seq": msg.get("seq"),
                                       "error": "too many requests queued on this session"})
                 continue
@@ -212,16 +218,15 @@ class Channel:
                     if handler is None:
                         raise Refused("bad", f"unknown op {str(op)[:40]!r}")
                     await handler(self, msg, seq)
-                except (Refused, ApiError, ShapespaceError) as e:
-                    await self.send_json({"type": "error", "op": op, "seq": seq, "error": str(e)[:300]})
                 except Cancelled as e:
                     await self.send_json({"type": "cancelled", "op": op, "seq": seq, "reason": e.reason})
                 except (WebSocketDisconnect, RuntimeError):
                     return
-                except Exception as e:  # a bug must not end the socket silently
-                    log.exception("socket op %r failed", op)
-                    await self.send_json({"type": "error", "op": op, "seq": seq,
-                                          "error": f"internal error ({type(e).__name__})"})
+                except Exception as e:  # a refusal, or a bug (which must not end the socket silently)
+                    status, message = refusal(e)
+                    if status == 500:  # a bug (503 is busy)
+                        log.exception("socket op %r failed", op)
+                    await self.send_json({"type": "error", "op": op, "seq": seq, "error": message})
 
     async def _state(self, op: str, seq, fn, timed: bool = False) -> None:
         def run() -> bytes:  # the message made in the worker too: the loop only sends it
@@ -249,10 +254,8 @@ class Channel:
         await self._state("detail", seq, lambda: self.s.set_detail(on))
 
     async def _blend(self, msg, seq):
-        width = msg.get("width")
-        if isinstance(width, bool) or not isinstance(width, (int, float)):
-            raise Refused("bad", "'width' must be a number")
-        await self._state("blend", seq, lambda: self.s.set_blend(float(width)))  # out of range: InputError
+        width = self.ex.blend(msg.get("width"), "width")
+        await self._state("blend", seq, lambda: self.s.set_blend(width))
 
     async def _cloud(self, msg, seq):
         x = self.ex.point(msg)
@@ -295,21 +298,18 @@ async def session_socket(ws: WebSocket) -> None:
         client = ws.client.host if ws.client else ""
         sid, s, resumed = await app.state.runner.light_call(ex.registry.attach, client, k, q.get("session"))
     except Refused as e:
-        await ws.send_text(json.dumps({"type": "error", "op": "open", "seq": 0, "error": str(e)}))
-        await ws.close(code=1013 if e.kind == "busy" else 1008)
+        status, message = refusal(e)
+        await ws.send_text(json.dumps({"type": "error", "op": "open", "seq": 0, "error": message}))
+        await ws.close(code=1013 if status == 503 else 1008)  # 1013: try again later
         return
     chan = Channel(ws, ex, app.state.runner, sid, s)
-    app.state.channels[sid] = chan
-    loop = asyncio.get_running_loop()
-    ex.registry.on_evict(sid, lambda why: loop.call_soon_threadsafe(lambda: asyncio.ensure_future(chan.evicted(why))))
+    ex.registry.bind(sid, chan)
     try:
         await chan.run(resumed)
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
-        if app.state.channels.get(sid) is chan:
-            del app.state.channels[sid]
-        ex.registry.detach(sid)
+        ex.registry.detach(sid, chan)
 
 
 __all__ = ["Channel", "Runner", "session_socket", "vertices_payload"]

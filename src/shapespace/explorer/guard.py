@@ -12,6 +12,10 @@ What the stack (uvicorn's h11 server, Starlette) does not check is here, and not
 - :class:`GuardedH11` is uvicorn's HTTP/1.1 protocol with a deadline on a request's arrival (a
   silent or trickling connection is closed: asyncio holds it for a few kB, not a thread) and its
   own refusals of malformed requests as JSON errors too.
+
+And what every error answers (``refusal``: its HTTP status and one-line message), the one
+mapping the routes (``explorer.web``), the session socket (``explorer.channel``) and the
+checks here share.
 """
 
 from __future__ import annotations
@@ -26,7 +30,11 @@ import time
 from urllib.parse import parse_qs, quote
 
 import h11
+from starlette.exceptions import HTTPException
 from uvicorn.protocols.http.h11_impl import H11Protocol
+
+from shapespace.errors import ShapespaceError
+from shapespace.explorer.registry import Refused
 
 TOKEN_HEADER = "X-Shapespace-Token"
 #: sent with every response: no sniffing, no framing by another page, no token in a Referer
@@ -43,6 +51,29 @@ class ApiError(Exception):
     def __init__(self, status: int, message: str):
         super().__init__(message)
         self.status = status
+
+
+#: Refused.kind -> HTTP status
+STATUS = {"bad": 400, "forbidden": 403, "unknown": 404, "too_large": 413, "unsupported": 415, "busy": 503}
+#: the errors answered as refusals (4xx, or 503: busy); anything else is a bug (500)
+REFUSALS = (Refused, ApiError, HTTPException, ShapespaceError)
+
+
+def refusal(e: BaseException) -> tuple[int, str]:
+    """(HTTP status, one-line message) of an error: a Refused by its kind, an ApiError or an
+    HTTPException by its status, a ShapespaceError (the user's input) 400; anything else 500,
+    its message naming only its type (a bug: the caller logs it)."""
+    if isinstance(e, Refused):
+        status = STATUS.get(e.kind, 400)
+    elif isinstance(e, ApiError):
+        status = e.status
+    elif isinstance(e, HTTPException):
+        return e.status_code, str(e.detail)[:300]
+    elif isinstance(e, ShapespaceError):
+        status = 400
+    else:
+        return 500, f"internal error ({type(e).__name__})"
+    return status, str(e)[:300]
 
 
 def content_disposition(name: str) -> str:
@@ -80,7 +111,7 @@ def parse_json_body(raw: bytes) -> dict:
 
 
 def error_body(message: str) -> bytes:
-    return json.dumps({"error": message[:300]}).encode()
+    return json.dumps({"error": message}).encode()
 
 
 # -- who may address the server -------------------------------------------------------------
@@ -181,7 +212,7 @@ class Guard:
         except ApiError as e:
             if e.status != 408:  # a stalled sender has nothing more to discard
                 await self._linger(receive, declared)
-            return await self._error(send, e.status, str(e))
+            return await self._error(send, *refusal(e))
         try:
             await self.app(scope, receive, send)
         except _WriteTimeout:
@@ -398,5 +429,5 @@ def guarded_protocol(limits) -> type[GuardedH11]:
     return type("GuardedH11", (GuardedH11,), {"limits": limits})
 
 
-__all__ = ["TOKEN_HEADER", "ApiError", "Guard", "GuardedH11", "HostCheck", "check_header", "content_disposition",
-           "error_body", "guarded_protocol", "is_loopback", "parse_json_body"]
+__all__ = ["REFUSALS", "STATUS", "TOKEN_HEADER", "ApiError", "Guard", "GuardedH11", "HostCheck", "check_header",
+           "content_disposition", "error_body", "guarded_protocol", "is_loopback", "parse_json_body", "refusal"]

@@ -10,7 +10,11 @@ evicted, and each address holds at most ``max_sessions_per_client``: sockets lef
 other addresses cannot keep a user's page out for longer than the idle lifetime. Past the
 bounds a new session is refused.
 
-No HTTP here: a refusal is a :class:`Refused` whose ``kind`` the web layer turns into a status.
+This is the one table of sessions: an entry holds its session and the socket attached to it
+(``bind``; the socket is told when its session is closed for room, and an export's progress
+goes to it: ``channel``).
+
+No HTTP here: a refusal is a :class:`Refused` whose ``kind`` ``guard.refusal`` turns into a status.
 """
 
 from __future__ import annotations
@@ -20,8 +24,8 @@ import secrets
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from shapespace.explorer.session import Session, SessionConfig
 from shapespace.space import Space
@@ -47,7 +51,8 @@ class _Entry:
     left: float = 0.0  # time.monotonic() when the last socket left (when sockets == 0)
     frames_bytes: int = 0  # of its precomputed deformation
     active: float = field(default_factory=time.monotonic)  # its page's last message (or its attach)
-    evict: Callable[[str], None] | None = None  # closes its socket, saying why (set by the socket)
+    # the socket attached now (explorer.channel.Channel): its evict(reason) closes it, saying why
+    channel: Any = None
 
 
 class SessionRegistry:
@@ -131,8 +136,9 @@ class SessionRegistry:
         sid, e = min(idle, key=lambda se: (-held[se[1].client], se[1].active))
         del self.sessions[sid]
         log.info("idle session %s.. (%s) closed for room", sid[:6], e.client)
-        if e.evict is not None:
-            e.evict(f"this session was idle for {now - e.active:.0f} s and its place was needed; reload the page")
+        if e.channel is not None:
+            e.channel.evict(f"this session was idle for {now - e.active:.0f} s and its place was needed; "
+                            "reload the page")
         return True
 
     def touch(self, sid: str) -> None:
@@ -142,12 +148,18 @@ class SessionRegistry:
             if e is not None:
                 e.active = time.monotonic()
 
-    def on_evict(self, sid: str, fn: Callable[[str], None]) -> None:
-        """``fn(reason)`` closes ``sid``'s socket if the session is closed for room while idle."""
+    def bind(self, sid: str, channel) -> None:
+        """``channel`` is the socket attached to ``sid`` now (after :meth:`attach`)."""
         with self.lock:
             e = self.sessions.get(sid)
             if e is not None:
-                e.evict = fn
+                e.channel = channel
+
+    def channel(self, sid: str):
+        """The socket attached to session ``sid`` now, or None."""
+        with self.lock:
+            e = self.sessions.get(sid)
+            return None if e is None else e.channel
 
     def attach(self, client: str = "", landmark: int = 0, resume: str | None = None) -> tuple[str, Session, bool]:
         """(id, session, resumed): the detached session ``resume`` if it is still kept (a reload),
@@ -173,12 +185,15 @@ class SessionRegistry:
             self.sessions[sid] = _Entry(sess, client, sockets=1)
         return sid, sess, False
 
-    def detach(self, sid: str) -> None:
+    def detach(self, sid: str, channel=None) -> None:
+        """The socket ``channel`` of ``sid`` went (the session now waits out its grace)."""
         with self.lock:
             e = self.sessions.get(sid)
             if e is not None and e.sockets > 0:
                 e.sockets -= 1
                 e.left = time.monotonic()
+                if e.channel is channel:
+                    e.channel = None
 
     def get(self, sid) -> Session:
         """The session ``sid`` (attached, or detached within its grace), or Refused("unknown")."""

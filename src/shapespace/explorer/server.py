@@ -23,11 +23,10 @@ from shapespace.explorer.app import STATIC, Explorer, Limits
 from shapespace.explorer.guard import Guard, HostCheck, bracket, guarded_protocol, is_loopback
 from shapespace.explorer.session import SessionConfig
 from shapespace.explorer.web import make_app
+from shapespace.options import declared
 from shapespace.space import Space
 
 log = logging.getLogger(__name__)
-
-_WILDCARD = {"", "0.0.0.0", "::"}
 
 
 def _raise_fd_limit(need: int) -> None:
@@ -95,8 +94,7 @@ class ExplorerServer:
 
     @property
     def url(self) -> str:
-        h = self.bind_host.strip("[]")
-        shown = "127.0.0.1" if h.lower() in _WILDCARD else bracket(h)
+        shown = "127.0.0.1" if self.host_ok.any_ip else bracket(self.bind_host.strip("[]"))
         return f"http://{shown}:{self.port}/?token={self.token}"
 
     @property
@@ -126,9 +124,11 @@ class ExplorerServer:
         self.socket.close()
 
 
-def make_server(space: Space, host: str = "127.0.0.1", port: int = 8080, config: SessionConfig | None = None,
+def make_server(space: Space, host: str = "127.0.0.1", port: int | None = None, config: SessionConfig | None = None,
                 limits: Limits | None = None, token: str | None = None) -> ExplorerServer:
-    """A server for ``space`` (not yet serving: call ``serve_forever``); port 0 picks a free one."""
+    """A server for ``space`` (not yet serving: call ``serve_forever``); port 0 picks a free one,
+    None is the command line's default (``RunOptions.port``)."""
+    port = declared("port").default if port is None else port
     app = Explorer(space, config, limits)
     if "/vendor/three.module.js" not in app.files:
         raise InputError(STATIC / "vendor", "the explorer's front-end modules are missing from this install "

@@ -32,26 +32,47 @@ import numpy as np
 import torch
 
 from shapespace.deform import FlowConfig, advect
+from shapespace.deform.paths import WALK_STEPS
 from shapespace.errors import InputError
 from shapespace.geometry import farthest_point_sampling
+from shapespace.options import MAX_STEPS
 from shapespace.space import Space
+from shapespace.store.schema import check_fields, declared_in, option
+
+#: the widest cross-fade band, of the diameter on each side of a boundary: wider, two meshes
+#: are shown over most of the map
+MAX_BLEND = 0.25
+
+
+def _flow_option(name: str, default: int, help: str):
+    """A field handed on to the session's ``FlowConfig``: bounded as FlowConfig declares ``name``."""
+    d = declared_in(FlowConfig, name).decl
+    return option(default, lo=d.lo, hi=d.hi, help=help)
 
 
 @dataclass
 class SessionConfig:
-    step: float = 1.0 / 180  # longest flow step, in units of the space's diameter
-    lead_steps: int = 24  # flow steps of the lead-in after a landmark switch
-    max_steps: int = 30  # flow steps of one move at most (a jump takes longer Euler steps)
-    # spline centers of the interactive flow: fewer than the library's default make a step
-    # cheaper for an error below the grouped flow's own (benchmarks/bench_deform.py prints both)
-    centers: int = 128
-    # local/global iterations of the keep-detail solve while exploring: 1 (the Laplacian-coordinate
-    # variant) for nearly the distortion of the library's 4 at a fraction of the cost
-    # (benchmarks/bench_detail.py's sweep; bench_explorer.py times the drag with it)
-    detail_iterations: int = 1
-    frames: int = 60  # frames of a precomputed shape-to-shape deformation
-    blend: float = 0.0  # half-width of the cross-fade band at Voronoi boundaries (of the diameter)
-    max_blend: float = 0.25
+    """How a session moves its mesh; every field declared with its bounds (``store.schema.option``)."""
+
+    step: float = option(1.0 / WALK_STEPS, lo=0, hi=1, above=True,
+                         help="longest flow step of a move, of the space's diameter (a default walk's step)")
+    lead_steps: int = option(24, lo=1, hi=MAX_STEPS, help="flow steps of the lead-in after a landmark switch")
+    max_steps: int = option(30, lo=1, hi=MAX_STEPS,
+                            help="flow steps of one move at most (a jump takes longer Euler steps)")
+    # fewer than the library's default make a step cheaper for an error below the grouped flow's
+    # own (benchmarks/bench_deform.py prints both)
+    centers: int = _flow_option("centers", 128, "spline centers of the interactive flow")
+    # 1 (the Laplacian-coordinate variant): nearly the distortion of the library's 4 at a fraction
+    # of the cost (benchmarks/bench_detail.py's sweep; bench_explorer.py times the drag with it)
+    detail_iterations: int = _flow_option("detail_iterations", 1,
+                                          "local/global iterations of the keep-detail solve while exploring")
+    frames: int = option(60, lo=1, hi=MAX_STEPS,
+                         help="steps of a precomputed shape-to-shape deformation (one frame more)")
+    blend: float = option(0.0, lo=0, hi=MAX_BLEND,
+                          help="half-width of the cross-fade band at Voronoi boundaries, of the diameter (0: off)")
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 def ghost_opacity(distance: float, width: float) -> float:
@@ -64,7 +85,9 @@ def ghost_opacity(distance: float, width: float) -> float:
 
 
 class Session:
-    """One client's walk through ``space``. Thread-safe: one request at a time per session."""
+    """One client's walk through ``space``. Thread-safe: one request at a time per session.
+    Its arguments are checked where a request is read (``explorer.app.Explorer``): landmarks
+    are indices, points are finite and within the space's reach, a blend width is in bounds."""
 
     def __init__(self, space: Space, config: SessionConfig | None = None, flow: FlowConfig | None = None):
         self.space = space
@@ -84,8 +107,7 @@ class Session:
 
     # -- free-form -----------------------------------------------------------------------------
 
-    def reset(self, landmark) -> dict:
-        k = self.space.landmark(landmark)
+    def reset(self, k: int) -> dict:
         self.landmark = k
         self.point = self.space.positions[k].copy()
         self.vertices = torch.as_tensor(self.space.meshes[k].vertices, dtype=torch.float32).clone()
@@ -109,8 +131,6 @@ class Session:
     def move(self, x) -> dict:
         """Move to the 2D point ``x`` (clamped into the space); returns ``state()``."""
         x = np.asarray(x, dtype=np.float64).reshape(2)
-        if not np.isfinite(x).all():
-            raise InputError("move", "coordinates must be finite numbers")
         el, bc = self.space.fem.locate(x[None], clamp=True)
         x = (bc[0][:, None] * self.space.fem.nodes[self.space.fem.elements[el[0]]]).sum(0)  # inside
         k, l, dist = self.boundary(x)
@@ -148,10 +168,7 @@ class Session:
     def set_blend(self, width: float) -> dict:
         """Cross-fade in a band of half-width ``width`` (of the diameter; 0 turns it off) at the
         Voronoi boundaries from now on; the current point's ghost, if any, is made at once."""
-        width = float(width)
-        if not 0 <= width <= self.cfg.max_blend:
-            raise InputError("blend", f"width must be in 0..{self.cfg.max_blend} of the space's diameter")
-        self.blend = width
+        self.blend = float(width)
         self._update_ghost(self.point, None, self._shown())
         return self.state()
 
@@ -196,15 +213,15 @@ class Session:
 
     # -- shape to shape ------------------------------------------------------------------------
 
-    def deform(self, source, target, frames: int | None = None) -> dict:
-        """Precompute the source landmark's deformation towards ``target`` (landmark or (2,)),
-        in ``frames`` steps (default: the configured count; the server passes fewer when the
-        frames of a large mesh would not fit its memory bound)."""
-        s = self.space.landmark(source)
-        t, _ = self.space.resolve(target)  # outside the space: InputError
+    def deform(self, source: int, target: int | np.ndarray, frames: int | None = None) -> dict:
+        """Precompute the source landmark's deformation towards ``target`` (a landmark, or a
+        point (2,) inside the space), in ``frames`` steps (default: the configured count; the
+        server passes fewer when the frames of a large mesh would not fit its memory bound)."""
+        s = source
         steps = self.cfg.frames if frames is None else max(1, min(int(frames), self.cfg.frames))
         self.deformation = None  # the previous frames are not kept while the next ones are made
-        d = self.space.deform(s, t, steps=steps, flow=self.flow)
+        d = self.space.deform(s, target, steps=steps, flow=self.flow)
+        t = d.points[-1]
         self.deformation = {"source": s, "target": t, "frames": d.frames.float().contiguous()}
         return {"source": s, "name": self.space.names[s], "target": [float(t[0]), float(t[1])],
                 "frames": int(len(d.frames)), "n_vertices": int(d.frames.shape[1])}

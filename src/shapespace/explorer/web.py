@@ -1,10 +1,12 @@
 """The explorer's routes (one table, :data:`ROUTES`) and its session socket, on Starlette.
 
 HTTP (every /api/ request carries the launch's token, as the header ``X-Shapespace-Token`` or
-the query parameter ``token``; every error is a JSON {"error": "..."} with a 4xx status):
+the query parameter ``token``; every error is a JSON {"error": "..."} with a 4xx status, the
+status ``guard.refusal`` gives it, as the session socket's error messages do):
 
   GET  /                          the page; its ES modules and vendored files (a fixed table)
-  GET  /api/space                 landmarks, their colors, positions, edges, hull, FEM + log-energy heat
+  GET  /api/space                 landmarks, their colors, positions, edges, hull, FEM + log-energy heat,
+                                  and the defaults the page uses (a walk's steps, the blend, frames)
   GET  /api/faces/K               uint32 (F, 3) faces of landmark K's mesh
   GET  /api/thumb/K.png           a small rendering of landmark K
   GET  /api/cloud?x=&y=           binary: the generated cloud (N, 3) at a point
@@ -35,19 +37,19 @@ from pathlib import Path
 
 import numpy as np
 from starlette.applications import Starlette
-from starlette.exceptions import HTTPException
 from starlette.requests import Request
 from starlette.responses import Response
 from starlette.routing import Route, WebSocketRoute
 
-from shapespace.errors import InputError, ShapespaceError
+from shapespace.errors import InputError
 from shapespace.explorer.app import TYPES, Explorer
 from shapespace.explorer.channel import Runner, session_socket, vertices_payload
-from shapespace.explorer.guard import ApiError, content_disposition, error_body, parse_json_body
+from shapespace.explorer.guard import REFUSALS, content_disposition, error_body, parse_json_body, refusal
 from shapespace.explorer.registry import Refused
 from shapespace.meshes import load_mesh, mesh_bytes
 from shapespace.meshes.asset import asset_files
 from shapespace.meshes.mesh import axes_of
+from shapespace.options import declared
 from shapespace.render.video import video_bytes
 from shapespace.runtime import Cancelled
 from shapespace.space.export import (
@@ -63,8 +65,6 @@ log = logging.getLogger(__name__)
 
 #: mesh files a user may drop on the map (one file each: an OBJ's .mtl or a glTF's buffers cannot come along)
 LOCATE_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb")
-#: Refused.kind -> HTTP status
-STATUS = {"bad": 400, "forbidden": 403, "unknown": 404, "too_large": 413, "unsupported": 415, "busy": 503}
 
 
 def _json(obj, status: int = 200) -> Response:
@@ -146,7 +146,8 @@ async def _body(request: Request) -> dict:
 async def _heavy_export(request: Request, d: dict, total: int, fn):
     """Run an export: stopped when the client disconnects or its session's socket cancels, its
     progress sent to that socket (when the body names a live ``session``)."""
-    chan = request.app.state.channels.get(d.get("session")) if isinstance(d.get("session"), str) else None
+    sid = d.get("session")
+    chan = _ex(request).registry.channel(sid) if isinstance(sid, str) else None
 
     async def progress(done, n):
         await chan.send_json({"type": "progress", "op": "export", "done": done, "total": n})
@@ -191,7 +192,7 @@ async def export_video(request: Request) -> Response:
 
     def make():
         segs = ex.space.walk(arr, steps, blend=fade)
-        return video_bytes(walk_video_frames(ex.space, segs), fps=30, fmt="mp4")
+        return video_bytes(walk_video_frames(ex.space, segs), fps=declared("fps").default, fmt="mp4")
 
     blob = await _heavy_export(request, d, 2 * (steps + 1), make)
     if blob is None:
@@ -266,39 +267,20 @@ ROUTES = [
 ]
 
 
-def _error(status: int, message: str) -> Response:
+async def _answer(request, e: Exception) -> Response:
+    status, message = refusal(e)
+    if status == 500:  # a bug (503 is busy)
+        log.error("request failed", exc_info=e)
     return Response(error_body(message), status, media_type="application/json")
-
-
-async def _refused(request, e: Refused):
-    return _error(STATUS.get(e.kind, 400), str(e))
-
-
-async def _api_error(request, e: ApiError):
-    return _error(e.status, str(e))
-
-
-async def _input_error(request, e: ShapespaceError):
-    return _error(400, str(e))
-
-
-async def _http_error(request, e: HTTPException):
-    return _error(e.status_code, str(e.detail))
-
-
-async def _bug(request, e: Exception):
-    log.error("request failed", exc_info=e)
-    return _error(500, f"internal error ({type(e).__name__})")
 
 
 def make_app(ex: Explorer, middleware=()) -> Starlette:
     """The Starlette app of ``ex``: the routes, their error answers, ``middleware`` (the guard)."""
-    app = Starlette(routes=ROUTES, middleware=list(middleware), exception_handlers={
-        Refused: _refused, ApiError: _api_error, ShapespaceError: _input_error, HTTPException: _http_error,
-        Exception: _bug})
+    # the refusals by class (Starlette's ExceptionMiddleware), the rest by Exception (its server-error one)
+    app = Starlette(routes=ROUTES, middleware=list(middleware),
+                    exception_handlers=dict.fromkeys((*REFUSALS, Exception), _answer))
     app.state.explorer = ex
     app.state.runner = Runner(ex)
-    app.state.channels = {}
     return app
 
 

@@ -21,7 +21,7 @@ import torch
 import trimesh
 
 from shapespace.deform.flow import FlowConfig, advect
-from shapespace.deform.paths import Deformation, WalkSegment, walk_clouds
+from shapespace.deform.paths import WALK_STEPS, Deformation, WalkSegment, walk_clouds
 from shapespace.errors import InputError
 from shapespace.generators.base import Generator
 from shapespace.mapping.dirichlet import cloud_energy
@@ -34,7 +34,9 @@ from shapespace.space.locate import Location, locate_mesh
 from shapespace.space.storage.checks import check_arrays
 from shapespace.space.storage.directory import SpaceDir
 from shapespace.space.storage.inputs import parse_point
-from shapespace.space.storage.manifest import Manifest
+from shapespace.space.storage.manifest import GeneratorRecord, Manifest, UpdateRecord
+from shapespace.space.storage.summary import SpaceSummary
+from shapespace.store.records import Record
 from shapespace.store.stages import StageResult, StageRun
 
 log = logging.getLogger(__name__)
@@ -42,8 +44,9 @@ log = logging.getLogger(__name__)
 #: side in pixels of the map a notebook shows for a space (``Space._repr_png_``)
 MAP_REPR_SIZE = 384
 #: the longest flow step bringing a landmark's mesh to a point (``Space.mesh_at``), of the
-#: diameter: the explorer's step (``SessionConfig.step``), without its cap for interactivity
-MESH_AT_STEP = 1.0 / 180
+#: diameter: the explorer's step (``SessionConfig.step``), without its cap for interactivity;
+#: the step of a walk across the whole diameter in the default number of steps
+MESH_AT_STEP = 1.0 / WALK_STEPS
 
 
 def resample_path(points: np.ndarray, steps: int) -> np.ndarray:
@@ -296,7 +299,7 @@ class Space:
 
     # -- deformations ---------------------------------------------------------------------------
 
-    def deform(self, source: str | int, target, steps: int = 180, flow: FlowConfig | None = None) -> Deformation:
+    def deform(self, source: str | int, target, steps: int = WALK_STEPS, flow: FlowConfig | None = None) -> Deformation:
         """Shape to shape: the source landmark's mesh along the straight 2D path to ``target``
         (a landmark, "x,y" or a point (2,)), without switching meshes. Frames (steps+1, V, 3)."""
         s = self.landmark(source)
@@ -307,7 +310,7 @@ class Space:
         frames = advect(m.vertices, clouds, flow or self.flow, faces=m.faces)
         return Deformation(frames.float(), self.meshes[s].faces, clouds, self.meshes[s], points=x)
 
-    def walk(self, points, steps: int = 180, flow: FlowConfig | None = None, blend: int = 0) -> list[WalkSegment]:
+    def walk(self, points, steps: int = WALK_STEPS, flow: FlowConfig | None = None, blend: int = 0) -> list[WalkSegment]:
         """A free-form walk along the 2D polyline ``points`` (P, 2), resampled to ``steps`` + 1
         points by arc length; the mesh shown switches at Voronoi boundaries, each landmark's
         mesh being brought to the walk by a lead-in from its landmark (``segment_clouds``).
@@ -321,14 +324,33 @@ class Space:
 
         return walk_clouds(self.meshes, clouds, self.nearest_landmark(x), lead, flow or self.flow, blend=blend)
 
-    def info(self) -> dict:
-        """The space in JSON (what ``shapespace info --json`` prints)."""
+    def info(self) -> SpaceInfo:
+        """What the space is (``shapespace info``; ``to_dict()``: what ``info --json`` prints)."""
         m = self.manifest
-        return {"path": str(self.path), "landmarks": len(self.names), "names": self.names,
-                "generator": m.generator.to_dict(), "triangles": int(len(self.triangles)),
-                "edges": int(len(self.edges)), "fem_nodes": self.fem.n_nodes, "fem_elements": int(len(self.fem.elements)),
-                "bounds": [b.tolist() for b in self.bounds], "summary": m.summary, "stage_seconds": m.seconds(),
-                "history": [h.to_dict() for h in m.history]}
+        return SpaceInfo(str(self.path), len(self.names), tuple(self.names), m.generator, int(len(self.triangles)),
+                         int(len(self.edges)), self.fem.n_nodes, int(len(self.fem.elements)),
+                         tuple(tuple(float(v) for v in b) for b in self.bounds), m.summary, m.seconds(),
+                         tuple(m.history))
 
 
-__all__ = ["Space", "resample_path"]
+@dataclass(frozen=True)
+class SpaceInfo(Record):
+    """A space at a glance: where it is, its landmarks, generator, sizes, 2D bounds ((lo, hi)
+    of x and y), what each stage summarised, the seconds each took, and its updates."""
+
+    WHAT = "space info"
+    path: str
+    landmarks: int
+    names: tuple[str, ...]
+    generator: GeneratorRecord
+    triangles: int
+    edges: int
+    fem_nodes: int
+    fem_elements: int
+    bounds: tuple[tuple[float, ...], ...]
+    summary: SpaceSummary
+    stage_seconds: dict[str, float | None]
+    history: tuple[UpdateRecord, ...] = ()
+
+
+__all__ = ["Space", "SpaceInfo", "resample_path"]

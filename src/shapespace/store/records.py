@@ -5,7 +5,9 @@ float, str, ``dict``, ``list``, another Record, ``tuple[X, ...]`` of them, ``dic
 ``X | None``); ``to_dict`` writes the JSON form (None fields left out, tuples as lists) and
 ``from_dict`` reads it back, checking every field against its type and raising an InputError at
 ``where`` that names the first one wrong. Fields with a default may be missing (a record written
-by an older version); keys the record does not declare are refused (a damaged or foreign file).
+by an older version); keys the record does not declare are refused (a damaged or foreign file),
+unless it declares ``extra: dict[str, Any] | None``, which keeps them as they were and writes
+them back (what another version of a summary said beside today's fields).
 Stage summaries (``space.storage.summary``), ``Space.info`` and the evaluation's result are
 Records, so no layer reads them by string key.
 """
@@ -37,14 +39,13 @@ def _check(tp: Any, v: object, path: str) -> Any:
     if origin in (typing.Union, types.UnionType):
         if v is None and type(None) in args:
             return None
-        for a in args:
-            if a is type(None):
-                continue
+        kinds = [a for a in args if a is not type(None)]
+        for a in kinds[:-1]:
             try:
                 return _check(a, v, path)
             except TypeError:
                 pass
-        raise TypeError(path)
+        return _check(kinds[-1], v, path)  # its error names the innermost field that is wrong
     if tp is Any:
         return v
     if isinstance(tp, type) and issubclass(tp, Record):
@@ -100,7 +101,9 @@ class Record:
     WHAT: ClassVar[str] = "record"
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: _json(getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) is not None}
+        d = {f.name: _json(getattr(self, f.name)) for f in fields(self)
+             if getattr(self, f.name) is not None and f.name != "extra"}
+        return {**(getattr(self, "extra", None) or {}), **d}
 
     @classmethod
     def from_dict(cls: type[R], d: object, where: object) -> R:
@@ -116,11 +119,15 @@ class Record:
     @classmethod
     def _build(cls: type[R], d: dict, path: str) -> R:
         hints, kw = _hints(cls), {}
-        known = {f.name for f in fields(cls)}
+        known = {f.name for f in fields(cls)} - {"extra"}
         extra = sorted(set(d) - known)
-        if extra:
+        if extra and "extra" not in _hints(cls):
             raise TypeError(f"{path}.{extra[0]}")
+        if extra:  # a record declaring ``extra`` keeps what another version wrote beside its fields
+            kw["extra"] = {k: d[k] for k in extra}
         for f in fields(cls):
+            if f.name == "extra":
+                continue
             if f.name not in d:
                 if f.default is MISSING and f.default_factory is MISSING:
                     raise TypeError(f"{path}.{f.name}")

@@ -139,7 +139,8 @@ const sock = new Socket();
 
 const faceCache = new Map();
 
-/** The space: names, colors, positions, edges, hull, FEM, heat (GET /api/space). */
+/** The space: names, colors, positions, edges, hull, FEM, heat, and the server's defaults the
+ * page uses (steps: a walk's, blend, frames) (GET /api/space). */
 export async function space() { return (await request("/api/space")).json(); }
 
 /** Uint32Array (F * 3) faces of landmark k's mesh (fetched once). */
@@ -169,11 +170,11 @@ export async function cloud(p) { return (await sock.send("cloud", { x: p[0], y: 
 /** Stop this session's long work (a deformation computing, an export). */
 export function cancel() { if (sock.ws && sock.ws.readyState === WebSocket.OPEN) sock.ws.send(JSON.stringify({ op: "cancel" })); }
 /** A Blob: the zip of the walk's OBJ frames and its walk.json. */
-export async function walkZip(points, steps, blend = 0) {
+export async function walkZip(points, steps, blend) {
   return (await request("/api/export/walk", { points, steps, blend, session: sock.session })).blob();
 }
 /** A Blob: the walk's video (MP4), every frame rendered by the server. */
-export async function walkVideo(points, steps, blend = 0) {
+export async function walkVideo(points, steps, blend) {
   return (await request("/api/export/video", { points, steps, blend, session: sock.session })).blob();
 }
 /** Where a mesh file (a File or Blob named name) sits in the space: {location, name, mesh}. */

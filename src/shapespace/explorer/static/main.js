@@ -7,7 +7,6 @@ import { checkGltf, metrics } from "./metrics.js";
 import { View3D } from "./view3d.js";
 
 const $ = (id) => document.getElementById(id);
-const WALK_STEPS = 180;
 const PLAY_FPS = 60; // a deformation's frames, one per display refresh
 
 const state = {
@@ -17,7 +16,7 @@ const state = {
   frames: [], normals: [], playing: false, // the precomputed deformation
   inflight: false, pending: null, // one move in flight; the latest pointer position waits
   detail: false, // the session's flow preserves the mesh's detail
-  blend: 0, // half-width of the cross-fade band at Voronoi boundaries (of the space's diameter)
+  blend: null, // half-width of the cross-fade band at Voronoi boundaries (of the space's diameter)
   ghost: null, // {landmark, name, opacity} of the neighbouring cell's mesh shown, or null
   located: null, // {name, point, landmark, ratio, inside} of the last mesh file located, or null
 };
@@ -269,7 +268,7 @@ function wireSearch() {
 
 // -- walk files and exports ------------------------------------------------------------------
 function walkJson() {
-  return JSON.stringify({ format: "shapespace-walk", points: state.trail, steps: WALK_STEPS });
+  return JSON.stringify({ format: "shapespace-walk", points: state.trail, steps: state.space.steps });
 }
 function updateWalkJson() { $("walkJson").value = walkJson(); }
 
@@ -323,7 +322,7 @@ function wireControls() {
   $("expWalk").addEventListener("click", async () => {
     if (state.trail.length < 2) { showError("Walk first: drag the black point."); return; }
     let zip;
-    try { zip = await api.walkZip(state.trail, WALK_STEPS, state.blend); } catch (e) { return; } // shown in the banner
+    try { zip = await api.walkZip(state.trail, state.space.steps, state.blend); } catch (e) { return; } // shown in the banner
     const a = document.createElement("a");
     a.href = URL.createObjectURL(zip); a.download = "walk.zip"; a.click();
   });
@@ -333,7 +332,7 @@ function wireControls() {
     btn.disabled = true;
     $("status").textContent = "rendering the walk video…";
     let video;
-    try { video = await api.walkVideo(state.trail, WALK_STEPS, state.blend); } catch (e) { return; } // shown in the banner
+    try { video = await api.walkVideo(state.trail, state.space.steps, state.blend); } catch (e) { return; } // shown in the banner
     finally { btn.disabled = false; }
     $("status").textContent = "walk video rendered";
     const a = document.createElement("a");
@@ -345,6 +344,7 @@ function wireControls() {
 async function start() {
   const sp = await api.space();
   state.space = sp;
+  state.blend = sp.blend; // the server's default, until the session's first state
   $("title").textContent = `${sp.names.length} landmarks · ${sp.generator}`;
   sp.names.forEach((n, k) => {
     const o = document.createElement("option"); o.value = k; o.textContent = n; $("resetSel").appendChild(o);
@@ -354,7 +354,7 @@ async function start() {
   state.session = first.meta.session;
   state.detail = Boolean(first.meta.preserve_detail);
   $("detail").checked = state.detail; // not a reload's remembered box: the session's own flow
-  state.blend = first.meta.blend || 0;
+  state.blend = first.meta.blend; // a resumed session keeps its own
   $("blend").value = state.blend;
   map = new SpaceMap($("map"), $("thumb"), sp, {
     marks: () => state,

@@ -31,6 +31,8 @@ class ProjectionSummary(Record):
     fit: dict[str, float]  # landmark name -> its fit
     #: where the latents came from when they were not projected here (a warped sibling's)
     source: str | None = None
+    #: what another version wrote beside these fields (kept, written back)
+    extra: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,9 @@ class EmbeddingSummary(TriangleQuality):
     snapped_to_hull: tuple[int, ...] | None = None
     placed: tuple[int, ...] | None = None
 
+    #: what another version wrote beside these fields (kept, written back)
+    extra: dict[str, Any] | None = None
+
     @classmethod
     def of(cls, quality: dict[str, Any]) -> EmbeddingSummary:
         """From the dict ``landmarks.embedding`` reports (``Embedding.quality``)."""
@@ -70,14 +75,18 @@ class GeodesicsSummary(Record):
     ratio_mean: float  # geodesic / straight-line energy
     ratio_min: float
     ratio_max: float
+    #: what another version wrote beside these fields (kept, written back)
+    extra: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
 class SwitchSummary(Record):
     WHAT = "switch summary"
-    remap: bool
+    remap: bool | None = None  # None: written before it was recorded (then it remapped)
     t_star_mean: float | None = None
     at_range_end: int | None = None  # switch points at an end of the search range
+    #: what another version wrote beside these fields (kept, written back)
+    extra: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -86,8 +95,10 @@ class FEMSummary(Record):
     nodes: int
     elements: int
     boundary_nodes: int
-    element_area: float
+    element_area: float | None = None  # None: written before it was recorded
     min_facet_free_nodes: int | None = None  # 0: a facet where Phi cannot bend
+    #: what another version wrote beside these fields (kept, written back)
+    extra: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -126,6 +137,8 @@ class PhiLevel(Record):
     facets: tuple[FacetStop, ...] | None = None
     template_points: int | None = None
     seconds: float | None = None
+    #: what another version wrote beside these fields (kept, written back)
+    extra: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -144,6 +157,8 @@ class PhiSummary(Record):
     levels: tuple[PhiLevel, ...] = ()
     seconds: float | None = None
     update: PhiUpdate | None = None
+    #: what another version wrote beside these fields (kept, written back)
+    extra: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -157,6 +172,8 @@ class CacheSummary(Record):
     energy_ratio: float
     harmonic_energy: float | None = None
     harmonic_ratio: float | None = None
+    #: what another version wrote beside these fields (kept, written back)
+    extra: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
