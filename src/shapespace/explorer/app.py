@@ -190,7 +190,7 @@ class Explorer:
             log.info("no energy heat map: %s", e)
         else:
             heat = {"phi": np.log(np.maximum(density, 1e-30))}
-        summ = s.manifest.summary_of("cache")
+        summ = s.manifest.summary.cache.to_dict() if s.manifest.summary.cache else {}
         return SpaceDescription(
             names=s.names, colors=hex_colors(landmark_palette(len(s.names))), positions=s.positions,
             edges=s.edges, triangles=s.triangles, hull=ConvexHull(s.positions).vertices, fem_nodes=fem.nodes,
