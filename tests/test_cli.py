@@ -1,7 +1,7 @@
 import json
 import subprocess
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, fields, replace
 
 import pytest
 import trimesh
@@ -11,14 +11,18 @@ from shapespace.cli import build_parser, main
 from shapespace.cli.commands import eval_config
 from shapespace.cli.options import device, setting_flag, space_config, space_settings
 from shapespace.cli.text import SHOWN_NAMES, names_phrase
+from shapespace.deform.paths import WALK_STEPS
 from shapespace.errors import InputError
-from shapespace.evaluation import EvalConfig
+from shapespace.evaluation import ClassifierTrainConfig, EvalConfig
+from shapespace.evaluation.shapeflow import ShapeFlowConfig
+from shapespace.generators.train import TrainConfig
 from shapespace.mapping.fem import FEMConfig
+from shapespace.optim import LBFGSConfig
+from shapespace.options import declared
 from shapespace.render.video import read_video_info
 from shapespace.shapes import CATEGORIES, export_family
 from shapespace.space import SpaceConfig
-from shapespace.store.schema import scalar_type, settings
-from spaces import chairs_space
+from shapespace.store.schema import declaration, declared_in, scalar_type, settings
 
 
 def run(*args, **kw):
@@ -132,6 +136,50 @@ def test_eval_options_keep_the_preset():
     assert more.shapeflow.steps == 50 and more.pairs == 8
     with pytest.raises(SystemExit):
         build_parser().parse_args(["eval", "s.space", "--out", "r", "--shapeflow-steps", "-3"])
+    assert asdict(replace(quick, seed=0)) == asdict(EvalConfig.quick())  # the preset is the library's
+
+
+def test_eval_and_train_values_out_of_bounds_are_one_line_naming_the_option(tmp_path, capsys):
+    """``eval`` and ``train-generator`` options are their settings' declarations: a value out of
+    bounds is one line naming the option, and a training config file's bad setting one line
+    naming the file and the setting, before any work."""
+    out = str(tmp_path / "g.pt")
+    for argv, want in (
+            (["eval", "s.space", "--out", "r", "--shapeflow-steps", "200000"],
+             "argument --shapeflow-steps: expected a whole number from 0 to 100000, got '200000'"),
+            (["eval", "s.space", "--out", "r", "--seed", "-1"],
+             "argument --seed: expected a whole number from 0 to 4294967295, got '-1'"),
+            (["train-generator", "chair", "--out", out, "--batch-size", "0"],
+             "argument --batch-size: expected a whole number from 1 to 4096, got '0'"),
+            (["train-generator", "chair", "--out", out, "--objective", "diffusion"],
+             "argument --objective: invalid choice: 'diffusion'")):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.strip().count("\n") == 0 and want in err, err
+    cfg = tmp_path / "train.json"
+    for text, want in (('{"steps": 10, "ema_decay": 2}', "Train ema_decay must be from 0 to 1, not 2"),
+                       ('{"gan_loss": "wgan"}', "Train gan_loss must be one of ls, hinge, ns, not 'wgan'")):
+        cfg.write_text(text)
+        assert main(["train-generator", "chair", "--out", out, "--config", str(cfg)]) == 2
+        err = capsys.readouterr().err
+        assert err.strip().count("\n") == 0 and f"{cfg}: {want}" in err, err
+    assert list(tmp_path.iterdir()) == [cfg]  # refused before the training data was made
+
+
+def test_the_other_settings_are_declared_with_real_bounds():
+    """Every field of the evaluation's, ShapeFlow's, the classifier's, L-BFGS's and the
+    training's settings carries its declaration and help; every number has both bounds, its
+    default within them."""
+    for cls in (EvalConfig, ShapeFlowConfig, ClassifierTrainConfig, LBFGSConfig, TrainConfig):
+        for f in fields(cls):
+            assert "option" in f.metadata and declaration(f).help, (cls.__name__, f.name)
+        for s in settings(cls):
+            kind = scalar_type(s.type)
+            if kind in (int, float):
+                assert s.decl.lo is not None and s.decl.hi is not None, (cls.__name__, s.path)
+                assert s.decl.problem(s.default) is None, (cls.__name__, s.path)
+    assert declared_in(EvalConfig, "steps").default == declared("steps").default == WALK_STEPS
+    assert {c for c in declared_in(TrainConfig, "gan_loss").decl.choices} == {"ls", "hinge", "ns"}
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -229,15 +277,8 @@ def test_bad_numbers_and_devices_are_one_line(tmp_path):
         device("tpu")
 
 
-@pytest.fixture(scope="module")
-def chairs(tmp_path_factory):
-    """The five-chair space the test files share (tests/spaces.py): (space, its folder)."""
-    space, _, _, out = chairs_space(tmp_path_factory)
-    return space, out
-
-
 def test_deform_video_mp4_gif_and_a_bad_suffix(chairs, tmp_path, capsys):
-    space, out = chairs
+    space, _, _, out = chairs
     a, b = space.names[0], space.names[1]
     mp4 = tmp_path / "walk.mp4"
     assert main(["deform", str(out), "--from", a, "--to", b, "--steps", "8", "--out", str(tmp_path / "d"),

@@ -298,5 +298,5 @@ def test_phi_convergence_is_in_the_manifest_and_info_compares_the_maps(chairs, c
     assert all(v is not None for v in (lv.tol, lv.patience, lv.energy_start, lv.energy_end, lv.seconds))
     assert main(["info", str(space.path)]) == 0
     out = capsys.readouterr().out
-    assert "Phi (nodal, fine level" in out and lv["stopped"] in out
+    assert "Phi (nodal, fine level" in out and lv.stopped in out
     assert "harmonic extension" in out and "barycentric baseline" in out and "Phi / harmonic" in out

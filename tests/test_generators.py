@@ -27,7 +27,7 @@ from shapespace.generators import (
 from shapespace.generators.base import graph_bytes
 from shapespace.generators.data import fit_latent_prior
 from shapespace.generators.encoder import PointEncoder
-from shapespace.generators.train import TrainConfig, Trainer
+from shapespace.generators.train import TrainConfig, Trainer, config_from_json
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.landmarks.projection import chamfer_fit
 from shapespace.shapes import generate
@@ -389,11 +389,28 @@ def test_stabilised_gan_trains_resumes_and_saves_its_average(tmp_path, loss, dis
 
 
 def test_gan_options_are_checked(tmp_path):
+    """Each setting's choices and bounds are its declaration's, checked where the config is
+    written (or read: a config file's line names the file and the setting); the Trainer checks
+    what depends on two settings."""
     pool = _toy_pool()
     with pytest.raises(InputError, match="r1_gamma"):
         Trainer(replace(_tiny_cfg("gan", 2), r1_gamma=1.0), pool, ["a"] * 6, tmp_path / "g.pt", {})
-    with pytest.raises(InputError, match="gan_loss"):
-        Trainer(replace(_tiny_cfg("gan", 2), gan_loss="wgan"), pool, ["a"] * 6, tmp_path / "g.pt", {})
+    with pytest.raises(InputError, match="ema_decay"):
+        Trainer(replace(_tiny_cfg("gan", 2), ema_decay=1.0), pool, ["a"] * 6, tmp_path / "g.pt", {})
+    with pytest.raises(ValueError, match=r"^Train gan_loss must be one of ls, hinge, ns, not 'wgan'$"):
+        replace(_tiny_cfg("gan", 2), gan_loss="wgan")
+    with pytest.raises(ValueError, match="Train discriminator must be one of spgan, sn, plain"):
+        TrainConfig(discriminator="big")
+    with pytest.raises(ValueError, match="Train recon_weight must be from 0 to 1000000, not -1.0"):
+        TrainConfig(recon_weight=-1.0)
+    for text, msg in (('{"gan_loss": "wgan"}', "cfg.json: Train gan_loss must be one of ls, hinge, ns, not 'wgan'"),
+                      ('{"discriminator": 3}', "cfg.json: discriminator must be a string, not 3"),
+                      ('{"ema_decay": 2}', "cfg.json: Train ema_decay must be from 0 to 1, not 2"),
+                      ('{"generator": [1]}', "cfg.json: config: Train generator must be an object"),
+                      ('{"init_from": 5}', "cfg.json: init_from must be a string, not 5")):
+        with pytest.raises(InputError) as e:
+            config_from_json(text, "cfg.json")
+        assert str(e.value).startswith(msg), (text, str(e.value))
 
 
 def test_gan_warm_start_begins_at_the_source_generator(tmp_path):

@@ -3,9 +3,16 @@ never evaluated again."""
 
 from __future__ import annotations
 
+import re
+from dataclasses import fields
+
+import pytest
 import torch
 
+from shapespace.landmarks.geodesics import GeodesicConfig
+from shapespace.mapping.phi import PhiConfig
 from shapespace.optim import LBFGSConfig, minimize_groups
+from shapespace.store.schema import declared_in, settings
 
 
 def _quadratics(G: int = 3, per: int = 4, D: int = 5, seed: int = 0, floor: float = 0.0, n_groups: int = 0):
@@ -66,3 +73,20 @@ def test_a_budget_and_a_group_without_rows():
     assert r.stopped[:3] == ["budget"] * 3 and r.stopped[3] == "no variables"
     assert (r.iterations[:3] == 2).all()
     assert (r.energy[:3] < r.energy_start[:3]).all()
+
+
+def test_settings_are_checked_where_written():
+    """Each setting's bounds are its declaration's (``store.schema.option``): a bad one is a
+    ValueError naming it, and every setting the callers (Phi, the geodesics) pass is within them."""
+    for kw, msg in (({"backtracks": 0}, "LBFGS backtracks must be from 1 to 200, not 0"),
+                    ({"step": 0.0}, "LBFGS step must be above 0 and at most 1000, not 0.0"),
+                    ({"iterations": -1}, "LBFGS iterations must be from 0 to 100000, not -1")):
+        with pytest.raises(ValueError, match=f"^{re.escape(msg)}$"):
+            LBFGSConfig(**kw)
+    for cfg in (PhiConfig(), GeodesicConfig()):
+        lb = {f.name for f in fields(LBFGSConfig)}
+        for s in settings(type(cfg)):
+            if s.name in lb and s.decl.lo is not None:  # the caller's bounds within the optimiser's
+                mine = declared_in(LBFGSConfig, s.name).decl
+                lo_ok = mine.problem(s.decl.lo) is None or (s.decl.above and mine.above and s.decl.lo == mine.lo)
+                assert lo_ok and mine.problem(s.decl.hi) is None, s.path

@@ -31,6 +31,8 @@ from typing import Callable
 import torch
 from tqdm.auto import tqdm
 
+from shapespace.store.schema import MAX_ITERATIONS, check_fields, option
+
 
 def _nz(mask: torch.Tensor) -> torch.Tensor:
     return torch.nonzero(mask).flatten()
@@ -46,14 +48,25 @@ Evaluate = Callable[[torch.Tensor, torch.Tensor, bool], tuple[torch.Tensor, torc
 
 @dataclass
 class LBFGSConfig:
-    iterations: int = 100  # per group
-    history: int = 10  # curvature pairs kept
-    tol: float = 5e-4  # relative decrease over `patience` iterations below which a group stops
-    patience: int = 5
-    step: float = 1.0  # step tried first once a group has curvature pairs
-    first_step: float = 0.05  # rms size (variable units) of a group's first step
-    backtracks: int = 30  # Armijo halvings before a group's line search fails
-    fused: bool = False  # evaluate trial points with their gradient (one pass, when cheaper than two)
+    """The optimiser's settings, each declared with its bounds (``store.schema.option``); the
+    callers' own settings (``PhiConfig``, ``GeodesicConfig``) are declared within these."""
+
+    iterations: int = option(100, lo=0, hi=MAX_ITERATIONS, help="iteration budget per group")
+    # each pair is two (R, D) tensors kept per group
+    history: int = option(10, lo=1, hi=1000, help="curvature pairs kept")
+    tol: float = option(5e-4, lo=0, hi=1, help="a group stops when its energy fell by less than this (relative) "
+                                               "over `patience` iterations")
+    patience: int = option(5, lo=1, hi=1000, help="iterations the decrease test looks back")
+    step: float = option(1.0, lo=0, hi=1e3, above=True, help="step tried first once a group has curvature pairs")
+    first_step: float = option(0.05, lo=0, hi=10, above=True,
+                               help="rms size (variable units) of a group's first step")
+    # 200 halvings shrink a step by 2^-200 (about 1e-60): far below float64's resolution of any
+    # variable it is added to
+    backtracks: int = option(30, lo=1, hi=200, help="Armijo halvings before a group's line search fails")
+    fused: bool = option(False, help="evaluate trial points with their gradient (one pass, when cheaper than two)")
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 @dataclass

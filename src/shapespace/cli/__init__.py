@@ -15,25 +15,25 @@ import sys
 
 from shapespace import __version__
 from shapespace.cli import commands as c
-from shapespace.cli.commands import QUICK_SHAPEFLOW_STEPS
 from shapespace.cli.options import (
     add_declared,
     collection_args,
-    count,
     device_arg,
+    eval_args,
     fit_bound,
     mesh_input_args,
     out_path,
+    preserve_detail_arg,
     preset_of,
     projection_args,
     ray_arg,
     run_option,
     space_args,
+    steps_arg,
     threads,
+    train_args,
 )
 from shapespace.errors import ShapespaceError
-from shapespace.evaluation.shapeflow import ShapeFlowConfig
-from shapespace.generators.train import TrainConfig
 from shapespace.runtime import keep_freed_memory
 from shapespace.space.bake import BakeConfig
 from shapespace.space.build import STAGE_NAMES
@@ -79,10 +79,7 @@ def build_parser(preset: str = "default") -> argparse.ArgumentParser:
     t = sub.add_parser("train-generator", help="train a generator on meshes or a procedural family")
     t.add_argument("source", help="a mesh folder/file, or a category: chair, table, airplane")
     t.add_argument("--out", type=out_path, required=True, help="output checkpoint (.pt)")
-    for st in settings(TrainConfig):  # None: the --config file's value (or the default) stays
-        if st.path in ("objective", "architecture", "steps", "batch_size", "n_shapes", "seed", "checkpoint_every"):
-            add_declared(t, st, "--" + st.path.replace("_", "-"), default=None)
-    t.add_argument("--config", help="JSON file of TrainConfig fields")
+    train_args(t)  # TrainConfig's declared settings and --config
     t.add_argument("--resume", action="store_true", help="continue from OUT.train.pt")
     mesh_input_args(t)
     t.set_defaults(func=c.cmd_train_generator)
@@ -163,7 +160,7 @@ def build_parser(preset: str = "default") -> argparse.ArgumentParser:
     df.add_argument("--path", nargs="+", help=".space: a free-form walk through points x,y (or landmarks)")
     df.add_argument("--generator", default="chair")
     df.add_argument("--out", type=out_path, required=True, help="output folder")
-    run_option(df, "steps", default=None, help="flow steps (default 180, or the walk file's)")
+    steps_arg(df)
     run_option(df, "every")
     df.add_argument("--format", choices=["asset", "obj", "ply", "off", "stl", "glb"], default="asset",
                     help="frame files; asset (default): each in its mesh file's own format, vertex order, UVs, "
@@ -173,8 +170,7 @@ def build_parser(preset: str = "default") -> argparse.ArgumentParser:
     run_option(df, "blend", metavar="FRAMES",
                help=".space walks: cross-fade the two meshes over this many frames at each switch (in walk.glb, "
                     "the filmstrip and walk.npz; 0: the mesh switches at once)")
-    df.add_argument("--preserve-detail", action="store_true",
-                    help="mesh to mesh: keep the mesh's local shape while it follows the flow (slower)")
+    preserve_detail_arg(df)
     df.add_argument("--video", metavar="FILE.mp4|FILE.gif",
                     help="also render every frame (not only every k-th) into a video: MP4 (H.264) or GIF, by suffix")
     run_option(df, "video_size", metavar="PIXELS")
@@ -209,11 +205,7 @@ def build_parser(preset: str = "default") -> argparse.ArgumentParser:
     ev.add_argument("space")
     ev.add_argument("--out", type=out_path, required=True, help="report folder")
     ev.add_argument("--generator", help="the generator the space was built with (default: its manifest's)")
-    run_option(ev, "seed")
-    ev.add_argument("--quick", action="store_true", help="fewer paths, pairs and walks (and ShapeFlow steps)")
-    ev.add_argument("--shapeflow-steps", type=count,
-                    help=f"training steps of the ShapeFlow baseline, cached beside the space (default "
-                         f"{ShapeFlowConfig().steps}, --quick {QUICK_SHAPEFLOW_STEPS}; 0: no ShapeFlow row)")
+    eval_args(ev)  # --seed, --quick, --shapeflow-steps
     ev.add_argument("--control", choices=["warp"],
                     help="also build the same landmarks under a warped generator G o f (a sibling .space) and "
                          "report both side by side")

@@ -3,7 +3,8 @@
 Every setting of a space is an option of ``build``, generated from its field's declaration
 (``store.schema.option``: type, bounds, help, and its name where it is not ``--SECTION-FIELD``),
 so the command line, a ``--config`` file and the explorer accept the same values; the other
-commands' counts, sizes and ports are declared in ``options.RunOptions``. Every option is
+commands' counts, sizes and ports are declared in ``options.RunOptions``, ``train-generator``'s
+settings in ``TrainConfig`` and ``eval``'s in ``EvalConfig``. Every option is
 applied with ``dataclasses.replace`` on the preset the user chose (``--quick``, ``--paper``, or a
 ``--config`` file), so an option changes its own field and nothing else. Help strings show the
 chosen preset's values (``shapespace build --paper --help``).
@@ -19,14 +20,18 @@ from typing import Any
 
 import torch
 
+from shapespace.deform.flow import FlowConfig
 from shapespace.devices import DEVICES, resolve_device
 from shapespace.errors import InputError
+from shapespace.evaluation import EvalConfig
+from shapespace.evaluation.shapeflow import ShapeFlowConfig
+from shapespace.generators.train import TrainConfig, config_from_json
 from shapespace.landmarks.collection import IngestConfig, mesh_input
 from shapespace.landmarks.projection import ProjectionConfig, has_encoder
 from shapespace.options import declared
 from shapespace.space.config import SpaceConfig
-from shapespace.store.files import read_json
-from shapespace.store.schema import Setting, parse_text, scalar_type, settings
+from shapespace.store.files import read_json, read_text_file
+from shapespace.store.schema import Setting, declared_in, parse_text, scalar_type, settings
 
 PRESETS = ("quick", "paper")
 
@@ -43,14 +48,6 @@ def device(name: str | None, source: str = "--device") -> str:
     """A torch device name that exists on this machine (``devices.resolve_device``: the one
     check, for flags and settings files alike; None: the CPU)."""
     return resolve_device(name, source)
-
-
-def count(text: str) -> int:
-    """argparse type: an integer >= 0 written in ASCII digits, at most 10^6."""
-    t = text.strip()
-    if not (t.isascii() and t.isdigit()) or int(t) > 1_000_000:
-        raise argparse.ArgumentTypeError(f"expected a whole number from 0 to 1000000, got {text!r}")
-    return int(t)
 
 
 def fit_bound(text: str) -> float:
@@ -231,6 +228,56 @@ def projection_args(p: argparse.ArgumentParser) -> None:
         add_declared(p, s, setting_flag(s), default=None)
 
 
+# -- deformations, training and the evaluation --------------------------------------------------
+
+
+def steps_arg(p: argparse.ArgumentParser) -> None:
+    """``deform --steps``: the run option, its default left to the command (a walk file's steps
+    where it has them), the declared default named in its help."""
+    s = declared("steps")
+    run_option(p, "steps", default=None, help=f"{s.decl.help} (default {s.default}, or the walk file's)")
+
+
+def preserve_detail_arg(p: argparse.ArgumentParser) -> None:
+    """``deform --preserve-detail`` (mesh to mesh): the flow's own setting, as ``build`` offers it."""
+    s = declared_in(FlowConfig, "preserve_detail")
+    add_declared(p, s, setting_flag(s), default=s.default, help="mesh to mesh: " + s.decl.help)
+
+
+#: the settings of ``TrainConfig`` that ``train-generator`` offers as options (the others: a
+#: ``--config`` file), each as ``--NAME``
+TRAIN_OPTIONS = ("objective", "architecture", "steps", "batch_size", "n_shapes", "seed", "checkpoint_every")
+
+
+def train_args(p: argparse.ArgumentParser) -> None:
+    """The options of ``train-generator`` that choose its settings, from their declarations, and
+    ``--config``; an option not given (None) keeps the config file's value, or the default."""
+    for name in TRAIN_OPTIONS:
+        add_declared(p, declared_in(TrainConfig, name), "--" + name.replace("_", "-"), default=None)
+    p.add_argument("--config", help="JSON file of TrainConfig fields")
+
+
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The ``--config`` file's settings (or the defaults) with the options given applied."""
+    if args.config:
+        cfg = config_from_json(read_text_file(args.config, what="training config"), args.config)
+    else:
+        cfg = TrainConfig()
+    return replace(cfg, **{k: getattr(args, k) for k in TRAIN_OPTIONS if getattr(args, k) is not None})
+
+
+def eval_args(p: argparse.ArgumentParser) -> None:
+    """The options of ``eval`` that choose its settings: ``--seed``, the ``--quick`` preset
+    (``EvalConfig.quick``) and ``--shapeflow-steps`` (the declaration's bounds, and 0 for no
+    ShapeFlow row)."""
+    add_declared(p, declared_in(EvalConfig, "seed"), "--seed", default=EvalConfig().seed)
+    p.add_argument("--quick", action="store_true", help="fewer paths, pairs and walks (and ShapeFlow steps)")
+    s = declared_in(ShapeFlowConfig, "steps")
+    add_declared(p, replace(s, decl=replace(s.decl, lo=0)), "--shapeflow-steps", default=None, shown=None,
+                 help=f"training steps of the ShapeFlow baseline, cached beside the space (default {s.default}, "
+                      f"--quick {EvalConfig.quick().shapeflow.steps}; 0: no ShapeFlow row)")
+
+
 # -- collections, meshes and devices ------------------------------------------------------------
 
 
@@ -313,7 +360,7 @@ def check_out(out: str | Path, inputs: list[str], what: str = "the space", insid
                                       f"collection; give {what} a folder outside it")
 
 
-__all__ = ["add_declared", "arg_type", "check_out", "collection_args", "collection_projection", "count", "device",
-           "device_arg", "fit_bound", "ingest_options", "mesh_input_args", "mesh_inputs", "out_path", "preset_of",
-           "projection_args", "projection_options", "run_option", "setting_flag", "space_args", "space_config", "space_settings",
-           "threads"]
+__all__ = ["TRAIN_OPTIONS", "add_declared", "arg_type", "check_out", "collection_args", "collection_projection",
+           "device", "device_arg", "eval_args", "fit_bound", "ingest_options", "mesh_input_args", "mesh_inputs", "out_path",
+           "preserve_detail_arg", "preset_of", "projection_args", "projection_options", "run_option", "setting_flag",
+           "space_args", "space_config", "space_settings", "steps_arg", "threads", "train_args", "train_config"]

@@ -23,8 +23,10 @@ from tqdm.auto import tqdm
 
 from shapespace.errors import InputError
 from shapespace.geometry import sample_surface
+from shapespace.options import MAX_SHAPES
 from shapespace.shapes import CATEGORIES, generate
 from shapespace.store.atomic import write_bytes
+from shapespace.store.schema import MAX_ITERATIONS, MAX_POINTS, MAX_SEED, check_fields, option
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "pointnet_classifier.pt"
 STYLE_KEY = {"chair": "leg_style", "table": "base_style", "airplane": "engine_layout"}
@@ -56,13 +58,21 @@ class PointNetClassifier(nn.Module):
 
 @dataclass
 class ClassifierTrainConfig:
-    shapes_per_category: int = 400
-    points: int = 1024
-    steps: int = 1500
-    batch_size: int = 32
-    lr: float = 1e-3
-    seed: int = 0
-    held_out: int = 60  # per category, seeds >= 1e6
+    """The classifier's training (``scripts/train_classifier.py``), each setting declared with its
+    bounds (``option``): the training shapes' seeds are 0.. per category, the held-out ones
+    1 000 000.., so the two sets never share a shape."""
+
+    shapes_per_category: int = option(400, lo=1, hi=MAX_SHAPES, help="training shapes per procedural family")
+    points: int = option(1024, lo=1, hi=MAX_POINTS, help="surface samples per shape")
+    steps: int = option(1500, lo=1, hi=MAX_ITERATIONS, help="training steps")
+    batch_size: int = option(32, lo=1, hi=4096, help="shapes per step")
+    # Adam's steps past 1 diverge at once
+    lr: float = option(1e-3, lo=0, hi=1, above=True, help="Adam step")
+    seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the weights, the batches and the surface samples")
+    held_out: int = option(60, lo=1, hi=MAX_SHAPES, help="held-out shapes per family (seeds from 1 000 000)")
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 def _dataset(n: int, start_seed: int, points: int, seed: int) -> tuple[np.ndarray, list[str]]:

@@ -16,8 +16,8 @@ available here: mirror symmetry of the velocity field (about the working frame's
 left-right for a shape facing -z) and an L2 prior on the codes (the auto-decoder's).
 
 How it is smaller than the published model (stated in docs/evaluation.md too): a 4-layer MLP
-velocity network of width 128 instead of the published IM-NET-style network of width 512 on
-512-d codes; 32-d codes; fixed-step RK4 (4 steps per leg in training, 12 at evaluation)
+velocity network of width 64 instead of the published IM-NET-style network of width 512 on
+512-d codes; 32-d codes; fixed-step RK4 (2 steps per leg in training, 8 at evaluation)
 backpropagated directly, instead of an adaptive dopri5 solver with the adjoint method; 256
 points per shape per step and some 1500 steps on the space's own landmarks instead of days of
 GPU training on thousands of ShapeNet shapes; no divergence-free (volume-conserving) variant.
@@ -46,6 +46,7 @@ from tqdm.auto import tqdm
 
 from shapespace.geometry import chamfer_distance, sample_surface
 from shapespace.store.atomic import write_bytes, write_json
+from shapespace.store.schema import MAX_ITERATIONS, MAX_POINTS, MAX_SEED, check_fields, option
 
 __all__ = ["ShapeFlow", "ShapeFlowConfig", "shapeflow_path", "train_shapeflow"]
 
@@ -55,29 +56,30 @@ FORMAT = "shapespace-shapeflow"
 
 @dataclass
 class ShapeFlowConfig:
-    code_dim: int = 32
-    width: int = 64
-    layers: int = 4  # hidden layers of the velocity MLP
-    steps: int = 1500  # training steps
-    batch: int = 8  # landmark pairs per step
-    points: int = 256  # points per shape per step (fresh random subsets of ``samples``)
-    samples: int = 4096  # surface samples kept per landmark
-    lr: float = 1e-3
-    code_lr: float = 3e-3
-    ode_steps: int = 2  # RK4 steps per leg in training
-    eval_ode_steps: int = 8  # RK4 steps per leg when deforming meshes
-    code_reg: float = 1e-3  # weight of the codes' L2 prior (mean |c|^2)
-    symmetric: bool = True  # mirror-symmetric velocity field about x = 0
-    checkpoint_every: int = 100
-    seed: int = 0
+    """The baseline's size and training, each setting declared with its bounds (``option``)."""
+
+    # widths: the published model's are 512 (codes and network)
+    code_dim: int = option(32, lo=1, hi=1024, help="width of every landmark's latent code")
+    width: int = option(64, lo=1, hi=4096, help="hidden width of the velocity MLP")
+    layers: int = option(4, lo=1, hi=64, help="hidden layers of the velocity MLP")
+    steps: int = option(1500, lo=1, hi=MAX_ITERATIONS, help="training steps")
+    batch: int = option(8, lo=1, hi=4096, help="landmark pairs per step")
+    points: int = option(256, lo=1, hi=MAX_POINTS,
+                         help="points per shape per step (fresh random subsets of the samples)")
+    samples: int = option(4096, lo=1, hi=MAX_POINTS, help="surface samples kept per landmark")
+    # Adam's steps past 1 diverge at once
+    lr: float = option(1e-3, lo=0, hi=1, above=True, help="Adam step of the velocity network")
+    code_lr: float = option(3e-3, lo=0, hi=1, above=True, help="Adam step of the codes")
+    # each RK4 step is four evaluations of the network on every point, backpropagated
+    ode_steps: int = option(2, lo=1, hi=1000, help="RK4 steps per leg in training")
+    eval_ode_steps: int = option(8, lo=1, hi=1000, help="RK4 steps per leg when deforming meshes")
+    code_reg: float = option(1e-3, lo=0, hi=1e6, help="weight of the codes' L2 prior (mean |c|^2)")
+    symmetric: bool = option(True, help="mirror-symmetric velocity field about x = 0")
+    checkpoint_every: int = option(100, lo=1, hi=MAX_ITERATIONS, help="training steps between checkpoints")
+    seed: int = option(0, lo=0, hi=MAX_SEED, help="seed of the codes, the network and every step's draws")
 
     def __post_init__(self):
-        for k in ("code_dim", "width", "layers", "steps", "batch", "points", "samples", "ode_steps", "eval_ode_steps",
-                  "checkpoint_every"):
-            if int(getattr(self, k)) < 1:
-                raise ValueError(f"ShapeFlowConfig.{k} must be >= 1, not {getattr(self, k)}")
-        if not (self.lr > 0 and self.code_lr > 0 and self.code_reg >= 0):
-            raise ValueError("ShapeFlowConfig: lr and code_lr must be > 0, code_reg >= 0")
+        check_fields(self)
 
 
 class ShapeFlow(nn.Module):

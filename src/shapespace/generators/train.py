@@ -31,7 +31,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -66,11 +66,14 @@ DISCRIMINATORS = ("spgan", "sn", "plain")
 class TrainConfig:
     """Training settings. Defaults are those the shipped weights were trained with."""
 
-    # choices are checked by the Trainer (InputErrors naming the option); the bounds here by the
-    # command line and by config files (``store.schema``): a step is a batch's decode and loss
+    # every setting is declared once (``store.schema.option``) and checked where it is written
+    # (``__post_init__``), by the command line and by config files; the Trainer checks only what
+    # a declaration cannot say (two settings together, an excluded upper bound, the run's
+    # processes). A step is a batch's decode and loss.
     objective: str = option("vae", choices=OBJECTIVES, help="training objective")
     architecture: str = option("stylesphere", choices=ARCHITECTURES, help="generator architecture")
-    generator: dict = field(default_factory=dict)  # overrides of the architecture's config
+    generator: dict = option(factory=dict, cli=False,
+                             help="overrides of the architecture's config (StyleSphereConfig or SPGANConfig fields)")
     steps: int = option(3000, lo=1, hi=10_000_000, help="training steps")
     batch_size: int = option(12, lo=1, hi=4096, help="shapes per batch")
     # learning rates: Adam's steps past 1 diverge at once
@@ -91,19 +94,24 @@ class TrainConfig:
     checkpoint_every: int = option(100, lo=1, hi=10_000_000, help="steps between checkpoints")
     device: str = option("cpu", cli=False, help="torch device (cpu, cuda, cuda:N or auto)")
     # GAN only
-    gan_loss: str = "ls"  # "ls" (SP-GAN's least squares), "hinge", "ns" (non-saturating logistic)
-    # "spgan" (PointNet with BatchNorm), "sn" (spectral norm, no BatchNorm), "plain" (neither)
-    discriminator: str = "spgan"
+    gan_loss: str = option("ls", choices=GAN_LOSSES,
+                           help="GAN loss: ls (SP-GAN's least squares), hinge, ns (non-saturating logistic)")
+    discriminator: str = option("spgan", choices=DISCRIMINATORS,
+                                help="GAN discriminator: spgan (PointNet with BatchNorm), sn (spectral norm, no "
+                                     "BatchNorm), plain (neither)")
     r1_gamma: float = option(0.0, lo=0, hi=1e6, help='R1 penalty gamma/2 E|grad_x D(x)|^2 on real shapes (not with '
                                                     '"spgan")')
     ema_decay: float = option(0.0, lo=0, hi=1, help="EMA of G's weights, saved instead of G (0: off; below 1)")
-    init_from: str = ""  # a generator file whose weights start G (same architecture)
+    init_from: str = option("", help="a generator whose weights start G (same architecture; empty: none)")
     # Chamfer anchor beside the adversarial loss: recon_weight * CD(G(E(x)), x) on the real batch,
     # E the init_from VAE's encoder (frozen): keeps thin parts together and the latent meaningful
     recon_weight: float = option(0.0, lo=0, hi=1e6, help="weight of the Chamfer anchor on the real batch")
 
     def __post_init__(self):
         check_fields(self)
+        if not isinstance(self.generator, dict) or not all(isinstance(k, str) for k in self.generator):
+            raise ValueError(f"Train generator must be an object of the architecture's settings, not "
+                             f"{self.generator!r}")
         problem = device_problem(self.device)  # spelling; whether this machine has it: resolve_device
         if problem:
             raise ValueError(f"Train device {problem}")
@@ -130,21 +138,13 @@ class Trainer:
     """Holds models, optimisers and data; ``run()`` trains to ``cfg.steps`` with checkpoints."""
 
     def __init__(self, cfg: TrainConfig, pool: np.ndarray, names: list[str], out: Path, meta: dict):
-        if cfg.objective not in OBJECTIVES:
-            raise InputError("--objective", f"must be one of {', '.join(OBJECTIVES)}")
-        if cfg.architecture not in ARCHITECTURES:
-            raise InputError("--architecture", f"must be one of {', '.join(ARCHITECTURES)}")
-        if cfg.gan_loss not in GAN_LOSSES:
-            raise InputError("gan_loss", f"must be one of {', '.join(GAN_LOSSES)}")
-        if cfg.discriminator not in DISCRIMINATORS:
-            raise InputError("discriminator", f"must be one of {', '.join(DISCRIMINATORS)}")
+        # each setting's choices and bounds are checked by its declaration (``TrainConfig``); left:
+        # two settings together, an excluded upper bound, the run's processes
         if cfg.r1_gamma > 0 and cfg.discriminator == "spgan":
             raise InputError("r1_gamma", "the R1 penalty needs a discriminator without batch statistics "
                                          '(discriminator "sn" or "plain")')
-        if not 0.0 <= cfg.ema_decay < 1.0:
+        if cfg.ema_decay >= 1.0:
             raise InputError("ema_decay", "must be in [0, 1)")
-        if cfg.recon_weight < 0:
-            raise InputError("recon_weight", "must be >= 0")
         self.cfg, self.out, self.meta, self.names = cfg, Path(out), meta, names
         self.device = torch.device(cfg.device)
         # this process's rows of every global batch (all of them without torchrun)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from shapespace.deform.paths import Deformation, Layer, WalkSegment, blend_layers
+from shapespace.deform.paths import WALK_STEPS, Deformation, Layer, WalkSegment, blend_layers
 from shapespace.errors import InputError
 from shapespace.meshes import Mesh, mesh_bytes
 from shapespace.meshes.animation import morph_glb
@@ -267,12 +267,58 @@ def _write_video(path: str | Path, frames: Iterator[np.ndarray], n: int, fps: fl
     return Path(path)
 
 
-def export_deformation(space: Space, source, target, out: str | Path, steps: int = 180, every: int = 10,
+def _deformation_arrays(path: Path, d: Deformation) -> Path:
+    """``deformation.npz``: the frames, faces and clouds, and where the clouds came from (the
+    2D ``points`` of a path through a space, or a mesh-to-mesh ``latent_path``)."""
+    source = {}
+    if d.points is not None:
+        source["points"] = d.points
+    elif d.latent_path is not None:
+        source["latent_path"] = d.latent_path.numpy()
+    write_npz(path, frames=d.frames.numpy(), faces=d.faces, **source, clouds=d.clouds.numpy().astype(np.float32))
+    return path
+
+
+def _deformation_filmstrip(path: Path, d: Deformation, camera: Camera, n_film: int,
+                           target: tuple[Mesh, str] | None) -> Path:
+    """``n_film`` frames side by side (in the working frame), then ``target``'s mesh with its label."""
+    pick = _film_picks(len(d.frames), n_film)
+    tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=camera, size=(240, 240)) for t in pick]
+    labels = [f"t={t / (len(d.frames) - 1):.2f}" for t in pick]
+    if target is not None:
+        tiles.append(render_mesh(target[0].vertices, target[0].faces, camera=camera, size=(240, 240)))
+        labels.append(target[1])
+    save_png(path, filmstrip(tiles, labels))
+    return path
+
+
+def write_deformation(d: Deformation, out: str | Path, camera: Camera, every: int = 10, fmt: str = ASSET_FORMAT,
+                      n_film: int = 6, target: tuple[Mesh, str] | None = None, video: str | Path | None = None,
+                      video_size: tuple[int, int] = VIDEO_SIZE, fps: float = 30.0, progress: bool = False) -> Export:
+    """A deformation's files, of a space's or mesh to mesh (``shapespace deform A B``): its
+    chosen frames, ``deformation.npz``, ``filmstrip.png`` seen by ``camera`` (``n_film`` frames,
+    then ``target``, a (mesh, label), if given); with ``video`` (a .mp4 or .gif path) every
+    frame rendered at ``video_size``, played at ``fps`` (``files["video"]``)."""
+    out = Path(out)
+    if video is not None:
+        check_video(video, fps, video_size)
+    ex = Export(steps=len(d.frames) - 1)
+    ex.frames = write_frames(out / "frames", deformation_frames(d, every), fmt)
+    ex.files["npz"] = _deformation_arrays(out / "deformation.npz", d)
+    ex.files["filmstrip"] = _deformation_filmstrip(out / "filmstrip.png", d, camera, n_film, target)
+    if video is not None:
+        ex.files["video"] = _write_video(video, deformation_video_frames(d, camera, video_size), len(d.frames), fps,
+                                         progress)
+    return ex
+
+
+def export_deformation(space: Space, source, target, out: str | Path, steps: int = WALK_STEPS, every: int = 10,
                        fmt: str = ASSET_FORMAT, n_film: int = 6, video: str | Path | None = None,
                        video_size: tuple[int, int] = VIDEO_SIZE, fps: float = 30.0, progress: bool = False) -> Export:
     """The source landmark's mesh along the straight path to ``target`` (landmark, "x,y" or
     (2,) point): frames, ``deformation.npz``, ``walk.json``, ``deformation.glb`` (its chosen frames
-    as morph targets), ``filmstrip.png``, ``map.png``;
+    as morph targets), ``filmstrip.png``, ``map.png`` (``write_deformation``'s files and the
+    space's);
     with ``video`` (a .mp4 or .gif path) every frame rendered at ``video_size``, played at
     ``fps`` (``files["video"]``; ``progress``: a progress bar while it renders)."""
     out = Path(out)
@@ -283,21 +329,13 @@ def export_deformation(space: Space, source, target, out: str | Path, steps: int
     d = space.deform(s, b, steps)
     ex = Export(steps=steps, landmarks=[space.names[s]])
     ex.frames = write_frames(out / "frames", deformation_frames(d, every), fmt)
-    ex.files["npz"] = out / "deformation.npz"
-    write_npz(ex.files["npz"], frames=d.frames.numpy(), faces=d.faces, points=d.points,
-              clouds=d.clouds.numpy().astype(np.float32))
+    ex.files["npz"] = _deformation_arrays(out / "deformation.npz", d)
     ex.files["walk"] = write_walk(out / "walk.json", d.points[[0, -1]], steps, str(space.path), source=space.names[s])
     ex.files["glb"] = out / "deformation.glb"
     write_bytes(ex.files["glb"], deformation_animation(d, space.names[s], every))
     cam = space_camera(space)
-    pick = _film_picks(len(d.frames), n_film)
-    tiles = [render_mesh(d.frames[t].numpy(), d.faces, camera=cam, size=(240, 240)) for t in pick]
-    labels = [f"t={t / (len(d.frames) - 1):.2f}" for t in pick]
-    if k is not None:
-        tiles.append(render_mesh(space.meshes[k].vertices, space.meshes[k].faces, camera=cam, size=(240, 240)))
-        labels.append(space.names[k])
-    ex.files["filmstrip"] = out / "filmstrip.png"
-    save_png(ex.files["filmstrip"], filmstrip(tiles, labels))
+    shown = (space.meshes[k], space.names[k]) if k is not None else None
+    ex.files["filmstrip"] = _deformation_filmstrip(out / "filmstrip.png", d, cam, n_film, shown)
     ex.files["map"] = out / "map.png"
     save_png(ex.files["map"], space_map(space, path=d.points))
     _remove_outputs(out, ("walk.npz", "walk.glb"))
@@ -306,7 +344,7 @@ def export_deformation(space: Space, source, target, out: str | Path, steps: int
     return ex
 
 
-def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 180, every: int = 10,
+def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = WALK_STEPS, every: int = 10,
                 fmt: str = ASSET_FORMAT, n_film: int = 6, blend: int = 0, video: str | Path | None = None,
                 video_size: tuple[int, int] = VIDEO_SIZE, fps: float = 30.0, progress: bool = False) -> Export:
     """A free-form walk through ``points`` (P, 2), frames showing the nearest landmark's mesh:
@@ -358,4 +396,4 @@ def export_walk(space: Space, points: np.ndarray, out: str | Path, steps: int = 
 
 __all__ = ["ASSET_FORMAT", "WALK_FORMAT", "Export", "Frame", "deformation_frames", "export_deformation", "export_walk",
            "blend_frames", "deformation_animation", "frame_files", "frame_indices", "read_walk", "render_layers", "space_camera", "walk_animation", "walk_frames",
-           "walk_record", "write_frames", "write_walk", "VIDEO_SIZE", "deformation_video_frames", "walk_video_frames"]
+           "walk_record", "write_deformation", "write_frames", "write_walk", "VIDEO_SIZE", "deformation_video_frames", "walk_video_frames"]
