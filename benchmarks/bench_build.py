@@ -44,6 +44,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from shapespace.space import space_dir
+
 ROOT = Path(__file__).resolve().parents[1]
 #: main before issue 24 (exact subsets at full cost, Adam geodesics, one joint Phi problem)
 DEFAULT_BASELINE = "2921899"
@@ -87,30 +89,30 @@ def run_build(src: Path, meshes: Path, out: Path, extra: list[str]) -> dict:
         if os.waitstatus_to_exitcode(status) != 0:
             log.seek(0)
             sys.exit(f"bench_build: the build with {src} failed:\n{log.read().decode(errors='replace')[-3000:]}")
-    man = json.loads((out / "manifest.json").read_text())
+    man = space_dir(out).read_manifest()  # typed: an older version's manifest reads the same way
     return {"wall": wall, "rss_mb": usage.ru_maxrss / 1024, "cpu": usage.ru_utime + usage.ru_stime, "manifest": man}
 
 
 def figures(r: dict) -> dict:
     m = r["manifest"]
-    s, st = m.get("summary", {}), m.get("stages", {})
-    out = {f"{k} s": float(st.get(k, {}).get("seconds", float("nan"))) for k in STAGES}
+    s, st = m.summary, m.stages
+    nan = float("nan")
+    out = {f"{k} s": float(st[k].seconds if k in st and st[k].seconds is not None else nan) for k in STAGES}
     out["total of stages s"] = sum(v for k, v in out.items() if v == v)
     out["wall clock s"] = r["wall"]
     out["peak RSS MB"] = r["rss_mb"]
     # the process's peak after each stage (recorded since issue 24): where it rises is the stage
     # that sets the build's memory
     for k in STAGES:
-        if "peak_rss_mb" in st.get(k, {}):
-            out[f"RSS after {k} MB"] = float(st[k]["peak_rss_mb"])
-    p, g, c = s.get("projection", {}), s.get("geodesics", {}), s.get("cache", {})
-    out["projection fit mean"] = p.get("fit_mean", float("nan"))
-    out["projection fit max"] = p.get("fit_max", float("nan"))
-    out["geodesic/straight mean"] = g.get("ratio_mean", float("nan"))
-    out["geodesic/straight max"] = g.get("ratio_max", float("nan"))
-    out["Phi/barycentric"] = c.get("energy_ratio", float("nan"))
-    e, h = c.get("energy"), c.get("harmonic_energy")
-    out["Phi/harmonic"] = e / h if e is not None and h else float("nan")
+        if k in st and st[k].peak_rss_mb is not None:
+            out[f"RSS after {k} MB"] = float(st[k].peak_rss_mb)
+    p, g, c = s.projection, s.geodesics, s.cache
+    out["projection fit mean"] = p.fit_mean if p else nan
+    out["projection fit max"] = p.fit_max if p else nan
+    out["geodesic/straight mean"] = g.ratio_mean if g else nan
+    out["geodesic/straight max"] = g.ratio_max if g else nan
+    out["Phi/barycentric"] = c.energy_ratio if c else nan
+    out["Phi/harmonic"] = c.energy / c.harmonic_energy if c and c.harmonic_energy else nan
     return out
 
 
@@ -141,20 +143,20 @@ def scale_figures(r: dict) -> dict:
     """``figures`` plus the CPU seconds of every stage, the FEM's size and Phi's stopping."""
     out = figures(r)
     m = r["manifest"]
-    st, s = m.get("stages", {}), m.get("summary", {})
+    st, s, nan = m.stages, m.summary, float("nan")
     for k in STAGES:
-        if "cpu_seconds" in st.get(k, {}):
-            out[f"{k} CPU s"] = float(st[k]["cpu_seconds"])
+        if k in st and st[k].cpu_seconds is not None:
+            out[f"{k} CPU s"] = float(st[k].cpu_seconds)
     out["CPU s"] = r["cpu"]
-    fem = s.get("fem", {})
-    out["FEM elements"] = float(fem.get("elements", float("nan")))
-    out["FEM nodes"] = float(fem.get("nodes", float("nan")))
-    out["smallest facet's free nodes"] = float(fem.get("min_facet_free_nodes", float("nan")))
-    levels = s.get("phi", {}).get("levels", [])
-    for lv in levels:
-        out[f"Phi {lv.get('level')} converged"] = float(lv.get("stopped") == "converged")
-        out[f"Phi {lv.get('level')} iterations"] = float(lv.get("iterations", float("nan")))
-    out["edges"] = float(s.get("geodesics", {}).get("edges", float("nan")))
+    fem = s.fem
+    out["FEM elements"] = float(fem.elements) if fem else nan
+    out["FEM nodes"] = float(fem.nodes) if fem else nan
+    out["smallest facet's free nodes"] = float(fem.min_facet_free_nodes) if fem and fem.min_facet_free_nodes is not None \
+        else nan
+    for lv in s.phi.levels if s.phi else ():
+        out[f"Phi {lv.level} converged"] = float(lv.stopped == "converged")
+        out[f"Phi {lv.level} iterations"] = float(lv.iterations)
+    out["edges"] = float(s.geodesics.edges) if s.geodesics else nan
     return out
 
 
@@ -168,8 +170,8 @@ def _paper_scale_build(folder: Path, select_dir: Path, n: int) -> dict | None:
         cmd = r.get("command", [])
         if not key.endswith("/build") or not cmd or Path(cmd[1]).resolve() != want:
             continue
-        man = json.loads((Path(cmd[cmd.index("--out") + 1]) / "manifest.json").read_text())
-        if len(man["landmarks"]) == n and set(man.get("stages", {})) >= set(STAGES):
+        man = space_dir(Path(cmd[cmd.index("--out") + 1])).read_manifest()
+        if len(man.landmarks) == n and set(man.stages) >= set(STAGES):
             return {"wall": r["wall_s"], "rss_mb": r["peak_mb"], "cpu": r["cpu_s"], "manifest": man}
     return None
 
