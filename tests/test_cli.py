@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 from dataclasses import asdict, fields, replace
+from pathlib import Path
 
 import pytest
 import trimesh
@@ -10,10 +11,11 @@ from shapespace import __version__
 from shapespace.cli import build_parser, main
 from shapespace.cli.commands import eval_config
 from shapespace.cli.options import device, setting_flag, space_config, space_settings
-from shapespace.cli.text import SHOWN_NAMES, names_phrase
+from shapespace.cli.text import SHOWN_NAMES, evaluation_text, names_phrase
 from shapespace.deform.paths import WALK_STEPS
 from shapespace.errors import InputError
 from shapespace.evaluation import ClassifierTrainConfig, EvalConfig
+from shapespace.evaluation.result import Evaluation
 from shapespace.evaluation.shapeflow import ShapeFlowConfig
 from shapespace.generators.train import TrainConfig
 from shapespace.mapping.fem import FEMConfig
@@ -137,6 +139,31 @@ def test_eval_options_keep_the_preset():
     with pytest.raises(SystemExit):
         build_parser().parse_args(["eval", "s.space", "--out", "r", "--shapeflow-steps", "-3"])
     assert asdict(replace(quick, seed=0)) == asdict(EvalConfig.quick())  # the preset is the library's
+
+
+def test_eval_prints_the_headline_numbers_of_its_evaluation():
+    """What ``eval`` prints (``cli.text.evaluation_text``), here of a committed report's
+    metrics.json, and of the same with a warp control."""
+    d = json.loads((Path(__file__).resolve().parents[1] / "docs" / "evaluation_chairs22" / "metrics.json").read_text())
+    lines = evaluation_text(Evaluation.from_dict(d, "m"), "chairs.space", "rep").split("\n")
+    assert lines[:5] == [
+        f"evaluated chairs.space -> {Path('rep') / 'index.md'}, {Path('rep') / 'metrics.json'}",
+        "  local smoothness (mean path energy): ours 0.00290, harmonic 0.00305, barycentric 0.00360, z_linear "
+        "0.00176, z_opt 0.00164",
+        "  energy over the space: Phi 0.18995, harmonic 0.20124, barycentric 0.21020 (Phi / barycentric 0.904)",
+        "  switch jump (Chamfer) along walks: with remapping mean 0.001934 max 0.005349 (64 switches); without mean "
+        "0.001974 max 0.005473 (64)",
+        "  shape to shape (EMD mean / coverage / KID [95% interval]): source 0.1060 / 0.00 / 0.0902 [-0.2944, 0.5410], "
+        "ours 0.0866 / 0.18 / 0.0161 [-0.3171, 0.4042], z_linear 0.0864 / 0.18 / 0.0026 [-0.3300, 0.3880], "
+        "generator_meshed 0.0783 / 0.24 / 0.0736 [-0.3225, 0.5182], shapeflow 0.0811 / 0.23 / 0.3421 [-0.0266, 0.7020], "
+        "generator_target 0.0760 / 0.26 / 0.1322 [-0.2178, 0.4931]"]
+    assert len(lines) == 6 and lines[5].startswith("  seconds per experiment: {'remap_sibling': 0.2, 'nodal_maps': 13.5")
+    assert lines[5].endswith("'teaser': 0.4} (total 389 s)")
+    d["control"] = {"warp": {"space": "w.space", "warp": {"couplings": 3}, "phi": d["phi"], "geodesics": d["geodesics"],
+                             "local_smoothness": d["local_smoothness"], "energy": d["energy"]}}
+    lines = evaluation_text(Evaluation.from_dict(d, "m"), "chairs.space", "rep").split("\n")
+    assert lines[5] == ("  control warp (w.space): local smoothness ours 0.00290, harmonic 0.00305, barycentric 0.00360, "
+                        "z_linear 0.00176, z_opt 0.00164; energy Phi / barycentric 0.904")
 
 
 def test_eval_and_train_values_out_of_bounds_are_one_line_naming_the_option(tmp_path, capsys):

@@ -1,6 +1,7 @@
 import json
 import re
-from dataclasses import replace
+from dataclasses import asdict, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from shapespace.errors import InputError
 from shapespace.evaluation import ClassifierTrainConfig, EvalConfig, evaluate, mesh_cloud
 from shapespace.evaluation.classifier import features, frechet_distance, load_classifier
 from shapespace.evaluation.distribution import FoldSet, kernel_inception_distance, kid_table
+from shapespace.evaluation.report import report_markdown
+from shapespace.evaluation.result import Evaluation
 from shapespace.evaluation.shape_to_shape import SHAPE_TO_SHAPE_METHODS, fold_pairs, landmark_pairs
 from shapespace.evaluation.shapeflow import ShapeFlowConfig, shapeflow_path, train_shapeflow
 from shapespace.generators import load_generator
@@ -104,93 +107,94 @@ def test_evaluate_writes_the_report(chairs, report, tmp_path):
     for f in ("index.md", "metrics.json", "energy_maps.png", "shape_to_shape.png", "walks.png", "teaser.png",
               "point_clouds.png"):
         assert (out / f).stat().st_size > 200, f
-    ls = m["local_smoothness"]
+    assert isinstance(m, Evaluation)
+    ls = m.local_smoothness
     # an optimised geodesic is never worse than the straight latent path it started from
-    assert ls["z_opt"]["mean"] <= ls["z_linear"]["mean"] + 1e-9
-    assert all(np.isfinite(m["shape_to_shape"][k]["emd_mean"]) for k in SHAPE_TO_SHAPE_METHODS)
-    saved = json.loads((out / "metrics.json").read_text())
-    assert saved["energy"]["ratio"] == pytest.approx(m["energy"]["ratio"])
+    assert ls.z_opt.mean <= ls.z_linear.mean + 1e-9
+    assert all(np.isfinite(m.shape_to_shape.row(k).emd_mean) for k in SHAPE_TO_SHAPE_METHODS)
+    assert m.phi.method == space.manifest.summary.phi.method and m.geodesics == space.manifest.summary.geodesics
+    assert m.config == json.loads(json.dumps(asdict(SMALL)))
     text = (out / "index.md").read_text()
     assert "table 2" in text and "![energy maps](energy_maps.png)" in text
     # the same seeds give the same numbers (the siblings are reused, not rebuilt)
     cfg = replace(SMALL, remap_walks=1, pairs=2, lambdas=(), sweep_pairs=1)
     again = evaluate(space, G, tmp_path / "again", cfg, progress=False)
-    assert again["local_smoothness"]["ours"] == ls["ours"]
+    assert again.local_smoothness.ours == ls.ours and again.control is None
 
 
 def test_local_smoothness_scores_every_method_on_the_same_nodes(report):
     m, _ = report
-    ls = m["local_smoothness"]
-    assert ls["path_nodes"] == ls["z_opt_nodes"] == SMALL.path_nodes + 1
+    ls = m.local_smoothness
+    assert ls.path_nodes == ls.z_opt_nodes == SMALL.path_nodes + 1
     for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt"):
-        assert set(ls[k]) >= {"mean", "max", "mean_ratio_to_linear", "mean_ratio_to_own_chord"}, k
-        assert 0 < ls[k]["mean"] <= ls[k]["max"] and np.isfinite(ls[k]["mean_ratio_to_own_chord"])
-    assert ls["z_linear"]["mean_ratio_to_own_chord"] == pytest.approx(1.0)
-    d = ls["diagnosis"]
-    for k in ("ours", "harmonic", "barycentric"):
+        r = ls.method(k)
+        assert 0 < r.mean <= r.max and np.isfinite(r.mean_ratio_to_own_chord) and np.isfinite(r.mean_ratio_to_linear), k
+    assert ls.z_linear.mean_ratio_to_own_chord == pytest.approx(1.0)
+    d = ls.diagnosis
+    for c in (d.ours, d.harmonic, d.barycentric):
         # energy >= length^2 along any path, with equality at constant speed
-        assert d[k]["speed_factor"] >= 1 - 1e-9 and d[k]["chord_speed_factor"] >= 1 - 1e-9
-    assert {"ours_decoded", "ours_fine_path", "barycentric_decoded", "ours_unremapped"} <= set(d)
+        assert c.speed_factor >= 1 - 1e-9 and c.chord_speed_factor >= 1 - 1e-9
+    assert None not in (d.ours_decoded, d.ours_fine_path, d.barycentric_decoded, d.ours_unremapped)
 
 
 def test_energy_reports_phi_harmonic_and_barycentric(chairs, report):
     space = chairs.space
-    en = report[0]["energy"]
-    assert {"phi", "harmonic", "barycentric", "ratio"} <= set(en)
-    assert en["ratio"] == pytest.approx(en["phi"] / en["barycentric"])
+    en = report[0].energy
+    assert en.harmonic is not None and en.phi_over_harmonic is not None
+    assert en.ratio == pytest.approx(en.phi / en.barycentric)
     # the stored cache says the same (the manifest's summary, what `info` prints)
     c = space.manifest.summary.cache
-    assert c.energy == pytest.approx(en["phi"]) and c.harmonic_energy == pytest.approx(en["harmonic"], rel=1e-5)
+    assert c.energy == pytest.approx(en.phi) and c.harmonic_energy == pytest.approx(en.harmonic, rel=1e-5)
     # Phi starts at the harmonic extension and only lowers its energy
-    assert en["phi"] <= en["harmonic"] * (1 + 1e-6)
+    assert en.phi <= en.harmonic * (1 + 1e-6)
 
 
 def test_remapping_compares_two_built_spaces_along_walks(chairs, report):
     space = chairs.space
-    rm = report[0]["remapping"]
-    for side in ("with", "without"):
-        assert {"mean", "max", "switches"} <= set(rm[side])
-        assert rm[side]["switches"] == len(rm[side]["distances"])
-    assert rm["with"]["switches"] == rm["without"]["switches"]  # same layout, same walks: same switch frames
-    assert rm["spaces"]["with"] == str(space.path)
-    other = Space.load(rm["spaces"]["without"])
+    rm = report[0].remapping
+    for side in (rm.with_, rm.without):
+        assert side.switches == len(side.distances)
+    assert rm.with_.switches == rm.without.switches  # same layout, same walks: same switch frames
+    assert rm.spaces.with_ == str(space.path)
+    other = Space.load(rm.spaces.without)
     assert other.config.remap is False and np.array_equal(other.positions, space.positions)
     assert np.allclose(other.switch_points()["t_star"], 0.5)
 
 
 def test_switch_blend_lowers_the_visible_jump(report):
-    sb = report[0]["switch_blend"]
-    assert sb["with"]["switches"] == sb["without"]["switches"] > 0  # the same walks switch at the same frames
-    assert sb["with"]["blend_frames"] == 8 and sb["without"]["blend_frames"] == 0
-    for k in ("image", "chamfer"):
-        assert len(sb["with"][k]["jumps"]) == sb["with"]["switches"]
+    sb = report[0].switch_blend
+    assert sb.with_.switches == sb.without.switches > 0  # the same walks switch at the same frames
+    assert sb.with_.blend_frames == 8 and sb.without.blend_frames == 0
+    for k, w, wo in (("image", sb.with_.image, sb.without.image), ("chamfer", sb.with_.chamfer, sb.without.chamfer)):
+        assert len(w.jumps) == sb.with_.switches
         # spread over the window, the jump a viewer sees between two frames is smaller
-        assert sb["with"][k]["mean"] < 0.7 * sb["without"][k]["mean"], k
+        assert w.mean < 0.7 * wo.mean, k
         # ... and not far above what the dissolve alone gives (the fading meshes change little)
-        assert sb["with"][k]["mean"] < 3 * sb["with"][k]["predicted"] + sb["with"][k]["motion"], k
+        assert w.mean < 3 * w.predicted + w.motion, k
     assert "Switches with a cross-fade" in (report[1] / "index.md").read_text()
 
 
 def test_shape_to_shape_has_its_bounds_and_scores_against_other_landmarks(chairs, report):
     space = chairs.space
     m, out = report
-    s2 = m["shape_to_shape"]
-    assert s2["methods"] == list(SHAPE_TO_SHAPE_METHODS)
-    for k in SHAPE_TO_SHAPE_METHODS:
-        r = s2[k]
-        assert r["kid_ci"][0] <= r["kid_ci"][1] and np.isfinite(r["kid"])
-        assert r["emd_mean"] <= r["emd_max"]
-        assert r["fd"] is None  # folds of 2 and 3 landmarks: no FD is defined
+    s2 = m.shape_to_shape
+    assert s2.methods == SHAPE_TO_SHAPE_METHODS and list(s2.rows()) == list(SHAPE_TO_SHAPE_METHODS)
+    for k, r in s2.rows().items():
+        assert r.kid_ci[0] <= r.kid_ci[1] and np.isfinite(r.kid)
+        assert r.emd_mean <= r.emd_max
+        assert r.fd is None and r.fd_ci is None  # folds of 2 and 3 landmarks: no FD is defined
+        assert (r.kid_minus_ours is None) == (k == "ours")
+    assert s2.distribution.fd_defined is False and s2.distribution.fd_dim is None
     # the undeformed source covers nothing; the flows through the generator cover some (the 30
     # steps of ShapeFlow here need not: its own test trains it)
-    assert s2["source"]["coverage"] == pytest.approx(0.0)
+    assert s2.source.coverage == pytest.approx(0.0)
     for k in ("ours", "z_linear"):
-        assert s2[k]["coverage"] > 0 and s2[k]["emd_mean"] < s2["source"]["emd_mean"], k
+        assert s2.row(k).coverage > 0 and s2.row(k).emd_mean < s2.source.emd_mean, k
     # no pair's source or target is in the reference fold it is scored against
-    a, b = (set(f) for f in s2["folds"])
-    for i, j in s2["pairs"]:
+    a, b = (set(f) for f in s2.folds)
+    for i, j in s2.pairs:
         assert {i, j} <= a or {i, j} <= b
-    assert m["shapeflow"]["steps"] == SMALL.shapeflow.steps and (shapeflow_path(space.path) / "model.pt").is_file()
+    assert m.shapeflow.steps == SMALL.shapeflow.steps and (shapeflow_path(space.path) / "model.pt").is_file()
     text = (out / "index.md").read_text()
     assert "ShapeFlow (trained on the landmarks)" in text and "not comparable" in text and "31.6" in text
 
@@ -264,21 +268,75 @@ def test_kid_is_unbiased_and_separates_sets():
 
 def test_warp_control_reports_the_warped_space(chairs, report):
     space = chairs.space
-    w = report[0]["control"]["warp"]
+    w = report[0].warp
+    assert w is report[0].control.warp and w.warp == {"couplings": 3, "alpha": 1.0, "beta": 3.0, "seed": 0}
     for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt"):
-        assert {"mean", "max"} <= set(w["local_smoothness"][k])
-    assert {"phi", "harmonic", "barycentric"} <= set(w["energy"])
-    ws = Space.load(w["space"])
+        assert 0 < w.local_smoothness.method(k).mean <= w.local_smoothness.method(k).max
+    assert w.energy.harmonic is not None and w.energy.ratio == pytest.approx(w.energy.phi / w.energy.barycentric)
+    ws = Space.load(w.space)
+    assert w.phi.method == ws.manifest.summary.phi.method and w.geodesics == ws.manifest.summary.geodesics
     assert ws.manifest.generator.hash != space.manifest.generator.hash
     assert "warp" in (report[1] / "index.md").read_text()
 
 
 def test_lambda_sweep_converts_the_frame(report):
-    sw = report[0]["lambda_sweep"]
-    assert sw["r2"] > 0 and any(r["is_space_default"] for r in sw["rows"])
-    for r in sw["rows"]:
-        assert r["lambda_spgan"] == pytest.approx(r["lambda"] / sw["r2"])
-        assert np.isfinite(r["emd_mean"]) and r["chamfer_left"] > 0
+    sw = report[0].lambda_sweep
+    assert sw.r2 > 0 and any(r.is_space_default for r in sw.rows)
+    for r in sw.rows:
+        assert r.lambda_spgan == pytest.approx(r.lambda_ / sw.r2)
+        assert np.isfinite(r.emd_mean) and r.chamfer_left > 0
+
+
+def test_metrics_json_reads_back_as_the_evaluation(report):
+    """metrics.json is the Evaluation's JSON: read back (``Evaluation.read``) it is the same
+    record, written again the same text, and it gives the same report."""
+    m, out = report
+    text = (out / "metrics.json").read_text()
+    back = Evaluation.read(out / "metrics.json")
+    assert json.dumps(back.to_dict(), indent=2) + "\n" == text == json.dumps(m.to_dict(), indent=2) + "\n"
+    assert back.local_smoothness == m.local_smoothness and back.shape_to_shape == m.shape_to_shape
+    assert back.warp.local_smoothness == m.warp.local_smoothness and back.seconds == m.seconds
+    assert report_markdown(back) == (out / "index.md").read_text()
+    # the JSON as it was when the result was a dict: fields that say "undefined" are null, parts
+    # that did not run are absent
+    saved = json.loads(text)
+    assert saved["shape_to_shape"]["ours"]["fd"] is None and "kid_minus_ours" not in saved["shape_to_shape"]["ours"]
+    assert list(saved["remapping"]) == ["with", "without", "spaces", "switches_lower_with", "t_star"]
+    assert list(saved["lambda_sweep"]["rows"][0])[0] == "lambda"
+
+
+def test_a_committed_report_reads_back_and_nan_reads_where_nothing_was_measured():
+    """A metrics.json of the docs (written before the result was typed) reads, with the same
+    content written back; NaN (nothing measured: no switch) reads where an experiment writes it."""
+    path = Path(__file__).resolve().parents[1] / "docs" / "evaluation_chairs22" / "metrics.json"
+    d = json.loads(path.read_text())
+    assert Evaluation.from_dict(d, path).to_dict() == d
+    none = json.loads(json.dumps(d))
+    none["remapping"]["with"].update(mean=float("nan"), max=float("nan"), switches=0, distances=[])
+    back = Evaluation.from_dict(json.loads(json.dumps(none)), "m")
+    assert np.isnan(back.remapping.with_.mean) and back.remapping.with_.switches == 0
+    assert json.dumps(back.to_dict(), sort_keys=True) == json.dumps(none, sort_keys=True)
+
+
+@pytest.mark.parametrize("damage,field", [
+    (lambda d: d["shape_to_shape"]["ours"].update(kid_ci="[0, 1]"), "metrics.shape_to_shape.ours.kid_ci"),
+    (lambda d: d["remapping"].pop("with"), "metrics.remapping.with"),
+    (lambda d: d["remapping"]["without"].update(switches=2.5), "metrics.remapping.without.switches"),
+    (lambda d: d["energy"].update(phi=float("nan")), "metrics.energy.phi"),
+    (lambda d: d["lambda_sweep"]["rows"][0].pop("lambda"), "metrics.lambda_sweep.rows[0].lambda"),
+    (lambda d: d["local_smoothness"]["ours"].update(typo=1.0), "metrics.local_smoothness.ours.typo"),
+])
+def test_a_damaged_metrics_json_is_one_line_naming_the_field(tmp_path, damage, field):
+    d = json.loads((Path(__file__).resolve().parents[1] / "docs" / "evaluation_chairs22" / "metrics.json").read_text())
+    damage(d)
+    path = tmp_path / "metrics.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError) as e:
+        Evaluation.read(path)
+    assert str(e.value) == f"{path}: damaged metrics ({field} is missing or of the wrong type)"
+    path.write_text("{")
+    with pytest.raises(InputError, match=r"^.*metrics.json: unreadable JSON \(.*\)$"):
+        Evaluation.read(path)
 
 
 def test_eval_cli_checks_the_generator(chairs, tmp_path, capsys):

@@ -342,26 +342,8 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
 def cmd_eval(args: argparse.Namespace) -> int:
     space = Space.load(args.space)
     G = space_generator(space.manifest.generator, args.space, args.generator, device=device(args.device))
-    m = evaluate(space, G, args.out, eval_config(args), control=args.control)
-    ls, s2, en, rm = m["local_smoothness"], m["shape_to_shape"], m["energy"], m["remapping"]
-    print(f"evaluated {args.space} -> {Path(args.out) / 'index.md'}, {Path(args.out) / 'metrics.json'}")
-    print("  local smoothness (mean path energy): " + ", ".join(
-        f"{k} {ls[k]['mean']:.5f}" for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt")))
-    print(f"  energy over the space: Phi {en['phi']:.5f}, harmonic {en['harmonic']:.5f}, barycentric "
-          f"{en['barycentric']:.5f} (Phi / barycentric {en['ratio']:.3f})")
-    print(f"  switch jump (Chamfer) along walks: with remapping mean {rm['with']['mean']:.6f} max "
-          f"{rm['with']['max']:.6f} ({rm['with']['switches']} switches); without mean {rm['without']['mean']:.6f} "
-          f"max {rm['without']['max']:.6f} ({rm['without']['switches']})")
-    print("  shape to shape (EMD mean / coverage / KID [95% interval]): " + ", ".join(
-        f"{k} {s2[k]['emd_mean']:.4f} / {s2[k]['coverage']:.2f} / {s2[k]['kid']:.4f} "
-        f"[{s2[k]['kid_ci'][0]:.4f}, {s2[k]['kid_ci'][1]:.4f}]" for k in s2["methods"]))
-    if "control" in m:
-        w = m["control"]["warp"]
-        wl = w["local_smoothness"]
-        print(f"  control warp ({w['space']}): local smoothness " + ", ".join(
-            f"{k} {wl[k]['mean']:.5f}" for k in ("ours", "harmonic", "barycentric", "z_linear", "z_opt"))
-            + f"; energy Phi / barycentric {w['energy']['ratio']:.3f}")
-    print(f"  seconds per experiment: {m['seconds']} (total {sum(m['seconds'].values()):.0f} s)")
+    ev = evaluate(space, G, args.out, eval_config(args), control=args.control)
+    print(text.evaluation_text(ev, args.space, args.out))
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from shapespace.evaluation.result import Evaluation, LocalSmoothness
 from shapespace.space.build import STAGE_NAMES
 from shapespace.space.export import Export
 from shapespace.space.space import Space, SpaceInfo
@@ -161,4 +162,33 @@ def selection_text(n: int, total: int, skipped: list[dict], meshes: Path, out: P
     if skipped:
         lines.append(f"skipped {len(skipped)} of {total} (reasons in {out / 'cache' / 'skipped.json'}), e.g. "
                      f"{skipped[0]['source']}: {skipped[0]['reason']}")
+    return "\n".join(lines)
+
+
+#: the local-smoothness methods ``eval`` prints, in its order
+SMOOTHNESS_PRINTED = ("ours", "harmonic", "barycentric", "z_linear", "z_opt")
+
+
+def _smoothness_phrase(ls: LocalSmoothness) -> str:
+    return ", ".join(f"{k} {ls.method(k).mean:.5f}" for k in SMOOTHNESS_PRINTED)
+
+
+def evaluation_text(ev: Evaluation, space: str | Path, out: str | Path) -> str:
+    """What ``eval`` prints: where the report of ``space`` went (the folder ``out``) and the
+    headline numbers of every experiment (the report and metrics.json hold the rest)."""
+    en, rm, s2 = ev.energy, ev.remapping, ev.shape_to_shape
+    w, wo = rm.with_, rm.without
+    lines = [f"evaluated {space} -> {Path(out) / 'index.md'}, {Path(out) / 'metrics.json'}",
+             f"  local smoothness (mean path energy): {_smoothness_phrase(ev.local_smoothness)}",
+             f"  energy over the space: Phi {en.phi:.5f}, harmonic {en.harmonic:.5f}, barycentric "
+             f"{en.barycentric:.5f} (Phi / barycentric {en.ratio:.3f})",
+             f"  switch jump (Chamfer) along walks: with remapping mean {w.mean:.6f} max {w.max:.6f} "
+             f"({w.switches} switches); without mean {wo.mean:.6f} max {wo.max:.6f} ({wo.switches})",
+             "  shape to shape (EMD mean / coverage / KID [95% interval]): " + ", ".join(
+                 f"{k} {r.emd_mean:.4f} / {r.coverage:.2f} / {r.kid:.4f} [{r.kid_ci[0]:.4f}, {r.kid_ci[1]:.4f}]"
+                 for k, r in s2.rows().items())]
+    if ev.warp is not None:
+        lines.append(f"  control warp ({ev.warp.space}): local smoothness {_smoothness_phrase(ev.warp.local_smoothness)}"
+                     f"; energy Phi / barycentric {ev.warp.energy.ratio:.3f}")
+    lines.append(f"  seconds per experiment: {ev.seconds} (total {sum(ev.seconds.values()):.0f} s)")
     return "\n".join(lines)

@@ -11,11 +11,15 @@ are computed). Table 1's ShapeFlow baseline is trained on the landmarks once and
 beside the space (``<name>.shapeflow/``, ``evaluation.shapeflow``; resumable).
 ``control="warp"`` also builds the space of the same landmarks under a warped generator G o f
 (``siblings.warp_sibling``) and reports its local smoothness and energies beside this space's
-(``metrics["control"]["warp"]``).
+(``Evaluation.control.warp``).
+
+``evaluate`` returns an ``evaluation.result.Evaluation`` (a record per experiment), and
+metrics.json is its ``to_dict()``; ``Evaluation.read(path)`` reads one back, checked.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -43,6 +47,18 @@ from shapespace.evaluation.figures import (
     walk_filmstrips,
 )
 from shapespace.evaluation.report import report_markdown
+from shapespace.evaluation.result import (
+    Control,
+    EnergyTotals,
+    Evaluation,
+    LambdaSweep,
+    LocalSmoothness,
+    Remapping,
+    ShapeFlowTraining,
+    ShapeToShape,
+    SwitchBlend,
+    WarpControl,
+)
 from shapespace.evaluation.shape_to_shape import shape_to_shape
 from shapespace.evaluation.shapeflow import shapeflow_path, train_shapeflow
 from shapespace.evaluation.siblings import remap_sibling, warp_sibling
@@ -52,6 +68,7 @@ from shapespace.generators.warp import warp_generator
 from shapespace.render import save_png
 from shapespace.space import Space
 from shapespace.space.export import space_camera
+from shapespace.space.storage.summary import GeodesicsSummary, PhiSummary
 from shapespace.store.atomic import write_bytes, write_json
 
 __all__ = ["CONTROLS", "WARP", "evaluate"]
@@ -63,20 +80,22 @@ CONTROLS = ("warp",)
 WARP = {"couplings": 3, "alpha": 1.0, "beta": 3.0, "seed": 0}
 
 
-def _phi_summary(space: Space) -> dict:
+def _phi_summary(space: Space) -> PhiSummary:
+    """The space's Phi summary as the report shows it (its method, levels and seconds)."""
     s = space.manifest.summary.phi
-    return {"method": s.method, "levels": [lv.to_dict() for lv in s.levels], "seconds": s.seconds}
+    return PhiSummary(method=s.method, levels=s.levels, seconds=s.seconds)
 
 
-def _geodesics_summary(space: Space) -> dict:
-    return space.manifest.summary.geodesics.to_dict()
+def _geodesics_summary(space: Space) -> GeodesicsSummary:
+    return space.manifest.summary.geodesics
 
 
 def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalConfig | None = None,
              classifier: PointNetClassifier | None = None, progress: bool = True,
-             control: str | None = None) -> dict:
+             control: str | None = None) -> Evaluation:
     """Run the experiments on ``space`` (built with ``generator``); writes the report into
-    ``out`` and returns its metrics (as written to metrics.json). ``control``: None or "warp"."""
+    ``out`` and returns what it measured (metrics.json is its ``to_dict()``). ``control``: None
+    or "warp"."""
     if control is not None and control not in CONTROLS:
         raise InputError("--control", f"unknown control {control!r} (have {', '.join(CONTROLS)})")
     cfg = config or EvalConfig()
@@ -88,8 +107,6 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
         classifier = load_classifier()
     cam = space_camera(space)
     seconds: dict[str, float] = {}
-    metrics: dict = {"space": str(space.path), "landmarks": len(space.names), "config": asdict(cfg),
-                     "phi": _phi_summary(space), "geodesics": _geodesics_summary(space)}
 
     def timed(name: str, fn: Callable[[], R]) -> R:
         t0 = time.time()
@@ -103,39 +120,46 @@ def evaluate(space: Space, generator: Generator, out: str | Path, config: EvalCo
     sibling = timed("remap_sibling", lambda: remap_sibling(space, generator, progress))
     with_r, without = (space, sibling) if space.config.remap else (sibling, space)
     maps = timed("nodal_maps", lambda: nodal_maps(space, generator))
-    metrics["local_smoothness"] = timed("local_smoothness", lambda: local_smoothness(
-        space, generator, cfg, rng(0), maps, without if space is with_r else None, progress))
-    img, metrics["energy"] = timed("energy", lambda: energy_maps(space, maps=maps))
+    smoothness = LocalSmoothness.from_dict(timed("local_smoothness", lambda: local_smoothness(
+        space, generator, cfg, rng(0), maps, without if space is with_r else None, progress)), "local smoothness")
+    img, energy = timed("energy", lambda: energy_maps(space, maps=maps))
     save_png(out / "energy_maps.png", img)
-    metrics["remapping"] = timed("remapping", lambda: remapping(with_r, without, cfg, rng(1), progress))
-    metrics["switch_blend"] = timed("switch_blend", lambda: switch_blend(
+    remap = Remapping.from_dict(timed("remapping", lambda: remapping(with_r, without, cfg, rng(1), progress)),
+                                "remapping")
+    blend = SwitchBlend.from_dict(timed("switch_blend", lambda: switch_blend(
         space, random_polylines(space, cfg.blend_walks, cfg.walk_points, rng(5)), cfg.steps, cfg.blend_frames,
-        samples=cfg.samples, seed=cfg.seed, progress=progress))
-    sflow = None
+        samples=cfg.samples, seed=cfg.seed, progress=progress)), "switch blend")
+    sflow, training = None, None
     if cfg.shapeflow is not None:
         sflow, sinfo = timed("shapeflow_training", lambda: train_shapeflow(
             space.meshes, shapeflow_path(space.path), cfg.shapeflow, progress))
-        metrics["shapeflow"] = {"path": str(shapeflow_path(space.path)), **sinfo}
+        training = ShapeFlowTraining.from_dict({"path": str(shapeflow_path(space.path)), **sinfo}, "shapeflow")
     s2s, examples = timed("shape_to_shape",
                           lambda: shape_to_shape(space, generator, classifier, cfg, rng(2), progress, sflow))
-    metrics["shape_to_shape"] = s2s
     save_png(out / "shape_to_shape.png", shape_to_shape_filmstrips(space, examples, cfg.steps, cam))
     strips = timed("walks", lambda: walk_filmstrips(space, random_walks(space, cfg, rng(3)), cfg.steps, cam))
     save_png(out / "walks.png", strips)
-    metrics["lambda_sweep"] = timed("lambda_sweep", lambda: lambda_sweep(space, cfg, rng(4), progress))
+    sweep = LambdaSweep.from_dict(timed("lambda_sweep", lambda: lambda_sweep(space, cfg, rng(4), progress)),
+                                  "lambda sweep")
+    ctrl = None
     if control == "warp":
         gw = warp_generator(generator, **WARP)
         ws = timed("warp_sibling", lambda: warp_sibling(space, gw, progress))
         wmaps = timed("warp_nodal_maps", lambda: nodal_maps(ws, gw))
-        metrics["control"] = {"warp": {
-            "space": str(ws.path), "warp": dict(WARP), "phi": _phi_summary(ws),
-            "geodesics": _geodesics_summary(ws),
-            "local_smoothness": timed("warp_local_smoothness",
-                                      lambda: local_smoothness(ws, gw, cfg, rng(0), wmaps, None, progress)),
-            "energy": energy_totals(ws, wmaps)}}
+        ctrl = Control(warp=WarpControl(
+            space=str(ws.path), warp=dict(WARP), phi=_phi_summary(ws), geodesics=_geodesics_summary(ws),
+            local_smoothness=LocalSmoothness.from_dict(timed("warp_local_smoothness", lambda: local_smoothness(
+                ws, gw, cfg, rng(0), wmaps, None, progress)), "warp local smoothness"),
+            energy=EnergyTotals.from_dict(energy_totals(ws, wmaps), "warp energy")))
     save_png(out / "teaser.png", timed("teaser", lambda: teaser(space, cam)))
     save_png(out / "point_clouds.png", point_cloud_grid(space, generator, cam))
-    metrics["seconds"] = seconds
-    write_json(out / "metrics.json", metrics)
-    write_bytes(out / "index.md", report_markdown(metrics).encode("utf-8"))
-    return metrics
+    # the settings as metrics.json holds them (lists, not tuples), so a result read back is equal
+    settings = json.loads(json.dumps(asdict(cfg)))
+    ev = Evaluation(space=str(space.path), landmarks=len(space.names), config=settings, phi=_phi_summary(space),
+                    geodesics=_geodesics_summary(space), local_smoothness=smoothness,
+                    energy=EnergyTotals.from_dict(energy, "energy"), remapping=remap, switch_blend=blend,
+                    shapeflow=training, shape_to_shape=ShapeToShape.from_dict(s2s, "shape to shape"),
+                    lambda_sweep=sweep, control=ctrl, seconds=seconds)
+    write_json(out / "metrics.json", ev.to_dict())
+    write_bytes(out / "index.md", report_markdown(ev).encode("utf-8"))
+    return ev
