@@ -8,22 +8,17 @@ of the same JSON. Prints seconds per file; the limits are ``MAX_NODES``, ``MAX_D
 
 from __future__ import annotations
 
-import json
-import struct
 import time
 
-import numpy as np
 import trimesh
 
 from shapespace.meshes.gltf import MAX_DRAWN_DEPTH2, glb_document, scene_graph_problem
+from shapespace.testing.gltf import tetrahedron_glb
 
 
 def glb(chains: int, depth: int, drawn: str) -> bytes:
     """``chains`` chains of ``depth`` nodes each; ``drawn``: "last" (the chain's last node draws
     a tetrahedron) or "all" (every node does)."""
-    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
-    f = np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]], np.uint32)
-    blob = v.tobytes() + f.tobytes()
     nodes, roots = [], []
     for _ in range(chains):
         roots.append(len(nodes))
@@ -34,16 +29,7 @@ def glb(chains: int, depth: int, drawn: str) -> bytes:
             if drawn == "all" or i == depth - 1:
                 node["mesh"] = 0
             nodes.append(node)
-    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": roots}], "nodes": nodes,
-           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
-           "buffers": [{"byteLength": len(blob)}],
-           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48}, {"buffer": 0, "byteOffset": 48, "byteLength": 48}],
-           "accessors": [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0, 0, 0],
-                          "max": [1, 1, 1]}, {"bufferView": 1, "componentType": 5125, "count": 12, "type": "SCALAR"}]}
-    js = json.dumps(doc).encode()
-    js += b" " * (-len(js) % 4)
-    return (struct.pack("<III", 0x46546C67, 2, 28 + len(js) + len(blob)) + struct.pack("<II", len(js), 0x4E4F534A)
-            + js + struct.pack("<II", len(blob), 0x004E4942) + blob)
+    return tetrahedron_glb(nodes, roots)
 
 
 def trimesh_load(blob: bytes) -> float:

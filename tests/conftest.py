@@ -1,11 +1,17 @@
-"""Shared test settings, and the ``cuda`` marker's hook."""
+"""Shared test settings, the spaces the test files share (built by tests/spaces.py), and the
+``cuda`` marker's hook."""
 
 import os
+import shutil
+from pathlib import Path
 
 import pytest
 import torch
 
+import spaces
+from shapespace.meshes import Mesh
 from shapespace.runtime import keep_freed_memory
+from shapespace.space import Space
 
 keep_freed_memory()  # as the CLI does: the in-process builds reuse torch's buffers
 
@@ -25,8 +31,9 @@ CUDA_TESTS_ON_CPU = "SHAPESPACE_CUDA_TESTS_ON_CPU"
 #: the files that take longest, collected first: pytest-xdist (``--dist loadfile``) hands out
 #: whole files in collection order, so the long ones start at once and the short ones fill the
 #: gaps, and the workers finish together (alphabetically, test_space came last and ran alone);
-#: test_space comes first because it builds the space test_evaluation, test_explorer and
-#: test_update share (tests/spaces.py), so they find it built
+#: test_space comes first because it builds the five-chair space (``chairs_build``) that
+#: test_update, test_evaluation, test_explorer, test_cli, test_locate and test_notebook share,
+#: so they find it built
 LONGEST_FIRST = ("test_space.py", "test_landmarks.py", "test_update.py", "test_scale.py", "test_assets.py",
                  "test_phi.py", "test_evaluation.py", "test_reliability.py", "test_ray.py", "test_explorer.py",
                  "test_explorer_crowded.py", "test_cli.py", "test_train_ddp.py", "test_demo.py",
@@ -49,3 +56,108 @@ def pytest_collection_modifyitems(config, items):
                                    f"{torch.__version__}, {build}); scripts/device_check.sh runs these on a GPU")
     for item in marked:
         item.add_marker(skip)
+
+
+# -- the spaces the test files share -------------------------------------------------------------
+# One session-scoped builder per kind of space (``*_build``: its master folder, built once per
+# session across the xdist workers, see tests/spaces.py; no test writes into it), and a
+# module-scoped fixture that hands each test module its own copy. A test that is about building
+# (resuming, killing, rebuilding with other settings) builds its own space instead.
+
+
+@pytest.fixture(scope="session")
+def chairs_build(tmp_path_factory) -> Path:
+    """The master folder of the five-chair space (``spaces.build_chairs``)."""
+    return spaces.shared_build(tmp_path_factory, "chairs", spaces.build_chairs)
+
+
+@pytest.fixture(scope="module")
+def chairs(chairs_build, tmp_path_factory) -> spaces.Chairs:
+    """This module's copy of the tiny space of five small real chairs under the shipped chair
+    generator: (space, meshes, generator, path). test_space, test_update, test_evaluation,
+    test_explorer (as ``space``), test_cli, test_locate, test_notebook."""
+    return spaces.chairs_copy(spaces.own_copy(tmp_path_factory, chairs_build, "chairs"))
+
+
+@pytest.fixture(scope="module")
+def boxes(tmp_path_factory) -> Space:
+    """This module's copy of the stored space of five boxes (``spaces.BOXES``, manifest version
+    1: nothing to build), as ``boxes.space``. test_bake and test_explorer_security (as
+    ``space``), test_portable_web, test_portable_blender, test_reliability."""
+    out = tmp_path_factory.mktemp("boxes") / "boxes.space"
+    shutil.copytree(spaces.BOXES, out)
+    return Space.load(out)
+
+
+#: the kinds the ``space`` fixture hands out: a test module names one as its ``SPACE``
+SPACE_KINDS = {"chairs": lambda request: request.getfixturevalue("chairs").space,
+               "boxes": lambda request: request.getfixturevalue("boxes")}
+
+
+@pytest.fixture(scope="module")
+def space(request) -> Space:
+    """The Space alone, for a module whose tests want nothing else: of the kind its module-level
+    ``SPACE`` names (``SPACE_KINDS``), this module's copy."""
+    kind = getattr(request.module, "SPACE", None)
+    if kind not in SPACE_KINDS:
+        raise pytest.UsageError(f"{request.module.__name__} asks for the `space` fixture: set SPACE to one of "
+                                f"{sorted(SPACE_KINDS)}")
+    return SPACE_KINDS[kind](request)
+
+
+@pytest.fixture(scope="session")
+def textured_build(tmp_path_factory) -> Path:
+    """The master folder of the textured space (``spaces.build_textured``)."""
+    return spaces.shared_build(tmp_path_factory, "textured", spaces.build_textured)
+
+
+@pytest.fixture(scope="module")
+def textured(textured_build, tmp_path_factory) -> tuple[Path, Path, list[Mesh]]:
+    """This module's copy of the tiny space of four procedural chairs as textured files (two
+    multi-node GLBs, two OBJs with .mtl and PNG): (the files' folder, the space's folder, the
+    meshes loaded from the files). test_assets."""
+    return spaces.textured_copy(spaces.own_copy(tmp_path_factory, textured_build, "textured"))
+
+
+@pytest.fixture(scope="session")
+def chair_graph_build(tmp_path_factory) -> Path:
+    """The master folder of the landmark graph of six chairs (``spaces.build_chair_graph``)."""
+    return spaces.shared_build(tmp_path_factory, "chair_graph", spaces.build_chair_graph)
+
+
+@pytest.fixture(scope="module")
+def chair_graph(chair_graph_build, tmp_path_factory) -> tuple[Path, spaces.Graph]:
+    """This module's copy of the partial space (stopped after the geodesics, ``graph_config``)
+    of six procedural chairs under the shipped chair generator: (its folder, its graph).
+    test_landmarks."""
+    out = spaces.own_copy(tmp_path_factory, chair_graph_build, "chair_graph") / "lm.space"
+    return out, spaces.read_graph(out)
+
+
+@pytest.fixture(scope="session")
+def crowded_build(tmp_path_factory) -> Path:
+    """The master folder of the crowded space (``spaces.build_crowded``)."""
+    return spaces.shared_build(tmp_path_factory, "crowded", spaces.build_crowded)
+
+
+@pytest.fixture(scope="module")
+def crowded(crowded_build, tmp_path_factory) -> Space:
+    """This module's copy of the tiny space of 64 procedural chairs (``spaces.CROWDED``) under a
+    tiny random generator. test_explorer_crowded."""
+    return Space.load(spaces.own_copy(tmp_path_factory, crowded_build, "crowded") / "crowded.space")
+
+
+@pytest.fixture(scope="session")
+def hundred_build(tmp_path_factory) -> Path:
+    """The master folder of the hundred-chair space (``spaces.build_hundred``)."""
+    return spaces.shared_build(tmp_path_factory, "hundred", spaces.build_hundred)
+
+
+@pytest.fixture(scope="module")
+def hundred(hundred_build, tmp_path_factory) -> tuple[Path, Path, Path]:
+    """This module's copy of the space ``shapespace build`` made of 100 procedural chairs (OBJ
+    files) under a tiny random generator (a checkpoint file) with the tiny space's settings (a
+    config file): (the space's folder, the generator file it was built with, the copy's folder
+    holding the chairs and the config). test_scale."""
+    root = spaces.own_copy(tmp_path_factory, hundred_build, "hundred")
+    return root / "chairs.space", hundred_build / "tiny.pt", root

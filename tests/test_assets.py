@@ -11,85 +11,16 @@ import subprocess
 
 import numpy as np
 import pytest
-import scipy.sparse as sp
 import trimesh
-from PIL import Image
-from scipy.sparse.csgraph import connected_components
 
 from shapespace.cli import main
-from shapespace.generators import load_generator
-from shapespace.meshes import load_meshes
 from shapespace.meshes.animation import read_glb_json
 from shapespace.meshes.asset import Asset, asset_files
-from shapespace.shapes import generate_family
 from shapespace.space import Space
-from shapespace.testing import tiny_space_config
 
 BLENDER = shutil.which("blender")
 
-
-def _texture(seed: int) -> Image.Image:
-    rng = np.random.default_rng(seed)
-    return Image.fromarray(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8))
-
-
-def _seamed(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every face with its own three vertices (a UV seam everywhere, as after a flat unwrap):
-    vertices (3F, 3), faces (F, 3), UVs (3F, 2) from a planar projection per face."""
-    sv = v[f].reshape(-1, 3)
-    uv = (sv[:, [0, 1]] - sv[:, [0, 1]].min(0)) / np.ptp(sv[:, [0, 1]], 0).max()
-    uv += 0.01 * (np.arange(len(sv)) % 3)[:, None]  # the corners of one place differ: seams
-    return sv, np.arange(len(sv)).reshape(-1, 3), uv
-
-
-def _parts(v: np.ndarray, f: np.ndarray) -> list[np.ndarray]:
-    """The faces (K, 3) of each connected part."""
-    g = sp.coo_matrix((np.ones(f.size), (f.ravel(), f[:, [1, 2, 0]].ravel())), shape=(len(v), len(v)))
-    _, lab = connected_components(g, directed=False)
-    return [f[lab[f[:, 0]] == k] for k in np.unique(lab[f[:, 0]])]
-
-
-def write_glb(path, v, f, seed):
-    """A multi-node textured GLB: each part of the chair its own node, placed by a translation
-    (the node holds the part about its own centre), with UVs and a PNG base-colour texture."""
-    scene = trimesh.Scene()
-    mat = trimesh.visual.material.PBRMaterial(name=f"fabric{seed}", baseColorTexture=_texture(seed))
-    for k, pf in enumerate(_parts(v, f)[:6]):
-        sv, sf, uv = _seamed(v, pf)
-        centre = sv.mean(0)
-        g = trimesh.Trimesh(sv - centre, sf, process=False)
-        g.visual = trimesh.visual.TextureVisuals(uv=uv, material=mat)
-        scene.add_geometry(g, node_name=f"part{k}", geom_name=f"part{k}_mesh",
-                           transform=trimesh.transformations.translation_matrix(centre))
-    path.write_bytes(scene.export(file_type="glb"))
-
-
-def write_obj(path, v, f, seed):
-    """A textured OBJ with its .mtl and PNG texture beside it (UV seams everywhere)."""
-    sv, sf, uv = _seamed(v, f)
-    m = trimesh.Trimesh(sv, sf, process=False)
-    m.visual = trimesh.visual.TextureVisuals(uv=uv, material=trimesh.visual.material.SimpleMaterial(
-        name=f"wood{seed}", image=_texture(seed)))
-    text, files = trimesh.exchange.obj.export_obj(m, include_texture=True, return_texture=True,
-                                                  mtl_name=f"{path.stem}.mtl", include_normals=True)
-    path.write_text(text)
-    for name, blob in files.items():
-        (path.parent / name).write_bytes(blob)
-
-
-@pytest.fixture(scope="module")
-def textured(tmp_path_factory):
-    """Four procedural chairs as the files an artist would bring (two multi-node textured GLBs,
-    two textured OBJs) and the tiny space built from them."""
-    d = tmp_path_factory.mktemp("assets")
-    src = d / "meshes"
-    src.mkdir()
-    for k, s in enumerate(generate_family("chair", 4, 5)):
-        (write_glb if k < 2 else write_obj)(src / f"{s.name}.{'glb' if k < 2 else 'obj'}", s.vertices, s.faces, k)
-    meshes = load_meshes(src)
-    out = d / "textured.space"
-    Space.build(meshes, load_generator("chair"), out, tiny_space_config(), generator_id="chair", progress=False)
-    return src, out, meshes
+# ``textured`` (conftest.py): four procedural chairs as textured GLB and OBJ files, and their space
 
 
 def test_loaded_meshes_keep_their_files(textured):

@@ -5,8 +5,6 @@ folder's GLBs carry the modes as morph targets that give the same meshes."""
 from __future__ import annotations
 
 import json
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,19 +12,12 @@ import pytest
 from shapespace.cli import main
 from shapespace.errors import InputError
 from shapespace.meshes.gltf import read_gltf, read_vec3
-from shapespace.space import Space
 from shapespace.space.bake import BakeConfig, bake_errors, bake_space, check_points, mesh_from, voronoi_cell
 from shapespace.space.bake import space_hull as hull_of
 from shapespace.space.bake_folder import read_bake, write_bake
 
-DATA = Path(__file__).resolve().parent / "data"
-
-
-@pytest.fixture(scope="module")
-def space(tmp_path_factory):
-    d = tmp_path_factory.mktemp("bake") / "boxes.space"
-    shutil.copytree(DATA / "space_v1.space", d)
-    return Space.load(d)
+#: the ``space`` fixture (conftest.py): this module's copy of the stored box space
+SPACE = "boxes"
 
 
 @pytest.fixture(scope="module")

@@ -1,40 +1,19 @@
 """The explorer's map with many landmarks (issue 37): names thinned by zoom level, never
 overlapping; every dot drawn; a search that finds a landmark by name and walks there."""
 
-import os
 import re
 import threading
-import time
 
 import numpy as np
 import pytest
-import torch
 
 from shapespace.explorer.server import make_server
-from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
-from shapespace.meshes import from_arrays
-from shapespace.shapes import generate_family
-from shapespace.space import Space
-from shapespace.testing import tiny_space_config
-from shapespace.testing.browser import CHROMIUM, launch, map_to_page, open_explorer, state
+from shapespace.testing.browser import launch, map_to_page, open_explorer, state, sync_playwright_or_skip
+from spaces import CROWDED
 
-N = 64
-
-
-@pytest.fixture(scope="module")
-def crowded(tmp_path_factory):
-    """64 procedural chairs under a tiny random generator: what is tested is the map's crowding,
-    not the shapes (the shipped generator takes minutes for 64 projections; this builds in about
-    22 s on the 2-core machine). Seed 2 of the family: its embedding's Delaunay triangles are
-    well shaped (some seeds give slivers the FEM stage refuses)."""
-    torch.manual_seed(0)
-    G = StyleSphereGenerator(StyleSphereConfig(n_points=96, latent_dim=8, width=16, style_dim=8, global_dim=16)).eval()
-    meshes = [from_arrays(s.vertices, s.faces, name=s.name) for s in generate_family("chair", N, 2)]
-    out = tmp_path_factory.mktemp("crowded") / "crowded.space"
-    t = time.perf_counter()
-    space = Space.build(meshes, G, out, tiny_space_config(), generator_id="tiny", progress=False)
-    print(f"crowded space of {N} landmarks built in {time.perf_counter() - t:.1f} s")
-    return space
+#: the landmarks of ``crowded`` (conftest.py): 64 procedural chairs under a tiny random generator
+#: (what is tested is the map's crowding, not the shapes)
+N = CROWDED
 
 
 @pytest.fixture(scope="module")
@@ -110,12 +89,7 @@ def test_names_thinned_by_zoom_and_search_walks_to_a_landmark(crowded, crowded_s
     space = crowded
     names = space.names
     assert len(names) == N
-    if not os.path.exists(CHROMIUM):
-        if os.environ.get("SHAPESPACE_REQUIRE_BROWSER"):
-            pytest.fail(f"{CHROMIUM} is missing (apt-get install chromium)")
-        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
-    from playwright.sync_api import sync_playwright
-
+    sync_playwright = sync_playwright_or_skip()
     with sync_playwright() as p:
         b = launch(p)
         pg = b.new_page(viewport={"width": 1366, "height": 768})

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -14,59 +13,17 @@ import shapespace.space.build as build
 from shapespace.cli import main
 from shapespace.errors import InputError
 from shapespace.generators import load_generator
-from shapespace.landmarks.embedding import EmbeddingConfig, signed_areas
-from shapespace.landmarks.geodesics import GeodesicConfig
-from shapespace.landmarks.projection import ProjectionConfig
-from shapespace.meshes import from_arrays
-from shapespace.shapes import export_family, generate
-from shapespace.space import Space, SpaceConfig, build_space, space_dir
+from shapespace.landmarks.embedding import signed_areas
+from shapespace.shapes import export_family
+from shapespace.space import Space, space_dir
 from shapespace.testing import tiny_space_config
-
-
-def _quick() -> SpaceConfig:
-    return tiny_space_config().with_options(
-        projection=ProjectionConfig(iterations=40, start_points=1024, max_points=2048, double_every=20, restarts=2),
-        embedding=EmbeddingConfig(k=3, stage1_iterations=150, stage2_iterations=60),
-        geodesics=GeodesicConfig(init_nodes=4, max_nodes=8, subdivide_every=15, iterations=12),
-        geodesic_chunk=4,
-    )
-
-
-@dataclass
-class Graph:
-    """The landmark graph as stored in a partial .space."""
-
-    names: list
-    latents: torch.Tensor
-    fit: np.ndarray
-    distances: np.ndarray
-    positions: np.ndarray
-    triangles: np.ndarray
-    hull: np.ndarray
-    edges: np.ndarray
-    geodesic_nodes: torch.Tensor
-    energy: np.ndarray
-    linear_energy: np.ndarray
-
-
-def read_graph(out) -> Graph:
-    st = space_dir(out)
-    man = st.read_manifest()
-    p, e, g = st.arrays("projection"), st.arrays("embedding"), st.arrays("geodesics")
-    return Graph(man.names, torch.from_numpy(p["latents"]), p["fit"],
-                 st.arrays("distances")["distances"], e["positions"], e["triangles"], e["hull"], g["edges"],
-                 torch.from_numpy(g["nodes"]), g["energy"], g["linear_energy"])
-
-
-def landmarks(meshes, G, out, cfg):
-    build_space(meshes, G, out, cfg, generator_id="chair", progress=False, until="geodesics")
-    return read_graph(out)
+from spaces import graph_config, landmarks, read_graph, six_chairs
 
 
 @pytest.fixture(scope="module")
 def meshes():
-    shapes = [generate("chair", 2_000_000 + k) for k in range(6)]
-    return [from_arrays(s.vertices, s.faces, name=s.name) for s in shapes]
+    """What the shared graph (``chair_graph``) is built from: the tests build it again."""
+    return six_chairs()
 
 
 @pytest.fixture(scope="module")
@@ -75,14 +32,8 @@ def G():
     return load_generator("chair")
 
 
-@pytest.fixture(scope="module")
-def built(meshes, G, tmp_path_factory):
-    out = tmp_path_factory.mktemp("lm") / "lm.space"
-    return out, landmarks(meshes, G, out, _quick())
-
-
-def test_stage_builds_a_sound_graph(built, meshes):
-    out, graph = built
+def test_stage_builds_a_sound_graph(chair_graph, meshes):
+    out, graph = chair_graph
     assert graph.latents.shape == (6, 128)
     assert (graph.fit < 0.03).all()  # unseen chairs of the training family fit closely
     x, tri = graph.positions, graph.triangles
@@ -108,9 +59,9 @@ def test_stage_builds_a_sound_graph(built, meshes):
         Space.load(out)
 
 
-def test_killed_run_resumes_to_the_same_result(meshes, G, built, tmp_path, monkeypatch):
-    cfg = _quick()
-    ref = built[1]
+def test_killed_run_resumes_to_the_same_result(meshes, G, chair_graph, tmp_path, monkeypatch):
+    cfg = graph_config()
+    ref = chair_graph[1]
 
     real = build.optimize_geodesics
     calls = {"n": 0}
@@ -143,7 +94,7 @@ def finished(out):
 def test_other_settings_in_an_existing_stage_rerun_only_what_they_change(meshes, G, tmp_path):
     # one stage machinery: a changed setting reruns its stage and those after it (the old
     # landmark stage refused instead); other meshes rerun everything
-    cfg = _quick().with_options(geodesics={"init_nodes": 4, "max_nodes": 4, "iterations": 2})
+    cfg = graph_config().with_options(geodesics={"init_nodes": 4, "max_nodes": 4, "iterations": 2})
     landmarks(meshes[:4], G, tmp_path / "lm", cfg)
     before = finished(tmp_path / "lm")
     landmarks(meshes[:4], G, tmp_path / "lm", cfg.with_options(geodesics={"iterations": 3}))

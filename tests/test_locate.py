@@ -3,20 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from shapespace.meshes import from_arrays
 from shapespace.shapes import generate_family
-from spaces import chairs_space
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    return chairs_space(tmp_path_factory)
-
-
-def test_each_landmark_lands_in_its_own_cell(built):
-    space, meshes, G, _ = built
+def test_each_landmark_lands_in_its_own_cell(chairs):
+    space, meshes, G, _ = chairs
     for i, m in enumerate(space.meshes):
         loc = space.locate(m)
         assert loc.landmark == i, (m.name, loc.name, loc.point)
@@ -24,8 +17,8 @@ def test_each_landmark_lands_in_its_own_cell(built):
         assert loc.projection_fit is None  # no generator given: no projection
 
 
-def test_a_deformed_landmark_lands_near_its_point(built):
-    space, meshes, G, _ = built
+def test_a_deformed_landmark_lands_near_its_point(chairs):
+    space, meshes, G, _ = chairs
     d = space.deform(0, 2, steps=20)
     k = 12  # a frame past the middle of the way
     frame = from_arrays(d.frames[k].numpy(), d.faces, name="frame")  # normalized as a user's file would be
@@ -36,8 +29,8 @@ def test_a_deformed_landmark_lands_near_its_point(built):
     assert loc.inside
 
 
-def test_a_mesh_of_another_category_is_far_from_the_space(built):
-    space, meshes, G, _ = built
+def test_a_mesh_of_another_category_is_far_from_the_space(chairs):
+    space, meshes, G, _ = chairs
     s = generate_family("airplane", 1, 3)[0]
     loc = space.locate(from_arrays(s.vertices, s.faces, name="plane"), G)
     assert not loc.inside and loc.ratio > 3

@@ -1,6 +1,6 @@
 """docs/notebook.md, run as a notebook would run it: its ```python blocks in order in one
 namespace, the value of a block's last expression kept as that cell's output (what Jupyter
-would display), against the five-chair space the test files share (tests/spaces.py). Then
+would display), against the five-chair space the test files share (``chairs``, conftest.py). Then
 checks of what a reader sees: pictures of the right size that are not blank, a filmstrip whose
 frames differ, meshes with the landmark's vertices that move from point to point."""
 
@@ -21,7 +21,6 @@ from PIL import Image
 from shapespace.deform.paths import FILM_FRAMES, FILM_TILE, Deformation
 from shapespace.space import Space
 from shapespace.space.space import MAP_REPR_SIZE
-from spaces import chairs_space
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "notebook.md"
 PAD = 4  # render.filmstrip's default padding around and between tiles
@@ -51,12 +50,11 @@ def png_image(png: bytes | None) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def notebook(tmp_path_factory):
+def notebook(chairs, tmp_path_factory):
     """(namespace after every cell, [(output, printed)] per cell) of docs/notebook.md run against
     the shared space (``SPACE``), exporting into a fresh folder (``OUT``)."""
-    _, _, _, path = chairs_space(tmp_path_factory)
     out = tmp_path_factory.mktemp("notebook")
-    ns = {"__name__": "__notebook__", "SPACE": str(path), "OUT": out}
+    ns = {"__name__": "__notebook__", "SPACE": str(chairs.path), "OUT": out}
     cells = [run_cell(src, ns, f"{DOC.name}[{i}]") for i, src in enumerate(python_blocks(DOC.read_text()))]
     return ns, cells
 

@@ -23,7 +23,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from shapespace.testing.browser import CHROMIUM, launch, open_explorer
+from shapespace.testing.browser import launch, open_explorer, sync_playwright_or_skip
 
 ROOT = Path(__file__).resolve().parents[1]
 #: a stored 5-landmark space of boxes (8 vertices a mesh): the explorer serves it with no build
@@ -245,12 +245,7 @@ def test_the_installed_explorer_draws_in_a_browser(installed, tmp_path):
     """The installed ``shapespace explore SPACE --port 0`` (on the stored space of boxes) serves
     a page that loads every module and draws its map and its first mesh in Chromium, with no
     error."""
-    if not os.path.exists(CHROMIUM):
-        if os.environ.get("SHAPESPACE_REQUIRE_BROWSER"):
-            pytest.fail(f"{CHROMIUM} is missing (apt-get install chromium)")
-        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
-    from playwright.sync_api import sync_playwright
-
+    sync_playwright = sync_playwright_or_skip()
     py, _, _ = installed
     space = tmp_path / "boxes.space"
     shutil.copytree(BOXES, space)

@@ -22,14 +22,12 @@ from scipy.spatial import cKDTree
 from shapespace.errors import InputError, ShapespaceError
 from shapespace.meshes.gltf import _split_glb
 from shapespace.portable.blender import export_blender, find_blender
-from shapespace.space import Space
 from shapespace.space.bake import BakeConfig, bake_space, check_points
 from shapespace.space.bake import space_hull as hull_of
 from shapespace.space.bake_folder import write_bake
 from shapespace.space.export import read_walk
 from shapespace.space.space import resample_path
 
-DATA = Path(__file__).resolve().parent / "data"
 BLENDER = shutil.which("blender")
 needs_blender = pytest.mark.skipif(BLENDER is None and not os.environ.get("SHAPESPACE_REQUIRE_BLENDER"),
                                    reason="Debian's blender package is not installed (.ci/run installs it)")
@@ -111,10 +109,8 @@ def _paint(glb: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def baked(tmp_path_factory):
-    d = tmp_path_factory.mktemp("blender")
-    shutil.copytree(DATA / "space_v1.space", d / "boxes.space")
-    space = Space.load(d / "boxes.space")
+def baked(boxes, tmp_path_factory):
+    d, space = tmp_path_factory.mktemp("blender"), boxes
     bake = bake_space(space, BakeConfig(), progress=False)
     write_bake(space, bake, d / "bake", progress=False)
     _paint(d / "bake" / "landmarks" / f"{PAINTED}.glb")

@@ -4,8 +4,6 @@ shows are the library's (``Space.mesh_at``) within the bake's error."""
 
 import functools
 import io
-import os
-import shutil
 import threading
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -18,24 +16,20 @@ from PIL import Image
 from shapespace.errors import InputError
 from shapespace.portable import write_page
 from shapespace.portable.web import EXPLORER_STATIC, STATIC, page_files
-from shapespace.space import Space
 from shapespace.space.bake import BakeConfig, bake_space, mesh_from
 from shapespace.space.bake_folder import read_bake, write_bake
-from shapespace.testing.browser import CHROMIUM, launch
+from shapespace.testing.browser import launch, sync_playwright_or_skip
 
-DATA = Path(__file__).resolve().parent / "data"
 #: a coarse bake of the stored box space (about 3 s), well within the default error budget
 CONFIG = BakeConfig(step=1 / 8, refinements=0, check_points=8)
 #: the shown vertices must match the library's within this fraction of the mesh's bbox diagonal
 TOL = 0.01
 
 
-@pytest.fixture(scope="session")
-def baked(tmp_path_factory):
+@pytest.fixture(scope="module")
+def baked(boxes, tmp_path_factory):
     """(space, bake folder with the page, its manifest): the stored box space, baked."""
-    tmp = tmp_path_factory.mktemp("portable")
-    shutil.copytree(DATA / "space_v1.space", tmp / "s.space")
-    space = Space.load(tmp / "s.space")
+    tmp, space = tmp_path_factory.mktemp("portable"), boxes
     write_bake(space, bake_space(space, CONFIG, progress=False), tmp / "web", progress=False)
     written = write_page(tmp / "web")
     assert [p.relative_to(tmp / "web").as_posix() for p in written] == list(page_files())
@@ -59,12 +53,7 @@ def site(baked):
 
 @pytest.fixture(scope="module")
 def browser():
-    if not os.path.exists(CHROMIUM):
-        if os.environ.get("SHAPESPACE_REQUIRE_BROWSER"):
-            pytest.fail(f"{CHROMIUM} is missing (apt-get install chromium)")
-        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
-    from playwright.sync_api import sync_playwright
-
+    sync_playwright = sync_playwright_or_skip()
     with sync_playwright() as p:
         b = launch(p)
         yield b

@@ -10,7 +10,6 @@ import shutil
 import signal
 import socket
 import stat
-import struct
 import subprocess
 import sys
 import threading
@@ -34,6 +33,7 @@ from shapespace.space import STAGES, Space, SpaceConfig, SpaceDir, build_space
 from shapespace.space.export import export_deformation, frame_indices
 from shapespace.store import atomic
 from shapespace.store.files import file_sha256
+from shapespace.testing.gltf import chain_glb
 from test_store import DATA, _v1_inputs
 
 
@@ -49,10 +49,10 @@ def run_or_kill(cmd: list[str], timeout: float | None = None) -> bool:
 
 
 @pytest.fixture(scope="module")
-def space_dir(tmp_path_factory):
-    """The version-1 fixture, upgraded in place (no stage reruns; file hashes recorded)."""
-    d = tmp_path_factory.mktemp("rel") / "s.space"
-    shutil.copytree(DATA / "space_v1.space", d)
+def space_dir(boxes):
+    """The version-1 fixture (this module's copy), upgraded in place (no stage reruns; file
+    hashes recorded)."""
+    d = boxes.path
     G, meshes = _v1_inputs()
     man = json.loads((d / "manifest.json").read_text())
     build_space(meshes, G, d, SpaceConfig.from_dict(man["config"]), generator_id="tiny", progress=False)
@@ -171,25 +171,6 @@ def files(tmp_path_factory, space_dir):
     (t / "bigcoords" / "far.obj").write_text("v 0 0 0\nv 1e90 0 0\nv 0 1e90 0\nv 0 0 1e90\n"
                                              "f 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
     return t
-
-
-def chain_glb(n: int) -> bytes:
-    """A GLB of one tetrahedron drawn by the last of ``n`` nodes, each the child of the one before."""
-    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
-    f = np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]], np.uint32)
-    blob = v.tobytes() + f.tobytes()
-    nodes = [{"translation": [0.001, 0, 0], "children": [i + 1]} for i in range(n - 1)] + [{"mesh": 0}]
-    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": nodes,
-           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
-           "buffers": [{"byteLength": len(blob)}],
-           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48},
-                           {"buffer": 0, "byteOffset": 48, "byteLength": 48}],
-           "accessors": [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0, 0, 0],
-                          "max": [1, 1, 1]}, {"bufferView": 1, "componentType": 5125, "count": 12, "type": "SCALAR"}]}
-    js = json.dumps(doc).encode()
-    js += b" " * (-len(js) % 4)
-    return (struct.pack("<III", 0x46546C67, 2, 28 + len(js) + len(blob)) + struct.pack("<II", len(js), 0x4E4F534A)
-            + js + struct.pack("<II", len(blob), 0x004E4942) + blob)
 
 
 def _cases(t: Path, space: Path) -> list[list[str]]:

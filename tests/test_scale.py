@@ -10,38 +10,28 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 
 import numpy as np
 import pytest
-import torch
 from scipy.spatial import ConvexHull
 
 from shapespace.cli import main
-from shapespace.generators import save_generator
-from shapespace.generators.style import StyleSphereConfig, StyleSphereGenerator
 from shapespace.landmarks.distances import shape_distances
 from shapespace.landmarks.embedding import embed_landmarks
 from shapespace.landmarks.projection import project
 from shapespace.mapping.fem import element_area, element_count, triangulate
 from shapespace.meshes import from_arrays, mesh_bytes
-from shapespace.shapes import export_family, generate_family
+from shapespace.shapes import generate_family
 from shapespace.space import Space, space_dir
 from shapespace.space.build import STAGE_NAMES, min_facet_free_nodes
 from shapespace.testing import tiny_space_config
+from spaces import HUNDRED, HUNDRED_SEED, tiny_generator
 from test_embedding import assert_conforming
 
-N = 100
-#: the family seed of the built space (tests/test_explorer_crowded.py builds 64 of seed 2)
-BUILD_SEED = 1
-
-
-def tiny_generator() -> StyleSphereGenerator:
-    """The tiny random generator tests/test_explorer_crowded.py uses (the global torch seed kept)."""
-    with torch.random.fork_rng():
-        torch.manual_seed(0)
-        return StyleSphereGenerator(StyleSphereConfig(n_points=96, latent_dim=8, width=16, style_dim=8,
-                                                      global_dim=16)).eval()
+#: landmarks of the spaces here (of the ``hundred`` space of conftest.py too)
+N = HUNDRED
+#: the family seed of the built space (``hundred``; test_explorer_crowded's is 64 of seed 2)
+BUILD_SEED = HUNDRED_SEED
 
 
 def _facets_without_free_nodes(fem, n_facets: int) -> int:
@@ -59,7 +49,16 @@ def generator():
     return tiny_generator()
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
+#: three of the five family seeds that failed before (all five took about 36 s on the 2-core
+#: machine), each the closest to failing one of the checks below (measured on 2026-12-22): 2 the
+#: lowest mean minimum angle (44.4 deg), 4 the smallest angle (2.9 deg) and the most facets
+#: without a free node (3 of 179), 5 the fewest landmarks snapped onto the hull (3). Left out,
+#: the closest on none: 1 (9.4 and 45.5 deg, 8 snapped; the ``hundred`` build below takes its
+#: path to the FEM) and 3 (6.9 and 45.3 deg, 7 snapped)
+SEEDS = [2, 4, 5]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
 def test_a_hundred_landmarks_embed_without_flat_facets_and_mesh(generator, seed):
     """The build's path from 100 chairs to the FEM (its tiny projection, the distances, the
     embedding, the triangulation). Each seed failed before: flat triangles along the hull
@@ -92,26 +91,11 @@ def test_a_hundred_landmarks_embed_without_flat_facets_and_mesh(generator, seed)
 # -- the shapespace command on a space of 100 chairs -------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """``shapespace build`` of 100 procedural chairs (OBJ files) under the tiny generator (a
-    checkpoint file, ``--generator FILE``) with ``tiny_space_config`` (``--config FILE``):
-    (space folder, generator file, work folder). About 25 s on the 2-core machine."""
-    root = tmp_path_factory.mktemp("scale")
-    gen = root / "tiny.pt"
-    save_generator(tiny_generator(), gen)
-    export_family("chair", N, BUILD_SEED, root / "chairs")
-    cfg = root / "tiny.json"
-    cfg.write_text(json.dumps(tiny_space_config().to_dict()))
-    out = root / "chairs.space"
-    t = time.perf_counter()
-    assert main(["build", str(root / "chairs"), "--generator", str(gen), "--config", str(cfg), "--out", str(out)]) == 0
-    print(f"space of {N} landmarks built in {time.perf_counter() - t:.1f} s")
-    return out, gen, root
+# ``hundred`` (conftest.py): ``shapespace build`` of N chairs of the family seed BUILD_SEED
 
 
-def test_the_build_finishes_every_stage_and_records_its_cpu_seconds(built):
-    out, _, _ = built
+def test_the_build_finishes_every_stage_and_records_its_cpu_seconds(hundred):
+    out, _, _ = hundred
     raw = json.loads((out / "manifest.json").read_text())
     assert set(raw["stages"]) == set(STAGE_NAMES)
     for name, rec in raw["stages"].items():
@@ -124,8 +108,8 @@ def test_the_build_finishes_every_stage_and_records_its_cpu_seconds(built):
     assert busy and all(man.stages[s].cpu_seconds > 0.3 * man.stages[s].seconds for s in busy)
 
 
-def test_the_fem_grows_with_the_facets_and_records_their_free_nodes(built):
-    out, _, _ = built
+def test_the_fem_grows_with_the_facets_and_records_their_free_nodes(hundred):
+    out, _, _ = hundred
     space = Space.load(out)
     assert len(space.names) == N
     assert_conforming(space.positions, space.triangles)
@@ -141,8 +125,8 @@ def test_the_fem_grows_with_the_facets_and_records_their_free_nodes(built):
     assert _facets_without_free_nodes(space.fem, T) <= 0.08 * T
 
 
-def test_info_of_a_hundred_landmarks_is_short_lines(built, capsys):
-    out, gen, _ = built
+def test_info_of_a_hundred_landmarks_is_short_lines(hundred, capsys):
+    out, gen, _ = hundred
     assert main(["info", str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith(f"{out}: {N} landmarks, generator {gen}, ")
@@ -156,8 +140,8 @@ def test_info_of_a_hundred_landmarks_is_short_lines(built, capsys):
     assert info["landmarks"] == N and len(info["names"]) == N
 
 
-def test_locate_add_and_remove_at_a_hundred_landmarks(built, tmp_path, capsys):
-    out, gen, _ = built
+def test_locate_add_and_remove_at_a_hundred_landmarks(hundred, tmp_path, capsys):
+    out, gen, _ = hundred
     new = generate_family("chair", N + 1, BUILD_SEED)[N]  # of the family, not in the space
     f = tmp_path / f"{new.name}.obj"
     f.write_bytes(mesh_bytes(new.vertices, new.faces, "obj"))
