@@ -29,16 +29,27 @@ CUDA_TESTS_ON_CPU = "SHAPESPACE_CUDA_TESTS_ON_CPU"
 
 
 #: the files that take longest, collected first: pytest-xdist (``--dist loadfile``) hands out
-#: whole files in collection order, so the long ones start at once and the short ones fill the
-#: gaps, and the workers finish together (alphabetically, test_space came last and ran alone);
-#: test_space comes first because it builds the five-chair space (``chairs_build``) that
-#: test_update, test_evaluation, test_explorer, test_cli, test_locate and test_notebook share,
-#: so they find it built
-LONGEST_FIRST = ("test_space.py", "test_landmarks.py", "test_update.py", "test_scale.py", "test_assets.py",
-                 "test_phi.py", "test_evaluation.py", "test_reliability.py", "test_ray.py", "test_explorer.py",
-                 "test_explorer_crowded.py", "test_cli.py", "test_train_ddp.py", "test_demo.py",
-                 "test_device_check.py", "test_collection.py", "test_runtime.py", "test_deform.py",
-                 "test_projection.py", "test_orientation.py")
+#: whole files in collection order (``pytest_configure``), so the long ones start at once and
+#: the short ones fill the gaps, and the workers finish together. By the seconds each took under
+#: `make test` (two workers) on 2026-12-22, a shared space's build counted in the first file
+#: that asks for it: the five chairs' (about 17 s) in test_evaluation, and test_explorer,
+#: test_cli, test_update, test_space, test_locate and test_notebook, later, find them built
+LONGEST_FIRST = ("test_reliability.py", "test_evaluation.py", "test_scale.py", "test_landmarks.py", "test_ray.py",
+                 "test_device_check.py", "test_explorer.py", "test_cli.py", "test_phi.py", "test_train_ddp.py",
+                 "test_selection.py", "test_update.py", "test_explorer_security.py", "test_collection.py",
+                 "test_demo.py", "test_explorer_crowded.py", "test_assets.py", "test_space.py", "test_layers.py",
+                 "test_runtime.py", "test_packaging.py", "test_generators.py", "test_deform.py",
+                 "test_portable_blender.py", "test_portable_web.py", "test_spgan_import.py", "test_embedding.py",
+                 "test_projection.py")
+
+
+def pytest_configure(config):
+    """Keep the collection order (``LONGEST_FIRST``) for pytest-xdist: by default
+    (``--loadscope-reorder``) it sorts its ``--dist loadfile`` queue by tests per file, which
+    leaves long files of few tests (test_ray, test_device_check, test_landmarks) to the end,
+    where one worker runs them while the other has finished."""
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 def pytest_collection_modifyitems(config, items):

@@ -31,7 +31,8 @@ from shapespace.meshes.animation import read_glb_json
 from shapespace.render import landmark_palette
 from shapespace.render.video import read_video_info
 from shapespace.testing.browser import launch, map_to_page, metrics, open_explorer, state
-from shapespace.testing.browser import sync_playwright_or_skip as _browser
+from shapespace.testing.browser_tests import chromium_page
+from shapespace.testing.browser_tests import sync_playwright_or_skip as _browser
 from shapespace.testing.session_socket import Sock
 
 #: the ``space`` fixture (conftest.py): this module's copy of the tiny space of five real chairs
@@ -400,16 +401,10 @@ def test_an_export_stops_when_its_client_leaves_and_at_its_time_limit(space):
 
 @pytest.fixture()
 def page(server, tmp_path):
-    sync_playwright = _browser()
-    with sync_playwright() as p:
-        b = launch(p)
-        pg = b.new_page(viewport={"width": 1240, "height": 760})
-        errors = []
-        pg.on("pageerror", lambda e: errors.append(str(e)))
+    with chromium_page(1240, 760) as (pg, errors):
         open_explorer(pg, server[1])
         yield pg
         assert not errors, errors
-        b.close()
 
 
 def _screen(pg, p):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from shapespace.explorer.server import make_server
-from shapespace.testing.browser import launch, map_to_page, open_explorer, state, sync_playwright_or_skip
+from shapespace.testing.browser import map_to_page, open_explorer, state
+from shapespace.testing.browser_tests import chromium_page
 from spaces import CROWDED
 
 #: the landmarks of ``crowded`` (conftest.py): 64 procedural chairs under a tiny random generator
@@ -89,12 +90,7 @@ def test_names_thinned_by_zoom_and_search_walks_to_a_landmark(crowded, crowded_s
     space = crowded
     names = space.names
     assert len(names) == N
-    sync_playwright = sync_playwright_or_skip()
-    with sync_playwright() as p:
-        b = launch(p)
-        pg = b.new_page(viewport={"width": 1366, "height": 768})
-        errors = []
-        pg.on("pageerror", lambda e: errors.append(str(e)))
+    with chromium_page(1366, 768) as (pg, errors):
         pg.add_init_script(RECORD_TEXT)
         open_explorer(pg, crowded_server)
 
@@ -221,4 +217,3 @@ def test_names_thinned_by_zoom_and_search_walks_to_a_landmark(crowded, crowded_s
         _wait_at(pg, i, names[i])
         assert np.allclose(state(pg, "point"), space.positions[i], atol=1e-6)
         assert not errors, errors
-        b.close()

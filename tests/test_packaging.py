@@ -23,7 +23,8 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from shapespace.testing.browser import launch, open_explorer, sync_playwright_or_skip
+from shapespace.testing.browser import launch, open_explorer
+from shapespace.testing.browser_tests import sync_playwright_or_skip
 
 ROOT = Path(__file__).resolve().parents[1]
 #: a stored 5-landmark space of boxes (8 vertices a mesh): the explorer serves it with no build

@@ -18,7 +18,8 @@ from shapespace.portable import write_page
 from shapespace.portable.web import EXPLORER_STATIC, STATIC, page_files
 from shapespace.space.bake import BakeConfig, bake_space, mesh_from
 from shapespace.space.bake_folder import read_bake, write_bake
-from shapespace.testing.browser import launch, sync_playwright_or_skip
+from shapespace.testing.browser import launch
+from shapespace.testing.browser_tests import sync_playwright_or_skip
 
 #: a coarse bake of the stored box space (about 3 s), well within the default error budget
 CONFIG = BakeConfig(step=1 / 8, refinements=0, check_points=8)

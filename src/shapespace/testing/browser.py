@@ -1,7 +1,6 @@
 """Driving the explorer page from Python with Playwright and Debian's Chromium: the explorer
 tests, ``benchmarks/bench_explorer.py`` and ``scripts/explorer_screenshot.py`` share it.
-Playwright is a test dependency (the ``test`` extra): the callers import it, not this module
-(but for ``sync_playwright_or_skip``, which the tests call, and which imports it and pytest).
+Playwright is a test dependency (the ``test`` extra): the callers import it, not this module.
 
 Playwright's own browser download cannot work offline, so this uses /usr/bin/chromium,
 headless, with software WebGL.
@@ -17,28 +16,11 @@ target, frame count, inflight) and ``mapToClient(p)``.
 
 from __future__ import annotations
 
-import os
-
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--enable-unsafe-swiftshader"]
 
 #: a page that has drawn its first mesh and its map
 READY = "window.shapespace && shapespace.metrics.version > 0 && shapespace.metrics.mapDraws > 0"
-
-
-def sync_playwright_or_skip():
-    """Playwright's ``sync_playwright``, for a test that drives Chromium: where Debian's
-    Chromium is not installed the calling test is skipped, or it fails where
-    ``SHAPESPACE_REQUIRE_BROWSER`` is set (CI installs the browser: a test must not skip there)."""
-    import pytest
-
-    if not os.path.exists(CHROMIUM):
-        if os.environ.get("SHAPESPACE_REQUIRE_BROWSER"):
-            pytest.fail(f"{CHROMIUM} is missing (apt-get install chromium)")
-        pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)")
-    from playwright.sync_api import sync_playwright
-
-    return sync_playwright
 
 
 def launch(playwright):
