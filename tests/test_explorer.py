@@ -30,7 +30,7 @@ from shapespace.meshes import mesh_bytes
 from shapespace.meshes.animation import read_glb_json
 from shapespace.render import landmark_palette
 from shapespace.render.video import read_video_info
-from shapespace.testing.browser import launch, map_to_page, metrics, open_explorer, state
+from shapespace.testing.browser import drag_map, launch, map_to_page, metrics, open_explorer, state
 from shapespace.testing.browser_tests import chromium_page
 from shapespace.testing.browser_tests import sync_playwright_or_skip as _browser
 from shapespace.testing.session_socket import Sock
@@ -440,13 +440,8 @@ def test_page_draws_and_shape_to_shape(page, space, tmp_path):
         pg.click("#expObj")
     assert dl.value.suggested_filename.endswith(".obj") and dl.value.failure() is None
     # keep detail: away from the landmark the mesh is recomputed with the detail-preserving flow
-    pg.mouse.move(*_screen(pg, space.positions[0]))
-    pg.mouse.down()
     mid = space.positions[space.triangles[0]].mean(axis=0)
-    for t in np.linspace(0, 0.6, 8)[1:]:
-        pg.mouse.move(*_screen(pg, space.positions[0] * (1 - t) + mid * t))
-        pg.wait_for_timeout(30)
-    pg.mouse.up()
+    drag_map(pg, space.positions[0], mid, 7, _screen, upto=0.6)
     pg.wait_for_function("!shapespace.state().inflight", timeout=30000)
     plain = metrics(pg, "vertexSum")
     pg.click("#detail")
@@ -478,13 +473,7 @@ def test_drag_across_a_voronoi_boundary_switches_mesh(page, space, tmp_path):
     a = space.positions[0]
     far = int(np.argmax(((space.positions - a) ** 2).sum(1)))
     b = space.positions[far]
-    x0, y0 = _screen(pg, a)
-    pg.mouse.move(x0, y0)
-    pg.mouse.down()
-    for t in np.linspace(0, 1, 25)[1:]:
-        pg.mouse.move(*_screen(pg, a * (1 - t) + b * t))
-        pg.wait_for_timeout(30)
-    pg.mouse.up()
+    drag_map(pg, a, b, 24, _screen)
     pg.wait_for_function(f"shapespace.state().landmark === {far} && !shapespace.state().inflight"
                          f" && shapespace.metrics.shownLandmark === {far}", timeout=30000)
     assert pg.locator("#label").inner_text() == space.names[far]
@@ -585,12 +574,7 @@ def test_switch_blend_in_the_page_and_the_walk_animation_plays_in_three(page, se
     pg.wait_for_function("shapespace.state().blend === 0.05 && !document.getElementById('blend').disabled",
                          timeout=30000)
     a = space.positions[0]
-    pg.mouse.move(*_screen(pg, a))
-    pg.mouse.down()
-    for t in np.linspace(0, 1, 12)[1:]:
-        pg.mouse.move(*_screen(pg, a * (1 - t) + near * t))
-        pg.wait_for_timeout(30)
-    pg.mouse.up()
+    drag_map(pg, a, near, 11, _screen)
     pg.wait_for_function("!shapespace.state().inflight && shapespace.state().ghost !== null", timeout=30000)
     g = state(pg, "ghost")
     assert g["landmark"] == l and 0 < g["opacity"] <= 0.5
@@ -738,12 +722,7 @@ def test_layout_map_and_mesh_side_by_side_on_laptop_screens(page, space, tmp_pat
     pg.set_viewport_size({"width": 1366, "height": 768})
     pg.wait_for_function(f"window.innerWidth === 1366 && ({SETTLED})()", timeout=10000)
     a, q = np.asarray(state(pg, "point")), space.positions[0] * 0.5 + mid * 0.5
-    pg.mouse.move(*map_to_page(pg, a))
-    pg.mouse.down()
-    for t in np.linspace(0, 1, 6)[1:]:
-        pg.mouse.move(*map_to_page(pg, a * (1 - t) + q * t))
-        pg.wait_for_timeout(30)
-    pg.mouse.up()
+    drag_map(pg, a, q, 5)
     pg.wait_for_function("!shapespace.state().inflight", timeout=30000)
     end = np.asarray(map_to_page(pg, state(pg, "point")))
     assert np.abs(end - np.asarray(map_to_page(pg, q))).max() < 1.5, (end, map_to_page(pg, q))

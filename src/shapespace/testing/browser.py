@@ -16,6 +16,8 @@ target, frame count, inflight) and ``mapToClient(p)``.
 
 from __future__ import annotations
 
+import numpy as np
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--enable-unsafe-swiftshader"]
 
@@ -54,3 +56,16 @@ def map_to_page(page, point) -> tuple[float, float]:
     """Page coordinates (for ``page.mouse``) of a 2D space point on the explorer's map canvas."""
     x, y = page.evaluate("(p) => shapespace.mapToClient(p)", [float(point[0]), float(point[1])])
     return x, y
+
+
+def drag_map(page, a, b, moves: int, to_page=map_to_page, upto: float = 1.0, pause_ms: int = 30) -> None:
+    """Drag the mouse on the map from the space point ``a`` (2,) towards ``b`` (2,), ``upto`` of
+    the way, in ``moves`` steps ``pause_ms`` apart, as a user's hand would; ``to_page`` turns a
+    space point into page coordinates."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    page.mouse.move(*to_page(page, a))
+    page.mouse.down()
+    for t in np.linspace(0, upto, moves + 1)[1:]:
+        page.mouse.move(*to_page(page, a * (1 - t) + b * t))
+        page.wait_for_timeout(pause_ms)
+    page.mouse.up()
