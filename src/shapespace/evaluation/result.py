@@ -37,7 +37,6 @@ from dataclasses import MISSING, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-from shapespace.errors import InputError
 from shapespace.space.storage.summary import GeodesicsSummary, PhiSummary
 from shapespace.store.files import read_json
 from shapespace.store.records import Record
@@ -65,6 +64,7 @@ class Result(Record):
     """A part of the evaluation's result (the module docstring says what it adds to Record)."""
 
     WHAT = "metrics"
+    DAMAGED = "metrics"
     #: float fields that are NaN where nothing was measured (written and read as NaN)
     NAN: ClassVar[frozenset[str]] = frozenset()
     #: field name -> its JSON key, where the key is a Python keyword
@@ -78,17 +78,6 @@ class Result(Record):
             if f.name != "extra" and (v is not None or required):
                 d[self.KEYS.get(f.name, f.name)] = _plain(v)
         return {**(getattr(self, "extra", None) or {}), **d}
-
-    @classmethod
-    def from_dict(cls: type[R], d: object, where: object) -> R:
-        """The result stored as ``d``; InputError at ``where`` naming the field that is wrong."""
-        if not isinstance(d, dict):
-            raise InputError(where, f"damaged metrics ({cls.WHAT} is not an object)")
-        try:
-            return cls._build(d, cls.WHAT)
-        except TypeError as e:
-            raise InputError(where, f"damaged metrics ({e.args[0] if e.args else cls.WHAT} is missing or of the "
-                                    "wrong type)") from None
 
     @classmethod
     def _build(cls: type[R], d: dict, path: str) -> R:

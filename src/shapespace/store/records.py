@@ -99,6 +99,8 @@ class Record:
 
     #: what the record is, in error messages ("projection summary")
     WHAT: ClassVar[str] = "record"
+    #: the file kind a damaged record is reported as ("damaged manifest (...)")
+    DAMAGED: ClassVar[str] = "manifest"
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: _json(getattr(self, f.name)) for f in fields(self)
@@ -109,12 +111,12 @@ class Record:
     def from_dict(cls: type[R], d: object, where: object) -> R:
         """The record stored as ``d``; InputError at ``where`` naming the field that is wrong."""
         if not isinstance(d, dict):
-            raise InputError(where, f"damaged manifest ({cls.WHAT} is not an object)")
+            raise InputError(where, f"damaged {cls.DAMAGED} ({cls.WHAT} is not an object)")
         try:
             return cls._build(d, cls.WHAT)
         except TypeError as e:
-            raise InputError(where, f"damaged manifest ({e.args[0] if e.args else cls.WHAT} is missing or of the "
-                                    "wrong type)") from None
+            raise InputError(where, f"damaged {cls.DAMAGED} ({e.args[0] if e.args else cls.WHAT} is missing or of "
+                                    "the wrong type)") from None
 
     @classmethod
     def _build(cls: type[R], d: dict, path: str) -> R:
