@@ -9,11 +9,11 @@ from shapespace.mapping.fem import (
     element_area,
     element_count,
     harmonic_extension,
+    min_facet_free_nodes,
     triangulate,
 )
 from shapespace.mapping.mesher import mesh_convex_polygon, min_angles
 from shapespace.mapping.phi import PhiConfig, coarse_config
-from shapespace.space.build import min_facet_free_nodes
 
 
 @pytest.fixture(scope="module")

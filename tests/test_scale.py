@@ -19,11 +19,11 @@ from shapespace.cli import main
 from shapespace.landmarks.distances import shape_distances
 from shapespace.landmarks.embedding import embed_landmarks
 from shapespace.landmarks.projection import project
-from shapespace.mapping.fem import element_area, element_count, triangulate
+from shapespace.mapping.fem import element_area, element_count, min_facet_free_nodes, triangulate
 from shapespace.meshes import from_arrays, mesh_bytes
 from shapespace.shapes import generate_family
 from shapespace.space import Space, space_dir
-from shapespace.space.build import STAGE_NAMES, min_facet_free_nodes
+from shapespace.space.build import STAGE_NAMES
 from shapespace.testing import tiny_space_config
 from spaces import HUNDRED, HUNDRED_SEED, tiny_generator
 from test_embedding import assert_conforming

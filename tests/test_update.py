@@ -17,7 +17,7 @@ from shapespace.evaluation.experiments import energy_totals, nodal_maps
 from shapespace.meshes import load_mesh, mesh_bytes
 from shapespace.shapes import generate_family
 from shapespace.space import Space, space_dir
-from shapespace.space import build as build_mod
+from shapespace.space import stages as build_mod
 from shapespace.space.storage.directory import SpaceDir
 from shapespace.space.update import add_landmarks, remove_landmarks
 from spaces import CHAIRS

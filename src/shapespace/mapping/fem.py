@@ -379,6 +379,16 @@ def _clip_barycentric(fem: FEMesh, el: np.ndarray, x: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["FEMConfig", "FEMesh", "dirichlet_energy", "element_area", "element_count", "element_energy", "element_gradients",
+def min_facet_free_nodes(fem: FEMesh, n_facets: int) -> int:
+    """The fewest free (interior) FEM nodes of any Delaunay facet: 0 means Phi cannot bend there."""
+    free = np.zeros(fem.n_nodes, dtype=bool)
+    free[~fem.boundary] = True
+    owner = np.full(fem.n_nodes, -1)
+    owner[fem.elements.ravel()] = np.repeat(fem.facet, 3)  # a free node's elements all lie in its facet
+    counts = np.bincount(owner[free], minlength=n_facets)
+    return int(counts.min()) if n_facets else 0
+
+
+__all__ = ["min_facet_free_nodes", "FEMConfig", "FEMesh", "dirichlet_energy", "element_area", "element_count", "element_energy", "element_gradients",
            "harmonic_extension",
            "locate", "stiffness_matrix", "triangulate"]

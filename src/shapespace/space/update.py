@@ -30,9 +30,10 @@ import numpy as np
 from shapespace.errors import InputError
 from shapespace.generators.base import Generator
 from shapespace.meshes import Mesh
-from shapespace.space.build import STAGES, BuildInputs, space_dir
+from shapespace.space.build import space_dir
 from shapespace.space.reuse import Prior
 from shapespace.space.space import Space
+from shapespace.space.stages import STAGES, BuildInputs
 from shapespace.space.storage.directory import SpaceDir
 from shapespace.space.storage.inputs import check_meshes, generator_hash, landmark_record, mesh_hash
 from shapespace.space.storage.manifest import LandmarkRecord, Manifest, UpdateRecord

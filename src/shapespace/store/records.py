@@ -83,13 +83,14 @@ def _check(tp: Any, v: object, path: str) -> Any:
     raise TypeError(f"{path} (undeclarable type {tp!r})")
 
 
-def _json(v: Any) -> Any:
+def json_value(v: Any) -> Any:
+    """``v`` as JSON: records (anything with ``to_dict``) as their dicts, tuples as lists."""
     if hasattr(v, "to_dict"):  # a Record, or another typed record with its own JSON form
         return v.to_dict()
     if isinstance(v, (tuple, list)):
-        return [_json(x) for x in v]
+        return [json_value(x) for x in v]
     if isinstance(v, dict):
-        return {k: _json(x) for k, x in v.items()}
+        return {k: json_value(x) for k, x in v.items()}
     return v
 
 
@@ -103,7 +104,7 @@ class Record:
     DAMAGED: ClassVar[str] = "manifest"
 
     def to_dict(self) -> dict[str, Any]:
-        d = {f.name: _json(getattr(self, f.name)) for f in fields(self)
+        d = {f.name: json_value(getattr(self, f.name)) for f in fields(self)
              if getattr(self, f.name) is not None and f.name != "extra"}
         return {**(getattr(self, "extra", None) or {}), **d}
 
@@ -138,4 +139,4 @@ class Record:
         return cls(**kw)
 
 
-__all__ = ["Record"]
+__all__ = ["Record", "json_value"]
