@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-import shapespace.space.build as build
+import shapespace.space.stages as stages
 from shapespace.cli import main
 from shapespace.errors import InputError
 from shapespace.generators import load_generator
@@ -63,7 +63,7 @@ def test_killed_run_resumes_to_the_same_result(meshes, G, chair_graph, tmp_path,
     cfg = graph_config()
     ref = chair_graph[1]
 
-    real = build.optimize_geodesics
+    real = stages.optimize_geodesics
     calls = {"n": 0}
 
     def dies_on_second_chunk(*a, **k):
@@ -72,12 +72,12 @@ def test_killed_run_resumes_to_the_same_result(meshes, G, chair_graph, tmp_path,
             raise KeyboardInterrupt  # as a kill would, mid-stage
         return real(*a, **k)
 
-    monkeypatch.setattr(build, "optimize_geodesics", dies_on_second_chunk)
+    monkeypatch.setattr(stages, "optimize_geodesics", dies_on_second_chunk)
     with pytest.raises(KeyboardInterrupt):
         landmarks(meshes, G, tmp_path / "run", cfg)
     assert list((tmp_path / "run").glob("geodesics.partial.*.npz"))
     assert not (tmp_path / "run" / "geodesics.npz").exists()
-    monkeypatch.setattr(build, "optimize_geodesics", real)
+    monkeypatch.setattr(stages, "optimize_geodesics", real)
     again = landmarks(meshes, G, tmp_path / "run", cfg)
     np.testing.assert_array_equal(again.positions, ref.positions)
     np.testing.assert_allclose(again.energy, ref.energy, rtol=1e-6)
@@ -126,7 +126,7 @@ def test_a_partial_space_is_finished_by_build_without_redoing_a_stage(meshes, G,
     capsys.readouterr()
     assert main(["build", str(tmp_path / "meshes"), "--config", str(cfg), "--out", str(out)]) == 0
     third = finished(out)
-    assert {k: third[k] for k in second} == second and set(third) == set(build.STAGE_NAMES)
+    assert {k: third[k] for k in second} == second and set(third) == set(stages.STAGE_NAMES)
     assert Space.load(out).fem.n_nodes > 5
     # what a build from files prints and stores (the CLI build of test_space's shared five chairs)
     text = capsys.readouterr().out

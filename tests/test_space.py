@@ -7,6 +7,7 @@ import torch
 import trimesh
 
 import shapespace.space.build as space_mod
+import shapespace.space.stages as stages_mod
 from shapespace.cli import main
 from shapespace.errors import InputError
 from shapespace.generators import check_generator, load_generator
@@ -210,7 +211,7 @@ def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
     G = load_generator("chair")
     cfg = tiny_config()
     cfg.projection_chunk = 2
-    real = space_mod.project
+    real = stages_mod.project
     calls = []
 
     def dies_on_second_chunk(generator, ms, *a, **k):
@@ -219,7 +220,7 @@ def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
             raise KeyboardInterrupt  # the user's Ctrl-C in the middle of the stage
         return real(generator, ms, *a, **k)
 
-    monkeypatch.setattr(space_mod, "project", dies_on_second_chunk)
+    monkeypatch.setattr(stages_mod, "project", dies_on_second_chunk)
     with pytest.raises(KeyboardInterrupt):
         Space.build(meshes, G, tmp_path / "k.space", cfg, progress=False)
     assert list((tmp_path / "k.space").glob("projection.partial.*.npz"))  # the first chunk survived
@@ -228,7 +229,7 @@ def test_killed_build_resumes_from_the_last_chunk(tmp_path, monkeypatch):
         calls.append(len(ms))
         return real(generator, ms, *a, **k)
 
-    monkeypatch.setattr(space_mod, "project", counts)
+    monkeypatch.setattr(stages_mod, "project", counts)
     # the stages after the projection are not what this test is about: stop there
     man = space_mod.build_space(meshes, G, tmp_path / "k.space", cfg, progress=False, until="projection")
     assert calls == [2, 1]  # only the chunks not finished before the kill
